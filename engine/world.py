@@ -1,0 +1,64 @@
+"""The world a path is judged in: chart, current, obstacles, vehicle and penalty weights.
+
+One :class:`World` is shared by the reference planner, the DE fitness, the refinement and
+the reports, so that they all judge a path by the same model (see docs/model.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from maps.grid import OccupancyGrid
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Vehicle speed and limits. Units in the names; angles in radians.
+
+    Defaults: the paper's 3 m/s water-referenced speed; the limits are those of a typical
+    survey AUV and are documented in the README's scenario section.
+    """
+
+    speed_mps: float = 3.0  # water-referenced speed V, > 0
+    surge_min_mps: float = 0.0  # u >= this (no flying backwards through the water)
+    surge_max_mps: float = 3.0  # u <= this
+    sway_max_mps: float = 1.5  # |v| <= this (how hard the vehicle may crab)
+    pitch_max_rad: float = 0.349  # |theta| <= this (20 deg)
+    yaw_rate_max_rad_s: float = 0.175  # |psi_dot| <= this (10 deg/s)
+    depth_min_m: float = 1.0  # z >= this
+    depth_max_m: float = 100.0  # z <= this
+    safety_distance_m: float = 10.0  # clearance from land >= this
+
+
+@dataclass(frozen=True)
+class PenaltyWeights:
+    """Weights eps_k of Eq. 12, per unit of each constraint's excess (docs/model.md)."""
+
+    depth: float = 10.0  # per m
+    surge: float = 100.0  # per m/s
+    sway: float = 100.0  # per m/s
+    pitch: float = 100.0  # per rad
+    yaw_rate: float = 100.0  # per rad/s
+    land: float = 10.0  # per m
+    obstacle: float = 10.0  # per m
+    current: float = 10.0  # per m of unflyable path
+    hit: float = 10.0  # per vertex on land or in an obstacle
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """Everything a path is judged against.
+
+    Attributes:
+        grid: the chart's occupancy grid and clearance field.
+        current: the sampled current field (engine.current.CurrentField).
+        obstacles: obstacle tracks in time (engine.obstacles.ObstacleTracks).
+        vehicle: speed and limits.
+        weights: penalty weights of the cost.
+    """
+
+    grid: OccupancyGrid
+    current: "object"  # engine.current.CurrentField
+    obstacles: "object"  # engine.obstacles.ObstacleTracks
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    weights: PenaltyWeights = field(default_factory=PenaltyWeights)
