@@ -62,3 +62,18 @@ class World:
     obstacles: "object"  # engine.obstacles.ObstacleTracks
     vehicle: Vehicle = field(default_factory=Vehicle)
     weights: PenaltyWeights = field(default_factory=PenaltyWeights)
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """The search's settings (the scenario's "planner" section); paper Section 4 defaults."""
+
+    population: int = 100  # nPop, >= 4
+    iterations: int = 200  # Iter_max, >= 1
+    control_points: int = 5  # free B-spline control points between start and goal, >= 1
+    F: tuple = (0.2, 0.8)  # scale factor drawn uniformly in [F[0], F[1]] (Eq. 7)
+    CR: float = 0.2  # crossover rate, in [0, 1] (Eq. 9)
+    seed: int = 0  # seeds the search's numpy.random.Generator
+    spline_order: int = 4  # K: 4 = cubic
+    static_radius_mode: str = "fixed"  # "fixed": radius + k sigma; "redraw": N(0, sigma) each generation
+    seed_from_reference: bool = False  # start one DE member from the reference planner's path
