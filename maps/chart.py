@@ -1,0 +1,757 @@
+"""Chart image -> occupancy grid (paper Section 2, Fig. 1).
+
+The steps, each a function that can be used and tested on its own:
+
+1. :func:`read_image` loads a PNG, JPEG or TIFF with OpenCV (RGB, uint8) and rejects missing,
+   empty, truncated or non-image files and images too small to be a chart.
+2. :func:`cluster_colors` clusters pixel colours (CIELAB) with scikit-learn k-means, fitted on
+   a seeded sample of pixels and then assigning every pixel to its nearest centre. With no
+   number given, it starts from :data:`MAX_CLUSTERS` and merges centres that are closer than
+   :data:`MERGE_DELTA_E` (so a three-colour chart ends with about three clusters).
+3. :func:`pick_water` decides which clusters are water: blue-dominant ones by default, or
+   those that match a colour (``water_color``) or the cluster of a pixel the user knows is
+   water (``water_pixel``). A two-level black-and-white image is the paper's own clustered
+   form and is read directly (:func:`two_level_mask`: white allowed, black forbidden).
+   :func:`classify_pixels` then refines the shore pixel by pixel (:func:`blueness` against
+   the midpoint of the water and land clusters', within BOUNDARY_BAND_PX of the
+   cluster-level shore, and for "mixed" clusters, :func:`find_mixed`, whose colours are
+   blends of water and land), so the boundary falls where a soft edge is half way.
+4. :func:`find_ink` finds the "ink" clusters: not water, thin (they mostly vanish under a
+   3 x 3 opening) and unlike every solid cluster: grid lines, soundings, labels, the
+   coastline stroke, halos. :func:`clean_mask` gives each ink pixel the class of the nearest
+   non-ink pixel (so a stroke drawn on the coastline splits down its middle and the boundary
+   stays where it was), opens land then water with a 3 x 3 square (parts narrower than
+   :data:`MIN_FEATURE_PX` flip; wider shapes keep their outline exactly), then flips every
+   land or water component that holds no full 3 x 3 block (specks, noise): islands and
+   channels 3 px wide or more survive.
+5. :func:`load_grid` ties it together with the scale and georeference
+   (:mod:`maps.georef`) into a :class:`maps.grid.OccupancyGrid` (which holds the distance to
+   land, ``scipy.ndimage.distance_transform_edt``).
+
+Same input and seed give the identical grid. Every bad input raises
+:class:`maps.errors.ChartError` naming the file, field or value at fault.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from maps.errors import ChartError
+from maps.georef import ChartGeoreference, read_chart_georeference
+from maps.grid import OccupancyGrid
+
+DEFAULT_METERS_PER_PIXEL = 10.0
+"""Scale when neither the caller nor a georeference gives one (the paper's 250 px = 2.5 km)."""
+
+MIN_SIDE_PX = 8
+"""Smallest chart side in pixels."""
+
+MAX_CLUSTERS = 8
+"""k-means clusters fitted when the number is chosen automatically (then merged)."""
+
+MERGE_DELTA_E = 6.0
+"""Automatic mode: centres closer than this (CIELAB Delta E) are one colour."""
+
+N_SAMPLE = 20000
+"""Pixels sampled (seeded, with replacement) to fit k-means."""
+
+MIN_FEATURE_PX = 3
+"""Narrowest island or channel kept (pixels): a component survives iff it holds a full
+MIN_FEATURE_PX x MIN_FEATURE_PX block."""
+
+INK_SURVIVAL = 0.5
+"""A non-water cluster is ink when less than this fraction of its pixels survives a
+3 x 3 opening (it is made of lines and strokes 1-2 px wide)."""
+
+INK_MIN_DELTA_E = 20.0
+"""An ink cluster's centre is at least this far (CIELAB Delta E) from every solid cluster's."""
+
+MIXED_T = 0.35
+MIXED_OFFSET = 0.3
+"""A cluster is mixed (a blend of water and land) when its centre projects onto a water-land
+segment at t in [MIXED_T, 1 - MIXED_T] within MIXED_OFFSET x the segment's length of it."""
+
+BOUNDARY_BAND_PX = 2
+BLUENESS_SIGMA_PX = 1.0
+"""Default rule: pixels this close to the cluster-level shore are classified one by one."""
+
+WATER_MATCH_DELTA_E = 20.0
+"""With ``water_color`` / ``water_pixel``: clusters within this Delta E of the reference
+colour are water (the nearest one always is)."""
+
+_MAGIC = {
+    b"\x89PNG\r\n\x1a\n": "PNG",
+    b"\xff\xd8\xff": "JPEG",
+    b"II*\x00": "TIFF",
+    b"MM\x00*": "TIFF",
+    b"II+\x00": "TIFF",
+    b"MM\x00+": "TIFF",
+}
+
+
+# --- 1. reading ---------------------------------------------------------------------------
+def _image_format(data: bytes) -> str | None:
+    for magic, name in _MAGIC.items():
+        if data.startswith(magic):
+            return name
+    return None
+
+
+def read_image(path) -> np.ndarray:
+    """Load a chart image: (H, W, 3) uint8 RGB.
+
+    Grey images are expanded to three channels, an alpha channel is dropped, 16-bit
+    samples are scaled to 8 bits. Raises ChartError for a missing, empty, unreadable,
+    truncated or non-image file and for images smaller than MIN_SIDE_PX on a side.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ChartError(f"chart image {path}: no such file")
+    if not os.path.isfile(path):
+        raise ChartError(f"chart image {path}: not a file")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise ChartError(f"chart image {path}: cannot read it ({exc.strerror})") from None
+    if not data:
+        raise ChartError(f"chart image {path}: the file is empty")
+    fmt = _image_format(data)
+    if fmt is None:
+        raise ChartError(f"chart image {path}: not a PNG, JPEG or TIFF image "
+                         f"(starts with {data[:8]!r})")
+    # a truncated file decodes partly (or makes the codec print to stderr): check the end
+    if fmt == "PNG" and b"IEND" not in data[-64:]:
+        raise ChartError(f"chart image {path}: truncated PNG (no IEND chunk at the end)")
+    if fmt == "JPEG" and b"\xff\xd9" not in data[-4096:]:
+        raise ChartError(f"chart image {path}: truncated JPEG (no end-of-image marker)")
+    log = cv2.utils.logging
+    old_level = log.getLogLevel()
+    log.setLogLevel(log.LOG_LEVEL_ERROR)  # GeoTIFF tags make libtiff warn
+    try:
+        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        raise ChartError(f"chart image {path}: cannot decode the {fmt} data "
+                         f"({str(exc).strip().splitlines()[-1]})") from None
+    finally:
+        log.setLogLevel(old_level)
+    if img is None or img.size == 0:
+        raise ChartError(f"chart image {path}: cannot decode the {fmt} data (corrupt file?)")
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise ChartError(f"chart image {path}: {img.dtype} samples are not supported "
+                         f"(use 8- or 16-bit)")
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    elif img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    else:
+        raise ChartError(f"chart image {path}: {img.shape[2]} channels are not supported")
+    H, W = img.shape[:2]
+    if min(H, W) < MIN_SIDE_PX:
+        raise ChartError(f"chart image {path}: {H}x{W} pixels is too small for a chart "
+                         f"(at least {MIN_SIDE_PX}x{MIN_SIDE_PX})")
+    return np.ascontiguousarray(img)
+
+
+# --- 2. clustering ------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ColorClusters:
+    """Pixel colours grouped by k-means.
+
+    Attributes:
+        labels: (H, W) int32 cluster of every pixel, 0..n_clusters-1.
+        centers_lab: (n_clusters, 3) CIELAB centres (L in [0, 100]).
+        centers_rgb: (n_clusters, 3) mean RGB (0..255) of the sampled pixels of each cluster.
+        fraction: (n_clusters,) share of the image's pixels in each cluster.
+        n_fitted: clusters k-means was fitted with (before merging).
+    """
+
+    labels: np.ndarray
+    centers_lab: np.ndarray
+    centers_rgb: np.ndarray
+    fraction: np.ndarray
+    n_fitted: int
+
+    @property
+    def n_clusters(self) -> int:
+        return int(self.centers_lab.shape[0])
+
+
+def rgb_to_lab(rgb) -> np.ndarray:
+    """uint8 RGB (..., 3) -> float32 CIELAB (L in [0, 100], a, b about [-128, 127])."""
+    rgb = np.asarray(rgb, dtype=np.uint8)
+    flat = rgb.reshape(-1, 1, 3).astype(np.float32) / 255.0
+    return cv2.cvtColor(flat, cv2.COLOR_RGB2Lab).reshape(rgb.shape)
+
+
+def _merge_close(centers: np.ndarray, delta: float) -> np.ndarray:
+    """Group index of every centre: centres linked by distances < delta share a group."""
+    k = len(centers)
+    group = np.arange(k)
+    d = np.linalg.norm(centers[:, None] - centers[None], axis=-1)
+    for i in range(k):
+        for j in range(i + 1, k):
+            if d[i, j] < delta and group[i] != group[j]:
+                group[group == group[j]] = group[i]
+    _, group = np.unique(group, return_inverse=True)
+    return group
+
+
+def _nearest(points: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Index of the nearest centre of every point (squared distances in float32)."""
+    p = points.astype(np.float32, copy=False)
+    c = centers.astype(np.float32)
+    d = (c * c).sum(1)[None, :] - 2.0 * (p @ c.T)
+    return np.argmin(d, axis=1).astype(np.int32)
+
+
+def cluster_colors(rgb, n_clusters: int | None = None, *, rng: np.random.Generator
+                   ) -> ColorClusters:
+    """Cluster the colours of an (H, W, 3) uint8 RGB image with k-means.
+
+    Args:
+        rgb: the image.
+        n_clusters: number of clusters (2..32); None chooses it: MAX_CLUSTERS are fitted and
+            centres closer than MERGE_DELTA_E merged.
+        rng: draws the pixel sample and k-means' seed.
+    """
+    from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
+
+    rgb = np.asarray(rgb, dtype=np.uint8)
+    H, W = rgb.shape[:2]
+    n_px = H * W
+    flat = rgb.reshape(-1, 3)
+    codes = (flat[:, 0].astype(np.int32) << 16) | (flat[:, 1].astype(np.int32) << 8) | flat[:, 2]
+    idx = rng.integers(0, n_px, size=min(N_SAMPLE, n_px))
+    sample_rgb = flat[idx]
+    sample = rgb_to_lab(sample_rgb)
+    n_distinct = len(np.unique(codes[idx]))
+    k = MAX_CLUSTERS if n_clusters is None else int(n_clusters)
+    k = max(1, min(k, n_distinct))
+    km_seed = int(rng.integers(0, 2**31 - 1))
+    if k == 1:
+        centers = sample.mean(0, keepdims=True)
+    else:
+        km = KMeans(n_clusters=k, n_init=2, max_iter=100, random_state=km_seed)
+        with threadpool_limits(1):  # a 20k-point fit: threads only add overhead
+            km.fit(sample)
+        centers = km.cluster_centers_
+    group = np.zeros(len(centers), dtype=np.int64)
+    if n_clusters is None and len(centers) > 1:
+        group = _merge_close(centers, MERGE_DELTA_E)
+    elif len(centers) > 1:
+        group = np.arange(len(centers))
+    # every pixel to its nearest centre, computed once per distinct colour
+    present = np.zeros(1 << 24, dtype=bool)
+    present[codes] = True
+    ucodes = np.flatnonzero(present)
+    urgb = np.stack([(ucodes >> 16) & 255, (ucodes >> 8) & 255, ucodes & 255], -1)
+    lut = np.zeros(1 << 24, dtype=np.int32)
+    lut[ucodes] = group[_nearest(rgb_to_lab(urgb.astype(np.uint8)), centers)]
+    labels = lut[codes]
+    n_groups = int(group.max()) + 1
+    sample_labels = labels[idx]
+    counts = np.bincount(labels, minlength=n_groups)
+    centers_lab = np.zeros((n_groups, 3))
+    centers_rgb = np.zeros((n_groups, 3))
+    for g in range(n_groups):
+        sel = sample_labels == g
+        if sel.any():
+            centers_lab[g] = sample[sel].mean(0)
+            centers_rgb[g] = sample_rgb[sel].mean(0)
+        else:  # a merged group that the sample missed (tiny): use its fitted centre
+            centers_lab[g] = centers[group == g].mean(0)
+            centers_rgb[g] = lab_to_rgb(centers_lab[g])
+    return ColorClusters(labels=labels.reshape(H, W), centers_lab=centers_lab,
+                         centers_rgb=centers_rgb, fraction=counts / n_px, n_fitted=len(centers))
+
+
+def lab_to_rgb(lab) -> np.ndarray:
+    """CIELAB (..., 3) -> RGB (..., 3) floats in 0..255."""
+    lab = np.asarray(lab, dtype=np.float32)
+    out = cv2.cvtColor(lab.reshape(-1, 1, 3), cv2.COLOR_Lab2RGB).reshape(lab.shape)
+    return np.clip(out * 255.0, 0, 255).astype(float)
+
+
+# --- 3. which clusters are water -----------------------------------------------------------
+def is_blue_dominant(rgb) -> np.ndarray:
+    """Water colour by default: blue well above red and not below green (cyan and teal
+    count, grey, magenta, buff and green do not). rgb (..., 3) in 0..255 -> bool (...)."""
+    rgb = np.asarray(rgb, dtype=float)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return (b - r >= 15.0) & (b >= g - 10.0)
+
+
+def parse_color(value, field: str = "water_color") -> np.ndarray:
+    """An RGB colour from "#rrggbb", "r,g,b" or a sequence of three 0..255 numbers."""
+    if isinstance(value, str):
+        s = value.strip()
+        try:
+            if s.startswith("#") and len(s) == 7:
+                vals = [int(s[i:i + 2], 16) for i in (1, 3, 5)]
+            else:
+                vals = [float(v) for v in s.split(",")]
+        except ValueError:
+            raise ChartError(f"{field} {value!r}: expected '#rrggbb' or 'r,g,b'") from None
+    else:
+        try:
+            vals = [float(v) for v in value]
+        except (TypeError, ValueError):
+            raise ChartError(f"{field} {value!r}: expected three numbers 0..255") from None
+    arr = np.asarray(vals, dtype=float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > 255:
+        raise ChartError(f"{field} {value!r}: expected three numbers 0..255 (R, G, B)")
+    return arr
+
+
+def pick_water(clusters: ColorClusters, *, water_color=None, water_pixel=None) -> np.ndarray:
+    """Which clusters are water: (n_clusters,) bool.
+
+    Default: blue-dominant centres (:func:`is_blue_dominant`). ``water_color`` (RGB) or
+    ``water_pixel`` ((row, col) of a pixel known to be water) instead: the cluster nearest
+    that colour (or the pixel's own cluster) and every cluster within WATER_MATCH_DELTA_E of
+    it are water.
+    """
+    if water_color is not None and water_pixel is not None:
+        raise ChartError("give water_color or water_pixel, not both")
+    if water_pixel is not None:
+        H, W = clusters.labels.shape
+        try:
+            r, c = (int(v) for v in water_pixel)
+        except (TypeError, ValueError):
+            raise ChartError(f"water_pixel {water_pixel!r}: expected (row, col)") from None
+        if not (0 <= r < H and 0 <= c < W):
+            raise ChartError(f"water_pixel (row {r}, col {c}) is outside the {H}x{W} chart")
+        ref_cluster = int(clusters.labels[r, c])
+        ref = clusters.centers_lab[ref_cluster]
+    elif water_color is not None:
+        rgb = parse_color(water_color)
+        ref = rgb_to_lab(np.round(rgb).astype(np.uint8)[None])[0].astype(float)
+        ref_cluster = int(np.argmin(np.linalg.norm(clusters.centers_lab - ref, axis=1)))
+    else:
+        return is_blue_dominant(clusters.centers_rgb)
+    water = np.linalg.norm(clusters.centers_lab - ref, axis=1) <= WATER_MATCH_DELTA_E
+    water[ref_cluster] = True
+    return water
+
+
+def two_level_mask(rgb) -> np.ndarray | None:
+    """The paper's clustered form: a grey image with at most two levels -> free mask (the
+    brighter level allowed; one level: allowed iff >= 128). None for any other image."""
+    rgb = np.asarray(rgb)
+    g = rgb[..., 0]
+    if not (np.array_equal(g, rgb[..., 1]) and np.array_equal(g, rgb[..., 2])):
+        return None
+    lo, hi = int(g.min()), int(g.max())
+    if lo == hi:
+        return np.full(g.shape, lo >= 128)
+    if not np.all((g == lo) | (g == hi)):
+        return None
+    return g == hi
+
+
+# --- 4. cleaning ---------------------------------------------------------------------------
+_K3 = np.ones((3, 3), np.uint8)
+
+
+def cluster_survival(clusters: ColorClusters) -> np.ndarray:
+    """(n_clusters,) share of each cluster's pixels that survives a 3 x 3 opening (1 for a
+    solid region, near 0 for lines and strokes 1-2 px wide)."""
+    k = clusters.n_clusters
+    out = np.ones(k)
+    for j in range(k):
+        m = (clusters.labels == j).astype(np.uint8)
+        n = int(m.sum())
+        if n:
+            out[j] = cv2.morphologyEx(m, cv2.MORPH_OPEN, _K3).sum() / n
+    return out
+
+
+def find_mixed(clusters: ColorClusters, water: np.ndarray, survival: np.ndarray) -> np.ndarray:
+    """Mixed clusters, (n_clusters,) bool: colours between a water and a land cluster (the
+    soft rim of a shore, JPEG bleeding), whose pixels are then classified one by one.
+
+    A cluster is mixed when its centre lies near the segment joining a solid water centre
+    and a solid land centre (other than itself): projection t in [MIXED_T, 1 - MIXED_T],
+    distance from the segment below MIXED_OFFSET times its length. The largest water and
+    the largest land cluster are never mixed.
+    """
+    water = np.asarray(water, dtype=bool)
+    k = clusters.n_clusters
+    mixed = np.zeros(k, dtype=bool)
+    if water.all() or not water.any():
+        return mixed
+    c = clusters.centers_lab
+    solid = survival >= INK_SURVIVAL
+    keep = {int(np.argmax(np.where(water, clusters.fraction, -1))),
+            int(np.argmax(np.where(~water, clusters.fraction, -1)))}
+    for j in range(k):
+        if j in keep:
+            continue
+        for a in np.flatnonzero(water & solid):
+            for b in np.flatnonzero(~water & solid):
+                if j in (a, b):
+                    continue
+                d = c[b] - c[a]
+                L2 = float(d @ d)
+                if L2 == 0.0:
+                    continue
+                v = c[j] - c[a]
+                t = float(v @ d) / L2
+                off = float(np.linalg.norm(v - t * d))
+                if MIXED_T <= t <= 1.0 - MIXED_T and off <= MIXED_OFFSET * np.sqrt(L2):
+                    mixed[j] = True
+    return mixed
+
+
+def find_ink(clusters: ColorClusters, water: np.ndarray, survival: np.ndarray | None = None,
+             mixed: np.ndarray | None = None) -> np.ndarray:
+    """Ink clusters, (n_clusters,) bool: not water, not mixed, thin (less than INK_SURVIVAL
+    of their pixels survive a 3 x 3 opening) and unlike every solid cluster (at least
+    INK_MIN_DELTA_E away). If no solid land cluster is left, none is ink (the land itself is
+    then made of thin pieces)."""
+    water = np.asarray(water, dtype=bool)
+    k = clusters.n_clusters
+    if survival is None:
+        survival = cluster_survival(clusters)
+    if mixed is None:
+        mixed = np.zeros(k, dtype=bool)
+    thin = (~water) & (~mixed) & (survival < INK_SURVIVAL) & (clusters.fraction > 0)
+    solid = (~thin) & (~mixed) & (clusters.fraction > 0)
+    if not (solid & ~water).any():
+        return np.zeros(k, dtype=bool)
+    # ink looks like neither water nor land (black, grey, magenta, halos of those); a thin
+    # cluster close to a solid one is texture or a blend and keeps its colour's verdict
+    d = np.linalg.norm(clusters.centers_lab[:, None] - clusters.centers_lab[solid][None], axis=-1)
+    return thin & (d.min(axis=1) >= INK_MIN_DELTA_E)
+
+
+def blueness(rgb) -> np.ndarray:
+    """Blue over the mean of red and green, (..., 3) RGB -> (...)."""
+    rgb = np.asarray(rgb, dtype=np.float32)
+    return rgb[..., 2] - 0.5 * (rgb[..., 0] + rgb[..., 1])
+
+
+def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.ndarray,
+                    ink: np.ndarray, *, by_blueness: bool = True) -> np.ndarray:
+    """Raw water mask, (H, W) bool: the water flag of each pixel's cluster, refined pixel by
+    pixel where clusters blur into each other.
+
+    With ``by_blueness`` (the default blue-water rule), every non-ink pixel within
+    BOUNDARY_BAND_PX of the cluster-level water/land boundary, and every pixel of a mixed
+    cluster, is water iff its :func:`blueness` is above the midpoint of the solid water and
+    solid land clusters' (fraction-weighted): the shore falls where the colour is half way
+    between water and land, whatever the cluster boundaries. Otherwise (a user-given water
+    colour or pixel) only the pixels of mixed clusters are refined, each taking the flag of
+    the nearest (CIELAB) centre that is neither mixed nor ink.
+    """
+    raw = water[clusters.labels]
+    pure = ~mixed & ~ink & (clusters.fraction > 0)
+    if not (pure & water).any() or not (pure & ~water).any():
+        return raw
+    rgb = np.asarray(rgb, dtype=np.uint8)
+    if by_blueness:
+        beta = blueness(clusters.centers_rgb)
+        f = clusters.fraction
+        bw = float(np.average(beta[pure & water], weights=f[pure & water]))
+        bl = float(np.average(beta[pure & ~water], weights=f[pure & ~water]))
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                      (2 * BOUNDARY_BAND_PX + 1, 2 * BOUNDARY_BAND_PX + 1))
+        w8 = raw.astype(np.uint8)
+        band = cv2.dilate(w8, k).astype(bool) & cv2.dilate(1 - w8, k).astype(bool)
+        sel = (band | mixed[clusters.labels]) & ~ink[clusters.labels]
+        beta_px = blueness(rgb)
+        if BLUENESS_SIGMA_PX > 0:  # JPEG noise is blocky: average it a little
+            beta_px = cv2.GaussianBlur(beta_px, (0, 0), BLUENESS_SIGMA_PX,
+                                       borderType=cv2.BORDER_REPLICATE)
+        raw[sel] = beta_px[sel] > 0.5 * (bw + bl)
+        return raw
+    if not mixed.any():
+        return raw
+    sel = mixed[clusters.labels]
+    cand = np.flatnonzero(pure)
+    lab = rgb_to_lab(rgb[sel][None])[0]
+    raw[sel] = water[cand[_nearest(lab, clusters.centers_lab[cand])]]
+    return raw
+
+
+def fill_ink(water: np.ndarray, ink: np.ndarray) -> np.ndarray:
+    """Give every ink pixel the class (water or not) of the nearest non-ink pixel."""
+    water = np.asarray(water, dtype=bool)
+    ink = np.asarray(ink, dtype=bool)
+    if not ink.any() or ink.all():
+        return water.copy()
+    # cv2 labels each zero pixel uniquely and gives every non-zero pixel its nearest one's
+    _, lab = cv2.distanceTransformWithLabels(ink.astype(np.uint8), cv2.DIST_L2, 5,
+                                             labelType=cv2.DIST_LABEL_PIXEL)
+    lut = np.zeros(int(lab.max()) + 1, dtype=bool)
+    keep = ~ink
+    lut[lab[keep]] = water[keep]
+    out = water.copy()
+    out[ink] = lut[lab[ink]]
+    return out
+
+
+def drop_narrow_components(mask: np.ndarray, *, connectivity: int,
+                           min_feature_px: int = MIN_FEATURE_PX) -> np.ndarray:
+    """Remove the True components of `mask` holding no full min_feature_px square."""
+    m = np.asarray(mask, dtype=np.uint8)
+    if min_feature_px <= 1 or not m.any():
+        return m.astype(bool)
+    n, lab = cv2.connectedComponents(m, connectivity=connectivity)
+    core = cv2.erode(m, np.ones((min_feature_px, min_feature_px), np.uint8),
+                     borderType=cv2.BORDER_REPLICATE)
+    keep = np.zeros(n, dtype=bool)
+    keep[lab[core.astype(bool)]] = True
+    keep[0] = False
+    return keep[lab]
+
+
+def clean_mask(water, ink=None, *, min_feature_px: int = MIN_FEATURE_PX) -> np.ndarray:
+    """Clean a raw water mask: ink pixels take the class of their nearest non-ink pixel
+    (:func:`fill_ink`); land, then water, is opened with a min_feature_px square (parts
+    narrower than that flip); then land components (8-connected) and water components
+    (4-connected) that hold no full min_feature_px square are flipped."""
+    water = np.asarray(water, dtype=bool)
+    if ink is not None:
+        water = fill_ink(water, ink)
+    if min_feature_px > 1:
+        # land parts narrower than min_feature_px (lines, spits, bumps) become water, then
+        # water parts that narrow become land: opening with a square keeps every union of
+        # squares, so features at least that wide keep their outline exactly
+        k = np.ones((min_feature_px, min_feature_px), np.uint8)
+        land8 = cv2.morphologyEx((~water).astype(np.uint8), cv2.MORPH_OPEN, k,
+                                 borderType=cv2.BORDER_REPLICATE)
+        water = cv2.morphologyEx(1 - land8, cv2.MORPH_OPEN, k,
+                                 borderType=cv2.BORDER_REPLICATE).astype(bool)
+    land = drop_narrow_components(~water, connectivity=8, min_feature_px=min_feature_px)
+    water = ~land
+    return drop_narrow_components(water, connectivity=4, min_feature_px=min_feature_px)
+
+
+# --- 5. the whole chart --------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ChartClassification:
+    """How a chart image became a free mask.
+
+    Attributes:
+        free: (H, W) bool, the cleaned mask (True = water, allowed).
+        raw_water: (H, W) bool, water straight from the cluster colours, before cleaning.
+        two_level: True when the image was read directly as black (forbidden) / white.
+        clusters: the colour clusters (None for a two-level image).
+        water_clusters, ink_clusters, mixed_clusters: (n_clusters,) bool (None for a
+            two-level image).
+    """
+
+    free: np.ndarray
+    raw_water: np.ndarray
+    two_level: bool
+    clusters: ColorClusters | None = None
+    water_clusters: np.ndarray | None = None
+    ink_clusters: np.ndarray | None = None
+    mixed_clusters: np.ndarray | None = None
+
+
+def classify_chart(rgb, *, n_clusters=None, water_color=None, water_pixel=None,
+                   rng: np.random.Generator) -> ChartClassification:
+    """Steps 2-4 on an (H, W, 3) uint8 RGB image."""
+    if n_clusters is not None:
+        if isinstance(n_clusters, bool) or not isinstance(n_clusters, (int, np.integer)) \
+                or not 2 <= int(n_clusters) <= 32:
+            raise ChartError(f"n_clusters must be an integer in 2..32 (or None), "
+                             f"got {n_clusters!r}")
+    rgb = np.asarray(rgb, dtype=np.uint8)
+    if water_color is None and water_pixel is None:
+        direct = two_level_mask(rgb)
+        if direct is not None:
+            return ChartClassification(free=clean_mask(direct), raw_water=direct,
+                                       two_level=True)
+    clusters = cluster_colors(rgb, n_clusters, rng=rng)
+    water = pick_water(clusters, water_color=water_color, water_pixel=water_pixel)
+    survival = cluster_survival(clusters)
+    mixed = find_mixed(clusters, water, survival)
+    ink = find_ink(clusters, water, survival, mixed)
+    raw = classify_pixels(rgb, clusters, water, mixed, ink,
+                          by_blueness=water_color is None and water_pixel is None)
+    free = clean_mask(raw, ink[clusters.labels] if ink.any() else None)
+    return ChartClassification(free=free, raw_water=raw, two_level=False, clusters=clusters,
+                               water_clusters=water, ink_clusters=ink, mixed_clusters=mixed)
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedChart:
+    """A chart file turned into an occupancy grid, with how it was done.
+
+    Attributes:
+        grid: the occupancy grid.
+        path: the image file.
+        classification: the clustering and cleaning (see :class:`ChartClassification`).
+        georeference: what the world file / GeoTIFF tags said, or None.
+        scale_source: where meters_per_pixel came from: "given", "georeference", "default".
+        seed: the seed of the pixel sample and k-means.
+    """
+
+    grid: OccupancyGrid
+    path: str
+    classification: ChartClassification
+    georeference: ChartGeoreference | None
+    scale_source: str
+    seed: int
+
+
+def _check_scale(meters_per_pixel) -> float | None:
+    if meters_per_pixel is None:
+        return None
+    try:
+        res = float(meters_per_pixel)
+    except (TypeError, ValueError):
+        raise ChartError(f"meters_per_pixel must be a number > 0, got {meters_per_pixel!r}") \
+            from None
+    if not (np.isfinite(res) and res > 0):
+        raise ChartError(f"meters_per_pixel must be a finite number > 0, got {meters_per_pixel!r}")
+    return res
+
+
+def _describe_colors(clusters: ColorClusters) -> str:
+    order = np.argsort(-clusters.fraction)[:6]
+    return ", ".join(f"#{int(r):02x}{int(g):02x}{int(b):02x} {100 * clusters.fraction[j]:.0f}%"
+                     for j in order for r, g, b in [np.round(clusters.centers_rgb[j])])
+
+
+def load_chart(path, meters_per_pixel=None, *, n_clusters=None, water_color=None,
+               water_pixel=None, seed: int = 0) -> LoadedChart:
+    """Read a chart image and its georeference and build the occupancy grid.
+
+    Args:
+        path: PNG, JPEG or TIFF chart image; a world file beside it (.pgw, .jgw, .tfw,
+            .wld, ...) or GeoTIFF tags give its latitude/longitude.
+        meters_per_pixel: cell size (m). None: the georeference's ground pixel size if it
+            gives one, else DEFAULT_METERS_PER_PIXEL. A value that disagrees with a
+            georeference (by more than 1%) is an error.
+        n_clusters: k-means clusters (2..32); None chooses them (see :func:`cluster_colors`).
+        water_color: RGB ("#rrggbb", "r,g,b" or three numbers) of the water, instead of the
+            blue-dominant rule.
+        water_pixel: (row, col) of a pixel known to be water, instead of the rule.
+        seed: seeds the pixel sample and k-means (same input and seed: identical grid).
+
+    Raises:
+        ChartError: bad file, scale, georeference or options; no water or no land found.
+    """
+    from maps.georef import SQUARE_TOLERANCE
+
+    res = _check_scale(meters_per_pixel)
+    path = os.fspath(path)
+    rgb = read_image(path)
+    H, W = rgb.shape[:2]
+    geo = read_chart_georeference(path, (H, W))
+    if res is None:
+        res, scale_source = ((geo.meters_per_pixel, "georeference") if geo is not None
+                             else (DEFAULT_METERS_PER_PIXEL, "default"))
+    else:
+        scale_source = "given"
+        if geo is not None and abs(res - geo.meters_per_pixel) > SQUARE_TOLERANCE * res:
+            raise ChartError(f"meters_per_pixel {res:g} disagrees with the georeference "
+                             f"{geo.source} ({geo.meters_per_pixel:.4g} m per pixel)")
+    rng = np.random.default_rng(seed)
+    cls = classify_chart(rgb, n_clusters=n_clusters, water_color=water_color,
+                         water_pixel=water_pixel, rng=rng)
+    if not cls.free.any():
+        if cls.two_level:
+            why = "the image is black (forbidden) everywhere"
+        elif cls.clusters is not None and not cls.water_clusters.any():
+            why = (f"no colour cluster is water ({_describe_colors(cls.clusters)}); "
+                   f"give the water colour or a water pixel")
+        else:
+            why = "every water region is narrower than 3 px"
+        raise ChartError(f"chart image {path}: no water found: {why}")
+    if cls.free.all():
+        if cls.two_level:
+            why = "the image is white (allowed) everywhere"
+        elif cls.clusters is not None and cls.clusters.n_clusters == 1:
+            why = "the image is a single colour"
+        else:
+            why = "no land cluster survives cleaning"
+        raise ChartError(f"chart image {path}: no land found ({why}); a chart must show "
+                         f"a coastline")
+    grid = OccupancyGrid(free=cls.free, meters_per_pixel=res,
+                         georef=geo.georef if geo is not None else None)
+    return LoadedChart(grid=grid, path=path, classification=cls, georeference=geo,
+                       scale_source=scale_source, seed=int(seed))
+
+
+def load_grid(path, meters_per_pixel=None, *, n_clusters=None, water_color=None,
+              water_pixel=None, seed: int = 0) -> OccupancyGrid:
+    """The occupancy grid of a chart image (see :func:`load_chart` for the arguments)."""
+    return load_chart(path, meters_per_pixel, n_clusters=n_clusters, water_color=water_color,
+                      water_pixel=water_pixel, seed=seed).grid
+
+
+# --- comparison with a truth mask -------------------------------------------------------
+@dataclass(frozen=True)
+class MaskComparison:
+    """A free mask against a truth mask (both True = water).
+
+    Attributes:
+        iou: water intersection over union.
+        n_truth_bodies, n_bodies: 4-connected water bodies in the truth and in the mask.
+        lost: truth bodies with no water of the mask at all (closed off).
+        split: truth bodies whose water falls into two or more bodies of the mask.
+        merged: bodies of the mask holding water of two or more truth bodies.
+        phantom: bodies of the mask on truth land only.
+        max_boundary_shift_px: largest distance from a wrongly classified pixel to the
+            truth's land/water boundary (0 when the masks agree).
+    """
+
+    iou: float
+    n_truth_bodies: int
+    n_bodies: int
+    lost: int
+    split: int
+    merged: int
+    phantom: int
+    max_boundary_shift_px: float
+
+    @property
+    def connectivity_preserved(self) -> bool:
+        """Every truth water body maps to exactly one body of the mask and back."""
+        return self.lost == 0 and self.split == 0 and self.merged == 0 and self.phantom == 0
+
+
+def compare_masks(truth, free) -> MaskComparison:
+    """IoU and water-body correspondence of `free` against `truth` ((H, W) bool each)."""
+    from scipy import ndimage
+
+    truth = np.asarray(truth, dtype=bool)
+    free = np.asarray(free, dtype=bool)
+    if truth.shape != free.shape:
+        raise ValueError(f"truth shape {truth.shape} != mask shape {free.shape}")
+    union = int((truth | free).sum())
+    iou = float((truth & free).sum() / union) if union else 1.0
+    nt, lt = cv2.connectedComponents(truth.astype(np.uint8), connectivity=4)
+    nf, lf = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
+    both = truth & free
+    pairs = np.unique(lt[both].astype(np.int64) * nf + lf[both])
+    ti, fj = pairs // nf, pairs % nf
+    per_truth = np.bincount(ti, minlength=nt)[1:]
+    per_free = np.bincount(fj, minlength=nf)[1:]
+    wrong = truth != free
+    if wrong.any():
+        edge = truth ^ ndimage.binary_erosion(truth, border_value=1)  # truth water rim
+        edge |= (~truth) ^ ndimage.binary_erosion(~truth, border_value=1)  # truth land rim
+        shift = float(ndimage.distance_transform_edt(~edge)[wrong].max()) if edge.any() \
+            else float("inf")
+    else:
+        shift = 0.0
+    return MaskComparison(iou=iou, n_truth_bodies=nt - 1, n_bodies=nf - 1,
+                          lost=int((per_truth == 0).sum()), split=int((per_truth > 1).sum()),
+                          merged=int((per_free > 1).sum()), phantom=int((per_free == 0).sum()),
+                          max_boundary_shift_px=shift)

@@ -1,0 +1,180 @@
+"""Plan an AUV path on a chart image (command line).
+
+Grid-only mode (issue 2)::
+
+    python tools/plan_from_chart.py IMAGE --grid-only --out DIR [--meters-per-pixel M]
+        [--seed N] [--n-clusters K] [--water-color '#rrggbb' | --water-pixel ROW,COL] [-q]
+
+writes DIR/occupancy.png (same size as the image: 255 allowed water, 0 forbidden) and
+DIR/grid.json (meters_per_pixel, shape, georeference if any, water fraction, seed, ...).
+Files are written into a temporary folder beside DIR and moved into place, so nothing is
+written when anything fails. Bad input (a missing or broken image, a chart with no water or
+no land, a bad scale, ...) prints one line ``error: ...`` to stderr and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from maps.errors import InputError  # noqa: E402
+
+GRID_FILES = ("occupancy.png", "grid.json")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="plan_from_chart.py",
+        description="Plan an AUV path on a chart image (grid-only mode: the occupancy grid).")
+    p.add_argument("image", help="chart image (PNG, JPEG or TIFF; a world file beside it or "
+                                 "GeoTIFF tags give its latitude/longitude)")
+    p.add_argument("--grid-only", action="store_true",
+                   help="only turn the chart into an occupancy grid (occupancy.png, grid.json)")
+    p.add_argument("--out", default=None, metavar="DIR", help="output folder")
+    p.add_argument("--meters-per-pixel", type=float, default=None, metavar="M",
+                   help="cell size in metres (default: from the georeference, else 10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the k-means pixel sample (0)")
+    p.add_argument("--n-clusters", type=int, default=None, metavar="K",
+                   help="k-means clusters (default: chosen automatically)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--water-color", default=None, metavar="COLOR",
+                   help="colour of the water, '#rrggbb' or 'r,g,b' (default: blue-dominant)")
+    g.add_argument("--water-pixel", default=None, metavar="ROW,COL",
+                   help="a pixel known to be water (row, col)")
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    return p
+
+
+def _parse_pixel(text):
+    if text is None:
+        return None
+    parts = [s.strip() for s in str(text).split(",")]
+    try:
+        r, c = (int(s) for s in parts)
+    except ValueError:
+        raise InputError(f"--water-pixel must be ROW,COL (two integers), got {text!r}") from None
+    return r, c
+
+
+def grid_summary(loaded) -> dict:
+    """What grid.json holds for a :class:`maps.chart.LoadedChart`."""
+    grid = loaded.grid
+    H, W = grid.shape
+    info = {
+        "image": os.path.abspath(loaded.path),
+        "shape": [int(H), int(W)],
+        "meters_per_pixel": grid.meters_per_pixel,
+        "meters_per_pixel_source": loaded.scale_source,
+        "extent_m": {"x_north": H * grid.meters_per_pixel, "y_east": W * grid.meters_per_pixel},
+        "frame": "NED metres, origin at the chart's SW corner, x north, y east, z down; "
+                 "pixel (r, c) centre at x = (H - r - 0.5) res, y = (c + 0.5) res",
+        "water_fraction": grid.water_fraction,
+        "seed": loaded.seed,
+    }
+    cls = loaded.classification
+    if cls.two_level:
+        info["classification"] = {"method": "two-level image (white allowed, black forbidden)"}
+    else:
+        c = cls.clusters
+        info["classification"] = {
+            "method": "k-means on CIELAB colours",
+            "n_clusters": c.n_clusters,
+            "n_fitted": c.n_fitted,
+            "clusters": [
+                {"rgb": [int(round(v)) for v in c.centers_rgb[j]],
+                 "fraction": round(float(c.fraction[j]), 6),
+                 "water": bool(cls.water_clusters[j]),
+                 "ink": bool(cls.ink_clusters[j]),
+                 "mixed": bool(cls.mixed_clusters[j])}
+                for j in range(c.n_clusters)],
+        }
+    geo = loaded.georeference
+    if geo is not None and geo.georef is not None:
+        sw = geo.georef
+        corners = {}
+        xm, ym = grid.extent_m
+        for name, xy in (("sw", (0.0, 0.0)), ("se", (0.0, ym)), ("nw", (xm, 0.0)),
+                         ("ne", (xm, ym))):
+            lat, lon = grid.xy_to_latlon(np.array(xy))
+            corners[name] = {"lat_deg": float(lat), "lon_deg": float(lon)}
+        info["georeference"] = {"lat0_deg": sw.lat0_deg, "lon0_deg": sw.lon0_deg,
+                                "source": geo.source, "corners": corners,
+                                "conversion": "tangent plane (ENU) at the SW corner"}
+    else:
+        info["georeference"] = None
+        if geo is not None:
+            info["georeference_note"] = (f"{geo.source} is in projected coordinates; its CRS is "
+                                         f"not known, so the chart has no lat/lon")
+    return info
+
+
+def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
+    """Write DIR/occupancy.png and DIR/grid.json for a loaded chart, via a temporary folder
+    beside DIR moved into place. Returns the paths written."""
+    out_dir = os.path.abspath(out_dir)
+    parent = os.path.dirname(out_dir)
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise InputError(f"--out {out_dir}: exists and is not a folder")
+    if not os.path.isdir(parent):
+        raise InputError(f"--out {out_dir}: its parent folder does not exist")
+    tmp = tempfile.mkdtemp(prefix=".grid-", dir=parent)
+    try:
+        occ = np.where(loaded.grid.free, 255, 0).astype(np.uint8)
+        if not cv2.imwrite(os.path.join(tmp, "occupancy.png"), occ):
+            raise OSError("cannot write occupancy.png")
+        with open(os.path.join(tmp, "grid.json"), "w") as fh:
+            json.dump(grid_summary(loaded), fh, indent=2)
+            fh.write("\n")
+        if not os.path.exists(out_dir):
+            os.replace(tmp, out_dir)
+        else:
+            for name in GRID_FILES:
+                os.replace(os.path.join(tmp, name), os.path.join(out_dir, name))
+            os.rmdir(tmp)
+    finally:
+        if os.path.isdir(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+    paths = [os.path.join(out_dir, n) for n in GRID_FILES]
+    if not quiet:
+        g = loaded.grid
+        print(f"{loaded.path}: {g.shape[0]}x{g.shape[1]} px at {g.meters_per_pixel:.3f} m/px, "
+              f"water {g.water_fraction:.1%} -> {out_dir}")
+    return paths
+
+
+def run_grid_only(args) -> int:
+    from maps.chart import load_chart
+
+    if args.out is None:
+        raise InputError("--grid-only needs --out DIR")
+    loaded = load_chart(args.image, args.meters_per_pixel, n_clusters=args.n_clusters,
+                        water_color=args.water_color,
+                        water_pixel=_parse_pixel(args.water_pixel), seed=args.seed)
+    write_grid_outputs(loaded, args.out, quiet=args.quiet)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if not args.grid_only:
+            raise InputError("only --grid-only is available in this version")
+        return run_grid_only(args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
