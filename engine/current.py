@@ -1,0 +1,303 @@
+"""The ocean current: Lamb vortices (Garau et al.) and the sampled field everything uses.
+
+Downstream code (the evaluator, the DE fitness kernel, the refinement, the reports) sees
+only a :class:`CurrentField`: a horizontal, time-invariant current sampled on a regular
+grid and interpolated bilinearly (docs/model.md, "Current"). A field built from vortices,
+a uniform one, or a gridded one read from a file are all the same object.
+
+Frame: NED metres, x north, y east (docs/model.md). Velocities in m/s as (u_north, v_east).
+
+Taichi is imported lazily (inside :func:`lamb_velocity_taichi`), so importing this module
+never initialises it; the caller initialises Taichi with ``engine.backend.init_taichi``.
+"""
+
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_SERIES_Q = 1.0e-8
+"""Below this q = r^2/d^2 the factor (1 - exp(-q))/q is taken from its series 1 - q/2."""
+
+
+@dataclass(frozen=True)
+class LambVortex:
+    """One Lamb vortex.
+
+    Attributes:
+        x, y: centre in NED metres (north, east).
+        strength: circulation G in m^2/s; G > 0 turns counter-clockwise on the chart
+            (north up).
+        radius: core radius d in metres (> 0); the speed peaks near r = 1.12 d.
+    """
+
+    x: float
+    y: float
+    strength: float
+    radius: float
+
+    def __post_init__(self):
+        for name in ("x", "y", "strength", "radius"):
+            value = getattr(self, name)
+            if not np.isfinite(value):
+                raise ValueError(f"vortex {name} must be finite, got {value}")
+            object.__setattr__(self, name, float(value))
+        if self.radius <= 0:
+            raise ValueError(f"vortex radius must be > 0 m, got {self.radius}")
+
+    def to_dict(self) -> dict:
+        return {"x": self.x, "y": self.y, "strength": self.strength, "radius": self.radius}
+
+
+def _vortex_array(vortices) -> np.ndarray:
+    """Vortices (LambVortex list or (n, 4) array x, y, G, d) -> float (n, 4) array."""
+    if isinstance(vortices, np.ndarray):
+        arr = np.asarray(vortices, dtype=float).reshape(-1, 4)
+    else:
+        arr = np.array([[v.x, v.y, v.strength, v.radius] for v in vortices],
+                       dtype=float).reshape(-1, 4)
+    return arr
+
+
+def lamb_velocity(xy, vortices) -> np.ndarray:
+    """Summed Lamb-vortex velocity at points ``xy`` (..., 2) -> (..., 2) (u_north, v_east).
+
+    For each vortex (x0, y0, G, d), with r^2 = (x - x0)^2 + (y - y0)^2 and q = r^2/d^2:
+    u_north = G (y - y0)/(2 pi d^2) * (1 - exp(-q))/q, v_east = -G (x - x0)/(2 pi d^2) *
+    (1 - exp(-q))/q -- the form of docs/model.md with 1/r^2 written as 1/(q d^2), so that
+    it is finite (0) at the core; for q < 1e-8 the factor is the series 1 - q/2. The
+    Taichi twin evaluates the very same expression.
+
+    Args:
+        xy: points in NED metres, shape (..., 2).
+        vortices: sequence of :class:`LambVortex` or an (n, 4) array of x, y, G, d.
+    """
+    xy = np.asarray(xy, dtype=float)
+    vort = _vortex_array(vortices)
+    out = np.zeros(xy.shape[:-1] + (2,))
+    flat = xy.reshape(-1, 2)
+    acc = out.reshape(-1, 2)
+    for x0, y0, g, d in vort:
+        dx = flat[:, 0] - x0
+        dy = flat[:, 1] - y0
+        q = (dx * dx + dy * dy) / (d * d)
+        small = q < _SERIES_Q
+        qs = np.where(small, 1.0, q)
+        factor = np.where(small, 1.0 - 0.5 * q, (1.0 - np.exp(-qs)) / qs)
+        k = g / (2.0 * np.pi * d * d) * factor
+        acc[:, 0] += k * dy
+        acc[:, 1] -= k * dx
+    return out
+
+
+_KERNEL_CACHE: dict = {}
+
+
+def _lamb_kernel():
+    """Build (once) the Taichi kernel of the vortex sum; Taichi must be initialised."""
+    if "lamb" in _KERNEL_CACHE:
+        return _KERNEL_CACHE["lamb"]
+    import taichi as ti
+
+    @ti.kernel
+    def lamb_kernel(points: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                    vort: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                    out: ti.types.ndarray(dtype=ti.f64, ndim=2)):
+        for p in range(points.shape[0]):
+            u = 0.0
+            v = 0.0
+            for k in range(vort.shape[0]):
+                dx = points[p, 0] - vort[k, 0]
+                dy = points[p, 1] - vort[k, 1]
+                d2 = vort[k, 3] * vort[k, 3]
+                q = (dx * dx + dy * dy) / d2
+                factor = 1.0 - 0.5 * q
+                if q >= 1.0e-8:
+                    factor = (1.0 - ti.exp(-q)) / q
+                kk = vort[k, 2] / (2.0 * ti.math.pi * d2) * factor
+                u += kk * dy
+                v -= kk * dx
+            out[p, 0] = u
+            out[p, 1] = v
+
+    _KERNEL_CACHE["lamb"] = lamb_kernel
+    return lamb_kernel
+
+
+def lamb_velocity_taichi(xy, vortices) -> np.ndarray:
+    """Taichi twin of :func:`lamb_velocity`: same arguments, same numbers (f64).
+
+    Parallel over the points, summing over the vortices in each thread. Needs Taichi
+    initialised (``engine.backend.init_taichi``) with ``default_fp=f64``.
+    """
+    import taichi as ti  # noqa: F401 - lazy: importing this module must not init Taichi
+
+    xy = np.asarray(xy, dtype=float)
+    shape = xy.shape[:-1]
+    points = np.ascontiguousarray(xy.reshape(-1, 2), dtype=np.float64)
+    vort = np.ascontiguousarray(_vortex_array(vortices), dtype=np.float64)
+    out = np.zeros((points.shape[0], 2), dtype=np.float64)
+    if points.shape[0] == 0 or vort.shape[0] == 0:
+        return out.reshape(shape + (2,))
+    _lamb_kernel()(points, vort, out)
+    return out.reshape(shape + (2,))
+
+
+@dataclass(frozen=True, eq=False)
+class CurrentField:
+    """A horizontal current sampled on a regular grid (docs/model.md, "Current").
+
+    Attributes:
+        x0, y0: NED position (m) of node (0, 0).
+        dx, dy: node spacing (m, > 0) along x (north) and y (east).
+        u_north, v_east: (nx, ny) arrays in m/s; [i, j] is the node at
+            (x0 + i dx, y0 + j dy), i ascending north.
+
+    Between nodes the field is bilinear; outside the outermost nodes the edge value is
+    held (clamped) -- the same index arithmetic as ``OccupancyGrid.clearance_at``.
+    """
+
+    x0: float
+    y0: float
+    dx: float
+    dy: float
+    u_north: np.ndarray
+    v_east: np.ndarray
+
+    def __post_init__(self):
+        u = np.ascontiguousarray(np.asarray(self.u_north, dtype=float))
+        v = np.ascontiguousarray(np.asarray(self.v_east, dtype=float))
+        if u.ndim != 2 or min(u.shape) < 1:
+            raise ValueError(f"u_north must be a non-empty (nx, ny) array, got shape {u.shape}")
+        if v.shape != u.shape:
+            raise ValueError(f"v_east shape {v.shape} != u_north shape {u.shape}")
+        if not (np.isfinite(u).all() and np.isfinite(v).all()):
+            raise ValueError("current field holds non-finite values")
+        for name in ("dx", "dy"):
+            value = float(getattr(self, name))
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"current node spacing {name} must be > 0 m, got {value}")
+            object.__setattr__(self, name, value)
+        for name in ("x0", "y0"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        u.setflags(write=False)
+        v.setflags(write=False)
+        object.__setattr__(self, "u_north", u)
+        object.__setattr__(self, "v_east", v)
+
+    # --- constructors -----------------------------------------------------------------
+    @staticmethod
+    def _chart_nodes(grid):
+        """Node layout at the chart's cell centres: (x0, y0, dx, dy, nx, ny)."""
+        res = grid.meters_per_pixel
+        H, W = grid.shape
+        return 0.5 * res, 0.5 * res, res, res, H, W
+
+    @classmethod
+    def from_vortices(cls, vortices, grid, *, method: str = "numpy") -> "CurrentField":
+        """Sum of Lamb vortices sampled at the chart's cell centres.
+
+        Args:
+            vortices: sequence of :class:`LambVortex` (or an (n, 4) array).
+            grid: ``maps.grid.OccupancyGrid`` giving the node layout.
+            method: "numpy" (:func:`lamb_velocity`) or "taichi" (:func:`lamb_velocity_taichi`,
+                Taichi initialised by the caller).
+        """
+        x0, y0, dx, dy, nx, ny = cls._chart_nodes(grid)
+        xs = x0 + dx * np.arange(nx)
+        ys = y0 + dy * np.arange(ny)
+        nodes = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+        if method == "numpy":
+            vel = lamb_velocity(nodes, vortices)
+        elif method == "taichi":
+            vel = lamb_velocity_taichi(nodes, vortices)
+        else:
+            raise ValueError(f"method must be 'numpy' or 'taichi', got {method!r}")
+        return cls(x0, y0, dx, dy, vel[..., 0], vel[..., 1])
+
+    @classmethod
+    def uniform(cls, u_north: float, v_east: float, grid) -> "CurrentField":
+        """The same current (u_north, v_east) m/s everywhere on the chart."""
+        x0, y0, dx, dy, nx, ny = cls._chart_nodes(grid)
+        return cls(x0, y0, dx, dy, np.full((nx, ny), float(u_north)),
+                   np.full((nx, ny), float(v_east)))
+
+    @classmethod
+    def zeros(cls, grid) -> "CurrentField":
+        """Still water."""
+        return cls.uniform(0.0, 0.0, grid)
+
+    # --- queries ----------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.u_north.shape  # type: ignore[return-value]
+
+    @property
+    def node_xy(self) -> np.ndarray:
+        """(nx, ny, 2) NED positions of the nodes."""
+        nx, ny = self.shape
+        xs = self.x0 + self.dx * np.arange(nx)
+        ys = self.y0 + self.dy * np.arange(ny)
+        return np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+
+    @property
+    def speed(self) -> np.ndarray:
+        """(nx, ny) current speed at the nodes (m/s)."""
+        return np.hypot(self.u_north, self.v_east)
+
+    @property
+    def max_speed(self) -> float:
+        """Largest speed at any node (m/s); bilinear interpolation never exceeds it."""
+        return float(self.speed.max())
+
+    def sample(self, xy) -> np.ndarray:
+        """Bilinear, clamped current at points ``xy`` (..., 2) -> (..., 2) (u_north, v_east).
+
+        Index arithmetic (mirrored by the kernels): fi = clip((x - x0)/dx, 0, nx - 1),
+        i0 = min(floor(fi), max(nx - 2, 0)), i1 = min(i0 + 1, nx - 1), ti = fi - i0; the
+        same along y.
+        """
+        xy = np.asarray(xy, dtype=float)
+        nx, ny = self.shape
+        fi = np.clip((xy[..., 0] - self.x0) / self.dx, 0.0, nx - 1.0)
+        fj = np.clip((xy[..., 1] - self.y0) / self.dy, 0.0, ny - 1.0)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
+        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
+        i1 = np.minimum(i0 + 1, nx - 1)
+        j1 = np.minimum(j0 + 1, ny - 1)
+        ti, tj = fi - i0, fj - j0
+        w00 = (1 - ti) * (1 - tj)
+        w01 = (1 - ti) * tj
+        w10 = ti * (1 - tj)
+        w11 = ti * tj
+        out = np.empty(xy.shape[:-1] + (2,))
+        for k, f in enumerate((self.u_north, self.v_east)):
+            out[..., k] = (w00 * f[i0, j0] + w01 * f[i0, j1] + w10 * f[i1, j0]
+                           + w11 * f[i1, j1])
+        return out
+
+    def sample_tensor(self, xs, ys) -> np.ndarray:
+        """:meth:`sample` at every (xs[a], ys[b]): (len(xs), len(ys), 2), same numbers.
+
+        The index arithmetic is separable, so a whole grid of points costs a few array
+        operations (used by the reference planner for its edges).
+        """
+        xs = np.asarray(xs, dtype=float).reshape(-1)
+        ys = np.asarray(ys, dtype=float).reshape(-1)
+        nx, ny = self.shape
+        fi = np.clip((xs - self.x0) / self.dx, 0.0, nx - 1.0)
+        fj = np.clip((ys - self.y0) / self.dy, 0.0, ny - 1.0)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
+        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
+        i1 = np.minimum(i0 + 1, nx - 1)
+        j1 = np.minimum(j0 + 1, ny - 1)
+        ti, tj = (fi - i0)[:, None], (fj - j0)[None, :]
+        w00 = (1 - ti) * (1 - tj)
+        w01 = (1 - ti) * tj
+        w10 = ti * (1 - tj)
+        w11 = ti * tj
+        out = np.empty((xs.size, ys.size, 2))
+        for k, f in enumerate((self.u_north, self.v_east)):
+            out[..., k] = (w00 * f[np.ix_(i0, j0)] + w01 * f[np.ix_(i0, j1)]
+                           + w10 * f[np.ix_(i1, j0)] + w11 * f[np.ix_(i1, j1)])
+        return out
