@@ -76,4 +76,4 @@ class PlannerSettings:
     seed: int = 0  # seeds the search's numpy.random.Generator
     spline_order: int = 4  # K: 4 = cubic
     static_radius_mode: str = "fixed"  # "fixed": radius + k sigma; "redraw": N(0, sigma) each generation
-    seed_from_reference: bool = False  # start one DE member from the reference planner's path
+    seed_from_reference: bool = True  # start one DE member from the reference planner's path (the paper: False)

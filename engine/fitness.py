@@ -1,0 +1,434 @@
+"""Population fitness: the cost of docs/model.md for a whole DE generation at once.
+
+A member (genome) is the flat free control points ``[x1, y1, z1, ...]``; its path is the
+clamped B-spline sampled at the rows of a fixed basis matrix B (n_samples, n_ctrl)
+(engine/bspline.py), and the samples are the vertices of the polyline judged by the
+model: midpoint current per segment, exact ground speed, the unflyable rule, time of
+passage by a prefix sum, the excesses of Eq. 12 at vertices/segments, obstacles at the
+time each vertex is passed, cost = T + penalty.
+
+Two implementations of the same numbers:
+
+* :class:`TaichiFitness` -- one Taichi kernel launch per call (per generation), one
+  parallel loop over the members, each member's samples walked once in order (the time
+  of passage is a running sum, so obstacles are judged at it in the same pass).
+* :func:`numpy_batch_cost` -- its NumPy twin, vectorised over the population (the
+  specification of the kernel; it is itself checked against ``engine.evaluate``).
+
+:func:`numpy_population_cost` is the NumPy fitness: the twin, or with ``per_member=True``
+``engine.evaluate.evaluate_path`` called once per member (the baseline a user would
+write).
+
+Uncertain static radii (``PlannerSettings.static_radius_mode``): "fixed" judges static
+obstacles by the table's radius + k sigma; "redraw" gives every static obstacle the radius
+nominal + N(0, sigma) (clipped at 0), drawn afresh each generation from the search's
+Generator (the paper's "uncertain radius varied iteratively"). Both implementations take
+the drawn radii as ``static_radii`` (n_obs,), NaN where the table applies.
+"""
+
+
+
+import numpy as np
+
+from engine.bspline import control_polygon, spline_samples
+from engine.kinematics import UNFLYABLE_SPEED_FRACTION
+
+
+def path_samples(X, start, goal, basis) -> np.ndarray:
+    """Spline samples of flat genomes: X (P, 3 n_free) -> (P, n_samples, 3)."""
+    return spline_samples(basis, control_polygon(start, goal, np.atleast_2d(X)))
+
+
+def _bilinear(f, x0, y0, dx, dy, x, y):
+    """Clamped bilinear interpolation of node array f (nx, ny) (model.md index rules)."""
+    nx, ny = f.shape
+    fi = np.clip((x - x0) / dx, 0.0, nx - 1.0)
+    fj = np.clip((y - y0) / dy, 0.0, ny - 1.0)
+    i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
+    j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
+    i1 = np.minimum(i0 + 1, nx - 1)
+    j1 = np.minimum(j0 + 1, ny - 1)
+    ti, tj = fi - i0, fj - j0
+    return ((1 - ti) * (1 - tj) * f[i0, j0] + (1 - ti) * tj * f[i0, j1]
+            + ti * (1 - tj) * f[i1, j0] + ti * tj * f[i1, j1])
+
+
+def _wrap(a):
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def draw_static_radii(tracks, rng: np.random.Generator) -> np.ndarray:
+    """"redraw" mode: nominal + N(0, sigma) (>= 0) for static obstacles, NaN for moving."""
+    r = np.full(tracks.n_obs, np.nan)
+    st = np.asarray(tracks.is_static, bool)
+    draw = rng.normal(0.0, 1.0, int(st.sum()))
+    r[st] = np.maximum(tracks.nominal_radius[st] + tracks.sigma[st] * draw, 0.0)
+    return r
+
+
+def numpy_batch_cost(world, xyz, *, static_radii=None) -> dict:
+    """The model's cost of a batch of polylines, vectorised: xyz (P, N, 3).
+
+    Returns a dict of (P,) arrays: ``cost``, ``penalty``, ``time_s``, ``n_hits``.
+    The NumPy twin of :class:`TaichiFitness` (same formulas, same order of operations).
+    """
+    xyz = np.asarray(xyz, dtype=float)
+    if xyz.ndim == 2:
+        xyz = xyz[None]
+    veh, wts, grid, cur, obs = world.vehicle, world.weights, world.grid, world.current, world.obstacles
+    V = float(veh.speed_mps)
+    res = grid.meters_per_pixel
+    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    # vertices: depth and land
+    depth_ex = np.maximum(0.0, veh.depth_min_m - z) + np.maximum(0.0, z - veh.depth_max_m)
+    clr = _bilinear(grid.clearance_north_up, 0.5 * res, 0.5 * res, res, res, x, y)
+    land_ex = np.maximum(0.0, veh.safety_distance_m - clr)
+    # segments: length, direction, midpoint current, ground speed
+    d = np.diff(xyz, axis=1)
+    L = np.sqrt(np.sum(d * d, axis=-1))
+    horiz = np.hypot(d[..., 0], d[..., 1])
+    psi = np.arctan2(d[..., 1], d[..., 0])
+    theta = np.arctan2(-d[..., 2], horiz)
+    has = horiz > 0.0
+    if not has.all():  # no horizontal extent: keep the previous heading (0 for the first)
+        idx = np.maximum.accumulate(np.where(has, np.arange(psi.shape[1]), -1), axis=1)
+        psi = np.where(idx >= 0, np.take_along_axis(psi, np.maximum(idx, 0), axis=1), 0.0)
+    cp, sp, ct, st = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta)
+    # unit direction; a zero-length segment takes the track frame's (the kept heading)
+    pos = (L > 0)[..., None]
+    e = np.where(pos, d / np.where(pos, L[..., None], 1.0),
+                 np.stack([cp * ct, sp * ct, -st], axis=-1))
+    mid = 0.5 * (xyz[:, 1:] + xyz[:, :-1])
+    cn = _bilinear(cur.u_north, cur.x0, cur.y0, cur.dx, cur.dy, mid[..., 0], mid[..., 1])
+    ce = _bilinear(cur.v_east, cur.x0, cur.y0, cur.dx, cur.dy, mid[..., 0], mid[..., 1])
+    cdot = cn * e[..., 0] + ce * e[..., 1]
+    disc = V * V - (cn * cn + ce * ce - cdot * cdot)
+    s = cdot + np.sqrt(np.maximum(disc, 0.0))
+    fly = (disc >= 0.0) & (s > 0.0)
+    s = np.where(fly, s, UNFLYABLE_SPEED_FRACTION * V)
+    dt = L / s
+    t = np.concatenate([np.zeros((xyz.shape[0], 1)), np.cumsum(dt, axis=1)], axis=1)
+    # body velocities (u, v, w) = R(psi, theta)^T (s e - c)
+    wx, wy, wz = s * e[..., 0] - cn, s * e[..., 1] - ce, s * e[..., 2]
+    u = cp * ct * wx + sp * ct * wy - st * wz
+    u = np.where(fly, np.minimum(u, V), u)  # |(u, v, w)| = V: no rounding above it
+    v = -sp * wx + cp * wy
+    surge_ex = np.maximum(0.0, u - veh.surge_max_mps) + np.maximum(0.0, veh.surge_min_mps - u)
+    sway_ex = np.maximum(0.0, np.abs(v) - veh.sway_max_mps)
+    pitch_ex = np.maximum(0.0, np.abs(theta) - veh.pitch_max_rad)
+    cur_ex = np.where(fly, 0.0, L)
+    den = 0.5 * (dt[:, :-1] + dt[:, 1:])
+    dpsi = _wrap(psi[:, 1:] - psi[:, :-1])
+    rate = np.divide(dpsi, den, out=np.zeros_like(dpsi), where=den > 0)
+    yaw_ex = np.maximum(0.0, np.abs(rate) - veh.yaw_rate_max_rad_s)
+    # obstacles at the time of passage
+    if obs.n_obs:
+        oc, orad = obs.at(t)  # (P, N, n_obs, 2), (P, N, n_obs)
+        if static_radii is not None:
+            sr = np.asarray(static_radii, float).reshape(obs.n_obs)
+            orad = np.where(np.isfinite(sr), sr, orad)
+        dist = np.hypot(x[..., None] - oc[..., 0], y[..., None] - oc[..., 1])
+        obs_ex = np.maximum(0.0, orad - dist).sum(axis=-1)
+    else:
+        obs_ex = np.zeros_like(x)
+    hits = ((land_ex > 0) | (obs_ex > 0)).sum(axis=1)
+    penalty = (wts.depth * depth_ex.sum(1) + wts.land * land_ex.sum(1)
+               + wts.obstacle * obs_ex.sum(1) + wts.surge * surge_ex.sum(1)
+               + wts.sway * sway_ex.sum(1) + wts.pitch * pitch_ex.sum(1)
+               + wts.current * cur_ex.sum(1) + wts.yaw_rate * yaw_ex.sum(1)
+               + wts.hit * hits)
+    T = t[:, -1]
+    return {"cost": T + penalty, "penalty": penalty, "time_s": T, "n_hits": hits}
+
+
+def numpy_population_cost(world, start, goal, X, basis, *, static_radii=None,
+                          per_member: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """NumPy fitness of a population X (P, 3 n_free) -> (cost (P,), penalty (P,)).
+
+    ``per_member=False``: the vectorised twin :func:`numpy_batch_cost`. ``per_member=True``:
+    ``engine.evaluate.evaluate_path`` on each member's samples in turn (static radii
+    redrawn through ``ObstacleTracks.with_static_radii``).
+    """
+    xyz = path_samples(X, start, goal, basis)
+    if not per_member:
+        out = numpy_batch_cost(world, xyz, static_radii=static_radii)
+        return out["cost"], out["penalty"]
+    from dataclasses import replace
+
+    from engine.evaluate import evaluate_path
+
+    w = world
+    if static_radii is not None and world.obstacles.n_obs:
+        sr = np.asarray(static_radii, float)[np.asarray(world.obstacles.is_static, bool)]
+        w = replace(world, obstacles=world.obstacles.with_static_radii(sr))
+    ev = [evaluate_path(w, p) for p in xyz]
+    return np.array([e.cost for e in ev]), np.array([e.penalty for e in ev])
+
+
+class TaichiFitness:
+    """Batched population cost in one Taichi kernel launch (CPU by default).
+
+    Built once per (world, start, goal, basis): the clearance (north-up), the current
+    nodes, the basis matrix and the obstacle tables live in Taichi fields; the population
+    and the results are passed as arrays (no copies). Needs Taichi initialised
+    (``engine.backend.init_taichi``) with f64 as the default float.
+
+    Args:
+        world: engine.world.World.
+        start, goal: (3,) fixed end points.
+        basis: (n_samples, n_ctrl) B-spline basis (engine.bspline.clamped_basis).
+        parallel: run members in parallel over the CPU threads (True) or on one thread.
+        block_dim: members per parallel block (a power of 2; 16 splits 100 members into 7
+            blocks shared by the threads).
+
+    Call: ``fitness(X (P, 3 (n_ctrl - 2)), static_radii=None) -> (cost (P,), penalty (P,))``;
+    :meth:`evaluate` also returns the travel time and hit count.
+
+    Layout: one kernel, one parallel loop over the members; each member walks its samples
+    once, in order, carrying the previous sample, heading and time in registers: sample s
+    (B @ ctrl), its depth and land excess, segment s-1 (midpoint current, exact ground
+    speed, the unflyable rule, body velocities), the yaw rate at vertex s-1, the time of
+    passage t_s (a running sum) and the obstacles at t_s. Algebraically the same numbers
+    as :func:`numpy_batch_cost`, written without trigonometry: the track frame's
+    cos/sin(psi) are the horizontal direction (carried over a vertical segment),
+    cos/sin(theta) = horiz/L, -dz/L, and wrap(psi_k - psi_{k-1}) = atan2(cross, dot) of
+    consecutive headings; the two atan2 run only where an excess is possible (|dz| >
+    tan(theta_max) horiz; cos(dpsi) below a bound of cos(limit x mean dt)), and an
+    obstacle is skipped at once for a sample outside the box its table never leaves.
+    Why this shape: on the CPU backend every parallel task of a kernel costs ~0.1 ms of
+    thread wake-up here, so one pass beats one loop per stage; and Taichi hands each
+    thread blocks of >= 512 iterations unless ``block_dim`` says otherwise, so a loop
+    over 100 members needs ``block_dim`` to use both cores.
+    Floats are f64: in f32 a position 10 km from the origin has millimetre resolution,
+    so a 5 m segment's length would carry ~1e-4 relative error, above the 1e-5 the
+    tests hold the kernel to.
+    """
+
+    def __init__(self, world, start, goal, basis, *, parallel: bool = True, block_dim: int = 16):
+        import taichi as ti
+
+        self._ti = ti
+        basis = np.ascontiguousarray(np.asarray(basis, dtype=np.float64))
+        if basis.ndim != 2 or basis.shape[0] < 2 or basis.shape[1] < 3:
+            raise ValueError(f"basis must be (n_samples >= 2, n_ctrl >= 3), got {basis.shape}")
+        self.S, self.K = basis.shape
+        self.D = 3 * (self.K - 2)
+        self.world = world
+        self.start = np.asarray(start, float).reshape(3)
+        self.goal = np.asarray(goal, float).reshape(3)
+        f64 = ti.f64
+        grid, cur, obs = world.grid, world.current, world.obstacles
+        self.basis = basis
+        self.B = ti.field(f64, shape=(self.S, self.K))
+        self.B.from_numpy(basis)
+        self.ends = ti.field(f64, shape=(2, 3))
+        self.ends.from_numpy(np.stack([self.start, self.goal]))
+        H, W = grid.shape
+        self.clr = ti.field(f64, shape=(H, W))
+        self.clr.from_numpy(np.ascontiguousarray(grid.clearance_north_up, dtype=np.float64))
+        nx, ny = cur.shape
+        self.cu = ti.field(f64, shape=(nx, ny))
+        self.cv = ti.field(f64, shape=(nx, ny))
+        self.cu.from_numpy(np.ascontiguousarray(cur.u_north, dtype=np.float64))
+        self.cv.from_numpy(np.ascontiguousarray(cur.v_east, dtype=np.float64))
+        self.n_obs = int(obs.n_obs)
+        no = max(self.n_obs, 1)
+        n_t = int(obs.n_t)
+        self.ocx = ti.field(f64, shape=(no, n_t))
+        self.ocy = ti.field(f64, shape=(no, n_t))
+        self.orad = ti.field(f64, shape=(no, n_t))
+        if self.n_obs:
+            self.ocx.from_numpy(np.ascontiguousarray(obs.center[..., 0], dtype=np.float64))
+            self.ocy.from_numpy(np.ascontiguousarray(obs.center[..., 1], dtype=np.float64))
+            self.orad.from_numpy(np.ascontiguousarray(obs.radius, dtype=np.float64))
+        self._no_override = np.full(no, -1.0)
+        self.n_launches = 0
+        self._kernel = self._build(H, W, nx, ny, n_t, bool(parallel), block_dim)
+
+    def _build(self, H, W, nx, ny, n_t, parallel, block_dim):
+        ti = self._ti
+        S, K, n_obs = self.S, self.K, self.n_obs
+        grid, cur, obs = self.world.grid, self.world.current, self.world.obstacles
+        veh, wts = self.world.vehicle, self.world.weights
+        # constants baked into the kernel
+        res = float(grid.meters_per_pixel)
+        V = float(veh.speed_mps)
+        umin, umax = float(veh.surge_min_mps), float(veh.surge_max_mps)
+        vmax, thmax = float(veh.sway_max_mps), float(veh.pitch_max_rad)
+        rmax = float(veh.yaw_rate_max_rad_s)
+        zmin, zmax = float(veh.depth_min_m), float(veh.depth_max_m)
+        dsafe = float(veh.safety_distance_m)
+        cx0, cy0, cdx, cdy = float(cur.x0), float(cur.y0), float(cur.dx), float(cur.dy)
+        odt = float(obs.dt_s)
+        # reciprocals: x * (1/dx) for x / dx (a last-bit difference in the cell weights)
+        inv_res, inv_cdx, inv_cdy, inv_odt = 1.0 / res, 1.0 / cdx, 1.0 / cdy, 1.0 / odt
+        w_depth, w_surge, w_sway = float(wts.depth), float(wts.surge), float(wts.sway)
+        w_pitch, w_yaw, w_land = float(wts.pitch), float(wts.yaw_rate), float(wts.land)
+        w_obs, w_cur, w_hit = float(wts.obstacle), float(wts.current), float(wts.hit)
+        slow_V = float(UNFLYABLE_SPEED_FRACTION) * V
+        B, ends, clr, cu, cv = self.B, self.ends, self.clr, self.cu, self.cv
+        ocx, ocy, orad = self.ocx, self.ocy, self.orad
+        serial = not parallel
+        # per obstacle, the box it never leaves: [x_min, x_max, y_min, y_max] of centre
+        # -+ radius over the whole table (a sample outside it has no excess)
+        box, is_static = [], []
+        for j in range(n_obs):
+            c, r = obs.center[j], obs.radius[j]
+            box.append([float(np.min(c[:, 0] - r)), float(np.max(c[:, 0] + r)),
+                        float(np.min(c[:, 1] - r)), float(np.max(c[:, 1] + r))])
+            is_static.append(bool(obs.is_static[j]))
+        # Taichi's CPU range-for hands each thread blocks of >= 512 iterations unless told
+        # otherwise: a loop over 100 members would run on one thread
+        block = int(block_dim)
+        tan_thmax = float(np.tan(thmax)) if thmax < np.pi / 2 else float("inf")
+
+        @ti.func
+        def cell(x, x0, inv_dx, n: ti.template()):
+            """Clamped bilinear index along one axis: (i0, i1, weight); f >= 0, so the
+            integer cast is the floor."""
+            f = ti.min(ti.max((x - x0) * inv_dx, 0.0), n - 1.0)
+            i0 = ti.min(ti.cast(f, ti.i32), ti.max(n - 2, 0))
+            return i0, ti.min(i0 + 1, n - 1), f - i0
+
+        @ti.func
+        def blend(f: ti.template(), i0, i1, a, j0, j1, b):
+            return ((1 - a) * (1 - b) * f[i0, j0] + (1 - a) * b * f[i0, j1]
+                    + a * (1 - b) * f[i1, j0] + a * b * f[i1, j1])
+
+        @ti.kernel
+        def kernel(X: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                   rover: ti.types.ndarray(dtype=ti.f64, ndim=1),
+                   out: ti.types.ndarray(dtype=ti.f64, ndim=2)):
+            ti.loop_config(serialize=serial, block_dim=block)
+            for p in range(X.shape[0]):
+                t = 0.0  # time of passage of the current vertex
+                tot = 0.0  # penalty
+                nh = 0  # vertices with land or obstacle excess
+                xp, yp, zp = 0.0, 0.0, 0.0  # previous sample
+                ch, sh = 1.0, 0.0  # heading of the previous segment (psi = 0 before the first)
+                dtp = 0.0  # duration of the previous segment
+                # the member's control polygon, in registers
+                ctrl = ti.Matrix.zero(ti.f64, K, 3)
+                for d in ti.static(range(3)):
+                    ctrl[0, d] = ends[0, d]
+                    ctrl[K - 1, d] = ends[1, d]
+                    for k in ti.static(range(1, K - 1)):
+                        ctrl[k, d] = X[p, 3 * (k - 1) + d]
+                for s in range(S):
+                    # sample s = sum_k B[s, k] ctrl_k (Eq. 4)
+                    x, y, z = 0.0, 0.0, 0.0
+                    for k in ti.static(range(K)):
+                        b = B[s, k]
+                        x += b * ctrl[k, 0]
+                        y += b * ctrl[k, 1]
+                        z += b * ctrl[k, 2]
+                    # vertex: depth and land
+                    acc = w_depth * (ti.max(0.0, zmin - z) + ti.max(0.0, z - zmax))
+                    i0, i1, a = cell(x, 0.5 * res, inv_res, H)
+                    j0, j1, bb = cell(y, 0.5 * res, inv_res, W)
+                    land_ex = ti.max(0.0, dsafe - blend(clr, i0, i1, a, j0, j1, bb))
+                    acc += w_land * land_ex
+                    hit = land_ex > 0.0
+                    if s >= 1:
+                        # segment s-1 from the previous sample
+                        dx, dy, dz = x - xp, y - yp, z - zp
+                        horiz = ti.sqrt(dx * dx + dy * dy)
+                        L = ti.sqrt(horiz * horiz + dz * dz)
+                        ex, ey, ez = ch, sh, 0.0  # zero length: the kept heading
+                        ct, st = 1.0, 0.0
+                        if L > 0.0:
+                            inv_L = 1.0 / L
+                            ex, ey, ez = dx * inv_L, dy * inv_L, dz * inv_L
+                            ct, st = horiz * inv_L, -dz * inv_L
+                        mi0, mi1, ma = cell(0.5 * (x + xp), cx0, inv_cdx, nx)
+                        mj0, mj1, mb = cell(0.5 * (y + yp), cy0, inv_cdy, ny)
+                        cn = blend(cu, mi0, mi1, ma, mj0, mj1, mb)
+                        ce = blend(cv, mi0, mi1, ma, mj0, mj1, mb)
+                        cdot = cn * ex + ce * ey
+                        disc = V * V - (cn * cn + ce * ce - cdot * cdot)
+                        sg = cdot + ti.sqrt(ti.max(disc, 0.0))
+                        fly = disc >= 0.0 and sg > 0.0
+                        if not fly:
+                            sg = slow_V
+                            acc += w_cur * L
+                        dt = L / sg
+                        # track frame: heading carried over a segment with no horizontal extent
+                        chn, shn = ch, sh
+                        if horiz > 0.0:
+                            inv_h = 1.0 / horiz
+                            chn, shn = dx * inv_h, dy * inv_h
+                        wx, wy, wz = sg * ex - cn, sg * ey - ce, sg * ez
+                        u = chn * ct * wx + shn * ct * wy - st * wz
+                        if fly:
+                            u = ti.min(u, V)  # |(u, v, w)| = V: no rounding above it
+                        v = -shn * wx + chn * wy
+                        acc += w_surge * (ti.max(0.0, u - umax) + ti.max(0.0, umin - u))
+                        acc += w_sway * ti.max(0.0, ti.abs(v) - vmax)
+                        if ti.abs(dz) > tan_thmax * horiz:  # |theta| > theta_max (else 0)
+                            th = ti.atan2(-dz, horiz)
+                            acc += w_pitch * ti.max(0.0, ti.abs(th) - thmax)
+                        if s >= 2:
+                            # yaw rate at vertex s-1: wrap(psi_{s-1} - psi_{s-2}) / mean dt;
+                            # skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24 >= cos(q),
+                            # q = rate limit x mean dt (then |dpsi| <= q: no excess)
+                            mdt = 0.5 * (dtp + dt)
+                            q2 = (rmax * mdt) * (rmax * mdt)
+                            dot = ch * chn + sh * shn
+                            if mdt > 0.0 and dot < 1.0 - 0.5 * q2 + q2 * q2 / 24.0:
+                                dpsi = ti.atan2(ch * shn - sh * chn, dot)
+                                tot += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt) - rmax)
+                        t += dt
+                        ch, sh, dtp = chn, shn, dt
+                    if ti.static(n_obs > 0):
+                        # obstacles at the time of passage t_s
+                        k0, k1, w = cell(t, 0.0, inv_odt, n_t)
+                        osum = 0.0
+                        for j in ti.static(range(n_obs)):
+                            # skip at once outside the box the obstacle never leaves
+                            # (static obstacles: unless its radius is redrawn)
+                            if (ti.static(is_static[j]) and rover[j] >= 0.0) or (
+                                    x > box[j][0] and x < box[j][1]
+                                    and y > box[j][2] and y < box[j][3]):
+                                ox = (1.0 - w) * ocx[j, k0] + w * ocx[j, k1]
+                                oy = (1.0 - w) * ocy[j, k0] + w * ocy[j, k1]
+                                r = (1.0 - w) * orad[j, k0] + w * orad[j, k1]
+                                if rover[j] >= 0.0:
+                                    r = rover[j]
+                                d2 = (x - ox) * (x - ox) + (y - oy) * (y - oy)
+                                if d2 < r * r:
+                                    osum += r - ti.sqrt(d2)
+                        acc += w_obs * osum
+                        if osum > 0.0:
+                            hit = True
+                    if hit:
+                        nh += 1
+                    tot += acc
+                    xp, yp, zp = x, y, z
+                tot += w_hit * nh
+                out[p, 0] = t + tot
+                out[p, 1] = tot
+                out[p, 2] = t
+                out[p, 3] = nh
+
+        return kernel
+
+    def evaluate(self, X, static_radii=None) -> dict:
+        """Cost, penalty, travel time and hit count of every member: dict of (P,) arrays."""
+        X = np.ascontiguousarray(np.atleast_2d(np.asarray(X, dtype=np.float64)))
+        if X.ndim != 2 or X.shape[1] != self.D:
+            raise ValueError(f"population must have shape (P, {self.D}), got {X.shape}")
+        if static_radii is None or self.n_obs == 0:
+            rover = self._no_override
+        else:
+            sr = np.asarray(static_radii, float).reshape(self.n_obs)
+            rover = np.ascontiguousarray(np.where(np.isfinite(sr), np.maximum(sr, 0.0), -1.0))
+        out = np.empty((X.shape[0], 4), dtype=np.float64)
+        self._kernel(X, rover, out)
+        self.n_launches += 1
+        return {"cost": out[:, 0], "penalty": out[:, 1], "time_s": out[:, 2],
+                "n_hits": out[:, 3].astype(np.int64)}
+
+    def __call__(self, X, static_radii=None) -> tuple[np.ndarray, np.ndarray]:
+        out = self.evaluate(X, static_radii)
+        return out["cost"], out["penalty"]

@@ -1,0 +1,139 @@
+import numpy as np
+import pytest
+
+from engine.bspline import clamped_basis
+from engine.current import CurrentField, LambVortex
+from engine.evaluate import evaluate_path
+from engine.fitness import (TaichiFitness, draw_static_radii, numpy_batch_cost,
+                            numpy_population_cost, path_samples)
+from engine.obstacles import MovingObstacle, StaticObstacle, build_tracks
+from engine.world import World
+from maps.grid import OccupancyGrid
+
+START = np.array([60.0, 60.0, 5.0])
+GOAL = np.array([850.0, 900.0, 25.0])
+
+
+def _world(current=True, obstacles=True):
+    free = np.ones((80, 100), bool)
+    free[30:50, 60:72] = False  # an island
+    free[:6, 70:] = False  # a strip of coast in the north-east
+    grid = OccupancyGrid(free, 12.0)
+    cur = (CurrentField.from_vortices([LambVortex(500, 300, 900, 150),
+                                       LambVortex(200, 800, -700, 120)], grid)
+           if current else CurrentField.zeros(grid))
+    tracks = (build_tracks([StaticObstacle(700, 500, 40, 5), StaticObstacle(300, 900, 25, 3)],
+                           [MovingObstacle(300, 700, 30, (0.5, 0.2)),
+                            MovingObstacle(800, 200, 20, (-0.3, 0.6), growth=0.02)],
+                           cur, 3000.0)
+              if obstacles else None)
+    if tracks is None:
+        from engine.obstacles import ObstacleTracks
+        tracks = ObstacleTracks.empty()
+    return World(grid, cur, tracks)
+
+
+def _population(rng, n=40):
+    X = np.concatenate([rng.uniform(0, 960, (n, 5, 1)), rng.uniform(0, 1200, (n, 5, 1)),
+                        rng.uniform(-5, 110, (n, 5, 1))], axis=2).reshape(n, 15)
+    # members near the straight line (small penalties: the time term dominates)
+    s = np.linspace(0.15, 0.85, 5)
+    line = (START + s[:, None] * (GOAL - START)).reshape(-1)
+    X[:8] = line + rng.normal(0, 15, (8, 15))
+    X[8] = line
+    return X
+
+
+@pytest.fixture(scope="module")
+def world():
+    return _world()
+
+
+def test_twin_matches_evaluator(world):
+    rng = np.random.default_rng(0)
+    X = _population(rng, 25)
+    B = clamped_basis(7, 150)
+    xyz = path_samples(X, START, GOAL, B)
+    twin = numpy_batch_cost(world, xyz)
+    for i in range(X.shape[0]):
+        ev = evaluate_path(world, xyz[i])
+        assert twin["cost"][i] == pytest.approx(ev.cost, rel=1e-10)
+        assert twin["penalty"][i] == pytest.approx(ev.penalty, rel=1e-10, abs=1e-9)
+        assert twin["time_s"][i] == pytest.approx(ev.time_s, rel=1e-12)
+        assert twin["n_hits"][i] == ev.n_hits
+
+
+def test_kernel_matches_evaluator(world, taichi_arch):
+    rng = np.random.default_rng(1)
+    X = _population(rng, 60)
+    B = clamped_basis(7, 180)
+    fit = TaichiFitness(world, START, GOAL, B)
+    out = fit.evaluate(X)
+    xyz = path_samples(X, START, GOAL, B)
+    costs = np.array([evaluate_path(world, p).cost for p in xyz])
+    pens = np.array([evaluate_path(world, p).penalty for p in xyz])
+    np.testing.assert_allclose(out["cost"], costs, rtol=1e-5)
+    np.testing.assert_allclose(out["penalty"], pens, rtol=1e-5, atol=1e-6)
+    # and the vectorised twin to rounding
+    twin = numpy_batch_cost(world, xyz)
+    np.testing.assert_allclose(out["cost"], twin["cost"], rtol=1e-10)
+    np.testing.assert_array_equal(out["n_hits"], twin["n_hits"])
+    # the straight member over water has (almost) only its time
+    assert out["penalty"][8] < 0.01 * out["cost"][8]
+    assert fit.n_launches == 1
+
+
+def test_kernel_still_water_time_is_length_over_speed(taichi_arch):
+    w = _world(current=False, obstacles=False)
+    B = clamped_basis(7, 120)
+    X = _population(np.random.default_rng(2), 10)[:9]
+    out = TaichiFitness(w, START, GOAL, B).evaluate(X)
+    xyz = path_samples(X, START, GOAL, B)
+    length = np.linalg.norm(np.diff(xyz, axis=1), axis=2).sum(axis=1)
+    np.testing.assert_allclose(out["time_s"], length / w.vehicle.speed_mps, rtol=1e-12)
+
+
+def test_redrawn_static_radii(world, taichi_arch):
+    rng = np.random.default_rng(3)
+    X = _population(rng, 20)
+    B = clamped_basis(7, 100)
+    radii = draw_static_radii(world.obstacles, np.random.default_rng(4))
+    assert np.isnan(radii[2:]).all() and np.all(radii[:2] >= 0)
+    radii[0] = 400.0  # a huge static obstacle: costs rise
+    fit = TaichiFitness(world, START, GOAL, B)
+    c_fixed, _ = fit(X)
+    c_drawn, _ = fit(X, static_radii=radii)
+    c_twin, _ = numpy_population_cost(world, START, GOAL, X, B, static_radii=radii)
+    c_eval, _ = numpy_population_cost(world, START, GOAL, X, B, static_radii=radii,
+                                      per_member=True)
+    np.testing.assert_allclose(c_drawn, c_twin, rtol=1e-10)
+    np.testing.assert_allclose(c_drawn, c_eval, rtol=1e-5)
+    assert np.all(c_drawn >= c_fixed - 1e-9) and np.any(c_drawn > c_fixed + 1.0)
+
+
+def test_kernel_serial_equals_parallel(world, taichi_arch):
+    X = _population(np.random.default_rng(5), 30)
+    B = clamped_basis(7, 64)
+    a = TaichiFitness(world, START, GOAL, B, parallel=True).evaluate(X)
+    b = TaichiFitness(world, START, GOAL, B, parallel=False).evaluate(X)
+    np.testing.assert_allclose(a["cost"], b["cost"], rtol=1e-12)
+    with pytest.raises(ValueError, match="population"):
+        TaichiFitness(world, START, GOAL, B)(X[:, :12])
+
+
+def test_kernel_vertical_and_degenerate_segments(world, taichi_arch):
+    # from the chart corner (x = y = z = 0, so B @ ctrl is exact): free points straight
+    # below it (segments with no horizontal extent: the heading is carried, pitch is
+    # 90 deg) and a member with every free point on it (zero-length segments)
+    start = np.zeros(3)
+    B = clamped_basis(7, 90)
+    below = np.array([[0.0, 0.0, z] for z in (20.0, 40.0, 60.0, 80.0, 90.0)])
+    X = np.stack([below.reshape(-1), np.zeros(15)])
+    out = TaichiFitness(world, start, GOAL, B).evaluate(X)
+    xyz = path_samples(X, start, GOAL, B)
+    assert np.any(np.all(np.diff(xyz[0], axis=0)[:, :2] == 0, axis=1))
+    assert np.any(np.all(np.diff(xyz[1], axis=0) == 0, axis=1))
+    for i in range(2):
+        ev = evaluate_path(world, xyz[i])
+        assert out["cost"][i] == pytest.approx(ev.cost, rel=1e-9)
+        assert out["n_hits"][i] == ev.n_hits

@@ -1,0 +1,122 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from engine.bspline import fit_free_ctrl
+from engine.planner import make_fitness, plan_path, repair_seed, search_bounds
+from engine.world import PlannerSettings
+from maps.errors import InputError
+from test_fitness import GOAL, START, _world
+
+SMALL = PlannerSettings(population=30, iterations=60, seed=3)
+
+
+@pytest.fixture(scope="module")
+def world():
+    return _world()
+
+
+@pytest.fixture(scope="module")
+def fitness(world, taichi_arch):
+    return make_fitness(world, START, GOAL, SMALL)
+
+
+def test_same_seed_same_path(world, fitness):
+    a = plan_path(world, START, GOAL, SMALL, fitness=fitness)
+    b = plan_path(world, START, GOAL, SMALL, fitness=fitness)
+    c = plan_path(world, START, GOAL, replace(SMALL, seed=4), fitness=fitness)
+    np.testing.assert_array_equal(a.ctrl, b.ctrl)
+    np.testing.assert_array_equal(a.de.history_best_cost, b.de.history_best_cost)
+    assert not np.array_equal(a.ctrl, c.ctrl)
+    # control polygon holds start and goal; samples start and end there
+    np.testing.assert_array_equal(a.ctrl[0], START)
+    np.testing.assert_array_equal(a.ctrl[-1], GOAL)
+    np.testing.assert_allclose(a.xyz[[0, -1]], [START, GOAL])
+    assert a.xyz.shape == (fitness.S, 3)
+    # the check is the dense path, every gap <= 2 m
+    assert np.linalg.norm(np.diff(a.dense_xyz, axis=0), axis=1).max() <= 2.0
+    assert a.de.nit == SMALL.iterations and a.de.nfev == SMALL.population * (SMALL.iterations + 1)
+    assert a.de.history_best_cost.shape == (SMALL.iterations + 1,)
+    assert np.all(np.diff(a.de.history_best_cost) <= 0)
+
+
+def test_plan_is_feasible_and_near_straight_line_time(world, fitness):
+    r = plan_path(world, START, GOAL, replace(SMALL, iterations=120), fitness=fitness)
+    ev = r.evaluation
+    assert ev.feasible, ev.max_violation
+    # the straight line is clear of land here: the plan is within a few % of its time
+    line = np.linspace(START, GOAL, 600)
+    from engine.evaluate import evaluate_path
+    t_line = evaluate_path(world, line).time_s
+    assert ev.time_s < 1.05 * t_line
+    lo, hi = search_bounds(world, SMALL.control_points).T
+    free = r.ctrl[1:-1].reshape(-1)
+    assert np.all(free >= lo) and np.all(free <= hi)
+
+
+def test_seed_member_and_callback(world, fitness):
+    seen = []
+    guess = fit_free_ctrl(np.stack([START, GOAL]), START, GOAL, SMALL.control_points)
+    r = plan_path(world, START, GOAL, replace(SMALL, seed_from_reference=True), init=guess,
+                  fitness=fitness, callback=lambda g, c, p: seen.append((g, c, p)) or g >= 5)
+    assert [s[0] for s in seen] == list(range(6)) and r.de.nit == 5
+    # the (repaired) straight-line seed is in the initial population: the best member
+    # from the start is at least as good as the seed
+    c0 = fitness(guess.reshape(1, -1))[0][0]
+    assert seen[0][1] <= c0 + 1e-9
+    assert "callback" in r.de.message
+
+
+def test_redraw_mode_runs_and_is_seeded(world, fitness):
+    s = replace(SMALL, static_radius_mode="redraw", iterations=20)
+    a = plan_path(world, START, GOAL, s, fitness=fitness)
+    b = plan_path(world, START, GOAL, s, fitness=fitness)
+    np.testing.assert_array_equal(a.ctrl, b.ctrl)
+    assert np.isfinite(a.de.fun)
+
+
+def test_bad_inputs(world, fitness):
+    with pytest.raises(InputError, match="on land"):
+        plan_path(world, np.array([480.0, 780.0, 5.0]), GOAL, SMALL, fitness=fitness)
+    with pytest.raises(InputError, match="off the chart"):
+        plan_path(world, START, np.array([5000.0, 10.0, 5.0]), SMALL, fitness=fitness)
+    with pytest.raises(InputError, match="static_radius_mode"):
+        plan_path(world, START, GOAL, replace(SMALL, static_radius_mode="x"), fitness=fitness)
+    with pytest.raises(InputError, match="control points"):
+        plan_path(world, START, GOAL, replace(SMALL, control_points=6), fitness=fitness)
+
+
+def test_repair_seed_never_worse(world, fitness):
+    bounds = search_bounds(world, SMALL.control_points)
+    x0 = fit_free_ctrl(np.stack([START, GOAL]), START, GOAL, SMALL.control_points).reshape(-1)
+    x0 = x0 + np.tile([0.0, 250.0, 0.0], SMALL.control_points)  # pushed onto the island side
+    c0 = fitness(x0[None])[0][0]
+    x, c, n = repair_seed(fitness, x0, bounds, 40.0)
+    assert c < c0 and c == pytest.approx(fitness(x[None])[0][0])
+    assert np.all(x >= bounds[:, 0]) and np.all(x <= bounds[:, 1])
+
+
+def test_search_world_margin(world):
+    from engine.planner import search_margin_m, search_world
+
+    m = search_margin_m(START, GOAL, 201)
+    assert m == pytest.approx(np.linalg.norm(GOAL - START) / 200)
+    sw = search_world(world, m)
+    assert sw.vehicle.safety_distance_m == pytest.approx(world.vehicle.safety_distance_m + m)
+    np.testing.assert_allclose(sw.obstacles.radius, world.obstacles.radius + m)
+    np.testing.assert_allclose(sw.obstacles.nominal_radius, world.obstacles.nominal_radius + m)
+    assert sw.grid is world.grid and sw.current is world.current
+    assert search_world(world, 0.0) is world
+
+
+def test_init_polyline_is_fitted(world, fitness):
+    line = np.linspace(START, GOAL, 50)
+    seen = []
+    s = replace(SMALL, seed_from_reference=True, iterations=1)
+    plan_path(world, START, GOAL, s, init=line, fitness=fitness,
+              callback=lambda g, c, p: seen.append(c))
+    guess = fit_free_ctrl(line, START, GOAL, SMALL.control_points)
+    assert seen[0] <= fitness(guess.reshape(1, -1))[0][0] + 1e-9
+    with pytest.raises(InputError, match="init"):
+        plan_path(world, START, GOAL, s, init=np.zeros((4, 2)), fitness=fitness)

@@ -1,0 +1,185 @@
+"""Micro-benchmarks of the search: population fitness, a full DE plan, the scipy baseline.
+
+All numbers come from one run on this machine and are printed with ratios against
+baselines measured in the same run. Taichi runs on the CPU backend with its offline cache
+on (engine.backend); every timing is taken after a warm-up call, with ``ti.sync()``
+before the clock is read.
+
+* compile: the first TaichiFitness call (kernel compilation, or a load from the offline
+  cache on a second run),
+* population fitness per generation (P = 100): Taichi (all threads, and one thread) vs
+  the vectorised NumPy twin vs ``engine.evaluate.evaluate_path`` per member,
+* a full plan (100 x 200, paper settings) with ``engine.planner.plan_path``,
+* scipy.optimize.differential_evolution(vectorized=True, the same population and
+  iterations, polish off) on the NumPy fitness: the vectorised twin (run in full) and
+  evaluate_path per member (run for ``--scipy-loop-iterations`` generations and scaled to
+  200, labelled as such).
+
+Usage: ``python -m tools.bench_kernels [--scenario benoits-a] [--reps 200]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _clock(fn, reps, sync):
+    fn()
+    sync()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    sync()
+    return (time.perf_counter() - t0) / reps
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenario", default="benoits-a", help="a tools.quality_table case")
+    ap.add_argument("--reps", type=int, default=200, help="repetitions per fitness timing")
+    ap.add_argument("--plans", type=int, default=3, help="full plans timed (median)")
+    ap.add_argument("--scipy-loop-iterations", type=int, default=5)
+    ap.add_argument("--only-compile", action="store_true",
+                    help="print the first-call time and stop (used by the cache probe)")
+    ap.add_argument("--no-cache-probe", action="store_true",
+                    help="skip the cold/warm offline-cache probe (two subprocesses)")
+    args = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    if not args.only_compile and not args.no_cache_probe:
+        probe = _cache_probe(args.scenario)
+
+    from engine.backend import init_taichi
+
+    arch = init_taichi("cpu")
+    import taichi as ti
+    from scipy.optimize import differential_evolution
+
+    from engine.bspline import n_samples_for
+    from engine.fitness import TaichiFitness, numpy_population_cost
+    from engine.planner import make_fitness, plan_path, search_bounds
+    from engine.world import PlannerSettings
+    from tools.quality_table import CASES, build_case
+
+    case = next(c for c in CASES if c.name == args.scenario)
+    world, start, goal, _, desc = build_case(case)
+    settings = PlannerSettings()
+    P, D = settings.population, 3 * settings.control_points
+    S = n_samples_for(start, goal, world.vehicle.safety_distance_m)
+    print(f"# bench_kernels: {case.name} ({desc})")
+    print(f"backend {arch}, cpu threads {ti.lang.impl.current_cfg().cpu_max_num_threads}, "
+          f"os.cpu_count {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}; "
+          f"P = {P}, D = {D}, samples per path = {S}, obstacles = {world.obstacles.n_obs}")
+
+    rng = np.random.default_rng(0)
+    bounds = search_bounds(world, settings.control_points)
+    X = bounds[:, 0] + rng.random((P, D)) * (bounds[:, 1] - bounds[:, 0])
+
+    # --- compile (first call) -----------------------------------------------------------
+    t0 = time.perf_counter()
+    fit = make_fitness(world, start, goal, settings)
+    fit(X)
+    ti.sync()
+    t_compile = time.perf_counter() - t0
+    fit1 = TaichiFitness(world, start, goal, fit_basis(fit), parallel=False)
+    fit1(X)
+    print(f"first call (build + compile or offline-cache load): {t_compile * 1e3:.0f} ms")
+    if args.only_compile:
+        return 0
+    if not args.no_cache_probe:
+        print(f"offline cache probe, fresh processes: cold cache {probe[0]:.0f} ms, "
+              f"warm cache {probe[1]:.0f} ms (first fitness call)")
+
+    # --- population fitness per generation -------------------------------------------
+    basis = fit_basis(fit)
+    t_ti = _clock(lambda: fit(X), args.reps, ti.sync)
+    t_ti1 = _clock(lambda: fit1(X), args.reps, ti.sync)
+    t_np = _clock(lambda: numpy_population_cost(world, start, goal, X, basis),
+                  max(5, args.reps // 20), lambda: None)
+    t_loop = _clock(lambda: numpy_population_cost(world, start, goal, X, basis,
+                                                  per_member=True), 2, lambda: None)
+    print("\n## population fitness per generation (P = 100)")
+    print("| implementation | ms / generation | vs Taichi |")
+    print("|---|---|---|")
+    for name, t in (("Taichi, one launch, all threads", t_ti),
+                    ("Taichi, one launch, one thread", t_ti1),
+                    ("NumPy twin, vectorised over the population", t_np),
+                    ("engine.evaluate.evaluate_path per member", t_loop)):
+        print(f"| {name} | {t * 1e3:.3f} | {t / t_ti:.1f}x |")
+
+    # --- full plan -------------------------------------------------------------------
+    plan_path(world, start, goal, settings, fitness=fit)  # warm-up
+    runs = []
+    for k in range(args.plans):
+        r = plan_path(world, start, goal, settings, fitness=fit)
+        runs.append(r.timings_s["search"])
+    t_plan = statistics.median(runs)
+    print(f"\n## full DE plan, 100 x 200 (median of {args.plans}, after warm-up)")
+    print(f"search {t_plan:.3f} s ({t_plan / 201 * 1e3:.2f} ms per generation incl. the DE "
+          f"operators); final 2 m check {r.timings_s['check'] * 1e3:.1f} ms; "
+          f"best cost {r.de.fun:.1f}, T = {r.evaluation.time_s:.1f} s, feasible "
+          f"{r.evaluation.feasible}")
+
+    # --- scipy baseline ----------------------------------------------------------------
+    init = bounds[:, 0] + np.random.default_rng(1).random((P, D)) * (bounds[:, 1] - bounds[:, 0])
+
+    def run_scipy(fun, maxiter):
+        t0 = time.perf_counter()
+        res = differential_evolution(fun, bounds, maxiter=maxiter, init=init, tol=0, atol=0,
+                                     mutation=(0.2, 0.8), recombination=0.2, polish=False,
+                                     vectorized=True, updating="deferred", seed=0)
+        return time.perf_counter() - t0, res
+
+    def twin_fun(xT):
+        return numpy_population_cost(world, start, goal, xT.T, basis)[0]
+
+    def loop_fun(xT):
+        return numpy_population_cost(world, start, goal, xT.T, basis, per_member=True)[0]
+
+    t_sp, res = run_scipy(twin_fun, settings.iterations)
+    n_loop = args.scipy_loop_iterations
+    t_sp_loop, _ = run_scipy(loop_fun, n_loop)
+    t_sp_loop_full = t_sp_loop / (n_loop + 1) * (settings.iterations + 1)
+    print("\n## scipy.optimize.differential_evolution(vectorized=True), 100 x 200, polish off")
+    print("| baseline | s | our plan is faster by |")
+    print("|---|---|---|")
+    print(f"| scipy on the vectorised NumPy twin (run in full; best {res.fun:.1f}) | "
+          f"{t_sp:.2f} | {t_sp / t_plan:.1f}x |")
+    print(f"| scipy on evaluate_path per member ({n_loop} generations measured, scaled to "
+          f"{settings.iterations}) | {t_sp_loop_full:.1f} | {t_sp_loop_full / t_plan:.0f}x |")
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f} (the machine is shared)")
+    return 0
+
+
+def _cache_probe(scenario):
+    """First-call time in two fresh processes sharing a new, empty offline cache."""
+    import re
+    import subprocess
+    import tempfile
+
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=cache)
+        for _ in range(2):
+            p = subprocess.run([sys.executable, "-m", "tools.bench_kernels", "--only-compile",
+                                "--scenario", scenario], cwd=ROOT, env=env,
+                               capture_output=True, text=True, timeout=600)
+            m = re.search(r"first call .*?: (\d+) ms", p.stdout)
+            out.append(float(m.group(1)) if m else float("nan"))
+    return out
+
+
+def fit_basis(fit):
+    return fit.basis
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
