@@ -15,9 +15,8 @@ import numpy as np
 
 from engine.evaluate import densify, evaluate_path
 from engine.planner import plan_path
-from engine.reference import reference_path
-from engine.scenario import build_world
-from maps.chart import load_grid
+from engine.reference import ReferencePlanner
+from engine.scenario import build_world, load_chart, resolve_scenario
 
 WAYPOINT_SPACING_M = 10.0
 
@@ -59,6 +58,7 @@ class GoalResult:
 class MissionResult:
     scenario: object  # engine.scenario.Scenario
     world: object  # engine.world.World
+    resolved: dict = field(default_factory=dict)  # the scenario with random content drawn
     goals: list = field(default_factory=list)
     timings_s: dict = field(default_factory=dict)
     backend: str = "cpu"
@@ -96,12 +96,12 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     if grid is None:
-        chart = scenario.chart
-        grid = load_grid(chart.image, chart.meters_per_pixel, seed=chart.seed)
+        grid = load_chart(scenario)
     timings["grid"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    world = build_world(scenario, grid)
+    resolved = resolve_scenario(scenario, grid)
+    world = build_world(scenario, grid, resolved=resolved)
     timings["world"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -111,13 +111,15 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
     start = np.asarray(scenario.start, float)
     settings = scenario.planner
     refiner = None
-    result = MissionResult(scenario=scenario, world=world, timings_s=timings, backend=backend)
-    for k, goal in enumerate(scenario.goals, start=1):
+    result = MissionResult(scenario=scenario, world=world, resolved=resolved.to_dict(),
+                           timings_s=timings, backend=backend)
+    # the reference planner: one graph search for every goal (it also proves each goal
+    # reachable, or raises UnreachableError naming it, before the search starts)
+    t0 = time.perf_counter()
+    references = ReferencePlanner(world).plan_many(start, scenario.goals)
+    timings["reference"] = time.perf_counter() - t0
+    for k, (goal, ref) in enumerate(zip(scenario.goals, references), start=1):
         goal = np.asarray(goal, float)
-
-        t0 = time.perf_counter()
-        ref = reference_path(world, start, goal)
-        timings["reference"] = timings.get("reference", 0.0) + time.perf_counter() - t0
 
         def cb(gen, best_cost, best_penalty, _k=k):
             if progress is not None:
@@ -134,7 +136,7 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
             from refine.nlp import Refiner
 
             if refiner is None:
-                refiner = Refiner(world, n_ctrl=len(plan.ctrl), order=settings.spline_order)
+                refiner = Refiner(world, order=settings.spline_order)
             ref_res = refiner.solve(plan.ctrl)
             timings["refine"] = timings.get("refine", 0.0) + time.perf_counter() - t0
             if ref_res.success:
