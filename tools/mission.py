@@ -110,7 +110,6 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
 
     start = np.asarray(scenario.start, float)
     settings = scenario.planner
-    refiner = None
     result = MissionResult(scenario=scenario, world=world, resolved=resolved.to_dict(),
                            timings_s=timings, backend=backend)
     # the reference planner: one graph search for every goal (it also proves each goal
@@ -118,6 +117,7 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
     t0 = time.perf_counter()
     references = ReferencePlanner(world).plan_many(start, scenario.goals)
     timings["reference"] = time.perf_counter() - t0
+    plans = []
     for k, (goal, ref) in enumerate(zip(scenario.goals, references), start=1):
         goal = np.asarray(goal, float)
 
@@ -127,28 +127,37 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
 
         t0 = time.perf_counter()
         init = ref.xyz if settings.seed_from_reference else None
-        plan = plan_path(world, start, goal, settings, init=init, callback=cb)
+        plans.append(plan_path(world, start, goal, settings, init=init, callback=cb))
         timings["de"] = timings.get("de", 0.0) + time.perf_counter() - t0
 
-        ctrl, xyz_final, source, ref_res = plan.ctrl, plan.xyz, "de", None
-        if refine:
-            t0 = time.perf_counter()
-            from refine.nlp import Refiner
+    refined = [None] * len(plans)
+    if refine and plans:
+        from refine.nlp import Refiner, default_n_samples
 
-            if refiner is None:
-                refiner = Refiner(world, order=settings.spline_order)
-            ref_res = refiner.solve(plan.ctrl)
-            timings["refine"] = timings.get("refine", 0.0) + time.perf_counter() - t0
-            if ref_res.success:
-                xyz_final, source = ref_res.xyz, "refined"
+        t0 = time.perf_counter()
+        # one program for every goal, sampled for the longest of DE's paths
+        longest = max(float(p.evaluation.length_m) for p in plans)
+        refiner = Refiner(world, order=settings.spline_order,
+                          n_samples=default_n_samples(longest,
+                                                      world.vehicle.safety_distance_m))
+        for k, plan in enumerate(plans):
+            refined[k] = refiner.solve(plan.ctrl)
             if progress is not None:
-                progress("refine", k, 0, 0, float("nan"), float("nan"))
+                progress("refine", k + 1, 0, 0, float("nan"), float("nan"))
+        timings["refine"] = time.perf_counter() - t0
 
+    for k, (goal, ref, plan, ref_res) in enumerate(
+            zip(scenario.goals, references, plans, refined), start=1):
+        if ref_res is not None and ref_res.success:
+            xyz_final, source = ref_res.xyz, "refined"
+        else:
+            xyz_final, source = plan.xyz, "de"
         t0 = time.perf_counter()
         dense = densify(xyz_final, WAYPOINT_SPACING_M)
         ev = evaluate_path(world, dense)
         timings["evaluate"] = timings.get("evaluate", 0.0) + time.perf_counter() - t0
         result.goals.append(GoalResult(
-            index=k, goal=goal, xyz=dense, t=np.asarray(ev.t), evaluation=ev, de=plan.de,
-            plan=plan, de_xyz=plan.xyz, refine=ref_res, reference=ref, source=source))
+            index=k, goal=np.asarray(goal, float), xyz=dense, t=np.asarray(ev.t),
+            evaluation=ev, de=plan.de, plan=plan, de_xyz=plan.xyz, refine=ref_res,
+            reference=ref, source=source))
     return result

@@ -1,0 +1,95 @@
+"""The engine's sampled fields as CasADi functions (docs/model.md).
+
+Every field the refinement needs -- the current, the land clearance and the obstacle tracks
+-- is a table on a regular grid that the NumPy evaluator interpolates linearly and clamps
+at the edge. Here each one becomes a ``casadi.interpolant(..., "linear", ...)`` called on a
+clamped argument, so that the program and the evaluator agree on every value.
+
+CasADi's interpolant reads its values in Fortran (column-major) order: for nodes
+``[x_nodes, y_nodes]`` the value at (x_i, y_j) must sit at index ``i + nx * j``, which is
+``values.ravel(order="F")`` of an (nx, ny) array. C order transposes the table silently
+(tests/test_refine.py checks the interpolants against ``CurrentField.sample`` and
+``OccupancyGrid.clearance_at``). Outside its nodes CasADi extrapolates linearly; the engine
+clamps, so the argument is clamped (``fmin``/``fmax``) before the lookup.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+
+def _nodes(first: float, step: float, n: int) -> np.ndarray:
+    """Node coordinates ``first + step * arange(n)``; a single node is doubled (CasADi
+    needs two per axis), which with duplicated values is the same constant field."""
+    return first + step * np.arange(max(int(n), 2), dtype=float)
+
+
+def _pad_axis(values: np.ndarray, axis: int) -> np.ndarray:
+    """Repeat a length-1 axis to length 2 (see :func:`_nodes`)."""
+    if values.shape[axis] == 1:
+        values = np.repeat(values, 2, axis=axis)
+    return values
+
+
+def grid_interpolant(name: str, x0: float, dx: float, y0: float, dy: float,
+                     values: np.ndarray) -> ca.Function:
+    """Bilinear, clamped interpolation of an (nx, ny) table; ``[i, j]`` at (x0 + i dx, y0 + j dy).
+
+    Returns a CasADi Function ``f(xy (2,)) -> scalar`` that evaluates, with SX or MX or
+    numbers, exactly what ``CurrentField.sample`` / ``OccupancyGrid.clearance_at`` compute.
+    """
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 2:
+        raise ValueError(f"{name}: values must be a 2-D (nx, ny) table, got {values.shape}")
+    nx, ny = values.shape
+    table = _pad_axis(_pad_axis(values, 0), 1)
+    xs = _nodes(x0, dx, nx)
+    ys = _nodes(y0, dy, ny)
+    lut = ca.interpolant(name + "_lut", "linear", [xs, ys], table.ravel(order="F"))
+    xy = ca.SX.sym("xy", 2)
+    xc = ca.fmin(ca.fmax(xy[0], xs[0]), x0 + dx * (nx - 1))
+    yc = ca.fmin(ca.fmax(xy[1], ys[0]), y0 + dy * (ny - 1))
+    return ca.Function(name, [xy], [lut(ca.vertcat(xc, yc))], ["xy"], [name])
+
+
+def current_function(field) -> ca.Function:
+    """``c(xy (2,)) -> (u_north, v_east) (2,)`` from an ``engine.current.CurrentField``."""
+    fu = grid_interpolant("u_north", field.x0, field.dx, field.y0, field.dy, field.u_north)
+    fv = grid_interpolant("v_east", field.x0, field.dx, field.y0, field.dy, field.v_east)
+    xy = ca.SX.sym("xy", 2)
+    return ca.Function("current", [xy], [ca.vertcat(fu(xy), fv(xy))], ["xy"], ["c"])
+
+
+def clearance_function(grid) -> ca.Function:
+    """``clearance(xy (2,)) -> m`` from a ``maps.grid.OccupancyGrid`` (cell centres as nodes,
+    rows ascending north: ``clearance_north_up``)."""
+    res = grid.meters_per_pixel
+    return grid_interpolant("clearance", 0.5 * res, res, 0.5 * res, res,
+                            np.asarray(grid.clearance_north_up))
+
+
+def obstacle_functions(tracks):
+    """Obstacle centre and radius as functions of (obstacle index j, time t).
+
+    ``tracks`` is an ``engine.obstacles.ObstacleTracks`` (``dt_s``, ``center``
+    (n_obs, n_t, 2), ``radius`` (n_obs, n_t)). Returns ``f(j, t) -> (x_o, y_o, R)`` (3,),
+    linear in t between table times and held after the last (before 0 too); ``j`` must be an
+    integer value (a node of the table), so no blending between obstacles happens. None when
+    there are no obstacles.
+    """
+    center = np.asarray(tracks.center, dtype=float)
+    radius = np.asarray(tracks.radius, dtype=float)
+    n_obs = center.shape[0] if center.ndim == 3 else 0
+    if n_obs == 0:
+        return None
+    n_t = center.shape[1]
+    dt = float(tracks.dt_s) if n_t > 1 else 1.0
+    parts = [center[..., 0], center[..., 1], radius]
+    funcs = [grid_interpolant(nm, 0.0, 1.0, 0.0, dt, v)
+             for nm, v in zip(("obs_x", "obs_y", "obs_r"), parts)]
+    j = ca.SX.sym("j")
+    t = ca.SX.sym("t")
+    arg = ca.vertcat(j, t)
+    return ca.Function("obstacle", [j, t], [ca.vertcat(*[f(arg) for f in funcs])],
+                       ["j", "t"], ["xyr"])
