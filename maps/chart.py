@@ -15,7 +15,11 @@ The steps, each a function that can be used and tested on its own:
    :func:`classify_pixels` then refines the shore pixel by pixel (:func:`blueness` against
    the midpoint of the water and land clusters', within BOUNDARY_BAND_PX of the
    cluster-level shore, and for "mixed" clusters, :func:`find_mixed`, whose colours are
-   blends of water and land), so the boundary falls where a soft edge is half way.
+   blends of water and land), so the boundary falls where a soft edge is half way. In
+   imagery with a bright shore line (surf, beach), :func:`refine_by_shore_ridge` then puts
+   the shore on the water side of that line's crest, read from luma, which JPEG keeps
+   sharp while it smears colour (4:2:0 subsampling, coarse quantisation); such an image
+   has no ink.
 4. :func:`find_ink` finds the "ink" clusters: not water, thin (they mostly vanish under a
    3 x 3 opening) and unlike every solid cluster: grid lines, soundings, labels, the
    coastline stroke, halos. :func:`clean_mask` gives each ink pixel the class of the nearest
@@ -23,7 +27,8 @@ The steps, each a function that can be used and tested on its own:
    stays where it was), opens land then water with a 3 x 3 square (parts narrower than
    :data:`MIN_FEATURE_PX` flip; wider shapes keep their outline exactly), then flips every
    land or water component that holds no full 3 x 3 block (specks, noise): islands and
-   channels 3 px wide or more survive.
+   channels 3 px wide or more survive. :func:`keep_clear_ponds` gives back the small,
+   clearly blue ponds that lost a core pixel to their soft edge.
 5. :func:`load_grid` ties it together with the scale and georeference
    (:mod:`maps.georef`) into a :class:`maps.grid.OccupancyGrid` (which holds the distance to
    land, ``scipy.ndimage.distance_transform_edt``).
@@ -441,6 +446,101 @@ def blueness(rgb) -> np.ndarray:
     return rgb[..., 2] - 0.5 * (rgb[..., 0] + rgb[..., 1])
 
 
+SHORE_RIDGE_MIN_LUMA = 4.0
+"""Imagery with a bright shore line (surf, beach): the brighter of the median lumas one
+pixel either side of the shore must exceed the brighter of those three pixels into water and
+into land by this much (0..255) for :func:`refine_by_shore_ridge` to act."""
+
+SHORE_RIDGE_BAND_PX = 2
+SHORE_LUMA_SIGMA_PX = 0.7
+SHORE_NORMAL_SIGMA_PX = 1.5
+SHORE_BLUENESS_WEIGHT = 1.0
+SHORE_SCORE_OFFSET = 0.1
+"""Shore-ridge refinement: pixels within SHORE_RIDGE_BAND_PX of the shore are re-decided from
+the luma slope along the shore normal (luma smoothed by SHORE_LUMA_SIGMA_PX, the normal from
+blueness smoothed by SHORE_NORMAL_SIGMA_PX) plus SHORE_BLUENESS_WEIGHT x the blueness margin;
+water needs a score above SHORE_SCORE_OFFSET (the crest lies on the land's first pixel, the
+beach: a pixel with a flat slope and a middling colour is land). IoU is flat within about
+0.002 for weight 0.5..1.5, luma sigma 0.5..0.9, normal sigma 1..2.5, band 2..3 px and offset
+0.1..0.2, on the test charts and on imagery of other coasts."""
+
+
+def shore_luma_profile(luma: np.ndarray, water: np.ndarray, max_px: int = 3) -> dict:
+    """Median luma at signed distances from the shore of `water`: +d = d-th pixel into the
+    water, -d into the land (d = 1..max_px); NaN where fewer than 20 pixels lie there."""
+    w8 = np.asarray(water, dtype=np.uint8)
+    dw = np.round(cv2.distanceTransform(w8, cv2.DIST_L2, 3))
+    dl = np.round(cv2.distanceTransform(1 - w8, cv2.DIST_L2, 3))
+    sd = np.where(w8 > 0, dw, -dl).astype(np.int32)
+    out = {}
+    for d in [*range(-max_px, 0), *range(1, max_px + 1)]:
+        sel = sd == d
+        out[d] = float(np.median(luma[sel])) if sel.sum() >= 20 else float("nan")
+    return out
+
+
+def refine_by_shore_ridge(rgb, water: np.ndarray, beta: np.ndarray, beta_mid: float,
+                          beta_span: float) -> tuple[np.ndarray, float | None]:
+    """Put the shore on the crest of a bright shore line (imagery: surf, beach).
+
+    JPEG keeps luma at full resolution but smears colour (4:2:0 subsampling, coarse
+    quantisation in 16 x 16 blocks), so a shore found from blueness alone wanders by a pixel
+    or two and thin islands and channels shrink. Where the image shows a bright line along
+    the shore of `water` (:func:`shore_luma_profile`: the brighter of the pixels one either
+    side of the shore is at least SHORE_RIDGE_MIN_LUMA above the brighter of those three in;
+    a dark coastline stroke or a plain dark-to-bright step does not count), every pixel
+    within SHORE_RIDGE_BAND_PX of the shore is water iff luma falls towards the water (the
+    water side of the crest; "towards the water" is up the gradient of `beta`, the smoothed
+    blueness), plus a blueness term: water iff
+    -dY/dn / ridge + SHORE_BLUENESS_WEIGHT (beta - beta_mid) / beta_span > SHORE_SCORE_OFFSET.
+    Returns (mask, ridge height in luma levels), or (`water` unchanged, None) when there is
+    no such line (printed charts: their coastline stroke is dark).
+    """
+    water = np.asarray(water, dtype=bool)
+    if water.all() or not water.any() or beta_span <= 0:
+        return water, None
+    Y = cv2.cvtColor(np.asarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    prof = shore_luma_profile(Y, water)
+    ridge = max(prof[1], prof[-1]) - max(prof[3], prof[-3])
+    if not (np.isfinite(ridge) and ridge >= SHORE_RIDGE_MIN_LUMA):
+        return water, None
+    Ys = cv2.GaussianBlur(Y, (0, 0), SHORE_LUMA_SIGMA_PX, borderType=cv2.BORDER_REPLICATE)
+    bn = cv2.GaussianBlur(beta, (0, 0), SHORE_NORMAL_SIGMA_PX, borderType=cv2.BORDER_REPLICATE)
+    gyr, gyc = np.gradient(Ys)
+    gbr, gbc = np.gradient(bn)
+    dYdn = (gyr * gbr + gyc * gbc) / (np.hypot(gbr, gbc) + 1e-6)
+    score = -dYdn / ridge + SHORE_BLUENESS_WEIGHT * (beta - beta_mid) / beta_span
+    n = 2 * SHORE_RIDGE_BAND_PX + 1
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (n, n))
+    w8 = water.astype(np.uint8)
+    band = cv2.dilate(w8, k).astype(bool) & cv2.dilate(1 - w8, k).astype(bool)
+    out = water.copy()
+    out[band] = score[band] > SHORE_SCORE_OFFSET
+    return out, float(ridge)
+
+
+def blueness_levels(clusters: ColorClusters, water: np.ndarray, mixed: np.ndarray,
+                    ink: np.ndarray) -> tuple[float, float] | None:
+    """(water, land) :func:`blueness` of the solid (neither mixed nor ink) water and land
+    clusters, fraction-weighted; None when either kind has no solid cluster."""
+    pure = ~mixed & ~ink & (clusters.fraction > 0)
+    if not (pure & water).any() or not (pure & ~water).any():
+        return None
+    beta = blueness(clusters.centers_rgb)
+    f = clusters.fraction
+    return (float(np.average(beta[pure & water], weights=f[pure & water])),
+            float(np.average(beta[pure & ~water], weights=f[pure & ~water])))
+
+
+def pixel_blueness(rgb) -> np.ndarray:
+    """(H, W) float32 :func:`blueness` of every pixel, Gaussian-smoothed by
+    BLUENESS_SIGMA_PX (JPEG noise is blocky: average it a little)."""
+    beta = blueness(np.asarray(rgb, dtype=np.uint8))
+    if BLUENESS_SIGMA_PX > 0:
+        beta = cv2.GaussianBlur(beta, (0, 0), BLUENESS_SIGMA_PX, borderType=cv2.BORDER_REPLICATE)
+    return beta
+
+
 def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.ndarray,
                     ink: np.ndarray, *, by_blueness: bool = True) -> np.ndarray:
     """Raw water mask, (H, W) bool: the water flag of each pixel's cluster, refined pixel by
@@ -460,19 +560,13 @@ def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.n
         return raw
     rgb = np.asarray(rgb, dtype=np.uint8)
     if by_blueness:
-        beta = blueness(clusters.centers_rgb)
-        f = clusters.fraction
-        bw = float(np.average(beta[pure & water], weights=f[pure & water]))
-        bl = float(np.average(beta[pure & ~water], weights=f[pure & ~water]))
+        bw, bl = blueness_levels(clusters, water, mixed, ink)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                       (2 * BOUNDARY_BAND_PX + 1, 2 * BOUNDARY_BAND_PX + 1))
         w8 = raw.astype(np.uint8)
         band = cv2.dilate(w8, k).astype(bool) & cv2.dilate(1 - w8, k).astype(bool)
         sel = (band | mixed[clusters.labels]) & ~ink[clusters.labels]
-        beta_px = blueness(rgb)
-        if BLUENESS_SIGMA_PX > 0:  # JPEG noise is blocky: average it a little
-            beta_px = cv2.GaussianBlur(beta_px, (0, 0), BLUENESS_SIGMA_PX,
-                                       borderType=cv2.BORDER_REPLICATE)
+        beta_px = pixel_blueness(rgb)
         raw[sel] = beta_px[sel] > 0.5 * (bw + bl)
         return raw
     if not mixed.any():
@@ -538,6 +632,43 @@ def clean_mask(water, ink=None, *, min_feature_px: int = MIN_FEATURE_PX) -> np.n
     return drop_narrow_components(water, connectivity=4, min_feature_px=min_feature_px)
 
 
+POND_MIN_BLUENESS = 0.25
+"""A small pond kept by :func:`keep_clear_ponds` peaks at least this fraction of the way from
+the land/water blueness midpoint to the water clusters' blueness."""
+
+
+def keep_clear_ponds(raw: np.ndarray, free: np.ndarray, beta: np.ndarray, beta_mid: float,
+                     beta_water: float, *, min_feature_px: int = MIN_FEATURE_PX) -> np.ndarray:
+    """Give back the small, clearly blue water bodies that cleaning dropped.
+
+    A pond min_feature_px wide has a soft edge all round; losing one pixel of its core to
+    the blend drops it in :func:`clean_mask` (no full min_feature_px square left). A
+    4-connected water component of `raw` that the cleaned `free` mask lost entirely comes
+    back (as in `raw`) when it has at least min_feature_px**2 pixels, a full 2 x 2 block,
+    a pixel whose `beta` (smoothed :func:`blueness`) is at least POND_MIN_BLUENESS of the way
+    from `beta_mid` to `beta_water`, and does not touch the water of `free` (no merging).
+    """
+    raw = np.asarray(raw, dtype=bool)
+    free = np.asarray(free, dtype=bool)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(raw.astype(np.uint8), connectivity=4)
+    if n <= 1:
+        return free
+    core = cv2.erode(raw.astype(np.uint8), np.ones((2, 2), np.uint8), anchor=(0, 0),
+                     borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    ok = stats[:, cv2.CC_STAT_AREA] >= min_feature_px ** 2
+    has_core = np.zeros(n, dtype=bool)
+    has_core[lab[core]] = True
+    peak = np.full(n, -np.inf)
+    np.maximum.at(peak, lab.ravel(), np.asarray(beta, dtype=float).ravel())
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    near_free = cv2.dilate(free.astype(np.uint8), cross).astype(bool)
+    touches = np.zeros(n, dtype=bool)
+    touches[lab[near_free & raw]] = True
+    ok &= has_core & ~touches & (peak >= beta_mid + POND_MIN_BLUENESS * (beta_water - beta_mid))
+    ok[0] = False
+    return free | ok[lab] if ok.any() else free
+
+
 # --- 5. the whole chart --------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class ChartClassification:
@@ -550,6 +681,9 @@ class ChartClassification:
         clusters: the colour clusters (None for a two-level image).
         water_clusters, ink_clusters, mixed_clusters: (n_clusters,) bool (None for a
             two-level image).
+        shore_ridge_luma: height (luma levels) of the bright shore line the shore was put
+            on (:func:`refine_by_shore_ridge`), None when there was none. With a ridge
+            (imagery) no cluster counts as ink: ``ink_clusters`` is all False.
     """
 
     free: np.ndarray
@@ -559,6 +693,7 @@ class ChartClassification:
     water_clusters: np.ndarray | None = None
     ink_clusters: np.ndarray | None = None
     mixed_clusters: np.ndarray | None = None
+    shore_ridge_luma: float | None = None
 
 
 def classify_chart(rgb, *, n_clusters=None, water_color=None, water_pixel=None,
@@ -580,11 +715,24 @@ def classify_chart(rgb, *, n_clusters=None, water_color=None, water_pixel=None,
     survival = cluster_survival(clusters)
     mixed = find_mixed(clusters, water, survival)
     ink = find_ink(clusters, water, survival, mixed)
-    raw = classify_pixels(rgb, clusters, water, mixed, ink,
-                          by_blueness=water_color is None and water_pixel is None)
+    by_blueness = water_color is None and water_pixel is None
+    raw = classify_pixels(rgb, clusters, water, mixed, ink, by_blueness=by_blueness)
+    ridge = None
+    levels = blueness_levels(clusters, water, mixed, ink) if by_blueness else None
+    if levels is not None:
+        bw, bl = levels
+        beta = pixel_blueness(rgb)
+        raw, ridge = refine_by_shore_ridge(rgb, raw, beta, 0.5 * (bw + bl), bw - bl)
+    if ridge is not None:
+        # imagery: a bright shore line, no ink; a "thin" cluster there is the blend along
+        # the shore, already decided pixel by pixel
+        ink = np.zeros_like(ink)
     free = clean_mask(raw, ink[clusters.labels] if ink.any() else None)
+    if levels is not None:
+        free = keep_clear_ponds(raw, free, beta, 0.5 * (bw + bl), bw)
     return ChartClassification(free=free, raw_water=raw, two_level=False, clusters=clusters,
-                               water_clusters=water, ink_clusters=ink, mixed_clusters=mixed)
+                               water_clusters=water, ink_clusters=ink, mixed_clusters=mixed,
+                               shore_ridge_luma=ridge)
 
 
 @dataclass(frozen=True, eq=False)

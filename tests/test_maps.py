@@ -55,24 +55,79 @@ def test_chart_look_iou_and_connectivity(path):
     assert cmp.max_boundary_shift_px <= 1.5, f"{name}: boundary moved {cmp}"
 
 
-@pytest.mark.parametrize("path", _test_images("imagery"), ids=os.path.basename)
-def test_imagery_look_regression(path):
-    """Heavy-JPEG imagery: what the method reaches now (see the xfail below for the bar)."""
-    cmp = compare_masks(_truth(_name(path)), load_grid(path).free)
-    assert cmp.iou >= 0.93, cmp
-    assert cmp.merged == 0 and cmp.phantom == 0, cmp
-    assert cmp.max_boundary_shift_px <= 6, cmp
-
-
-@pytest.mark.xfail(strict=True, reason="issue 2 bar (IoU >= 0.98 and connectivity) not yet "
-                                       "met on every heavy-JPEG imagery chart")
-def test_imagery_look_meets_issue_bar():
-    bad = []
+def _imagery_bar_params():
+    out = []
     for path in _test_images("imagery"):
-        cmp = compare_masks(_truth(_name(path)), load_grid(path).free)
-        if cmp.iou < 0.98 or not cmp.connectivity_preserved:
-            bad.append((os.path.basename(path), round(cmp.iou, 4)))
-    assert not bad, bad
+        marks = ()
+        if _name(path) == "hatteras":
+            # the 19-px pond (4 x 6 px, 3 x 3 core) behind the barrier island: JPEG quality 24
+            # flattens the 16 x 16 px colour block holding it; its decoded blueness peaks at
+            # -12 against a land/water midpoint of +13 (its median was +25 before
+            # compression) while 1.5% of the land 3+ px from any water is bluer still, so no
+            # colour rule can find it without making land water elsewhere
+            marks = pytest.mark.xfail(strict=True, reason="hatteras: a 19-px pond that JPEG "
+                                                          "erases from the colour planes")
+        out.append(pytest.param(path, marks=marks, id=os.path.basename(path)))
+    return out
+
+
+@pytest.mark.parametrize("path", _test_images("imagery"), ids=os.path.basename)
+def test_imagery_look_iou_and_no_false_bodies(path):
+    """Heavy-JPEG imagery: the issue's IoU bar on every chart, no body split, merged or
+    invented, the shore within a few pixels, found on the bright shore line."""
+    loaded = load_chart(path)
+    cmp = compare_masks(_truth(_name(path)), loaded.grid.free)
+    assert cmp.iou >= 0.98, f"{_name(path)}: water IoU {cmp.iou:.4f} < 0.98"
+    assert cmp.split == 0 and cmp.merged == 0 and cmp.phantom == 0, cmp
+    assert cmp.max_boundary_shift_px <= 3, cmp
+    assert loaded.classification.shore_ridge_luma is not None
+
+
+@pytest.mark.parametrize("path", _imagery_bar_params())
+def test_imagery_look_meets_issue_bar(path):
+    cmp = compare_masks(_truth(_name(path)), load_grid(path).free)
+    assert cmp.iou >= 0.98 and cmp.connectivity_preserved, cmp
+
+
+def _smeared_shore_image(bright_shore: bool, chroma_sigma_px=2.0):
+    """A wavy shore, a lagoon and an island; soft edges, a sand line along the shore (or
+    none) and the colour planes blurred as JPEG's 4:2:0 subsampling and quantisation do."""
+    r, c = np.mgrid[:64, :64]
+    truth = c < 30 + 4 * np.sin(r / 6.0)
+    truth[18:24, 42:48] = True
+    truth[40:45, 8:13] = False
+    land = np.array([80, 95, 55], np.float32)
+    water = np.array([30, 100, 140], np.float32)
+    sand = np.array([190, 180, 140], np.float32)
+    near = cv2.dilate(truth.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    land_col = np.where(near[..., None] & bright_shore, sand, land)
+    a = cv2.GaussianBlur(truth.astype(np.float32), (0, 0), 0.8)[..., None]
+    img = np.clip(a * water + (1 - a) * land_col, 0, 255).astype(np.uint8)
+    ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb).astype(np.float32)
+    for k in (1, 2):
+        ycc[..., k] = cv2.GaussianBlur(ycc[..., k], (0, 0), chroma_sigma_px)
+    return truth, cv2.cvtColor(np.clip(ycc, 0, 255).astype(np.uint8), cv2.COLOR_YCrCb2RGB)
+
+
+def test_bright_shore_line_fixes_a_shore_smeared_in_colour(monkeypatch):
+    truth, img = _smeared_shore_image(True)
+    cls = chart.classify_chart(img, rng=np.random.default_rng(0))
+    assert cls.shore_ridge_luma is not None and cls.shore_ridge_luma > 30
+    cmp = compare_masks(truth, cls.free)
+    assert cmp.connectivity_preserved and cmp.max_boundary_shift_px <= 1.0, cmp
+    # from colour alone the lagoon closes and the shore wanders by 2 px
+    monkeypatch.setattr(chart, "SHORE_RIDGE_MIN_LUMA", float("inf"))
+    alone = compare_masks(truth, chart.classify_chart(img, rng=np.random.default_rng(0)).free)
+    assert alone.iou < cmp.iou - 0.01 and not alone.connectivity_preserved, alone
+
+
+def test_no_shore_line_no_ridge_step():
+    _, img = _smeared_shore_image(False)
+    assert chart.classify_chart(img, rng=np.random.default_rng(0)).shore_ridge_luma is None
+    # printed charts: the coastline stroke is dark, their ink is kept
+    loaded = load_chart(BUNDLED)
+    assert loaded.classification.shore_ridge_luma is None
+    assert loaded.classification.ink_clusters.any()
 
 
 def test_same_seed_gives_identical_grid():
@@ -196,6 +251,29 @@ def test_cleaning_keeps_3px_features_and_drops_specks():
     assert out[30, 2:33].all()
     assert out[12:15, 33:40].all()
     assert not out[25:27, 36:38].any()
+
+
+def test_clear_small_pond_is_given_back_after_cleaning():
+    raw = np.zeros((30, 30), bool)
+    raw[:, 20:] = True  # the sea
+    pond = np.zeros_like(raw)
+    pond[5:8, 5:8] = True
+    pond[8:10, 4:7] = True
+    pond[5, 5] = False  # 13 px, no full 3 x 3 block left: cleaning drops it
+    raw |= pond
+    free = clean_mask(raw)
+    assert not free[pond].any()
+    beta = np.where(raw, 40.0, -30.0)
+    kept = chart.keep_clear_ponds(raw, free, beta, beta_mid=5.0, beta_water=50.0)
+    assert np.array_equal(kept, free | pond)
+    # not blue enough, or a 2-px-wide smear: stays land
+    dull = np.where(pond, 10.0, beta)
+    assert np.array_equal(chart.keep_clear_ponds(raw, free, dull, 5.0, 50.0), free)
+    streak = raw & ~pond
+    streak[15, 2:15] = True
+    streak[16, 2:15] = False
+    assert np.array_equal(chart.keep_clear_ponds(streak, clean_mask(streak), beta, 5.0, 50.0),
+                          clean_mask(streak))
 
 
 def test_ink_on_the_shore_splits_down_the_middle():
