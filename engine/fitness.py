@@ -58,6 +58,27 @@ def _wrap(a):
     return np.where(w == -np.pi, np.pi, w)
 
 
+def sparse_basis(basis) -> tuple[np.ndarray, np.ndarray]:
+    """The banded form of a B-spline basis matrix: (first (S,) int32, weights (S, w)).
+
+    A clamped B-spline sample of order K depends on K consecutive control points only, so
+    row s of ``basis`` is zero outside columns ``first[s] .. first[s] + w - 1`` (w = the
+    widest band, K for a spline): ``basis[s, first[s] + m] = weights[s, m]``. Exact (the
+    entries are copied, not recomputed); a dense matrix with no band gives w = n_ctrl.
+    """
+    B = np.asarray(basis, dtype=np.float64)
+    S, K = B.shape
+    nz = B != 0.0
+    any_nz = nz.any(axis=1)
+    first = np.where(any_nz, np.argmax(nz, axis=1), 0)
+    last = np.where(any_nz, K - 1 - np.argmax(nz[:, ::-1], axis=1), 0)
+    w = int(max(1, (last - first + 1).max()))
+    first = np.minimum(first, K - w).astype(np.int32)
+    cols = first[:, None] + np.arange(w)[None, :]
+    weights = np.take_along_axis(B, cols, axis=1)
+    return first, np.ascontiguousarray(weights)
+
+
 def draw_static_radii(tracks, rng: np.random.Generator) -> np.ndarray:
     """"redraw" mode: nominal + N(0, sigma) (>= 0) for static obstacles, NaN for moving."""
     r = np.full(tracks.n_obs, np.nan)
@@ -179,8 +200,12 @@ class TaichiFitness:
         start, goal: (3,) fixed end points.
         basis: (n_samples, n_ctrl) B-spline basis (engine.bspline.clamped_basis).
         parallel: run members in parallel over the CPU threads (True) or on one thread.
-        block_dim: members per parallel block (a power of 2; 16 splits 100 members into 7
-            blocks shared by the threads).
+        min_iterations: the members are spread over a parallel loop of at least this many
+            iterations (member p at iteration p x spread), see "Why this shape".
+        sparse: use the banded form of the basis (:func:`sparse_basis`: each sample from
+            its K = 4 control points, ``first[s] .. first[s] + 3``) instead of the dense
+            row; the same numbers (exact zeros dropped from the same sums). Default
+            (None): banded from 8 control points on.
 
     Call: ``fitness(X (P, 3 (n_ctrl - 2)), static_radii=None) -> (cost (P,), penalty (P,))``;
     :meth:`evaluate` also returns the travel time and hit count.
@@ -194,18 +219,33 @@ class TaichiFitness:
     cos/sin(psi) are the horizontal direction (carried over a vertical segment),
     cos/sin(theta) = horiz/L, -dz/L, and wrap(psi_k - psi_{k-1}) = atan2(cross, dot) of
     consecutive headings; the two atan2 run only where an excess is possible (|dz| >
-    tan(theta_max) horiz; cos(dpsi) below a bound of cos(limit x mean dt)), and an
-    obstacle is skipped at once for a sample outside the box its table never leaves.
+    tan(theta_max) horiz; cos(dpsi) below a bound of cos(limit x mean dt)), the surge is
+    e . w (the track axis is e for every segment), the current's two components are one
+    interleaved lookup, and a static obstacle (a constant row of the table) is a baked-in
+    centre and radius. Two lookups are skipped where a bound proves there is no excess,
+    so the numbers do not change: the clearance is looked up only where the last looked-up
+    value minus kx |dx| + ky |dy| since (the bilinear field's Lipschitz constants along x
+    and y, measured from the field: 1 for a distance field) is not above the safety
+    distance, and a moving obstacle's table only where the gap to its edge at the last
+    lookup, minus the horizontal distance moved and (its top speed + growth) x the time
+    elapsed, is not above 0 (in open water most samples need neither).
     Why this shape: on the CPU backend every parallel task of a kernel costs ~0.1 ms of
-    thread wake-up here, so one pass beats one loop per stage; and Taichi hands each
-    thread blocks of >= 512 iterations unless ``block_dim`` says otherwise, so a loop
-    over 100 members needs ``block_dim`` to use both cores.
+    thread wake-up here, so one pass beats one loop per stage. Taichi 1.7's CPU range-for
+    runs a loop of a few hundred iterations on one thread whatever ``block_dim`` says
+    (measured: 100 or 256 iterations of heavy work, block_dim 1 or adaptive: CPU time =
+    wall time; 1024 iterations: 1.8-2x) and splits a longer one into contiguous shares,
+    so the P members sit at iterations 0, spread, 2 spread, ... of a loop of
+    P x spread >= ``min_iterations`` (1024) iterations and both threads get half of them
+    (100 members of 3300 square roots each: 3.0 -> 1.65 ms a call). On this kernel the
+    two vCPUs of the development machine give 1.4x at most (P = 1600, 16 ms a call), and
+    less at P = 100 where waking the second thread costs ~0.1 ms a launch.
     Floats are f64: in f32 a position 10 km from the origin has millimetre resolution,
     so a 5 m segment's length would carry ~1e-4 relative error, above the 1e-5 the
     tests hold the kernel to.
     """
 
-    def __init__(self, world, start, goal, basis, *, parallel: bool = True, block_dim: int = 16):
+    def __init__(self, world, start, goal, basis, *, parallel: bool = True,
+                 min_iterations: int = 1024, sparse: bool | None = None):
         import taichi as ti
 
         self._ti = ti
@@ -213,6 +253,8 @@ class TaichiFitness:
         if basis.ndim != 2 or basis.shape[0] < 2 or basis.shape[1] < 3:
             raise ValueError(f"basis must be (n_samples >= 2, n_ctrl >= 3), got {basis.shape}")
         self.S, self.K = basis.shape
+        self.parallel = bool(parallel)
+        self.min_iterations = int(min_iterations)
         self.D = 3 * (self.K - 2)
         self.world = world
         self.start = np.asarray(start, float).reshape(3)
@@ -220,33 +262,42 @@ class TaichiFitness:
         f64 = ti.f64
         grid, cur, obs = world.grid, world.current, world.obstacles
         self.basis = basis
-        self.B = ti.field(f64, shape=(self.S, self.K))
-        self.B.from_numpy(basis)
+        first, weights = sparse_basis(basis)
+        # the banded form (4 weights per sample for a cubic) where it saves work: by
+        # default from 8 control points on (measured: with 7 the dense row of register
+        # values is ~3 % faster than the band's indexed loads)
+        if sparse is None:
+            sparse = self.K >= 2 * weights.shape[1]
+        self.sparse = bool(sparse) and weights.shape[1] < self.K
+        self.band = weights.shape[1] if self.sparse else self.K
+        self.B = ti.field(f64, shape=(self.S, self.band))
+        self.B.from_numpy(weights if self.sparse else basis)
+        self.first = ti.field(ti.i32, shape=(self.S,))
+        self.first.from_numpy(first if self.sparse else np.zeros(self.S, np.int32))
         self.ends = ti.field(f64, shape=(2, 3))
         self.ends.from_numpy(np.stack([self.start, self.goal]))
         H, W = grid.shape
         self.clr = ti.field(f64, shape=(H, W))
         self.clr.from_numpy(np.ascontiguousarray(grid.clearance_north_up, dtype=np.float64))
         nx, ny = cur.shape
-        self.cu = ti.field(f64, shape=(nx, ny))
-        self.cv = ti.field(f64, shape=(nx, ny))
-        self.cu.from_numpy(np.ascontiguousarray(cur.u_north, dtype=np.float64))
-        self.cv.from_numpy(np.ascontiguousarray(cur.v_east, dtype=np.float64))
+        # (u_north, v_east) interleaved: one cell lookup, adjacent loads
+        self.cuv = ti.Vector.field(2, f64, shape=(nx, ny))
+        self.cuv.from_numpy(np.ascontiguousarray(
+            np.stack([cur.u_north, cur.v_east], axis=-1), dtype=np.float64))
         self.n_obs = int(obs.n_obs)
         no = max(self.n_obs, 1)
         n_t = int(obs.n_t)
-        self.ocx = ti.field(f64, shape=(no, n_t))
-        self.ocy = ti.field(f64, shape=(no, n_t))
-        self.orad = ti.field(f64, shape=(no, n_t))
+        # moving obstacles' tables, (x, y, R) interleaved; static ones (constant rows) are
+        # baked into the kernel as constants
+        self.otab = ti.Vector.field(3, f64, shape=(no, n_t))
         if self.n_obs:
-            self.ocx.from_numpy(np.ascontiguousarray(obs.center[..., 0], dtype=np.float64))
-            self.ocy.from_numpy(np.ascontiguousarray(obs.center[..., 1], dtype=np.float64))
-            self.orad.from_numpy(np.ascontiguousarray(obs.radius, dtype=np.float64))
+            self.otab.from_numpy(np.ascontiguousarray(
+                np.concatenate([obs.center, obs.radius[..., None]], axis=-1), dtype=np.float64))
         self._no_override = np.full(no, -1.0)
         self.n_launches = 0
-        self._kernel = self._build(H, W, nx, ny, n_t, bool(parallel), block_dim)
+        self._kernel = self._build(H, W, nx, ny, n_t, self.parallel)
 
-    def _build(self, H, W, nx, ny, n_t, parallel, block_dim):
+    def _build(self, H, W, nx, ny, n_t, parallel):
         ti = self._ti
         S, K, n_obs = self.S, self.K, self.n_obs
         grid, cur, obs = self.world.grid, self.world.current, self.world.obstacles
@@ -267,21 +318,36 @@ class TaichiFitness:
         w_pitch, w_yaw, w_land = float(wts.pitch), float(wts.yaw_rate), float(wts.land)
         w_obs, w_cur, w_hit = float(wts.obstacle), float(wts.current), float(wts.hit)
         slow_V = float(UNFLYABLE_SPEED_FRACTION) * V
-        B, ends, clr, cu, cv = self.B, self.ends, self.clr, self.cu, self.cv
-        ocx, ocy, orad = self.ocx, self.ocy, self.orad
+        B, first, ends, clr, cuv = self.B, self.first, self.ends, self.clr, self.cuv
+        sparse, band = self.sparse, self.band
+        otab = self.otab
         serial = not parallel
-        # per obstacle, the box it never leaves: [x_min, x_max, y_min, y_max] of centre
-        # -+ radius over the whole table (a sample outside it has no excess)
-        box, is_static = [], []
+        # per obstacle: constant (static: centre and radius fixed over the table) or moving
+        const, fixed = [], []
         for j in range(n_obs):
             c, r = obs.center[j], obs.radius[j]
-            box.append([float(np.min(c[:, 0] - r)), float(np.max(c[:, 0] + r)),
-                        float(np.min(c[:, 1] - r)), float(np.max(c[:, 1] + r))])
-            is_static.append(bool(obs.is_static[j]))
-        # Taichi's CPU range-for hands each thread blocks of >= 512 iterations unless told
-        # otherwise: a loop over 100 members would run on one thread
-        block = int(block_dim)
+            is_const = bool(np.all(c == c[:1]) and np.all(r == r[0]))
+            const.append(is_const)
+            fixed.append([float(c[0, 0]), float(c[0, 1]), float(r[0])])
+        any_moving = not all(const)
+        # per obstacle, how fast the gap to its edge can close by its own motion: the
+        # largest centre speed plus the largest radius growth over the table (m/s)
+        ospeed = []
+        for j in range(n_obs):
+            c, r = obs.center[j], obs.radius[j]
+            v = np.linalg.norm(np.diff(c, axis=0), axis=1).max(initial=0.0) / odt
+            gr = max(float(np.diff(r).max(initial=0.0)), 0.0) / odt
+            ospeed.append(float(v + gr) * (1 + 1e-9) + 1e-12)
+        ospeed = ospeed or [0.0]
+        no = max(n_obs, 1)
         tan_thmax = float(np.tan(thmax)) if thmax < np.pi / 2 else float("inf")
+        # Lipschitz constants of the bilinear clearance along x and y (the largest
+        # neighbour difference per metre; 1 for a distance field), with a hair of slack,
+        # and the skip threshold a little above the safety distance (rounding)
+        cn_up = np.asarray(grid.clearance_north_up, dtype=np.float64)
+        kx = float(np.abs(np.diff(cn_up, axis=0)).max(initial=0.0) / res) * (1 + 1e-9)
+        ky = float(np.abs(np.diff(cn_up, axis=1)).max(initial=0.0) / res) * (1 + 1e-9)
+        dsafe_skip = dsafe + 1e-6 * (1.0 + abs(dsafe))
 
         @ti.func
         def cell(x, x0, inv_dx, n: ti.template()):
@@ -299,117 +365,162 @@ class TaichiFitness:
         @ti.kernel
         def kernel(X: ti.types.ndarray(dtype=ti.f64, ndim=2),
                    rover: ti.types.ndarray(dtype=ti.f64, ndim=1),
-                   out: ti.types.ndarray(dtype=ti.f64, ndim=2)):
-            ti.loop_config(serialize=serial, block_dim=block)
-            for p in range(X.shape[0]):
-                t = 0.0  # time of passage of the current vertex
-                tot = 0.0  # penalty
-                nh = 0  # vertices with land or obstacle excess
-                xp, yp, zp = 0.0, 0.0, 0.0  # previous sample
-                ch, sh = 1.0, 0.0  # heading of the previous segment (psi = 0 before the first)
-                dtp = 0.0  # duration of the previous segment
-                # the member's control polygon, in registers
-                ctrl = ti.Matrix.zero(ti.f64, K, 3)
-                for d in ti.static(range(3)):
-                    ctrl[0, d] = ends[0, d]
-                    ctrl[K - 1, d] = ends[1, d]
-                    for k in ti.static(range(1, K - 1)):
-                        ctrl[k, d] = X[p, 3 * (k - 1) + d]
-                for s in range(S):
-                    # sample s = sum_k B[s, k] ctrl_k (Eq. 4)
-                    x, y, z = 0.0, 0.0, 0.0
-                    for k in ti.static(range(K)):
-                        b = B[s, k]
-                        x += b * ctrl[k, 0]
-                        y += b * ctrl[k, 1]
-                        z += b * ctrl[k, 2]
-                    # vertex: depth and land
-                    acc = w_depth * (ti.max(0.0, zmin - z) + ti.max(0.0, z - zmax))
-                    i0, i1, a = cell(x, 0.5 * res, inv_res, H)
-                    j0, j1, bb = cell(y, 0.5 * res, inv_res, W)
-                    land_ex = ti.max(0.0, dsafe - blend(clr, i0, i1, a, j0, j1, bb))
-                    acc += w_land * land_ex
-                    hit = land_ex > 0.0
-                    if s >= 1:
-                        # segment s-1 from the previous sample
-                        dx, dy, dz = x - xp, y - yp, z - zp
-                        horiz = ti.sqrt(dx * dx + dy * dy)
-                        L = ti.sqrt(horiz * horiz + dz * dz)
-                        ex, ey, ez = ch, sh, 0.0  # zero length: the kept heading
-                        ct, st = 1.0, 0.0
-                        if L > 0.0:
-                            inv_L = 1.0 / L
-                            ex, ey, ez = dx * inv_L, dy * inv_L, dz * inv_L
-                            ct, st = horiz * inv_L, -dz * inv_L
-                        mi0, mi1, ma = cell(0.5 * (x + xp), cx0, inv_cdx, nx)
-                        mj0, mj1, mb = cell(0.5 * (y + yp), cy0, inv_cdy, ny)
-                        cn = blend(cu, mi0, mi1, ma, mj0, mj1, mb)
-                        ce = blend(cv, mi0, mi1, ma, mj0, mj1, mb)
-                        cdot = cn * ex + ce * ey
-                        disc = V * V - (cn * cn + ce * ce - cdot * cdot)
-                        sg = cdot + ti.sqrt(ti.max(disc, 0.0))
-                        fly = disc >= 0.0 and sg > 0.0
-                        if not fly:
-                            sg = slow_V
-                            acc += w_cur * L
-                        dt = L / sg
-                        # track frame: heading carried over a segment with no horizontal extent
-                        chn, shn = ch, sh
-                        if horiz > 0.0:
-                            inv_h = 1.0 / horiz
-                            chn, shn = dx * inv_h, dy * inv_h
-                        wx, wy, wz = sg * ex - cn, sg * ey - ce, sg * ez
-                        u = chn * ct * wx + shn * ct * wy - st * wz
-                        if fly:
-                            u = ti.min(u, V)  # |(u, v, w)| = V: no rounding above it
-                        v = -shn * wx + chn * wy
-                        acc += w_surge * (ti.max(0.0, u - umax) + ti.max(0.0, umin - u))
-                        acc += w_sway * ti.max(0.0, ti.abs(v) - vmax)
-                        if ti.abs(dz) > tan_thmax * horiz:  # |theta| > theta_max (else 0)
-                            th = ti.atan2(-dz, horiz)
-                            acc += w_pitch * ti.max(0.0, ti.abs(th) - thmax)
-                        if s >= 2:
-                            # yaw rate at vertex s-1: wrap(psi_{s-1} - psi_{s-2}) / mean dt;
-                            # skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24 >= cos(q),
-                            # q = rate limit x mean dt (then |dpsi| <= q: no excess)
-                            mdt = 0.5 * (dtp + dt)
-                            q2 = (rmax * mdt) * (rmax * mdt)
-                            dot = ch * chn + sh * shn
-                            if mdt > 0.0 and dot < 1.0 - 0.5 * q2 + q2 * q2 / 24.0:
-                                dpsi = ti.atan2(ch * shn - sh * chn, dot)
-                                tot += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt) - rmax)
-                        t += dt
-                        ch, sh, dtp = chn, shn, dt
-                    if ti.static(n_obs > 0):
-                        # obstacles at the time of passage t_s
-                        k0, k1, w = cell(t, 0.0, inv_odt, n_t)
-                        osum = 0.0
-                        for j in ti.static(range(n_obs)):
-                            # skip at once outside the box the obstacle never leaves
-                            # (static obstacles: unless its radius is redrawn)
-                            if (ti.static(is_static[j]) and rover[j] >= 0.0) or (
-                                    x > box[j][0] and x < box[j][1]
-                                    and y > box[j][2] and y < box[j][3]):
-                                ox = (1.0 - w) * ocx[j, k0] + w * ocx[j, k1]
-                                oy = (1.0 - w) * ocy[j, k0] + w * ocy[j, k1]
-                                r = (1.0 - w) * orad[j, k0] + w * orad[j, k1]
-                                if rover[j] >= 0.0:
-                                    r = rover[j]
-                                d2 = (x - ox) * (x - ox) + (y - oy) * (y - oy)
-                                if d2 < r * r:
-                                    osum += r - ti.sqrt(d2)
-                        acc += w_obs * osum
-                        if osum > 0.0:
-                            hit = True
-                    if hit:
-                        nh += 1
-                    tot += acc
-                    xp, yp, zp = x, y, z
-                tot += w_hit * nh
-                out[p, 0] = t + tot
-                out[p, 1] = tot
-                out[p, 2] = t
-                out[p, 3] = nh
+                   out: ti.types.ndarray(dtype=ti.f64, ndim=2), spread: ti.i32):
+            # member p runs at iteration p * spread of a loop of P * spread: Taichi's CPU
+            # backend runs a range-for of fewer than ~1000 iterations on one thread and
+            # splits longer ones into contiguous shares, so the members are spread over
+            # >= 1024 iterations (the empty ones cost nothing measurable)
+            ti.loop_config(serialize=serial)
+            for q in range(X.shape[0] * spread):
+                if q % spread == 0:
+                    p = q // spread
+                    t = 0.0  # time of passage of the current vertex
+                    tot = 0.0  # penalty
+                    nh = 0  # vertices with land or obstacle excess
+                    xp, yp, zp = 0.0, 0.0, 0.0  # previous sample
+                    clb = -1e300  # lower bound on the clearance here (none yet)
+                    olb = ti.Vector([-1e300] * no)  # lower bounds on the moving obstacles' gaps
+                    ch, sh = 1.0, 0.0  # heading of the previous segment (psi = 0 before the first)
+                    dtp = 0.0  # duration of the previous segment
+                    rv = ti.Vector.zero(ti.f64, no)  # redrawn radii (< 0: the table's)
+                    for j in ti.static(range(n_obs)):
+                        rv[j] = rover[j]
+                    # the member's control polygon, in registers
+                    ctrl = ti.Matrix.zero(ti.f64, K, 3)
+                    for d in ti.static(range(3)):
+                        ctrl[0, d] = ends[0, d]
+                        ctrl[K - 1, d] = ends[1, d]
+                        for k in ti.static(range(1, K - 1)):
+                            ctrl[k, d] = X[p, 3 * (k - 1) + d]
+                    for s in range(S):
+                        # sample s = sum_k B[s, k] ctrl_k (Eq. 4)
+                        x, y, z = 0.0, 0.0, 0.0
+                        if ti.static(sparse):  # the band: B[s, first + m] = weights[s, m]
+                            j = first[s]
+                            for m in ti.static(range(band)):
+                                b = B[s, m]
+                                x += b * ctrl[j + m, 0]
+                                y += b * ctrl[j + m, 1]
+                                z += b * ctrl[j + m, 2]
+                        else:
+                            for k in ti.static(range(K)):
+                                b = B[s, k]
+                                x += b * ctrl[k, 0]
+                                y += b * ctrl[k, 1]
+                                z += b * ctrl[k, 2]
+                        # vertex: depth and land
+                        acc = w_depth * (ti.max(0.0, zmin - z) + ti.max(0.0, z - zmax))
+                        # clearance: looked up only where the Lipschitz bound carried
+                        # from the last lookup cannot rule out an excess (the bilinear
+                        # clearance moves by <= kx |dx| + ky |dy|), so open water costs
+                        # a few flops a sample and the excess is the same
+                        clb -= kx * ti.abs(x - xp) + ky * ti.abs(y - yp)
+                        land_ex = 0.0
+                        if clb <= dsafe_skip:
+                            i0, i1, a = cell(x, 0.5 * res, inv_res, H)
+                            j0, j1, bb = cell(y, 0.5 * res, inv_res, W)
+                            c_here = blend(clr, i0, i1, a, j0, j1, bb)
+                            clb = c_here
+                            land_ex = ti.max(0.0, dsafe - c_here)
+                        acc += w_land * land_ex
+                        hit = land_ex > 0.0
+                        hstep, dtstep = 0.0, 0.0  # horizontal length, duration of segment s-1
+                        if s >= 1:
+                            # segment s-1 from the previous sample
+                            dx, dy, dz = x - xp, y - yp, z - zp
+                            hh = dx * dx + dy * dy
+                            horiz = ti.sqrt(hh)
+                            L = ti.sqrt(hh + dz * dz)  # not from horiz: both roots at once
+                            ex, ey, ez = ch, sh, 0.0  # zero length: the kept heading
+                            if L > 0.0:
+                                inv_L = 1.0 / L
+                                ex, ey, ez = dx * inv_L, dy * inv_L, dz * inv_L
+                            mi0, mi1, ma = cell(0.5 * (x + xp), cx0, inv_cdx, nx)
+                            mj0, mj1, mb = cell(0.5 * (y + yp), cy0, inv_cdy, ny)
+                            c2 = blend(cuv, mi0, mi1, ma, mj0, mj1, mb)
+                            cn, ce = c2[0], c2[1]
+                            cdot = cn * ex + ce * ey
+                            disc = V * V - (cn * cn + ce * ce - cdot * cdot)
+                            sg = cdot + ti.sqrt(ti.max(disc, 0.0))
+                            fly = disc >= 0.0 and sg > 0.0
+                            if not fly:
+                                sg = slow_V
+                                acc += w_cur * L
+                            dt = L / sg
+                            # track frame: heading carried over a segment with no horizontal extent
+                            chn, shn = ch, sh
+                            if horiz > 0.0:
+                                inv_h = 1.0 / horiz
+                                chn, shn = dx * inv_h, dy * inv_h
+                            wx, wy, wz = sg * ex - cn, sg * ey - ce, sg * ez
+                            # u = R^T w along the track axis (cos psi cos theta, sin psi
+                            # cos theta, -sin theta) = e in every case (vertical and
+                            # zero-length segments included)
+                            u = ex * wx + ey * wy + ez * wz
+                            if fly:
+                                u = ti.min(u, V)  # |(u, v, w)| = V: no rounding above it
+                            v = -shn * wx + chn * wy
+                            acc += w_surge * (ti.max(0.0, u - umax) + ti.max(0.0, umin - u))
+                            acc += w_sway * ti.max(0.0, ti.abs(v) - vmax)
+                            if ti.abs(dz) > tan_thmax * horiz:  # |theta| > theta_max (else 0)
+                                th = ti.atan2(-dz, horiz)
+                                acc += w_pitch * ti.max(0.0, ti.abs(th) - thmax)
+                            if s >= 2:
+                                # yaw rate at vertex s-1: wrap(psi_{s-1} - psi_{s-2}) / mean dt;
+                                # skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24 >= cos(q),
+                                # q = rate limit x mean dt (then |dpsi| <= q: no excess)
+                                mdt = 0.5 * (dtp + dt)
+                                q2 = (rmax * mdt) * (rmax * mdt)
+                                dot = ch * chn + sh * shn
+                                if mdt > 0.0 and dot < 1.0 - 0.5 * q2 + q2 * q2 / 24.0:
+                                    dpsi = ti.atan2(ch * shn - sh * chn, dot)
+                                    tot += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt) - rmax)
+                            t += dt
+                            hstep, dtstep = horiz, dt
+                            ch, sh, dtp = chn, shn, dt
+                        if ti.static(n_obs > 0):
+                            # obstacles at the time of passage t_s
+                            k0, k1, w = 0, 0, 0.0
+                            if ti.static(any_moving):
+                                k0, k1, w = cell(t, 0.0, inv_odt, n_t)
+                            osum = 0.0
+                            for j in ti.static(range(n_obs)):
+                                if ti.static(const[j]):
+                                    # a constant row: its centre, and its radius unless redrawn
+                                    r = fixed[j][2]
+                                    if rv[j] >= 0.0:
+                                        r = rv[j]
+                                    ddx, ddy = x - fixed[j][0], y - fixed[j][1]
+                                    d2 = ddx * ddx + ddy * ddy
+                                    if d2 < r * r:
+                                        osum += r - ti.sqrt(d2)
+                                else:
+                                    # moving: the gap to its edge, |p - o(t)| - R(t), falls by
+                                    # <= horiz + (speed + growth) dt a segment; looked up only
+                                    # where that bound from the last lookup reaches 0
+                                    olb[j] -= hstep + ospeed[j] * dtstep
+                                    if olb[j] <= 1e-6:
+                                        o = (1.0 - w) * otab[j, k0] + w * otab[j, k1]
+                                        r = o[2]
+                                        if rv[j] >= 0.0:
+                                            r = rv[j]
+                                        gap = ti.sqrt((x - o[0]) * (x - o[0])
+                                                      + (y - o[1]) * (y - o[1])) - r
+                                        olb[j] = gap
+                                        if gap < 0.0:
+                                            osum -= gap
+                            acc += w_obs * osum
+                            if osum > 0.0:
+                                hit = True
+                        if hit:
+                            nh += 1
+                        tot += acc
+                        xp, yp, zp = x, y, z
+                    tot += w_hit * nh
+                    out[p, 0] = t + tot
+                    out[p, 1] = tot
+                    out[p, 2] = t
+                    out[p, 3] = nh
 
         return kernel
 
@@ -424,7 +535,8 @@ class TaichiFitness:
             sr = np.asarray(static_radii, float).reshape(self.n_obs)
             rover = np.ascontiguousarray(np.where(np.isfinite(sr), np.maximum(sr, 0.0), -1.0))
         out = np.empty((X.shape[0], 4), dtype=np.float64)
-        self._kernel(X, rover, out)
+        spread = max(1, -(-self.min_iterations // X.shape[0])) if self.parallel else 1
+        self._kernel(X, rover, out, spread)
         self.n_launches += 1
         return {"cost": out[:, 0], "penalty": out[:, 1], "time_s": out[:, 2],
                 "n_hits": out[:, 3].astype(np.int64)}

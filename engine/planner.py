@@ -5,18 +5,40 @@
 call of the population fitness (:class:`engine.fitness.TaichiFitness` unless another is
 given), then judges the best path densified to 2 m with ``engine.evaluate``.
 
+Recommended use: seed from the reference planner (``PlannerSettings.seed_from_reference``,
+default True). The reference route (engine.reference, a graph search in the current) is
+fitted by least squares (:func:`engine.bspline.fit_free_ctrl`) with as many free control
+points as it needs to follow the route (``auto_control_points``), repaired by a short
+deterministic compass search (:func:`repair_seed`) and placed as one member of the
+otherwise uniform initial population; the DE itself is unchanged (the paper's operators,
+F, CR, population and iterations). On the 7 coastline scenarios of tools/quality_table
+(5 seeds each) the seeded plan's median time is within 0.0-1.8 % of the reference and
+every best path is collision-free at 2 m; the paper's unseeded start (set the option to
+False) is within 3 % on 3 of 7 (0.2-11.6 % slower), collision-free on all 35 runs.
+
 Genome and bounds: the free control points flattened ``[x1, y1, z1, ...]``, x in
 [0, chart height], y in [0, chart width] (metres), z in [depth_min, depth_max].
 
-Samples: parameter-uniform, ``engine.bspline.n_samples_for`` -- spaced at most the safety
-distance for a path up to twice the start-goal distance (docs/model.md: then no gap
-between two samples clear of land lets a path cut a corner).
+Samples: parameter-uniform, :func:`default_n_samples` -- the safety distance apart along a
+path :func:`sample_detour` times the start-goal distance: 1.0 when seeded from the
+reference route (:data:`SAMPLE_DETOUR_SEEDED`), 1.5 unseeded (:data:`SAMPLE_DETOUR`).
 
 Search margin: the search scores paths in :func:`search_world`, the world with the safety
-distance and every obstacle radius grown by half the sample spacing
-(:func:`search_margin_m`, about half the safety distance), so that a path clear at its
-samples is clear along the whole curve; ``PlanResult.evaluation`` judges the best path in
-the true world. (``PlanResult.de`` costs are the search world's.)
+distance and every obstacle radius grown by the nominal sample spacing / sqrt(2)
+(:func:`search_margin_m`, 0.71 safety distances; docs/model.md: clearance falls by at most
+sqrt(2) m per metre), so that a path clear at its samples is clear along its chords;
+``PlanResult.evaluation`` judges the best path in the true world, densified to 2 m.
+(``PlanResult.de`` costs are the search world's.) Parameter-uniform samples are unevenly
+spaced where the control points are (a first free point far from the start stretches the
+first span), which is why the unseeded count assumes a 1.5x detour: with 1.0, 2 of 5
+unseeded runs on bedford let a moving obstacle slip between two samples 60-100 m apart.
+A seeded search ends near the route whose fit spreads the control points along it, and
+1.0 (a third fewer samples, so a third less fitness time) kept all 35 seeded runs of
+tools/quality_table collision-free and within 3 % of the reference.
+
+Control points: ``settings.control_points`` free points (the paper's 5); when seeding from
+the reference route, :func:`plan_path` raises the count where the route winds
+(``auto_control_points``, :func:`control_points_for_route`).
 
 Static radius modes (``settings.static_radius_mode``): "fixed" judges static obstacles by
 radius + k sigma; "redraw" draws nominal + N(0, sigma) for every static obstacle each
@@ -27,7 +49,7 @@ draw (one launch of 2P members), so that the greedy selection compares like with
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -40,6 +62,22 @@ from maps.errors import InputError
 
 DENSE_STEP_M = 2.0
 """Spacing of the final check of the best path (m)."""
+
+SAMPLE_DETOUR = 1.5
+"""Samples per path, unseeded search: the safety distance apart along a path
+``SAMPLE_DETOUR`` times the start-goal distance (:func:`engine.bspline.n_samples_for`);
+see the module notes."""
+
+SAMPLE_DETOUR_SEEDED = 1.0
+"""The same, for a search seeded from the reference route (see the module notes)."""
+
+ROUTE_TOLERANCE = 2.0
+"""``auto_control_points``: the seed's spline fit must follow the reference route within
+this many safety distances (:func:`control_points_for_route`)."""
+
+LIPSCHITZ = float(np.sqrt(2.0))
+"""Bound on how fast clearance falls along a path, m per m (docs/model.md: the bilinear
+interpolant has |d/dx|, |d/dy| <= 1)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,29 +139,57 @@ def _ensure_taichi():
         pass
 
 
-def search_margin_m(start, goal, n_samples: int) -> float:
+def search_margin_m(start, goal, n_samples: int, detour: float = SAMPLE_DETOUR) -> float:
     """Margin added to the safety distance and to every obstacle radius while searching:
-    half the sample spacing of a path twice the start-goal distance.
+    ``spacing / sqrt(2)``, the spacing that of ``n_samples`` samples along a path
+    ``detour`` times the start-goal distance.
 
-    Clearance and the distance to an obstacle's edge both change by at most 1 m per metre
-    along the path, so samples kept ``margin`` beyond a limit keep the whole curve within
-    it wherever the spacing is <= 2 margin. Without it the optimum is tangent to land or an
-    obstacle at the samples and nibbles a few centimetres between them.
+    Between two samples ``D`` apart, no point is more than ``D / 2`` from a sample, and
+    clearance falls by at most sqrt(2) m per metre (docs/model.md), the distance to an
+    obstacle's edge by at most 1 m per metre (plus its own motion, well under 0.4 of the
+    vehicle's ground speed here): samples kept ``D / sqrt(2)`` beyond a limit keep the
+    chord between them within it. Without a margin the optimum is tangent to land or an
+    obstacle at the samples and nibbles a few centimetres between them. Where a path is
+    longer than ``detour`` times the distance its samples are further apart; the final
+    2 m check (``PlanResult.evaluation``) judges it in the true world.
     """
     d = float(np.linalg.norm(np.asarray(goal, float) - np.asarray(start, float)))
-    return d / max(int(n_samples) - 1, 1)
+    return float(detour) * d / max(int(n_samples) - 1, 1) / LIPSCHITZ
 
 
-def search_world(world, margin_m: float):
+def current_gradient_bound(current) -> float:
+    """A bound G (1/s) on how fast the sampled current changes: |c(p) - c(q)| <= G |p - q|
+    for the bilinear field (the largest node differences per metre along each axis)."""
+    def axis(f, h, ax):
+        return float(np.abs(np.diff(f, axis=ax)).max(initial=0.0)) / h
+
+    gu = np.hypot(axis(current.u_north, current.dx, 0), axis(current.u_north, current.dy, 1))
+    gv = np.hypot(axis(current.v_east, current.dx, 0), axis(current.v_east, current.dy, 1))
+    return float(np.hypot(gu, gv))
+
+
+def sway_margin_mps(world, spacing_m: float) -> float:
+    """How much the search lowers the sway limit: G x spacing / 2
+    (:func:`current_gradient_bound`), the most the current (so the sway, |c x heading|,
+    for one heading) can differ between a segment's midpoint, where the model samples it,
+    and any point of the segment; at most a quarter of the limit. The curve's turning
+    between samples is not covered: the final 2 m check still judges the path."""
+    g = current_gradient_bound(world.current) * 0.5 * float(spacing_m)
+    return float(min(g, 0.25 * world.vehicle.sway_max_mps))
+
+
+def search_world(world, margin_m: float, sway_margin: float = 0.0):
     """The world the search scores paths in: safety distance and obstacle radii
-    (table and nominal) grown by ``margin_m``. The final check uses the true world."""
+    (table and nominal) grown by ``margin_m``, the sway limit lowered by ``sway_margin``
+    (m/s). The final check uses the true world."""
     from dataclasses import replace
 
     from engine.obstacles import ObstacleTracks
 
-    if margin_m <= 0:
+    if margin_m <= 0 and sway_margin <= 0:
         return world
-    veh = replace(world.vehicle, safety_distance_m=world.vehicle.safety_distance_m + margin_m)
+    veh = replace(world.vehicle, safety_distance_m=world.vehicle.safety_distance_m + margin_m,
+                  sway_max_mps=max(world.vehicle.sway_max_mps - sway_margin, 0.0))
     obs = world.obstacles
     if obs.n_obs:
         obs = ObstacleTracks(obs.dt_s, obs.center, obs.radius + margin_m, obs.is_static,
@@ -131,22 +197,44 @@ def search_world(world, margin_m: float):
     return replace(world, vehicle=veh, obstacles=obs)
 
 
+def default_n_samples(world, start, goal, detour: float = SAMPLE_DETOUR) -> int:
+    """Samples per path during the search: the safety distance apart along a path
+    ``detour`` times the start-goal distance (at least 32)."""
+    return n_samples_for(start, goal, world.vehicle.safety_distance_m, detour=detour)
+
+
+def sample_detour(settings) -> float:
+    """The detour the sample count assumes: :data:`SAMPLE_DETOUR_SEEDED` when the search
+    is seeded from the reference route, else :data:`SAMPLE_DETOUR`."""
+    return SAMPLE_DETOUR_SEEDED if settings.seed_from_reference else SAMPLE_DETOUR
+
+
 def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
-                 margin_m: float | None = None) -> TaichiFitness:
+                 margin_m: float | None = None, detour: float | None = None,
+                 sway_margin: bool = False) -> TaichiFitness:
     """The Taichi fitness :func:`plan_path` would build (reuse it across plans of one
     world/start/goal/settings to pay the compile once).
 
     It scores paths in :func:`search_world` (margin default :func:`search_margin_m`);
-    ``fitness.world`` is that world.
+    ``fitness.world`` is that world. ``n_samples`` defaults to :func:`default_n_samples`
+    (``detour``, default :func:`sample_detour`, sets both). ``sway_margin``: also lower the sway limit by
+    :func:`sway_margin_mps` (off by default: measured on naeroyfjord, 1.92 m/s current,
+    it makes the seeded plans feasible at the 2 m check in 5 of 5 seeds instead of 0,
+    their sway otherwise ~0.001 m/s over the limit between samples, but 4.1 % slower
+    than the reference instead of 1.5 %).
     """
     _ensure_taichi()
     n_ctrl = int(settings.control_points) + 2
+    if detour is None:
+        detour = sample_detour(settings)
     if n_samples is None:
-        n_samples = n_samples_for(start, goal, world.vehicle.safety_distance_m)
+        n_samples = default_n_samples(world, start, goal, detour)
     if margin_m is None:
-        margin_m = search_margin_m(start, goal, n_samples)
+        margin_m = search_margin_m(start, goal, n_samples, detour)
     basis = clamped_basis(n_ctrl, n_samples, settings.spline_order)
-    fit = TaichiFitness(search_world(world, margin_m), start, goal, basis)
+    # the spacing margin_m stands for
+    sway = sway_margin_mps(world, LIPSCHITZ * margin_m) if sway_margin else 0.0
+    fit = TaichiFitness(search_world(world, margin_m, sway), start, goal, basis)
     fit.margin_m = float(margin_m)
     return fit
 
@@ -172,6 +260,46 @@ def seed_from_reference(world, start, goal, settings) -> np.ndarray:
     ref = reference_path(world, start, goal)
     return fit_free_ctrl(ref.xyz, start, goal, int(settings.control_points),
                          settings.spline_order)
+
+
+def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
+                      step_m: float = DENSE_STEP_M) -> float:
+    """How far the least-squares spline fit of ``n_free`` free control points strays from
+    a route: the horizontal Hausdorff distance (m) between the route and the fitted
+    curve, both sampled every ``step_m``."""
+    from scipy.spatial import cKDTree
+
+    route = np.asarray(route, dtype=float)
+    free = fit_free_ctrl(route, start, goal, int(n_free), order)
+    curve = dense_samples(control_polygon(start, goal, free), order, step_m)[:, :2]
+    seg = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    q = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step_m)) + 1, 2))
+    pts = np.stack([np.interp(q, s, route[:, 0]), np.interp(q, s, route[:, 1])], axis=1)
+    return float(max(cKDTree(curve).query(pts)[0].max(), cKDTree(pts).query(curve)[0].max()))
+
+
+def control_points_for_route(route, start, goal, n_min: int, *, tol_m: float,
+                             order: int = 4, n_max: int | None = None) -> int:
+    """The fewest free control points, from ``n_min`` up to ``n_max`` (default
+    ``max(2 n_min, n_min + 6)``), whose spline fit follows ``route`` within ``tol_m``
+    (:func:`route_deviation_m`); the closest-fitting count if none does.
+
+    Where a channel winds, the paper's 5 free points cannot bend with it: the seeded
+    member then starts off the fast route and the search settles on a slower one.
+    :func:`plan_path` uses this with ``tol_m`` = :data:`ROUTE_TOLERANCE` x the safety
+    distance when it seeds from the reference route (``auto_control_points``).
+    """
+    n_min = int(n_min)
+    n_max = max(2 * n_min, n_min + 6) if n_max is None else int(n_max)
+    best_n, best_dev = n_min, np.inf
+    for n in range(n_min, max(n_max, n_min) + 1):
+        dev = route_deviation_m(route, start, goal, n, order)
+        if dev <= tol_m:
+            return n
+        if dev < best_dev:
+            best_n, best_dev = n, dev
+    return best_n
 
 
 def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
@@ -206,7 +334,8 @@ def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
 
 
 def plan_path(world, start, goal, settings, *, init=None, fitness=None,
-              callback: Callable | None = None, n_samples: int | None = None) -> PlanResult:
+              callback: Callable | None = None, n_samples: int | None = None,
+              auto_control_points: bool = True) -> PlanResult:
     """Plan a path from ``start`` to ``goal`` (xyz, NED metres) with the paper's DE.
 
     Args:
@@ -228,7 +357,14 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
         callback: ``callback(generation, best_cost, best_penalty)`` after the initial
             population (generation 0) and every generation; returning True stops.
         n_samples: samples per path during the search (default
-            :func:`engine.bspline.n_samples_for` with the safety distance).
+            :func:`default_n_samples`).
+        auto_control_points: when seeding from a route (the reference planner's, or an
+            ``init`` polyline) and no ``fitness`` is given, raise ``control_points`` to
+            :func:`control_points_for_route` (the fewest, from ``settings.control_points``
+            up, whose fit follows the route within :data:`ROUTE_TOLERANCE` safety
+            distances): a winding channel gets more. Never lowers it; off with False or
+            a given ``fitness`` (whose control points must match the settings).
+            ``PlanResult.ctrl`` shows the count used.
 
     Returns:
         :class:`PlanResult`; the same settings (seed included) give the same path.
@@ -244,6 +380,26 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     n_free = int(settings.control_points)
     if n_free < 1:
         raise InputError(f"planner control_points must be >= 1, got {settings.control_points}")
+    guess = route = None
+    if settings.seed_from_reference:
+        if init is None:
+            from engine.reference import reference_path
+
+            route = reference_path(world, start, goal).xyz
+        else:
+            guess = np.asarray(init, dtype=float)
+            if guess.ndim != 2 or guess.shape[1] != 3 or not np.all(np.isfinite(guess)):
+                raise InputError(f"init must be ({n_free}, 3) control points or an (M, 3) "
+                                 f"polyline of finite numbers, got shape {guess.shape}")
+            if guess.shape[0] != n_free:  # a route (e.g. the reference's): fit the spline
+                route, guess = guess, None
+        if route is not None and auto_control_points and fitness is None:
+            n_free = control_points_for_route(
+                route, start, goal, n_free, order=settings.spline_order,
+                tol_m=ROUTE_TOLERANCE * world.vehicle.safety_distance_m)
+            settings = replace(settings, control_points=n_free)
+        if route is not None:
+            guess = fit_free_ctrl(route, start, goal, n_free, settings.spline_order)
     n_ctrl = n_free + 2
     order = effective_order(n_ctrl, settings.spline_order)
     if fitness is None:
@@ -255,17 +411,10 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
                              + (f" and {n_samples}" if n_samples else ""))
         n_samples = fitness.S
     elif n_samples is None:
-        n_samples = n_samples_for(start, goal, world.vehicle.safety_distance_m)
+        n_samples = default_n_samples(world, start, goal, sample_detour(settings))
     rng = np.random.default_rng(settings.seed)
     members = None
-    if settings.seed_from_reference:
-        guess = seed_from_reference(world, start, goal, settings) if init is None else init
-        guess = np.asarray(guess, dtype=float)
-        if guess.ndim != 2 or guess.shape[1] != 3 or not np.all(np.isfinite(guess)):
-            raise InputError(f"init must be ({n_free}, 3) control points or an (M, 3) "
-                             f"polyline of finite numbers, got shape {guess.shape}")
-        if guess.shape[0] != n_free:  # a route (e.g. the reference's): fit the spline to it
-            guess = fit_free_ctrl(guess, start, goal, n_free, settings.spline_order)
+    if guess is not None:
         bounds = search_bounds(world, n_free)
         x, _, _ = repair_seed(fitness, guess.reshape(-1), bounds,
                               4.0 * max(world.vehicle.safety_distance_m, 1.0))

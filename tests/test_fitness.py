@@ -137,3 +137,50 @@ def test_kernel_vertical_and_degenerate_segments(world, taichi_arch):
         ev = evaluate_path(world, xyz[i])
         assert out["cost"][i] == pytest.approx(ev.cost, rel=1e-9)
         assert out["n_hits"][i] == ev.n_hits
+
+
+def test_sparse_basis_is_exact_and_kernel_paths_agree(world, taichi_arch):
+    from engine.fitness import sparse_basis
+
+    for n_ctrl, n_s in ((7, 90), (12, 150), (4, 33)):
+        B = clamped_basis(n_ctrl, n_s)
+        first, w = sparse_basis(B)
+        assert w.shape == (n_s, min(4, n_ctrl))
+        dense = np.zeros_like(B)
+        np.put_along_axis(dense, first[:, None] + np.arange(w.shape[1]), w, axis=1)
+        np.testing.assert_array_equal(dense, B)  # the band holds every nonzero
+    # the banded kernel (4 weights per sample) gives the dense one's numbers
+    X = _population(np.random.default_rng(7), 30)
+    B = clamped_basis(7, 120)
+    a = TaichiFitness(world, START, GOAL, B, sparse=True)
+    b = TaichiFitness(world, START, GOAL, B, sparse=False)
+    assert a.sparse and a.band == 4 and not b.sparse
+    assert TaichiFitness(world, START, GOAL, clamped_basis(10, 60)).sparse  # auto: >= 8
+    ra, rb = a.evaluate(X), b.evaluate(X)
+    np.testing.assert_allclose(ra["cost"], rb["cost"], rtol=1e-12)
+    np.testing.assert_array_equal(ra["n_hits"], rb["n_hits"])
+
+
+def test_skipped_lookups_match_on_a_steep_clearance_field(taichi_arch):
+    # the kernel skips clearance and moving-obstacle lookups where a Lipschitz bound
+    # from the last lookup rules out an excess; with a clearance field much steeper than
+    # a distance field (and a fast obstacle) the bound must follow, so the costs still
+    # match the twin
+    from dataclasses import replace as dc_replace
+
+    w = _world()
+    g = w.grid
+    steep = OccupancyGrid(g.free, g.meters_per_pixel, g.georef,
+                          np.where(g.clearance_m > 0, 3.0 * g.clearance_m, g.clearance_m)
+                          + 40.0 * np.sin(np.arange(g.shape[1]) / 2.0)[None, :])
+    tracks = build_tracks([StaticObstacle(700, 500, 40, 5)],
+                          [MovingObstacle(100, 100, 30, (2.5, 2.5), growth=0.05)],
+                          w.current, 3000.0)
+    ws = dc_replace(w, grid=steep, obstacles=tracks)
+    X = _population(np.random.default_rng(9), 30)
+    B = clamped_basis(7, 150)
+    out = TaichiFitness(ws, START, GOAL, B).evaluate(X)
+    twin = numpy_batch_cost(ws, path_samples(X, START, GOAL, B))
+    np.testing.assert_allclose(out["cost"], twin["cost"], rtol=1e-10)
+    np.testing.assert_array_equal(out["n_hits"], twin["n_hits"])
+    assert np.any(twin["n_hits"] > 0)

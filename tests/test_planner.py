@@ -9,7 +9,7 @@ from engine.world import PlannerSettings
 from maps.errors import InputError
 from test_fitness import GOAL, START, _world
 
-SMALL = PlannerSettings(population=30, iterations=60, seed=3)
+SMALL = PlannerSettings(population=30, iterations=60, seed=3, seed_from_reference=False)
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +100,10 @@ def test_repair_seed_never_worse(world, fitness):
 def test_search_world_margin(world):
     from engine.planner import search_margin_m, search_world
 
-    m = search_margin_m(START, GOAL, 201)
-    assert m == pytest.approx(np.linalg.norm(GOAL - START) / 200)
+    m = search_margin_m(START, GOAL, 201, detour=1.0)
+    # the spacing of 201 samples on the straight line, over sqrt(2) (clearance Lipschitz)
+    assert m == pytest.approx(np.linalg.norm(GOAL - START) / 200 / np.sqrt(2))
+    assert search_margin_m(START, GOAL, 201, detour=2.0) == pytest.approx(2 * m)
     sw = search_world(world, m)
     assert sw.vehicle.safety_distance_m == pytest.approx(world.vehicle.safety_distance_m + m)
     np.testing.assert_allclose(sw.obstacles.radius, world.obstacles.radius + m)
@@ -120,3 +122,68 @@ def test_init_polyline_is_fitted(world, fitness):
     assert seen[0] <= fitness(guess.reshape(1, -1))[0][0] + 1e-9
     with pytest.raises(InputError, match="init"):
         plan_path(world, START, GOAL, s, init=np.zeros((4, 2)), fitness=fitness)
+
+
+def test_control_points_for_route_follows_a_winding_route():
+    from engine.planner import control_points_for_route, route_deviation_m
+
+    # a zig-zag of 9 legs 300 m wide: 5 free points cannot follow it, more can
+    t = np.linspace(0.0, 1.0, 10)
+    zig = np.stack([100 + 800 * t, 300 + 300 * (np.arange(10) % 2), 10 + 0 * t], axis=1)
+    a, b = zig[0], zig[-1]
+    d5 = route_deviation_m(zig, a, b, 5)
+    n = control_points_for_route(zig, a, b, 5, tol_m=40.0)
+    assert d5 > 40.0 and n > 5 and route_deviation_m(zig, a, b, n) <= 40.0
+    assert route_deviation_m(zig, a, b, n - 1) > 40.0  # the fewest that do
+    # a straight route keeps the count asked for (never lowered)
+    line = np.linspace(a, b, 20)
+    assert control_points_for_route(line, a, b, 5, tol_m=1.0) == 5
+    assert control_points_for_route(line, a, b, 3, tol_m=1.0) == 3
+
+
+def test_auto_control_points_in_plan_path(world, taichi_arch):
+    # a route that bends hard around the island: seeding raises the control points
+    route = np.array([START, [200.0, 500.0, 10.0], [300.0, 1000.0, 10.0], [500.0, 1000.0, 10.0],
+                      [520.0, 700.0, 10.0], [700.0, 650.0, 10.0], [850.0, 1100.0, 15.0], GOAL])
+    s = replace(SMALL, control_points=3, seed_from_reference=True, iterations=2, population=12)
+    auto = plan_path(world, START, GOAL, s, init=route)
+    fixed = plan_path(world, START, GOAL, s, init=route, auto_control_points=False)
+    assert fixed.ctrl.shape == (5, 3)
+    assert auto.ctrl.shape[0] > 5
+
+
+def test_sway_margin_is_opt_in_and_bounded(world, taichi_arch):
+    from engine.planner import current_gradient_bound, sway_margin_mps, search_world
+
+    g = current_gradient_bound(world.current)
+    assert g > 0
+    # a point q metres from a node moves the interpolated current by at most g q
+    cur = world.current
+    p = np.array([[400.0, 300.0]])
+    for d in (np.array([[7.0, 0.0]]), np.array([[0.0, -5.0]]), np.array([[3.0, 4.0]])):
+        assert np.linalg.norm(cur.sample(p + d) - cur.sample(p)) <= g * np.linalg.norm(d) + 1e-12
+    m = sway_margin_mps(world, 10.0)
+    assert m == pytest.approx(min(5.0 * g, 0.25 * world.vehicle.sway_max_mps))
+    sw = search_world(world, 0.0, m)
+    assert sw.vehicle.sway_max_mps == pytest.approx(world.vehicle.sway_max_mps - m)
+    f0 = make_fitness(world, START, GOAL, SMALL, n_samples=40)
+    f1 = make_fitness(world, START, GOAL, SMALL, n_samples=40, sway_margin=True)
+    assert f0.world.vehicle.sway_max_mps == world.vehicle.sway_max_mps
+    assert f1.world.vehicle.sway_max_mps < world.vehicle.sway_max_mps
+
+
+def test_sample_count_follows_seeding(world, taichi_arch):
+    from engine.planner import (SAMPLE_DETOUR, SAMPLE_DETOUR_SEEDED, default_n_samples,
+                                sample_detour, search_margin_m)
+
+    seeded, paper = replace(SMALL, seed_from_reference=True), SMALL
+    assert sample_detour(seeded) == SAMPLE_DETOUR_SEEDED < SAMPLE_DETOUR == sample_detour(paper)
+    n_s = default_n_samples(world, START, GOAL, sample_detour(seeded))
+    n_p = default_n_samples(world, START, GOAL, sample_detour(paper))
+    assert n_s < n_p
+    # spacing along a path detour x the distance stays at the safety distance
+    d = np.linalg.norm(GOAL - START)
+    assert SAMPLE_DETOUR * d / (n_p - 1) <= world.vehicle.safety_distance_m
+    f = make_fitness(world, START, GOAL, seeded)
+    assert f.S == n_s
+    assert f.margin_m == pytest.approx(search_margin_m(START, GOAL, n_s, SAMPLE_DETOUR_SEEDED))

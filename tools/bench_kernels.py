@@ -7,15 +7,21 @@ before the clock is read.
 
 * compile: the first TaichiFitness call (kernel compilation, or a load from the offline
   cache on a second run),
-* population fitness per generation (P = 100): Taichi (all threads, and one thread) vs
-  the vectorised NumPy twin vs ``engine.evaluate.evaluate_path`` per member,
-* a full plan (100 x 200, paper settings) with ``engine.planner.plan_path``,
+* population fitness per generation (P = 100), on the 201 populations of a real plan:
+  Taichi (all threads, and one thread; and one random population repeated, which
+  flatters the kernel) vs the vectorised NumPy twin vs ``engine.evaluate.evaluate_path``
+  per member, and the DE's own ask/tell per generation,
+* a full plan (100 x 200, paper DE settings) with ``engine.planner.plan_path``: the
+  default (seeded from the reference route, its samples) and unseeded (the paper's
+  start, more samples; see engine.planner),
 * scipy.optimize.differential_evolution(vectorized=True, the same population and
   iterations, polish off) on the NumPy fitness: the vectorised twin (run in full) and
   evaluate_path per member (run for ``--scipy-loop-iterations`` generations and scaled to
   200, labelled as such).
 
-Usage: ``python -m tools.bench_kernels [--scenario benoits-a] [--reps 200]``
+The machine is shared: the load average is printed with every section; rerun when high.
+
+Usage: ``python -m tools.bench_kernels [--scenario benoits-a] [--reps 200] [--plans 3]``
 """
 
 from __future__ import annotations
@@ -30,6 +36,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load() -> str:
+    """The 1-minute load average (other engineers share the machine)."""
+    return f"{os.getloadavg()[0]:.2f}"
 
 
 def _clock(fn, reps, sync):
@@ -63,9 +74,9 @@ def main(argv=None) -> int:
     import taichi as ti
     from scipy.optimize import differential_evolution
 
-    from engine.bspline import n_samples_for
     from engine.fitness import TaichiFitness, numpy_population_cost
-    from engine.planner import make_fitness, plan_path, search_bounds
+    from engine.planner import (default_n_samples, make_fitness, plan_path, sample_detour,
+                                search_bounds)
     from engine.world import PlannerSettings
     from tools.quality_table import CASES, build_case
 
@@ -73,7 +84,7 @@ def main(argv=None) -> int:
     world, start, goal, _, desc = build_case(case)
     settings = PlannerSettings()
     P, D = settings.population, 3 * settings.control_points
-    S = n_samples_for(start, goal, world.vehicle.safety_distance_m)
+    S = default_n_samples(world, start, goal, sample_detour(settings))
     print(f"# bench_kernels: {case.name} ({desc})")
     print(f"backend {arch}, cpu threads {ti.lang.impl.current_cfg().cpu_max_num_threads}, "
           f"os.cpu_count {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}; "
@@ -89,7 +100,7 @@ def main(argv=None) -> int:
     fit(X)
     ti.sync()
     t_compile = time.perf_counter() - t0
-    fit1 = TaichiFitness(world, start, goal, fit_basis(fit), parallel=False)
+    fit1 = TaichiFitness(fit.world, start, goal, fit_basis(fit), parallel=False)
     fit1(X)
     print(f"first call (build + compile or offline-cache load): {t_compile * 1e3:.0f} ms")
     if args.only_compile:
@@ -99,34 +110,82 @@ def main(argv=None) -> int:
               f"warm cache {probe[1]:.0f} ms (first fitness call)")
 
     # --- population fitness per generation -------------------------------------------
+    # timed on the 201 populations of a real plan (a fixed population called again and
+    # again flatters the kernel: its branches are learnt by the predictor)
     basis = fit_basis(fit)
-    t_ti = _clock(lambda: fit(X), args.reps, ti.sync)
-    t_ti1 = _clock(lambda: fit1(X), args.reps, ti.sync)
-    t_np = _clock(lambda: numpy_population_cost(world, start, goal, X, basis),
-                  max(5, args.reps // 20), lambda: None)
-    t_loop = _clock(lambda: numpy_population_cost(world, start, goal, X, basis,
+    sworld = fit.world  # the search world the planner's fitness scores in
+    pops = []
+
+    def recording(Xp, static_radii=None):
+        pops.append(np.array(Xp))
+        return fit(Xp, static_radii)
+
+    recording.world, recording.margin_m = sworld, fit.margin_m
+    plan_path(world, start, goal, settings, fitness=recording)
+    pops = [q for q in pops if q.shape[0] == P]
+
+    def over(f, seq):
+        def run():
+            for q in seq:
+                f(q)
+        return run
+
+    t_ti = _clock(over(fit, pops), 3, ti.sync) / len(pops)
+    t_ti1 = _clock(over(fit1, pops), 3, ti.sync) / len(pops)
+    t_same = _clock(lambda: fit(X), args.reps, ti.sync)
+    some = pops[:: max(1, len(pops) // 10)]
+    t_np = _clock(over(lambda q: numpy_population_cost(sworld, start, goal, q, basis), some),
+                  1, lambda: None) / len(some)
+    t_loop = _clock(lambda: numpy_population_cost(sworld, start, goal, pops[-1], basis,
                                                   per_member=True), 2, lambda: None)
-    print("\n## population fitness per generation (P = 100)")
+    load_fit = _load()
+    # the DE's own work per generation: ask/tell around a dummy cost
+    from engine.de import DEParams, DifferentialEvolution
+
+    def de_only():
+        de = DifferentialEvolution(bounds, DEParams(), np.random.default_rng(0))
+        for _ in range(settings.iterations + 1):
+            Xa = de.ask()
+            de.tell(Xa.sum(axis=1))
+
+    t_de = _clock(de_only, 3, lambda: None) / (settings.iterations + 1)
+    print(f"\n## population fitness per generation (P = 100; the {len(pops)} populations of a "
+          f"plan; load average {load_fit})")
     print("| implementation | ms / generation | vs Taichi |")
     print("|---|---|---|")
     for name, t in (("Taichi, one launch, all threads", t_ti),
                     ("Taichi, one launch, one thread", t_ti1),
-                    ("NumPy twin, vectorised over the population", t_np),
-                    ("engine.evaluate.evaluate_path per member", t_loop)):
-        print(f"| {name} | {t * 1e3:.3f} | {t / t_ti:.1f}x |")
+                    ("Taichi, all threads, one random population again and again", t_same),
+                    ("NumPy twin, vectorised over the population (10 of them)", t_np),
+                    ("engine.evaluate.evaluate_path per member (the last one)", t_loop),
+                    ("DE ask/tell alone (dummy cost), for scale", t_de)):
+        print(f"| {name} | {t * 1e3:.3f} | {t / t_ti:.2f}x |")
 
     # --- full plan -------------------------------------------------------------------
-    plan_path(world, start, goal, settings, fitness=fit)  # warm-up
-    runs = []
-    for k in range(args.plans):
-        r = plan_path(world, start, goal, settings, fitness=fit)
-        runs.append(r.timings_s["search"])
-    t_plan = statistics.median(runs)
-    print(f"\n## full DE plan, 100 x 200 (median of {args.plans}, after warm-up)")
-    print(f"search {t_plan:.3f} s ({t_plan / 201 * 1e3:.2f} ms per generation incl. the DE "
-          f"operators); final 2 m check {r.timings_s['check'] * 1e3:.1f} ms; "
-          f"best cost {r.de.fun:.1f}, T = {r.evaluation.time_s:.1f} s, feasible "
-          f"{r.evaluation.feasible}")
+    from dataclasses import replace
+
+    def time_plans(st, f):
+        plan_path(world, start, goal, st, fitness=f)  # warm-up
+        runs, last = [], None
+        for _ in range(args.plans):
+            last = plan_path(world, start, goal, st, fitness=f)
+            runs.append(last.timings_s["search"])
+        return statistics.median(runs), runs, last
+
+    t_plan, runs, r = time_plans(settings, fit)
+    paper = replace(settings, seed_from_reference=False)
+    fit_u = make_fitness(world, start, goal, paper)
+    t_plan_u, runs_u, r_u = time_plans(paper, fit_u)
+    print(f"\n## full DE plan, 100 x 200 (median of {args.plans}, after warm-up; "
+          f"load average {_load()})")
+    print("| plan | samples | search s (runs) | ms / generation incl. DE | 2 m check ms | "
+          "T (s) | feasible |")
+    print("|---|---|---|---|---|---|---|")
+    for name, f, t, rs, rr in (("seeded from the reference (default)", fit, t_plan, runs, r),
+                               ("unseeded (the paper's start)", fit_u, t_plan_u, runs_u, r_u)):
+        print(f"| {name} | {f.S} | {t:.3f} ({', '.join(f'{x:.3f}' for x in rs)}) | "
+              f"{t / 201 * 1e3:.2f} | {rr.timings_s['check'] * 1e3:.1f} | "
+              f"{rr.evaluation.time_s:.1f} | {rr.evaluation.feasible} |")
 
     # --- scipy baseline ----------------------------------------------------------------
     init = bounds[:, 0] + np.random.default_rng(1).random((P, D)) * (bounds[:, 1] - bounds[:, 0])
@@ -139,20 +198,21 @@ def main(argv=None) -> int:
         return time.perf_counter() - t0, res
 
     def twin_fun(xT):
-        return numpy_population_cost(world, start, goal, xT.T, basis)[0]
+        return numpy_population_cost(sworld, start, goal, xT.T, basis)[0]
 
     def loop_fun(xT):
-        return numpy_population_cost(world, start, goal, xT.T, basis, per_member=True)[0]
+        return numpy_population_cost(sworld, start, goal, xT.T, basis, per_member=True)[0]
 
     t_sp, res = run_scipy(twin_fun, settings.iterations)
     n_loop = args.scipy_loop_iterations
     t_sp_loop, _ = run_scipy(loop_fun, n_loop)
     t_sp_loop_full = t_sp_loop / (n_loop + 1) * (settings.iterations + 1)
-    print("\n## scipy.optimize.differential_evolution(vectorized=True), 100 x 200, polish off")
+    print("\n## scipy.optimize.differential_evolution(vectorized=True), 100 x 200, polish off, "
+          f"on the default plan's samples (load average {_load()})")
     print("| baseline | s | our plan is faster by |")
     print("|---|---|---|")
     print(f"| scipy on the vectorised NumPy twin (run in full; best {res.fun:.1f}) | "
-          f"{t_sp:.2f} | {t_sp / t_plan:.1f}x |")
+          f"{t_sp:.2f} | {t_sp / t_plan:.1f}x (seeded plan), {t_sp / t_plan_u:.1f}x (unseeded) |")
     print(f"| scipy on evaluate_path per member ({n_loop} generations measured, scaled to "
           f"{settings.iterations}) | {t_sp_loop_full:.1f} | {t_sp_loop_full / t_plan:.0f}x |")
     print(f"\nload average at the end {os.getloadavg()[0]:.2f} (the machine is shared)")

@@ -12,9 +12,13 @@ path sampled every 2 m:
   it ignores moving obstacles), median over the seeds, within 3 %?
 
 with and without seeding one DE member from the reference route (least-squares fit of the
-control points). Usage::
+control points). Unseeded runs use the paper's 5 free control points; seeded runs (the
+recommended path, ``PlannerSettings.seed_from_reference``) take the count
+``engine.planner.plan_path`` would choose with ``auto_control_points`` (more where the
+route winds; the "ctrl" columns). Usage::
 
     python -m tools.quality_table [--seeds 5] [--iterations 200] [--only NAME]
+        [--modes de,seeded] [--detour 1.0]
 """
 
 from __future__ import annotations
@@ -175,19 +179,31 @@ def collision_free(world, dense_xyz) -> bool:
     return ev.max_violation["obstacle"] == 0.0
 
 
-def run_case(case: Case, seeds, iterations, log):
+def run_case(case: Case, seeds, iterations, log, *, detour=None, modes=("de", "seeded")):
     from engine.bspline import fit_free_ctrl
-    from engine.planner import make_fitness, plan_path
+    from engine.planner import (ROUTE_TOLERANCE, control_points_for_route, make_fitness,
+                                plan_path)
     from engine.world import PlannerSettings
 
     t0 = time.perf_counter()
     world, start, goal, ref, desc = build_case(case)
-    settings = PlannerSettings(iterations=iterations, control_points=case.control_points)
-    fit = make_fitness(world, start, goal, settings)
-    guess = fit_free_ctrl(ref.xyz, start, goal, case.control_points)
+    kw = {} if detour is None else {"detour": detour}
     row = {"name": case.name, "desc": desc, "ref_T": ref.time_s,
-           "ref_ok": collision_free(world, ref.xyz), "n_samples": fit.S}
+           "ref_ok": collision_free(world, ref.xyz)}
     for label, seeded in (("de", False), ("seeded", True)):
+        if label not in modes:
+            row[label] = None
+            continue
+        n_free = case.control_points
+        if seeded:  # as plan_path's auto_control_points: more where the route winds
+            n_free = control_points_for_route(
+                ref.xyz, start, goal, n_free,
+                tol_m=ROUTE_TOLERANCE * world.vehicle.safety_distance_m)
+        settings = PlannerSettings(iterations=iterations, control_points=n_free,
+                                   seed_from_reference=seeded)
+        fit = make_fitness(world, start, goal, settings, **kw)
+        row["n_samples_" + label] = fit.S
+        guess = fit_free_ctrl(ref.xyz, start, goal, n_free)
         T, ok, feas, secs = [], [], [], []
         for sd in seeds:
             st = replace(settings, seed=sd, seed_from_reference=seeded)
@@ -197,33 +213,38 @@ def run_case(case: Case, seeds, iterations, log):
             feas.append(r.evaluation.feasible)
             secs.append(r.timings_s["search"])
         row[label] = {"T": np.array(T), "ok": np.array(ok), "feas": np.array(feas),
-                      "secs": np.median(secs)}
+                      "secs": np.median(secs), "n_free": n_free}
     row["wall_s"] = time.perf_counter() - t0
     log(f"{case.name}: {row['wall_s']:.1f} s")
     return row
 
 
 def markdown(rows, n_seeds) -> str:
-    head = ("| scenario | chart, distance, current | samples | reference T (s) | "
-            "DE median T (s) | DE / ref | DE collision-free | DE feasible | "
-            "seeded median T (s) | seeded / ref | seeded collision-free | seeded feasible | "
-            "search s (median) |")
-    lines = [head, "|" + "---|" * 13]
+    head = ("| scenario | chart, distance, current | samples (DE / seeded) | reference T (s) | "
+            "DE ctrl | DE median T (s) | DE / ref | DE collision-free | DE feasible | "
+            "seeded ctrl | seeded median T (s) | seeded / ref | seeded collision-free | "
+            "seeded feasible | search s (median) |")
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['name']} | {r['error']} |" + " |" * 11)
+            lines.append(f"| {r['name']} | {r['error']} |" + " |" * 13)
             continue
-        de, sd = r["de"], r["seeded"]
-        rd = np.median(de["T"]) / r["ref_T"]
-        rs = np.median(sd["T"]) / r["ref_T"]
+        cells = []
+        for m in ("de", "seeded"):
+            g = r[m]
+            if g is None:
+                cells.append("- | - | - | - | -")
+                continue
+            q = np.median(g["T"]) / r["ref_T"]
+            cells.append(f"{g['n_free']} | {np.median(g['T']):.1f} | {q:.3f}{' ok' if q <= 1.03 else ' >3%'} | "
+                         f"{g['ok'].sum()}/{n_seeds} | {g['feas'].sum()}/{n_seeds}")
+        secs = " / ".join("-" if r[m] is None else f"{r[m]['secs']:.2f}" for m in ("de", "seeded"))
         lines.append(
-            f"| {r['name']} | {r['desc']} | {r['n_samples']} | {r['ref_T']:.1f}"
+            f"| {r['name']} | {r['desc']} | "
+            f"{' / '.join(str(r.get('n_samples_' + m, '-')) for m in ('de', 'seeded'))} | "
+            f"{r['ref_T']:.1f}"
             f"{'' if r['ref_ok'] else ' (hits a moving obstacle)'} | "
-            f"{np.median(de['T']):.1f} | {rd:.3f}{' ok' if rd <= 1.03 else ' >3%'} | "
-            f"{de['ok'].sum()}/{n_seeds} | {de['feas'].sum()}/{n_seeds} | "
-            f"{np.median(sd['T']):.1f} | {rs:.3f}{' ok' if rs <= 1.03 else ' >3%'} | "
-            f"{sd['ok'].sum()}/{n_seeds} | {sd['feas'].sum()}/{n_seeds} | "
-            f"{de['secs']:.2f} / {sd['secs']:.2f} |")
+            f"{cells[0]} | {cells[1]} | {secs} |")
     return "\n".join(lines)
 
 
@@ -232,6 +253,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--iterations", type=int, default=200)
     ap.add_argument("--only", default=None, help="run only the scenario of this name")
+    ap.add_argument("--detour", type=float, default=None,
+                    help="sample count: the safety distance apart along a path this many times "
+                         "the start-goal distance (default engine.planner.SAMPLE_DETOUR)")
+    ap.add_argument("--modes", default="de,seeded", help="comma list of de, seeded")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     from engine.backend import init_taichi
@@ -243,7 +268,8 @@ def main(argv=None) -> int:
             continue
         try:
             rows.append(run_case(case, range(args.seeds), args.iterations,
-                                 lambda m: print(m, file=sys.stderr)))
+                                 lambda m: print(m, file=sys.stderr), detour=args.detour,
+                                 modes=tuple(args.modes.split(","))))
         except Exception as exc:  # a chart that does not load is reported, not fatal
             rows.append({"name": case.name, "error": f"{type(exc).__name__}: {exc}"[:160]})
             print(f"{case.name}: {exc}", file=sys.stderr)
