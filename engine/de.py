@@ -61,6 +61,9 @@ class DEResult:
         message: why it stopped.
         history_best_cost: (nit + 1,) best cost after the initial population and after
             every generation (paper Fig. 5). history_best_penalty: the best member's penalty.
+        history_median_cost, history_median_penalty: (nit + 1,) the population's median
+            cost and median penalty at the same points (how the whole population converges
+            and sheds its violations).
         population: (P, D) final population; population_cost: (P,) its costs.
     """
 
@@ -75,6 +78,8 @@ class DEResult:
     history_best_penalty: np.ndarray
     population: np.ndarray = field(repr=False)
     population_cost: np.ndarray = field(repr=False)
+    history_median_cost: np.ndarray = field(default=None, repr=False)
+    history_median_penalty: np.ndarray = field(default=None, repr=False)
 
 
 def _as_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +192,8 @@ class DifferentialEvolution:
         self._pending: np.ndarray | None = None
         self._hist_cost: list[float] = []
         self._hist_pen: list[float] = []
+        self._hist_med_cost: list[float] = []
+        self._hist_med_pen: list[float] = []
 
     # -- one generation -------------------------------------------------------------------
     def ask(self) -> np.ndarray:
@@ -240,6 +247,8 @@ class DifferentialEvolution:
         b = int(np.argmin(self.cost))
         self._hist_cost.append(float(self.cost[b]))
         self._hist_pen.append(float(self.penalty[b]))
+        self._hist_med_cost.append(float(np.median(self.cost)))
+        self._hist_med_pen.append(float(np.median(self.penalty)))
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -261,7 +270,9 @@ class DifferentialEvolution:
             message=message or f"ran {self.nit} generations",
             history_best_cost=np.asarray(self._hist_cost),
             history_best_penalty=np.asarray(self._hist_pen),
-            population=self.X.copy(), population_cost=self.cost.copy())
+            population=self.X.copy(), population_cost=self.cost.copy(),
+            history_median_cost=np.asarray(self._hist_med_cost),
+            history_median_penalty=np.asarray(self._hist_med_pen))
 
 
 def minimize_de(func: Callable, bounds, *, population: int = 100, iterations: int = 200,

@@ -72,7 +72,7 @@ def figure_current(mission, path):
     ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
     ax.set_title("Fig. 2 - path in the current (Lamb vortices)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -112,7 +112,7 @@ def figure_scenario(mission, path, n_times=4):
     ax.legend(loc="lower left", fontsize=7, framealpha=0.9)
     ax.set_title("Fig. 3 - one start, every goal, among uncertain obstacles")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -145,31 +145,38 @@ def figure_3d(mission, path):
     ax.legend(fontsize=8)
     ax.set_title("Fig. 4 - paths in 3-D")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def figure_convergence(mission, path):
-    """Fig. 5: best cost and its violation (penalty) over generations, per goal."""
+    """Fig. 5: cost and violation (penalty) over generations, per goal: the best member
+    (solid) and the population's median (dashed)."""
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for k, g in enumerate(mission.goals):
         c = PATH_COLOURS[k % len(PATH_COLOURS)]
-        cost = np.asarray(g.de.history_best_cost)
-        pen = np.asarray(g.de.history_best_penalty)
-        gen = np.arange(1, len(cost) + 1)
-        a1.plot(gen, cost, color=c, label=f"goal {k + 1}")
-        a2.plot(gen, pen, color=c, label=f"goal {k + 1}")
-    a1.set_ylabel("best cost C (s)")
+        de = g.de
+        cost = np.asarray(de.history_best_cost)
+        gen = np.arange(len(cost))
+        a1.plot(gen, cost, color=c, label=f"goal {k + 1}: best")
+        a2.plot(gen, np.asarray(de.history_best_penalty), color=c, label=f"goal {k + 1}: best")
+        if getattr(de, "history_median_cost", None) is not None:
+            a1.plot(gen, np.asarray(de.history_median_cost), color=c, ls="--", lw=1,
+                    label=f"goal {k + 1}: population median")
+            a2.plot(gen, np.asarray(de.history_median_penalty), color=c, ls="--", lw=1,
+                    label=f"goal {k + 1}: population median")
+    a1.set_ylabel("cost C = T + penalty (s)")
     a1.set_yscale("log")
-    a2.set_ylabel("violation of the best (penalty)")
-    a2.set_yscale("symlog", linthresh=1e-2)
-    a2.set_xlabel("generation")
-    a1.legend()
+    a2.set_ylabel("violation (penalty, s)")
+    a2.set_yscale("symlog", linthresh=1.0)
+    a2.set_ylim(bottom=0)
+    a2.set_xlabel("generation (0 = initial population)")
+    a1.legend(fontsize=7)
     a1.grid(alpha=0.3)
     a2.grid(alpha=0.3)
     a1.set_title("Fig. 5 - DE convergence")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -220,10 +227,30 @@ FIGURES = {
 }
 
 
-def write_figures(mission, out_dir) -> list[str]:
-    """Draw every figure into out_dir; returns the file names written."""
-    names = []
-    for name, fn in FIGURES.items():
-        fn(mission, os.path.join(out_dir, name))
-        names.append(name)
+def _draw(mission, names, out_dir):
+    for name in names:
+        FIGURES[name](mission, os.path.join(out_dir, name))
+
+
+def write_figures(mission, out_dir, *, jobs: int = 2) -> list[str]:
+    """Draw every figure into out_dir; returns the file names written.
+
+    With ``jobs`` > 1 on a system with fork, a forked child draws every other figure
+    while this process draws the rest (the plotting is single-threaded and CPU-bound).
+    """
+    names = list(FIGURES)
+    if jobs > 1 and hasattr(os, "fork"):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        child = ctx.Process(target=_draw, args=(mission, names[1::2], out_dir), daemon=True)
+        child.start()
+        try:
+            _draw(mission, names[0::2], out_dir)
+        finally:
+            child.join()
+        if child.exitcode != 0:
+            raise RuntimeError(f"drawing figures {names[1::2]} failed (exit {child.exitcode})")
+    else:
+        _draw(mission, names, out_dir)
     return names

@@ -110,6 +110,8 @@ def mission_document(mission, scenario_dict, out_files) -> dict:
                 "best_cost": float(de.fun),
                 "best_cost_history": [float(c) for c in de.history_best_cost],
                 "best_penalty_history": [float(c) for c in de.history_best_penalty],
+                "median_cost_history": [float(c) for c in de.history_median_cost],
+                "median_penalty_history": [float(c) for c in de.history_median_penalty],
                 "control_points": np.asarray(g.plan.ctrl).tolist(),
                 "travel_time_s": float(g.plan.evaluation.time_s),
                 "violations": dict(g.plan.evaluation.max_violation),
