@@ -6,9 +6,18 @@ backend is chosen from an explicit list and CPU is the default.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 
+from maps.errors import InputError
+
 _STATE: dict = {"arch": None}
+
+
+class BackendUnavailable(InputError):
+    """The Taichi backend asked for does not exist on this machine."""
+
 
 _CHOICES = ("cpu", "cuda", "vulkan", "auto")
 
@@ -31,15 +40,16 @@ def init_taichi(arch: str = "cpu", *, quiet: bool = True) -> str:
                 f"Taichi is already initialised on {_STATE['arch']}; cannot switch to {arch}")
         return _STATE["arch"]
     if quiet:
-        os.environ.setdefault("TI_LOG_LEVEL", "warn")
+        os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")  # the import banner
     import taichi as ti
 
     candidates = ["cuda", "vulkan", "cpu"] if arch == "auto" else [arch]
     last_error: Exception | None = None
     for name in candidates:
         try:
-            ti.init(arch=getattr(ti, name), offline_cache=True, log_level=ti.WARN,
-                    default_fp=ti.f64, random_seed=0)
+            with contextlib.redirect_stdout(io.StringIO()) if quiet else contextlib.nullcontext():
+                ti.init(arch=getattr(ti, name), offline_cache=True, log_level=ti.WARN,
+                        default_fp=ti.f64, random_seed=0)
         except Exception as exc:  # noqa: BLE001 - a missing backend raises many kinds
             last_error = exc
             continue
@@ -51,4 +61,6 @@ def init_taichi(arch: str = "cpu", *, quiet: bool = True) -> str:
             continue
         _STATE["arch"] = got
         return got
-    raise RuntimeError(f"no Taichi backend among {candidates} could start: {last_error}")
+    raise BackendUnavailable(
+        f"--arch {arch}: no Taichi backend among {', '.join(candidates)} could start on this "
+        f"machine (use --arch cpu or auto)" + (f": {last_error}" if last_error else ""))
