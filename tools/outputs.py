@@ -24,7 +24,6 @@ FRAME = {
               "pitch, positive nose up)",
     "u_v_w": "surge, sway, heave: water-referenced velocity in the track frame, m/s",
 }
-WAYPOINT_SPACING_M = 10.0
 
 
 def waypoints_from_evaluation(ev) -> list[dict]:
