@@ -82,6 +82,16 @@ class DEResult:
     history_median_penalty: np.ndarray = field(default=None, repr=False)
 
 
+def _median(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a 1-D array, without its per-call overhead (~10 us)."""
+    s = np.sort(a)
+    n = s.size
+    if n == 0 or np.isnan(s[-1]):
+        return float(np.median(a))
+    m = n // 2
+    return float(s[m]) if n % 2 else float((s[m - 1] + s[m]) / 2.0)
+
+
 def _as_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
     b = np.asarray(bounds, dtype=float)
     if b.ndim != 2 or b.shape[1] != 2 or b.shape[0] < 1:
@@ -102,8 +112,21 @@ def donor_vectors(X: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
 
 
 def mutants(X: np.ndarray, r: np.ndarray, lam: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Eq. 7 with Eq. 8's donor: donor + F (X[r1] - X[r2]); F (P,) -> (P, D)."""
-    return donor_vectors(X, r, lam) + F[:, None] * (X[r[:, 0]] - X[r[:, 1]])
+    """Eq. 7 with Eq. 8's donor: donor + F (X[r1] - X[r2]); F (P,) -> (P, D).
+
+    The same operations as ``donor_vectors(X, r, lam) + F[:, None] * (X[r1] - X[r2])``
+    (so the same numbers), with X[r1] and X[r2] gathered once.
+    """
+    w = lam / lam.sum(axis=1, keepdims=True)
+    x1, x2 = X[r[:, 0]], X[r[:, 1]]
+    out = w[:, 0, None] * x1
+    out += w[:, 1, None] * x2
+    for j in range(2, r.shape[1]):
+        out += w[:, j, None] * X[r[:, j]]
+    x1 -= x2
+    x1 *= F[:, None]
+    out += x1
+    return out
 
 
 def binomial_crossover(parent: np.ndarray, mutant: np.ndarray, rand: np.ndarray,
@@ -141,7 +164,10 @@ def draw_distinct(rng: np.random.Generator, P: int) -> np.ndarray:
 def reflect_into(x: np.ndarray, low: np.ndarray, high: np.ndarray,
                  rng: np.random.Generator) -> np.ndarray:
     """Reflect components back about the crossed bound; re-draw any still outside."""
-    x = np.where(x < low, 2 * low - x, x)
+    below, above = x < low, x > high
+    if not (below.any() or above.any()):  # the usual case: nothing to reflect
+        return x
+    x = np.where(below, 2 * low - x, x)
     x = np.where(x > high, 2 * high - x, x)
     out = (x < low) | (x > high)
     if out.any():
@@ -247,8 +273,8 @@ class DifferentialEvolution:
         b = int(np.argmin(self.cost))
         self._hist_cost.append(float(self.cost[b]))
         self._hist_pen.append(float(self.penalty[b]))
-        self._hist_med_cost.append(float(np.median(self.cost)))
-        self._hist_med_pen.append(float(np.median(self.penalty)))
+        self._hist_med_cost.append(_median(self.cost))
+        self._hist_med_pen.append(_median(self.penalty))
 
     # -- state ------------------------------------------------------------------------------
     @property

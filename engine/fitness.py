@@ -192,8 +192,18 @@ class TaichiFitness:
 
     Built once per (world, start, goal, basis): the clearance (north-up), the current
     nodes, the basis matrix and the obstacle tables live in Taichi fields; the population
-    and the results are passed as arrays (no copies). Needs Taichi initialised
+    is copied into a preallocated float64 buffer per population size and the results
+    come back in another (returned as a fresh copy). Needs Taichi initialised
     (``engine.backend.init_taichi``) with f64 as the default float.
+
+    Launch: the ordinary Taichi call ``kernel(X, radii, out, spread)`` spends ~80 us a
+    launch on this machine in Python argument handling (the kernel proper: ~0.8 ms at
+    P = 100, 226 samples), so after the first call for a population size the compiled
+    kernel is launched directly with a launch context bound once to that size's buffers
+    (Taichi 1.7 internals; any failure to set it up falls back to the ordinary call, and
+    ``fast_launch = False`` forces the ordinary call; the numbers are the same bit for
+    bit, see tests/test_fitness.py). The buffers are shared between calls: one instance
+    is not to be called from several threads at once.
 
     Args:
         world: engine.world.World.
@@ -295,6 +305,8 @@ class TaichiFitness:
                 np.concatenate([obs.center, obs.radius[..., None]], axis=-1), dtype=np.float64))
         self._no_override = np.full(no, -1.0)
         self.n_launches = 0
+        self._slots: dict = {}
+        self.fast_launch = True  # False: always the ordinary Taichi kernel call
         self._kernel = self._build(H, W, nx, ny, n_t, self.parallel)
 
     def _build(self, H, W, nx, ny, n_t, parallel):
@@ -329,7 +341,6 @@ class TaichiFitness:
             is_const = bool(np.all(c == c[:1]) and np.all(r == r[0]))
             const.append(is_const)
             fixed.append([float(c[0, 0]), float(c[0, 1]), float(r[0])])
-        any_moving = not all(const)
         # per obstacle, how fast the gap to its edge can close by its own motion: the
         # largest centre speed plus the largest radius growth over the table (m/s)
         ospeed = []
@@ -480,9 +491,6 @@ class TaichiFitness:
                             ch, sh, dtp = chn, shn, dt
                         if ti.static(n_obs > 0):
                             # obstacles at the time of passage t_s
-                            k0, k1, w = 0, 0, 0.0
-                            if ti.static(any_moving):
-                                k0, k1, w = cell(t, 0.0, inv_odt, n_t)
                             osum = 0.0
                             for j in ti.static(range(n_obs)):
                                 if ti.static(const[j]):
@@ -499,7 +507,8 @@ class TaichiFitness:
                                     # <= horiz + (speed + growth) dt a segment; looked up only
                                     # where that bound from the last lookup reaches 0
                                     olb[j] -= hstep + ospeed[j] * dtstep
-                                    if olb[j] <= 1e-6:
+                                    if olb[j] <= 1e-6:  # the table's cell at t_s
+                                        k0, k1, w = cell(t, 0.0, inv_odt, n_t)
                                         o = (1.0 - w) * otab[j, k0] + w * otab[j, k1]
                                         r = o[2]
                                         if rv[j] >= 0.0:
@@ -524,23 +533,82 @@ class TaichiFitness:
 
         return kernel
 
+    def _slot(self, P: int):
+        """Preallocated buffers (population copy, radii, results) and, where this Taichi
+        allows it, a ready launch context for populations of P members: each call then
+        copies X into the buffer and launches the compiled kernel directly."""
+        slot = self._slots.get(P)
+        if slot is not None:
+            return slot
+        Xb = np.empty((P, self.D), dtype=np.float64)
+        rb = self._no_override.copy()
+        ob = np.empty((P, 4), dtype=np.float64)
+        spread = max(1, -(-self.min_iterations // P)) if self.parallel else 1
+        slot = [Xb, rb, ob, spread, None]
+        if len(self._slots) < 8:  # P, 2P (redraw), 1 (seed repair), ...: a handful
+            self._slots[P] = slot
+        return slot
+
+    def _fast_launcher(self, slot):
+        """(prog.launch_kernel, compiled kernel, launch context) bound to the slot's
+        buffers, or False where Taichi's internals differ from 1.7's (then the ordinary
+        call is used). The ordinary ``kernel(...)`` call spends ~80 us a launch in Python
+        argument handling here (the launch itself: ~4 us serial, ~40 us parallel)."""
+        try:
+            from taichi.lang import impl
+
+            Xb, rb, ob, spread, _ = slot
+            args = (Xb, rb, ob, spread)
+            prim = self._kernel._primal
+            key = prim.ensure_compiled(*args)
+            t_kernel = prim.compiled_kernels[key]
+            prog = impl.get_runtime().prog
+            ckd = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
+            ctx = t_kernel.make_launch_context()
+            for i, a in enumerate(args[:3]):
+                ctx.set_arg_external_array_with_shape((i,), int(a.ctypes.data), a.nbytes,
+                                                      list(a.shape), 0)
+            ctx.set_arg_int((3,), int(spread))
+            return prog.launch_kernel, ckd, ctx
+        except Exception:  # noqa: BLE001 - another Taichi: fall back to the plain call
+            return False
+
+    def _launch(self, X, rover) -> np.ndarray:
+        """Run the kernel on X (P, D) float64: the (P, 4) results (a fresh array)."""
+        slot = self._slot(X.shape[0])
+        Xb, rb, ob, spread, fast = slot
+        np.copyto(Xb, X)
+        np.copyto(rb, rover)
+        if not self.fast_launch or self._slots.get(X.shape[0]) is not slot:
+            fast = False
+        elif fast is None:
+            fast = slot[4] = self._fast_launcher(slot)
+        if fast:
+            fast[0](fast[1], fast[2])
+        else:
+            self._kernel(Xb, rb, ob, spread)
+        self.n_launches += 1
+        return ob.copy()
+
     def evaluate(self, X, static_radii=None) -> dict:
         """Cost, penalty, travel time and hit count of every member: dict of (P,) arrays."""
-        X = np.ascontiguousarray(np.atleast_2d(np.asarray(X, dtype=np.float64)))
+        out = self._evaluate(X, static_radii)
+        return {"cost": out[:, 0], "penalty": out[:, 1], "time_s": out[:, 2],
+                "n_hits": out[:, 3].astype(np.int64)}
+
+    def _evaluate(self, X, static_radii) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim == 1:
+            X = X[None]
         if X.ndim != 2 or X.shape[1] != self.D:
             raise ValueError(f"population must have shape (P, {self.D}), got {X.shape}")
         if static_radii is None or self.n_obs == 0:
             rover = self._no_override
         else:
             sr = np.asarray(static_radii, float).reshape(self.n_obs)
-            rover = np.ascontiguousarray(np.where(np.isfinite(sr), np.maximum(sr, 0.0), -1.0))
-        out = np.empty((X.shape[0], 4), dtype=np.float64)
-        spread = max(1, -(-self.min_iterations // X.shape[0])) if self.parallel else 1
-        self._kernel(X, rover, out, spread)
-        self.n_launches += 1
-        return {"cost": out[:, 0], "penalty": out[:, 1], "time_s": out[:, 2],
-                "n_hits": out[:, 3].astype(np.int64)}
+            rover = np.where(np.isfinite(sr), np.maximum(sr, 0.0), -1.0)
+        return self._launch(X, rover)
 
     def __call__(self, X, static_radii=None) -> tuple[np.ndarray, np.ndarray]:
-        out = self.evaluate(X, static_radii)
-        return out["cost"], out["penalty"]
+        out = self._evaluate(X, static_radii)
+        return out[:, 0], out[:, 1]

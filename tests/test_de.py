@@ -18,6 +18,18 @@ def test_donor_is_normalised_convex_combination():
     np.testing.assert_allclose(mutants(X, r, lam2, np.array([0.5])), [[1.0 - 2.0, 2.0]])
 
 
+def test_mutants_equal_donor_plus_scaled_difference_exactly():
+    rng = np.random.default_rng(7)
+    X = rng.normal(size=(12, 5))
+    r = draw_distinct(rng, 12)
+    lam = rng.random((12, 3))
+    F = rng.uniform(0.2, 0.8, 12)
+    X0 = X.copy()
+    expect = donor_vectors(X, r, lam) + F[:, None] * (X[r[:, 0]] - X[r[:, 1]])
+    np.testing.assert_array_equal(mutants(X, r, lam, F), expect)  # same operations
+    np.testing.assert_array_equal(X, X0)  # the population is not touched
+
+
 def test_donor_inside_hull_random():
     rng = np.random.default_rng(1)
     X = rng.normal(size=(10, 4))
@@ -67,6 +79,8 @@ def test_reflect_into_bounds():
     x = reflect_into(np.array([[-0.25, 1.5, 0.5], [5.0, -7.0, 1.0]]), low, high, rng)
     np.testing.assert_allclose(x[0], [0.25, 0.5, 0.5])
     assert np.all((x >= 0) & (x <= 1))
+    inside = np.array([[0.0, 1.0, 0.5]])  # on the bounds counts as inside: unchanged
+    np.testing.assert_array_equal(reflect_into(inside, low, high, rng), inside)
 
 
 def test_ask_tell_greedy_never_worse_and_bounded():

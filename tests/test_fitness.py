@@ -121,6 +121,31 @@ def test_kernel_serial_equals_parallel(world, taichi_arch):
         TaichiFitness(world, START, GOAL, B)(X[:, :12])
 
 
+def test_fast_launch_matches_plain_kernel_call(world, taichi_arch):
+    # the direct launch (buffers and launch context reused) gives the ordinary Taichi
+    # call's numbers bit for bit, for new populations in the same buffers, other sizes,
+    # redrawn radii, and non-contiguous input; results are fresh arrays
+    B = clamped_basis(7, 64)
+    fit = TaichiFitness(world, START, GOAL, B)
+    rng = np.random.default_rng(11)
+    radii = draw_static_radii(world.obstacles, np.random.default_rng(2))
+    kept = []
+    for n, sr in ((30, None), (30, None), (7, radii), (30, radii), (1, None)):
+        X = _population(rng, max(n, 9))[:n]
+        fit.fast_launch = True
+        a = fit.evaluate(X, static_radii=sr)
+        c_fast, p_fast = fit(np.asfortranarray(X), static_radii=sr)
+        fit.fast_launch = False
+        b = fit.evaluate(X, static_radii=sr)
+        for k in ("cost", "penalty", "time_s", "n_hits"):
+            np.testing.assert_array_equal(a[k], b[k])
+        np.testing.assert_array_equal(c_fast, b["cost"])
+        np.testing.assert_array_equal(p_fast, b["penalty"])
+        kept.append((a["cost"], b["cost"].copy()))
+    assert all(np.array_equal(x, y) for x, y in kept)  # not overwritten by later calls
+    assert any(slot[4] for slot in fit._slots.values())  # the direct launch was used
+
+
 def test_kernel_vertical_and_degenerate_segments(world, taichi_arch):
     # from the chart corner (x = y = z = 0, so B @ ctrl is exact): free points straight
     # below it (segments with no horizontal extent: the heading is carried, pitch is

@@ -8,7 +8,8 @@ before the clock is read.
 * compile: the first TaichiFitness call (kernel compilation, or a load from the offline
   cache on a second run),
 * population fitness per generation (P = 100), on the 201 populations of a real plan:
-  Taichi (all threads, and one thread; and one random population repeated, which
+  Taichi (all threads, and one thread; the ordinary ``kernel(...)`` call instead of
+  TaichiFitness's direct launch; and one random population repeated, which
   flatters the kernel) vs the vectorised NumPy twin vs ``engine.evaluate.evaluate_path``
   per member, and the DE's own ask/tell per generation,
 * a full plan (100 x 200, paper DE settings) with ``engine.planner.plan_path``: the
@@ -131,6 +132,9 @@ def main(argv=None) -> int:
         return run
 
     t_ti = _clock(over(fit, pops), 3, ti.sync) / len(pops)
+    fit.fast_launch = False  # the ordinary Taichi kernel call (Python argument handling)
+    t_plain = _clock(over(fit, pops), 3, ti.sync) / len(pops)
+    fit.fast_launch = True
     t_ti1 = _clock(over(fit1, pops), 3, ti.sync) / len(pops)
     t_same = _clock(lambda: fit(X), args.reps, ti.sync)
     some = pops[:: max(1, len(pops) // 10)]
@@ -154,6 +158,7 @@ def main(argv=None) -> int:
     print("| implementation | ms / generation | vs Taichi |")
     print("|---|---|---|")
     for name, t in (("Taichi, one launch, all threads", t_ti),
+                    ("Taichi, all threads, the ordinary kernel call (fast_launch off)", t_plain),
                     ("Taichi, one launch, one thread", t_ti1),
                     ("Taichi, all threads, one random population again and again", t_same),
                     ("NumPy twin, vectorised over the population (10 of them)", t_np),
