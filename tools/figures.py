@@ -69,7 +69,7 @@ def figure_current(mission, path):
     ax.set_xlabel("east y (m)")
     ax.set_ylabel("north x (m)")
     _paths(ax, mission)
-    ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
+    ax.legend(loc="best", fontsize=8, framealpha=0.9)
     ax.set_title("Fig. 2 - path in the current (Lamb vortices)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -109,7 +109,7 @@ def figure_scenario(mission, path, n_times=4):
     ax.plot([], [], "o", color="#444444", alpha=0.6, label="static obstacle (R + k sigma)")
     ax.plot([], [], "o", color="#e377c2", label=f"moving obstacle at t = "
             + ", ".join(f"{t:.0f}" for t in times) + " s")
-    ax.legend(loc="lower left", fontsize=7, framealpha=0.9)
+    ax.legend(loc="best", fontsize=7, framealpha=0.9)
     ax.set_title("Fig. 3 - one start, every goal, among uncertain obstacles")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
