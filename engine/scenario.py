@@ -241,31 +241,48 @@ class _Checker:
 
 
 # --- parsing --------------------------------------------------------------------------
-def load_scenario(path) -> Scenario:
-    """Read and validate a scenario file (.json, or .toml).
+def _toml_loads(text: str) -> dict:
+    try:
+        import tomllib  # Python >= 3.11
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.9/3.10
+        import tomli as tomllib
+    return tomllib.loads(text)
+
+
+def read_scenario_file(path) -> tuple[dict, Path]:
+    """A scenario file's content (.json, or .toml) and the folder its relative paths are
+    taken from, unvalidated (callers may override fields before :func:`parse_scenario`).
 
     Raises:
-        ScenarioError: the file is missing, unreadable, or not a valid scenario.
+        ScenarioError: the file is missing, unreadable, or not valid JSON/TOML.
     """
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"{path}: scenario file not found")
     try:
         text = path.read_text(encoding="utf-8")
-        if path.suffix.lower() == ".toml":
-            import tomllib
-
-            data = tomllib.loads(text)
-        else:
-            data = json.loads(text)
+        data = _toml_loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot read scenario file: {exc}") from None
     except json.JSONDecodeError as exc:
         raise ScenarioError(f"{path.name}: not valid JSON: {exc.msg} (line {exc.lineno}, "
                             f"column {exc.colno})") from None
-    except Exception as exc:  # tomllib.TOMLDecodeError, only importable lazily
+    except Exception as exc:  # tomllib.TOMLDecodeError
         raise ScenarioError(f"{path.name}: not valid TOML: {exc}") from None
-    return parse_scenario(data, path.parent, source=path.name)
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path.name}: a scenario must be an object at the top level, "
+                            f"got {type(data).__name__}")
+    return data, path.resolve().parent
+
+
+def load_scenario(path) -> Scenario:
+    """Read and validate a scenario file (.json, or .toml).
+
+    Raises:
+        ScenarioError: the file is missing, unreadable, or not a valid scenario.
+    """
+    data, base_dir = read_scenario_file(path)
+    return parse_scenario(data, base_dir, source=Path(path).name)
 
 
 def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>") -> Scenario:

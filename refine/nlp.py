@@ -393,7 +393,7 @@ class Refiner:
         t_build = time.perf_counter()
         self.n_ctrl, self.n_samples = int(n_ctrl), int(n_samples)
         world, veh = self.world, self.world.vehicle
-        n, S, K = self.n_ctrl, self.n_samples, self.order
+        n, S = self.n_ctrl, self.n_samples
         n_free, nL = n - 2, self.n_layers
         V = float(veh.speed_mps)
         current = self._current()
@@ -600,7 +600,7 @@ class Refiner:
     def _setup(self, ctrl_de: np.ndarray) -> None:
         if self._solver is not None:
             return
-        world, veh = self.world, self.world.vehicle
+        veh = self.world.vehicle
         n_ctrl = self.n_ctrl or default_n_ctrl(ctrl_de.shape[0], self.order)
         n_samples = self.n_samples
         if n_samples is None:

@@ -242,3 +242,28 @@ def test_bad_point_option(tmp_path, capsys):
 def test_other_chart_needs_points(tmp_path, capsys):
     code, _, err = run([CHART, "--out", tmp_path / "o"], capsys)
     assert code == 2 and "--start" in err
+
+
+def test_existing_out_dir_keeps_other_files_and_loses_stale_outputs(tmp_path, taichi_arch,
+                                                                     capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "mission_goal2.plan").write_text("from an earlier two-goal run")
+    scen = write_scenario(tmp_path, goals=[[2245.0, 1605.0, 15.0]])
+    code, _, err = run(["--scenario", scen, "--out", out, "--no-figures", "--no-refine", "-q"],
+                       capsys)
+    assert code == 0, err
+    names = {p.name for p in out.iterdir()}
+    assert "notes.txt" in names and (out / "notes.txt").read_text() == "mine"
+    assert "mission_goal2.plan" not in names  # a goal not planned this time
+    assert {"path.json", "path.csv", "mission.plan"} <= names
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.tmp")]
+
+
+def test_out_that_is_a_file(tmp_path, capsys):
+    scen = write_scenario(tmp_path)
+    target = tmp_path / "taken"
+    target.write_text("x")
+    code, _, err = run(["--scenario", scen, "--out", target], capsys)
+    assert code == 2 and "not a folder" in err and target.read_text() == "x"

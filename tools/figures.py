@@ -107,7 +107,7 @@ def figure_scenario(mission, path, n_times=4):
             ax.plot(p[1], p[0], "o", color=c, ms=4, mec="k", zorder=7)
     _paths(ax, mission)
     ax.plot([], [], "o", color="#444444", alpha=0.6, label="static obstacle (R + k sigma)")
-    ax.plot([], [], "o", color="#e377c2", label=f"moving obstacle at t = "
+    ax.plot([], [], "o", color="#e377c2", label="moving obstacle at t = "
             + ", ".join(f"{t:.0f}" for t in times) + " s")
     ax.legend(loc="best", fontsize=7, framealpha=0.9)
     ax.set_title("Fig. 3 - one start, every goal, among uncertain obstacles")

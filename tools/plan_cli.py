@@ -36,29 +36,7 @@ def parse_point(text: str, what: str) -> list[float]:
     return vals
 
 
-def read_scenario_dict(path) -> tuple[dict, Path]:
-    """The scenario file as a dict and the folder its relative paths are resolved from."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"scenario file {str(path)!r} does not exist")
-    text = path.read_bytes()
-    try:
-        if path.suffix.lower() == ".toml":
-            import tomllib
-
-            data = tomllib.loads(text.decode("utf-8"))
-        else:
-            data = json.loads(text.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"scenario file {str(path)!r} is not valid "
-                         f"{'TOML' if path.suffix.lower() == '.toml' else 'JSON'}: {exc}")
-    if not isinstance(data, dict):
-        raise InputError(f"scenario file {str(path)!r} must hold an object at the top level, "
-                         f"got {type(data).__name__}")
-    return data, path.resolve().parent
-
-
-def apply_overrides(data: dict, base_dir: Path, args) -> dict:
+def apply_overrides(data: dict, args) -> dict:
     """Command-line values override the scenario file's."""
     data = copy.deepcopy(data)
     if getattr(args, "image", None):
@@ -154,11 +132,49 @@ def mission_document(mission, scenario_dict, out_files) -> dict:
     return outputs.jsonable(doc)
 
 
-def write_mission(mission, scenario_dict, out_dir, *, figures=True, log=None) -> list[str]:
-    """Write every output into a temporary folder, then move it to out_dir whole."""
+OUTPUT_PATTERNS = ("path.*", "mission*.plan", "fig*_*.png", "occupancy.png", "grid.json")
+
+
+def publish(tmp: Path, out_dir: Path) -> None:
+    """Move the finished files of ``tmp`` into ``out_dir`` and remove ``tmp``.
+
+    A missing out_dir becomes tmp by one rename. An existing one keeps everything that
+    is not ours; our outputs of an earlier run (OUTPUT_PATTERNS) are replaced, so no
+    stale file (say, a goal planned last time but not now) is left beside the new ones.
+    """
+    tmp, out_dir = Path(tmp), Path(out_dir)
+    if not out_dir.exists():
+        os.replace(tmp, out_dir)
+        return
+    for pattern in OUTPUT_PATTERNS:
+        for old in out_dir.glob(pattern):
+            if old.is_file() and not (tmp / old.name).exists():
+                old.unlink()
+    for f in tmp.iterdir():
+        os.replace(f, out_dir / f.name)
+    tmp.rmdir()
+
+
+def check_out_dir(out_dir) -> Path:
+    """out_dir, absolute, if it can receive the outputs; else an InputError."""
     out_dir = Path(out_dir).resolve()
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out {out_dir}: exists and is not a folder")
+    if not out_dir.parent.is_dir():
+        raise InputError(f"--out {out_dir}: its parent folder does not exist")
+    return out_dir
+
+
+def staging_dir(out_dir) -> Path:
+    """A temporary folder beside out_dir (same file system, so publish() renames)."""
+    out_dir = check_out_dir(out_dir)
+    return Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+
+
+def write_mission(mission, scenario_dict, out_dir, *, figures=True) -> list[str]:
+    """Write every output into a temporary folder, then move it into out_dir."""
+    out_dir = Path(out_dir).resolve()
+    tmp = staging_dir(out_dir)
     try:
         grid = mission.world.grid
         files = ["path.json", "path.csv"]
@@ -186,9 +202,7 @@ def write_mission(mission, scenario_dict, out_dir, *, figures=True, log=None) ->
             mission.timings_s["figures"] = time.perf_counter() - t0
         doc = mission_document(mission, scenario_dict, files)
         (tmp / "path.json").write_text(json.dumps(doc, indent=1))
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
+        publish(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

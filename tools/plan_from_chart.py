@@ -30,7 +30,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
@@ -153,13 +152,10 @@ def grid_summary(loaded) -> dict:
 def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
     """Write DIR/occupancy.png and DIR/grid.json for a loaded chart, via a temporary folder
     beside DIR moved into place. Returns the paths written."""
+    from tools.plan_cli import publish, staging_dir
+
     out_dir = os.path.abspath(out_dir)
-    parent = os.path.dirname(out_dir)
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise InputError(f"--out {out_dir}: exists and is not a folder")
-    if not os.path.isdir(parent):
-        raise InputError(f"--out {out_dir}: its parent folder does not exist")
-    tmp = tempfile.mkdtemp(prefix=".grid-", dir=parent)
+    tmp = staging_dir(out_dir)
     try:
         occ = np.where(loaded.grid.free, 255, 0).astype(np.uint8)
         if not cv2.imwrite(os.path.join(tmp, "occupancy.png"), occ):
@@ -167,15 +163,10 @@ def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
         with open(os.path.join(tmp, "grid.json"), "w") as fh:
             json.dump(grid_summary(loaded), fh, indent=2)
             fh.write("\n")
-        if not os.path.exists(out_dir):
-            os.replace(tmp, out_dir)
-        else:
-            for name in GRID_FILES:
-                os.replace(os.path.join(tmp, name), os.path.join(out_dir, name))
-            os.rmdir(tmp)
-    finally:
-        if os.path.isdir(tmp):
-            shutil.rmtree(tmp, ignore_errors=True)
+        publish(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     paths = [os.path.join(out_dir, n) for n in GRID_FILES]
     if not quiet:
         g = loaded.grid
@@ -201,22 +192,21 @@ def run_grid_only(args) -> int:
 
 def run_plan(args) -> int:
     """Planning mode: scenario (+ overrides) -> mission files in --out."""
-    from engine.scenario import parse_scenario
+    from engine.scenario import parse_scenario, read_scenario_file
     from tools import plan_cli
 
     if args.n_clusters is not None or args.water_color or args.water_pixel:
         raise InputError("--n-clusters/--water-color/--water-pixel: set them in the scenario's "
                          "chart section (or use --grid-only)")
     scenario_path = args.scenario or plan_cli.DEFAULT_SCENARIO
-    data, base_dir = plan_cli.read_scenario_dict(scenario_path)
+    data, base_dir = read_scenario_file(scenario_path)
     if args.scenario is None and args.image is not None and not (args.start and args.goal):
         raise InputError("a chart other than the bundled one needs --start and --goal "
                          "(or a --scenario that gives them)")
-    data = plan_cli.apply_overrides(data, base_dir, args)
+    data = plan_cli.apply_overrides(data, args)
     scenario = parse_scenario(data, base_dir, source=os.path.basename(str(scenario_path)))
     out_dir = args.out or plan_cli.DEFAULT_OUT
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise InputError(f"--out {out_dir}: exists and is not a folder")
+    plan_cli.check_out_dir(out_dir)  # a bad --out fails now, not after the planning
 
     from tools.mission import plan_mission
 
