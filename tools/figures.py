@@ -160,11 +160,10 @@ def figure_convergence(mission, path):
         gen = np.arange(len(cost))
         a1.plot(gen, cost, color=c, label=f"goal {k + 1}: best")
         a2.plot(gen, np.asarray(de.history_best_penalty), color=c, label=f"goal {k + 1}: best")
-        if getattr(de, "history_median_cost", None) is not None:
-            a1.plot(gen, np.asarray(de.history_median_cost), color=c, ls="--", lw=1,
-                    label=f"goal {k + 1}: population median")
-            a2.plot(gen, np.asarray(de.history_median_penalty), color=c, ls="--", lw=1,
-                    label=f"goal {k + 1}: population median")
+        a1.plot(gen, np.asarray(de.history_median_cost), color=c, ls="--", lw=1,
+                label=f"goal {k + 1}: population median")
+        a2.plot(gen, np.asarray(de.history_median_penalty), color=c, ls="--", lw=1,
+                label=f"goal {k + 1}: population median")
     a1.set_ylabel("cost C = T + penalty (s)")
     a1.set_yscale("log")
     a2.set_ylabel("violation (penalty, s)")
