@@ -23,6 +23,10 @@ CONSTRAINTS = ("depth", "surge", "sway", "pitch", "yaw_rate", "land", "obstacle"
 class PathEvaluation:
     """A path judged by the world model (docs/model.md). Shapes for N vertices.
 
+    With ``stride`` m > 1 (:func:`evaluate_path`) the segment-wise arrays belong to the
+    n = (N - 1) / m + 1 timed vertices (samples 0, m, 2m, ...): read N-1 and N-2 below
+    as n-1 and n-2; the sample-wise ones (t, depth, land, obstacle) keep N.
+
     Attributes:
         xyz: (N, 3) the vertices (NED metres).
         t: (N,) time at each vertex (s), t[0] = 0.
@@ -45,6 +49,7 @@ class PathEvaluation:
             summed over every obstacle).
         cost: time_s + penalty (Eq. 12).
         feasible: every max_violation is 0.
+        stride: m, the samples per timed segment (1: every vertex is timed).
     """
 
     xyz: np.ndarray
@@ -68,6 +73,7 @@ class PathEvaluation:
     penalty: float
     cost: float
     feasible: bool
+    stride: int = 1
 
     def summary(self) -> dict:
         """Plain numbers for a report (JSON-ready)."""
@@ -123,19 +129,54 @@ def yaw_rates(psi, dt) -> np.ndarray:
     return np.divide(dpsi, den, out=np.zeros_like(dpsi), where=den > 0)
 
 
-def evaluate_path(world, xyz) -> PathEvaluation:
+def check_stride(n_samples: int, stride) -> int:
+    """``stride`` as an int, checked: >= 1 and dividing ``n_samples - 1``."""
+    m = int(stride)
+    if m != stride or m < 1 or (int(n_samples) - 1) % m:
+        raise ValueError(f"stride must be an integer >= 1 dividing the number of segments "
+                         f"{int(n_samples) - 1}, got {stride}")
+    return m
+
+
+def sample_times(t_vertices, dt, stride: int) -> np.ndarray:
+    """Times of passage of every sample of a path timed on every ``stride``-th sample.
+
+    ``t_vertices`` (..., n) are the times at samples 0, m, 2m, ... (m = ``stride``) and
+    ``dt`` (..., n - 1) the segment times; sample ``c m + j`` (0 < j <= m) is passed at
+    ``t_vertices[c] + dt[c] * (j / m)``, and exactly at ``t_vertices[c + 1]`` for j = m.
+    Returns (..., (n - 1) m + 1); with m = 1, ``t_vertices`` itself.
+    """
+    t_vertices = np.asarray(t_vertices, dtype=float)
+    if stride == 1:
+        return t_vertices
+    dt = np.asarray(dt, dtype=float)
+    frac = np.arange(1, stride + 1) / stride
+    inner = t_vertices[..., :-1, None] + dt[..., :, None] * frac
+    inner[..., -1] = t_vertices[..., 1:]
+    return np.concatenate([t_vertices[..., :1], inner.reshape(*inner.shape[:-2], -1)],
+                          axis=-1)
+
+
+def evaluate_path(world, xyz, *, stride: int = 1) -> PathEvaluation:
     """Judge the polyline ``xyz`` (N, 3) in ``world`` (engine.world.World).
 
     The polyline is taken as given (vertices are the samples of every vertex-wise
     constraint); sample it densely (see :func:`densify`) with spacing at most the safety
     distance so that land checks at the vertices cannot miss a corner.
+
+    ``stride`` m (default 1; must divide N - 1): time the path on the chords between
+    every m-th sample (0, m, 2m, ..., N - 1: the timed vertices) and judge depth, land
+    and obstacles at every sample, each passed at the time interpolated along its chord
+    (:func:`sample_times`); docs/model.md, "Timed vertices". The search scores paths so
+    (``PlannerSettings.time_stride``); the final check uses m = 1.
     """
     xyz = _check_xyz(xyz)
+    stride = check_stride(xyz.shape[0], stride)
     veh = world.vehicle
     V = float(veh.speed_mps)
-    k = segment_kinematics(xyz, world.current, V)
+    k = segment_kinematics(xyz[::stride], world.current, V)
     dt = k["dt"]
-    t = np.concatenate([[0.0], np.cumsum(dt)])
+    t = sample_times(np.concatenate([[0.0], np.cumsum(dt)]), dt, stride)
     psi_dot = yaw_rates(k["psi"], dt)
 
     z = xyz[:, 2]
@@ -178,7 +219,7 @@ def evaluate_path(world, xyz) -> PathEvaluation:
         obstacle_excess=obstacle_excess, max_violation=max_violation,
         obstacle_max_violation=obstacle_max, n_hits=n_hits, penalty=float(penalty),
         cost=time_s + float(penalty),
-        feasible=all(v == 0.0 for v in max_violation.values()))
+        feasible=all(v == 0.0 for v in max_violation.values()), stride=stride)
 
 
 def densify(xyz, max_step_m: float) -> np.ndarray:

@@ -31,6 +31,7 @@ the drawn radii as ``static_radii`` (n_obs,), NaN where the table applies.
 import numpy as np
 
 from engine.bspline import control_polygon, spline_samples
+from engine.evaluate import check_stride, sample_times
 from engine.kinematics import UNFLYABLE_SPEED_FRACTION
 
 
@@ -88,8 +89,9 @@ def draw_static_radii(tracks, rng: np.random.Generator) -> np.ndarray:
     return r
 
 
-def numpy_batch_cost(world, xyz, *, static_radii=None) -> dict:
-    """The model's cost of a batch of polylines, vectorised: xyz (P, N, 3).
+def numpy_batch_cost(world, xyz, *, static_radii=None, stride: int = 1) -> dict:
+    """The model's cost of a batch of polylines, vectorised: xyz (P, N, 3); ``stride``:
+    timed on every stride-th sample (``engine.evaluate.evaluate_path``).
 
     Returns a dict of (P,) arrays: ``cost``, ``penalty``, ``time_s``, ``n_hits``.
     The NumPy twin of :class:`TaichiFitness` (same formulas, same order of operations).
@@ -101,12 +103,14 @@ def numpy_batch_cost(world, xyz, *, static_radii=None) -> dict:
     V = float(veh.speed_mps)
     res = grid.meters_per_pixel
     x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
-    # vertices: depth and land
+    stride = check_stride(xyz.shape[1], stride)
+    # samples: depth and land
     depth_ex = np.maximum(0.0, veh.depth_min_m - z) + np.maximum(0.0, z - veh.depth_max_m)
     clr = _bilinear(grid.clearance_north_up, 0.5 * res, 0.5 * res, res, res, x, y)
     land_ex = np.maximum(0.0, veh.safety_distance_m - clr)
-    # segments: length, direction, midpoint current, ground speed
-    d = np.diff(xyz, axis=1)
+    # segments between the timed vertices: length, direction, midpoint current, ground speed
+    vert = xyz[:, ::stride]
+    d = np.diff(vert, axis=1)
     L = np.sqrt(np.sum(d * d, axis=-1))
     horiz = np.hypot(d[..., 0], d[..., 1])
     psi = np.arctan2(d[..., 1], d[..., 0])
@@ -120,7 +124,7 @@ def numpy_batch_cost(world, xyz, *, static_radii=None) -> dict:
     pos = (L > 0)[..., None]
     e = np.where(pos, d / np.where(pos, L[..., None], 1.0),
                  np.stack([cp * ct, sp * ct, -st], axis=-1))
-    mid = 0.5 * (xyz[:, 1:] + xyz[:, :-1])
+    mid = 0.5 * (vert[:, 1:] + vert[:, :-1])
     cn = _bilinear(cur.u_north, cur.x0, cur.y0, cur.dx, cur.dy, mid[..., 0], mid[..., 1])
     ce = _bilinear(cur.v_east, cur.x0, cur.y0, cur.dx, cur.dy, mid[..., 0], mid[..., 1])
     cdot = cn * e[..., 0] + ce * e[..., 1]
@@ -129,7 +133,8 @@ def numpy_batch_cost(world, xyz, *, static_radii=None) -> dict:
     fly = (disc >= 0.0) & (s > 0.0)
     s = np.where(fly, s, UNFLYABLE_SPEED_FRACTION * V)
     dt = L / s
-    t = np.concatenate([np.zeros((xyz.shape[0], 1)), np.cumsum(dt, axis=1)], axis=1)
+    t = sample_times(np.concatenate([np.zeros((xyz.shape[0], 1)), np.cumsum(dt, axis=1)],
+                                    axis=1), dt, stride)
     # body velocities (u, v, w) = R(psi, theta)^T (s e - c)
     wx, wy, wz = s * e[..., 0] - cn, s * e[..., 1] - ce, s * e[..., 2]
     u = cp * ct * wx + sp * ct * wy - st * wz
@@ -164,7 +169,8 @@ def numpy_batch_cost(world, xyz, *, static_radii=None) -> dict:
 
 
 def numpy_population_cost(world, start, goal, X, basis, *, static_radii=None,
-                          per_member: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                          per_member: bool = False, stride: int = 1
+                          ) -> tuple[np.ndarray, np.ndarray]:
     """NumPy fitness of a population X (P, 3 n_free) -> (cost (P,), penalty (P,)).
 
     ``per_member=False``: the vectorised twin :func:`numpy_batch_cost`. ``per_member=True``:
@@ -173,7 +179,7 @@ def numpy_population_cost(world, start, goal, X, basis, *, static_radii=None,
     """
     xyz = path_samples(X, start, goal, basis)
     if not per_member:
-        out = numpy_batch_cost(world, xyz, static_radii=static_radii)
+        out = numpy_batch_cost(world, xyz, static_radii=static_radii, stride=stride)
         return out["cost"], out["penalty"]
     from dataclasses import replace
 
@@ -183,7 +189,7 @@ def numpy_population_cost(world, start, goal, X, basis, *, static_radii=None,
     if static_radii is not None and world.obstacles.n_obs:
         sr = np.asarray(static_radii, float)[np.asarray(world.obstacles.is_static, bool)]
         w = replace(world, obstacles=world.obstacles.with_static_radii(sr))
-    ev = [evaluate_path(w, p) for p in xyz]
+    ev = [evaluate_path(w, p, stride=stride) for p in xyz]
     return np.array([e.cost for e in ev]), np.array([e.penalty for e in ev])
 
 
@@ -197,8 +203,8 @@ class TaichiFitness:
     (``engine.backend.init_taichi``) with f64 as the default float.
 
     Launch: the ordinary Taichi call ``kernel(X, radii, out, spread)`` spends ~80 us a
-    launch on this machine in Python argument handling (the kernel proper: ~0.8 ms at
-    P = 100, 226 samples), so after the first call for a population size the compiled
+    launch on this machine in Python argument handling (the kernel proper: ~0.5 ms at
+    P = 100, 229 samples in chords of 4), so after the first call for a population size the compiled
     kernel is launched directly with a launch context bound once to that size's buffers
     (Taichi 1.7 internals; any failure to set it up falls back to the ordinary call, and
     ``fast_launch = False`` forces the ordinary call; the numbers are the same bit for
@@ -216,36 +222,45 @@ class TaichiFitness:
             its K = 4 control points, ``first[s] .. first[s] + 3``) instead of the dense
             row; the same numbers (exact zeros dropped from the same sums). Default
             (None): banded from 8 control points on.
+        lanes: members walked in step by one loop iteration (a group), their arithmetic
+            written as L-wide vectors (see "Layout"); the numbers do not depend on it.
+        stride: m, samples per timed chord (``engine.evaluate.evaluate_path``'s
+            ``stride``; docs/model.md, "Timed chords"); must divide n_samples - 1.
 
     Call: ``fitness(X (P, 3 (n_ctrl - 2)), static_radii=None) -> (cost (P,), penalty (P,))``;
     :meth:`evaluate` also returns the travel time and hit count.
 
-    Layout: one kernel, one parallel loop over the members; each member walks its samples
-    once, in order, carrying the previous sample, heading and time in registers: sample s
-    (B @ ctrl), its depth and land excess, segment s-1 (midpoint current, exact ground
-    speed, the unflyable rule, body velocities), the yaw rate at vertex s-1, the time of
-    passage t_s (a running sum) and the obstacles at t_s. Algebraically the same numbers
-    as :func:`numpy_batch_cost`, written without trigonometry: the track frame's
-    cos/sin(psi) are the horizontal direction (carried over a vertical segment),
-    cos/sin(theta) = horiz/L, -dz/L, and wrap(psi_k - psi_{k-1}) = atan2(cross, dot) of
-    consecutive headings; the two atan2 run only where an excess is possible (|dz| >
-    tan(theta_max) horiz; cos(dpsi) below a bound of cos(limit x mean dt)), the surge is
-    e . w (the track axis is e for every segment), the current's two components are one
-    interleaved lookup, and a static obstacle (a constant row of the table) is a baked-in
-    centre and radius. Two lookups are skipped where a bound proves there is no excess,
-    so the numbers do not change: the clearance is looked up only where the last looked-up
-    value minus kx |dx| + ky |dy| since (the bilinear field's Lipschitz constants along x
-    and y, measured from the field: 1 for a distance field) is not above the safety
-    distance, and a moving obstacle's table only where the gap to its edge at the last
-    lookup, minus the horizontal distance moved and (its top speed + growth) x the time
-    elapsed, is not above 0 (in open water most samples need neither).
+    Layout: one kernel, one parallel loop over groups of ``lanes`` members; each group
+    walks its chords once, in order, carrying the last vertex, heading, time and lookup
+    bounds in registers: at chord c, the vertex sample (c+1) m (B @ ctrl), the chord's
+    midpoint current, exact ground speed, the unflyable rule, body velocities and the
+    yaw rate at vertex c; then each of its samples (B @ ctrl) with its depth, land and
+    obstacle terms at its time of passage (interpolated along the chord). Algebraically
+    the same numbers as :func:`numpy_batch_cost`, written without trigonometry: the
+    track frame's cos/sin(psi) are the horizontal direction (carried over a vertical
+    chord), cos/sin(theta) = horiz/L, -dz/L, and wrap(psi_k - psi_{k-1}) = atan2(cross,
+    dot) of consecutive headings; the two atan2 run only where an excess is possible
+    (|dz| > tan(theta_max) horiz; cos(dpsi) below a bound of cos(limit x mean dt)), the
+    surge is e . w (the track axis is e for every chord), and a static obstacle (a
+    constant row of the table) is a baked-in centre and radius. Two lookups are skipped
+    where a bound proves there is no excess, so the numbers do not change: the
+    clearance is looked up only where the last looked-up value minus kx |dx| + ky |dy|
+    since (the bilinear field's Lipschitz constants along x and y, measured from the
+    field: 1 for a distance field) is not above the safety distance, and a moving
+    obstacle's table only where the gap to its edge at the last lookup, minus the
+    distance moved (|dx| + |dy|) and (its top speed + growth) x the time elapsed, is not
+    above 0 (in open water most samples need neither).
+    Lanes: a member's chain of square roots and divisions is serial; two members side
+    by side (``lanes=2``, the default) give the CPU two independent chains and LLVM
+    2-wide vector code (measured with tools/bench_kernels: 2 lanes ~20 % less CPU time
+    than 1; 4 lanes a little less again but 2-3 x the compile time, so 2).
     Why this shape: on the CPU backend every parallel task of a kernel costs ~0.1 ms of
     thread wake-up here, so one pass beats one loop per stage. Taichi 1.7's CPU range-for
     runs a loop of a few hundred iterations on one thread whatever ``block_dim`` says
     (measured: 100 or 256 iterations of heavy work, block_dim 1 or adaptive: CPU time =
     wall time; 1024 iterations: 1.8-2x) and splits a longer one into contiguous shares,
-    so the P members sit at iterations 0, spread, 2 spread, ... of a loop of
-    P x spread >= ``min_iterations`` (1024) iterations and both threads get half of them
+    so the G = ceil(P / lanes) groups sit at iterations 0, spread, 2 spread, ... of a
+    loop of G x spread >= ``min_iterations`` (1024) iterations and both threads get half of them
     (100 members of 3300 square roots each: 3.0 -> 1.65 ms a call). On this kernel the
     two vCPUs of the development machine give 1.4x at most (P = 1600, 16 ms a call), and
     less at P = 100 where waking the second thread costs ~0.1 ms a launch.
@@ -255,7 +270,8 @@ class TaichiFitness:
     """
 
     def __init__(self, world, start, goal, basis, *, parallel: bool = True,
-                 min_iterations: int = 1024, sparse: bool | None = None):
+                 min_iterations: int = 1024, sparse: bool | None = None, lanes: int = 2,
+                 stride: int = 1):
         import taichi as ti
 
         self._ti = ti
@@ -263,8 +279,15 @@ class TaichiFitness:
         if basis.ndim != 2 or basis.shape[0] < 2 or basis.shape[1] < 3:
             raise ValueError(f"basis must be (n_samples >= 2, n_ctrl >= 3), got {basis.shape}")
         self.S, self.K = basis.shape
+        if int(stride) < 1 or (self.S - 1) % int(stride):
+            raise ValueError(f"stride must be >= 1 and divide n_samples - 1 = {self.S - 1}, "
+                             f"got {stride}")
         self.parallel = bool(parallel)
         self.min_iterations = int(min_iterations)
+        self.lanes = int(lanes)
+        self.stride = int(stride)
+        if self.lanes < 1:
+            raise ValueError(f"lanes must be >= 1, got {lanes}")
         self.D = 3 * (self.K - 2)
         self.world = world
         self.start = np.asarray(start, float).reshape(3)
@@ -290,10 +313,10 @@ class TaichiFitness:
         self.clr = ti.field(f64, shape=(H, W))
         self.clr.from_numpy(np.ascontiguousarray(grid.clearance_north_up, dtype=np.float64))
         nx, ny = cur.shape
-        # (u_north, v_east) interleaved: one cell lookup, adjacent loads
-        self.cuv = ti.Vector.field(2, f64, shape=(nx, ny))
-        self.cuv.from_numpy(np.ascontiguousarray(
-            np.stack([cur.u_north, cur.v_east], axis=-1), dtype=np.float64))
+        self.cu = ti.field(f64, shape=(nx, ny))
+        self.cu.from_numpy(np.ascontiguousarray(cur.u_north, dtype=np.float64))
+        self.cv = ti.field(f64, shape=(nx, ny))
+        self.cv.from_numpy(np.ascontiguousarray(cur.v_east, dtype=np.float64))
         self.n_obs = int(obs.n_obs)
         no = max(self.n_obs, 1)
         n_t = int(obs.n_t)
@@ -330,7 +353,7 @@ class TaichiFitness:
         w_pitch, w_yaw, w_land = float(wts.pitch), float(wts.yaw_rate), float(wts.land)
         w_obs, w_cur, w_hit = float(wts.obstacle), float(wts.current), float(wts.hit)
         slow_V = float(UNFLYABLE_SPEED_FRACTION) * V
-        B, first, ends, clr, cuv = self.B, self.first, self.ends, self.clr, self.cuv
+        B, first, ends, clr, cu, cv = self.B, self.first, self.ends, self.clr, self.cu, self.cv
         sparse, band = self.sparse, self.band
         otab = self.otab
         serial = not parallel
@@ -373,163 +396,213 @@ class TaichiFitness:
             return ((1 - a) * (1 - b) * f[i0, j0] + (1 - a) * b * f[i0, j1]
                     + a * (1 - b) * f[i1, j0] + a * b * f[i1, j1])
 
+        L = self.lanes
+        m = self.stride
+        n_seg = (S - 1) // m
+        vec = ti.types.vector(L, ti.f64)
+        ivec = ti.types.vector(L, ti.i32)
+        omat = ti.types.matrix(no, L, ti.f64)
+
+        @ti.func
+        def lookup(f: ti.template(), i0, i1, a, j0, j1, b):
+            """Bilinear values of a scalar field at L lanes' cells (the loads are per lane)."""
+            r = vec(0.0)
+            for l in ti.static(range(L)):
+                r[l] = blend(f, i0[l], i1[l], a[l], j0[l], j1[l], b[l])
+            return r
+
+        @ti.func
+        def spline_at(s, cx: ti.template(), cy: ti.template(), cz: ti.template()):
+            """Sample s of the L lanes' splines: sum_k B[s, k] ctrl_k (Eq. 4)."""
+            x, y, z = vec(0.0), vec(0.0), vec(0.0)
+            if ti.static(sparse):  # the band: B[s, first + m] = weights[s, m]
+                j = first[s]
+                for mm in ti.static(range(band)):
+                    b = B[s, mm]
+                    for l in ti.static(range(L)):
+                        x[l] += b * cx[j + mm, l]
+                        y[l] += b * cy[j + mm, l]
+                        z[l] += b * cz[j + mm, l]
+            else:
+                for k in ti.static(range(K)):
+                    b = B[s, k]
+                    for l in ti.static(range(L)):
+                        x[l] += b * cx[k, l]
+                        y[l] += b * cy[k, l]
+                        z[l] += b * cz[k, l]
+            return x, y, z
+
+        @ti.func
+        def check(x, y, z, ts, step, dts, clb, olb, rv):
+            """The sample-wise terms at one sample (x, y, z) passed at time ts: depth,
+            land and obstacles. ``step``, ``dts``: the L1 horizontal distance and the
+            time since the previous sample; ``clb``/``olb``: the carried lower bounds on
+            the clearance and on the moving obstacles' gaps.
+            Returns (weighted excess, hit 0/1, clb, olb)."""
+            acc = w_depth * (ti.max(0.0, zmin - z) + ti.max(0.0, z - zmax))
+            land_ex = vec(0.0)
+            for l in ti.static(range(L)):
+                if clb[l] <= dsafe_skip:
+                    i0, i1, a = cell(x[l], 0.5 * res, inv_res, H)
+                    j0, j1, bb = cell(y[l], 0.5 * res, inv_res, W)
+                    c_here = blend(clr, i0, i1, a, j0, j1, bb)
+                    clb[l] = c_here
+                    land_ex[l] = ti.max(0.0, dsafe - c_here)
+            acc += w_land * land_ex
+            hit = ti.select(land_ex > 0.0, 1, 0)
+            if ti.static(n_obs > 0):
+                osum = vec(0.0)
+                for j in ti.static(range(n_obs)):
+                    if ti.static(const[j]):
+                        # a constant row: its centre, and its radius unless redrawn
+                        r = fixed[j][2]
+                        if rv[j] >= 0.0:
+                            r = rv[j]
+                        ddx, ddy = x - fixed[j][0], y - fixed[j][1]
+                        d2 = ddx * ddx + ddy * ddy
+                        for l in ti.static(range(L)):
+                            if d2[l] < r * r:
+                                osum[l] += r - ti.sqrt(d2[l])
+                    else:
+                        # moving: the gap to its edge, |p - o(t)| - R(t), falls by <= the
+                        # distance moved + (speed + growth) x the time elapsed; looked up
+                        # only where that bound from the last lookup reaches 0
+                        for l in ti.static(range(L)):
+                            olb[j, l] -= step[l] + ospeed[j] * dts[l]
+                            if olb[j, l] <= 1e-6:  # the table's cell at ts
+                                k0, k1, w = cell(ts[l], 0.0, inv_odt, n_t)
+                                o = (1.0 - w) * otab[j, k0] + w * otab[j, k1]
+                                r = o[2]
+                                if rv[j] >= 0.0:
+                                    r = rv[j]
+                                gap = ti.sqrt((x[l] - o[0]) * (x[l] - o[0])
+                                              + (y[l] - o[1]) * (y[l] - o[1])) - r
+                                olb[j, l] = gap
+                                if gap < 0.0:
+                                    osum[l] -= gap
+                acc += w_obs * osum
+                hit = ti.max(hit, ti.select(osum > 0.0, 1, 0))
+            return acc, hit, clb, olb
+
         @ti.kernel
         def kernel(X: ti.types.ndarray(dtype=ti.f64, ndim=2),
                    rover: ti.types.ndarray(dtype=ti.f64, ndim=1),
                    out: ti.types.ndarray(dtype=ti.f64, ndim=2), spread: ti.i32):
-            # member p runs at iteration p * spread of a loop of P * spread: Taichi's CPU
-            # backend runs a range-for of fewer than ~1000 iterations on one thread and
-            # splits longer ones into contiguous shares, so the members are spread over
-            # >= 1024 iterations (the empty ones cost nothing measurable)
+            # L members (lanes) per group, walked in step so that their dependency chains
+            # interleave; group g runs at iteration g * spread of a loop of
+            # n_groups * spread (see "Why this shape")
             ti.loop_config(serialize=serial)
-            for q in range(X.shape[0] * spread):
+            P = X.shape[0]
+            for q in range(((P + L - 1) // L) * spread):
                 if q % spread == 0:
-                    p = q // spread
-                    t = 0.0  # time of passage of the current vertex
-                    tot = 0.0  # penalty
-                    nh = 0  # vertices with land or obstacle excess
-                    xp, yp, zp = 0.0, 0.0, 0.0  # previous sample
-                    clb = -1e300  # lower bound on the clearance here (none yet)
-                    olb = ti.Vector([-1e300] * no)  # lower bounds on the moving obstacles' gaps
-                    ch, sh = 1.0, 0.0  # heading of the previous segment (psi = 0 before the first)
-                    dtp = 0.0  # duration of the previous segment
+                    g = q // spread
                     rv = ti.Vector.zero(ti.f64, no)  # redrawn radii (< 0: the table's)
                     for j in ti.static(range(n_obs)):
                         rv[j] = rover[j]
-                    # the member's control polygon, in registers
-                    ctrl = ti.Matrix.zero(ti.f64, K, 3)
-                    for d in ti.static(range(3)):
-                        ctrl[0, d] = ends[0, d]
-                        ctrl[K - 1, d] = ends[1, d]
+                    # the lanes' control polygons, in registers: (control point, lane)
+                    cx = ti.Matrix.zero(ti.f64, K, L)
+                    cy = ti.Matrix.zero(ti.f64, K, L)
+                    cz = ti.Matrix.zero(ti.f64, K, L)
+                    for l in ti.static(range(L)):
+                        p = ti.min(g * L + l, P - 1)  # a short last group repeats a member
+                        cx[0, l], cy[0, l], cz[0, l] = ends[0, 0], ends[0, 1], ends[0, 2]
+                        cx[K - 1, l], cy[K - 1, l], cz[K - 1, l] = ends[1, 0], ends[1, 1], ends[1, 2]
                         for k in ti.static(range(1, K - 1)):
-                            ctrl[k, d] = X[p, 3 * (k - 1) + d]
-                    for s in range(S):
-                        # sample s = sum_k B[s, k] ctrl_k (Eq. 4)
-                        x, y, z = 0.0, 0.0, 0.0
-                        if ti.static(sparse):  # the band: B[s, first + m] = weights[s, m]
-                            j = first[s]
-                            for m in ti.static(range(band)):
-                                b = B[s, m]
-                                x += b * ctrl[j + m, 0]
-                                y += b * ctrl[j + m, 1]
-                                z += b * ctrl[j + m, 2]
-                        else:
-                            for k in ti.static(range(K)):
-                                b = B[s, k]
-                                x += b * ctrl[k, 0]
-                                y += b * ctrl[k, 1]
-                                z += b * ctrl[k, 2]
-                        # vertex: depth and land
-                        acc = w_depth * (ti.max(0.0, zmin - z) + ti.max(0.0, z - zmax))
-                        # clearance: looked up only where the Lipschitz bound carried
-                        # from the last lookup cannot rule out an excess (the bilinear
-                        # clearance moves by <= kx |dx| + ky |dy|), so open water costs
-                        # a few flops a sample and the excess is the same
-                        clb -= kx * ti.abs(x - xp) + ky * ti.abs(y - yp)
-                        land_ex = 0.0
-                        if clb <= dsafe_skip:
-                            i0, i1, a = cell(x, 0.5 * res, inv_res, H)
-                            j0, j1, bb = cell(y, 0.5 * res, inv_res, W)
-                            c_here = blend(clr, i0, i1, a, j0, j1, bb)
-                            clb = c_here
-                            land_ex = ti.max(0.0, dsafe - c_here)
-                        acc += w_land * land_ex
-                        hit = land_ex > 0.0
-                        hstep, dtstep = 0.0, 0.0  # horizontal length, duration of segment s-1
-                        if s >= 1:
-                            # segment s-1 from the previous sample
-                            dx, dy, dz = x - xp, y - yp, z - zp
-                            hh = dx * dx + dy * dy
-                            horiz = ti.sqrt(hh)
-                            L = ti.sqrt(hh + dz * dz)  # not from horiz: both roots at once
-                            ex, ey, ez = ch, sh, 0.0  # zero length: the kept heading
-                            if L > 0.0:
-                                inv_L = 1.0 / L
-                                ex, ey, ez = dx * inv_L, dy * inv_L, dz * inv_L
-                            mi0, mi1, ma = cell(0.5 * (x + xp), cx0, inv_cdx, nx)
-                            mj0, mj1, mb = cell(0.5 * (y + yp), cy0, inv_cdy, ny)
-                            c2 = blend(cuv, mi0, mi1, ma, mj0, mj1, mb)
-                            cn, ce = c2[0], c2[1]
-                            cdot = cn * ex + ce * ey
-                            disc = V * V - (cn * cn + ce * ce - cdot * cdot)
-                            sg = cdot + ti.sqrt(ti.max(disc, 0.0))
-                            fly = disc >= 0.0 and sg > 0.0
-                            if not fly:
-                                sg = slow_V
-                                acc += w_cur * L
-                            dt = L / sg
-                            # track frame: heading carried over a segment with no horizontal extent
-                            chn, shn = ch, sh
-                            if horiz > 0.0:
-                                inv_h = 1.0 / horiz
-                                chn, shn = dx * inv_h, dy * inv_h
-                            wx, wy, wz = sg * ex - cn, sg * ey - ce, sg * ez
-                            # u = R^T w along the track axis (cos psi cos theta, sin psi
-                            # cos theta, -sin theta) = e in every case (vertical and
-                            # zero-length segments included)
-                            u = ex * wx + ey * wy + ez * wz
-                            if fly:
-                                u = ti.min(u, V)  # |(u, v, w)| = V: no rounding above it
-                            v = -shn * wx + chn * wy
-                            acc += w_surge * (ti.max(0.0, u - umax) + ti.max(0.0, umin - u))
-                            acc += w_sway * ti.max(0.0, ti.abs(v) - vmax)
-                            if ti.abs(dz) > tan_thmax * horiz:  # |theta| > theta_max (else 0)
-                                th = ti.atan2(-dz, horiz)
-                                acc += w_pitch * ti.max(0.0, ti.abs(th) - thmax)
-                            if s >= 2:
-                                # yaw rate at vertex s-1: wrap(psi_{s-1} - psi_{s-2}) / mean dt;
-                                # skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24 >= cos(q),
-                                # q = rate limit x mean dt (then |dpsi| <= q: no excess)
-                                mdt = 0.5 * (dtp + dt)
-                                q2 = (rmax * mdt) * (rmax * mdt)
-                                dot = ch * chn + sh * shn
-                                if mdt > 0.0 and dot < 1.0 - 0.5 * q2 + q2 * q2 / 24.0:
-                                    dpsi = ti.atan2(ch * shn - sh * chn, dot)
-                                    tot += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt) - rmax)
-                            t += dt
-                            hstep, dtstep = horiz, dt
-                            ch, sh, dtp = chn, shn, dt
-                        if ti.static(n_obs > 0):
-                            # obstacles at the time of passage t_s
-                            osum = 0.0
-                            for j in ti.static(range(n_obs)):
-                                if ti.static(const[j]):
-                                    # a constant row: its centre, and its radius unless redrawn
-                                    r = fixed[j][2]
-                                    if rv[j] >= 0.0:
-                                        r = rv[j]
-                                    ddx, ddy = x - fixed[j][0], y - fixed[j][1]
-                                    d2 = ddx * ddx + ddy * ddy
-                                    if d2 < r * r:
-                                        osum += r - ti.sqrt(d2)
-                                else:
-                                    # moving: the gap to its edge, |p - o(t)| - R(t), falls by
-                                    # <= horiz + (speed + growth) dt a segment; looked up only
-                                    # where that bound from the last lookup reaches 0
-                                    olb[j] -= hstep + ospeed[j] * dtstep
-                                    if olb[j] <= 1e-6:  # the table's cell at t_s
-                                        k0, k1, w = cell(t, 0.0, inv_odt, n_t)
-                                        o = (1.0 - w) * otab[j, k0] + w * otab[j, k1]
-                                        r = o[2]
-                                        if rv[j] >= 0.0:
-                                            r = rv[j]
-                                        gap = ti.sqrt((x - o[0]) * (x - o[0])
-                                                      + (y - o[1]) * (y - o[1])) - r
-                                        olb[j] = gap
-                                        if gap < 0.0:
-                                            osum -= gap
-                            acc += w_obs * osum
-                            if osum > 0.0:
-                                hit = True
-                        if hit:
-                            nh += 1
+                            cx[k, l] = X[p, 3 * (k - 1)]
+                            cy[k, l] = X[p, 3 * (k - 1) + 1]
+                            cz[k, l] = X[p, 3 * (k - 1) + 2]
+                    tot = vec(0.0)  # penalty
+                    nh = ivec(0)  # samples with land or obstacle excess
+                    clb = vec(-1e300)  # lower bound on the clearance here (none yet)
+                    olb = omat(-1e300)  # lower bounds on the moving obstacles' gaps
+                    t = vec(0.0)  # time of passage of the chord's first vertex
+                    dt = vec(0.0)  # duration of the chord (of the last one, at a vertex)
+                    xf, yf, tf = vec(0.0), vec(0.0), vec(0.0)  # the last sample, its time
+                    ch, sh = vec(1.0), vec(0.0)  # heading of the last chord (psi = 0 first)
+                    xv, yv, zv = spline_at(0, cx, cy, cz)  # the chord's first vertex
+                    for c in range(n_seg):
+                        # chord c, samples c m .. (c + 1) m: its time and kinematics
+                        x, y, z = xv, yv, zv
+                        xe, ye, ze = spline_at((c + 1) * m, cx, cy, cz)
+                        dx, dy, dz = xe - x, ye - y, ze - z
+                        hh = dx * dx + dy * dy
+                        horiz = ti.sqrt(hh)
+                        Ls = ti.sqrt(hh + dz * dz)  # not from horiz: both roots at once
+                        pos = Ls > 0.0  # zero length: the kept heading
+                        inv_L = 1.0 / ti.select(pos, Ls, 1.0)
+                        ex = ti.select(pos, dx * inv_L, ch)
+                        ey = ti.select(pos, dy * inv_L, sh)
+                        ez = ti.select(pos, dz * inv_L, 0.0)
+                        mi0, mi1, ma = cell(0.5 * (xe + x), cx0, inv_cdx, nx)
+                        mj0, mj1, mb = cell(0.5 * (ye + y), cy0, inv_cdy, ny)
+                        cn = lookup(cu, mi0, mi1, ma, mj0, mj1, mb)
+                        ce = lookup(cv, mi0, mi1, ma, mj0, mj1, mb)
+                        cdot = cn * ex + ce * ey
+                        disc = V * V - (cn * cn + ce * ce - cdot * cdot)
+                        sg = cdot + ti.sqrt(ti.max(disc, 0.0))
+                        fly = (disc >= 0.0) & (sg > 0.0)
+                        sg = ti.select(fly, sg, slow_V)
+                        acc = ti.select(fly, 0.0, w_cur * Ls)
+                        dtn = Ls / sg
+                        # track frame: heading carried over a chord with no horizontal extent
+                        hpos = horiz > 0.0
+                        inv_h = 1.0 / ti.select(hpos, horiz, 1.0)
+                        chn = ti.select(hpos, dx * inv_h, ch)
+                        shn = ti.select(hpos, dy * inv_h, sh)
+                        wx, wy, wz = sg * ex - cn, sg * ey - ce, sg * ez
+                        # u = R^T w along the track axis (cos psi cos theta, sin psi
+                        # cos theta, -sin theta) = e in every case (vertical and
+                        # zero-length chords included)
+                        u = ex * wx + ey * wy + ez * wz
+                        u = ti.select(fly, ti.min(u, V), u)  # |(u, v, w)| = V: no rounding above it
+                        v = -shn * wx + chn * wy
+                        acc += w_surge * (ti.max(0.0, u - umax) + ti.max(0.0, umin - u))
+                        acc += w_sway * ti.max(0.0, ti.abs(v) - vmax)
+                        for l in ti.static(range(L)):
+                            if ti.abs(dz[l]) > tan_thmax * horiz[l]:  # |theta| > theta_max
+                                th = ti.atan2(-dz[l], horiz[l])
+                                acc[l] += w_pitch * ti.max(0.0, ti.abs(th) - thmax)
+                        if c >= 1:
+                            # yaw rate at this vertex: wrap(psi_c - psi_{c-1}) / mean dt;
+                            # skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24 >= cos(q),
+                            # q = rate limit x mean dt (then |dpsi| <= q: no excess)
+                            mdt = 0.5 * (dt + dtn)
+                            q2 = (rmax * mdt) * (rmax * mdt)
+                            dot = ch * chn + sh * shn
+                            for l in ti.static(range(L)):
+                                if mdt[l] > 0.0 and dot[l] < 1.0 - 0.5 * q2[l] + q2[l] * q2[l] / 24.0:
+                                    dpsi = ti.atan2(ch[l] * shn[l] - sh[l] * chn[l], dot[l])
+                                    acc[l] += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt[l]) - rmax)
                         tot += acc
-                        xp, yp, zp = x, y, z
+                        ch, sh = chn, shn
+                        # the chord's samples (sample 0 too, on the first), passed at
+                        # t + dtn j / m; the last is the next vertex, at t + dtn
+                        for j in range(0 if c == 0 else 1, m + 1):
+                            xs, ys, zs = xe, ye, ze
+                            ts = t + dtn
+                            if j < m:
+                                xs, ys, zs = spline_at(c * m + j, cx, cy, cz)
+                                ts = t + dtn * (ti.cast(j, ti.f64) / m)
+                            # depth, land and obstacles at ts (bounds carried from the last
+                            # sample: it moved |dx| + |dy|, time ts - tf)
+                            stp = ti.abs(xs - xf) + ti.abs(ys - yf)
+                            a2, h2, clb, olb = check(
+                                xs, ys, zs, ts, stp, ts - tf,
+                                clb - (kx * ti.abs(xs - xf) + ky * ti.abs(ys - yf)), olb, rv)
+                            tot += a2
+                            nh += h2
+                            xf, yf, tf = xs, ys, ts
+                        t += dtn
+                        dt = dtn
+                        xv, yv, zv = xe, ye, ze
                     tot += w_hit * nh
-                    out[p, 0] = t + tot
-                    out[p, 1] = tot
-                    out[p, 2] = t
-                    out[p, 3] = nh
+                    for l in ti.static(range(L)):
+                        p = g * L + l
+                        if p < P:
+                            out[p, 0] = t[l] + tot[l]
+                            out[p, 1] = tot[l]
+                            out[p, 2] = t[l]
+                            out[p, 3] = nh[l]
 
         return kernel
 
@@ -543,7 +616,8 @@ class TaichiFitness:
         Xb = np.empty((P, self.D), dtype=np.float64)
         rb = self._no_override.copy()
         ob = np.empty((P, 4), dtype=np.float64)
-        spread = max(1, -(-self.min_iterations // P)) if self.parallel else 1
+        groups = -(-P // self.lanes)
+        spread = max(1, -(-self.min_iterations // groups)) if self.parallel else 1
         slot = [Xb, rb, ob, spread, None]
         if len(self._slots) < 8:  # P, 2P (redraw), 1 (seed repair), ...: a handful
             self._slots[P] = slot

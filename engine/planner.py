@@ -23,6 +23,14 @@ Samples: parameter-uniform, :func:`default_n_samples` -- the safety distance apa
 path :func:`sample_detour` times the start-goal distance: 1.0 when seeded from the
 reference route (:data:`SAMPLE_DETOUR_SEEDED`), 1.5 unseeded (:data:`SAMPLE_DETOUR`).
 
+Timed chords (``settings.time_stride`` m, default 4): the search times each path on the
+chords between every m-th sample and judges depth, land and obstacles at every sample,
+each passed at the time interpolated along its chord (``engine.evaluate.evaluate_path``
+with ``stride``; docs/model.md, "Timed chords"): the kinematics, a third of a sample's cost
+at m = 1, is paid once a chord, while land and obstacles keep the samples' density
+(measured in tools/bench_kernels; the quality of tools/quality_table kept). The final
+check times every 2 m step.
+
 Search margin: the search scores paths in :func:`search_world`, the world with the safety
 distance and every obstacle radius grown by the nominal sample spacing / sqrt(2)
 (:func:`search_margin_m`, 0.71 safety distances; docs/model.md: clearance falls by at most
@@ -95,6 +103,7 @@ class PlanResult:
         n_samples: samples per path during the search.
         seed: the seed of the search's Generator.
         margin_m: the search margin (m) the fitness used (0 for a plain fitness).
+        stride: samples per timed chord during the search (``PlannerSettings.time_stride``).
     """
 
     ctrl: np.ndarray
@@ -106,6 +115,7 @@ class PlanResult:
     n_samples: int = 0
     seed: int = 0
     margin_m: float = 0.0
+    stride: int = 1
 
 
 def _check_point(grid, vehicle, label: str, p) -> np.ndarray:
@@ -197,10 +207,19 @@ def search_world(world, margin_m: float, sway_margin: float = 0.0):
     return replace(world, vehicle=veh, obstacles=obs)
 
 
-def default_n_samples(world, start, goal, detour: float = SAMPLE_DETOUR) -> int:
+def default_n_samples(world, start, goal, detour: float = SAMPLE_DETOUR,
+                      stride: int = 1) -> int:
     """Samples per path during the search: the safety distance apart along a path
-    ``detour`` times the start-goal distance (at least 32)."""
-    return n_samples_for(start, goal, world.vehicle.safety_distance_m, detour=detour)
+    ``detour`` times the start-goal distance (at least 32), rounded up so that
+    ``stride`` divides the number of steps (:func:`aligned_samples`)."""
+    n = n_samples_for(start, goal, world.vehicle.safety_distance_m, detour=detour)
+    return aligned_samples(n, stride)
+
+
+def aligned_samples(n: int, stride: int) -> int:
+    """The least count >= ``n`` whose ``n - 1`` steps ``stride`` divides."""
+    m = max(int(stride), 1)
+    return 1 + m * -(-(max(int(n), 2) - 1) // m)
 
 
 def sample_detour(settings) -> float:
@@ -225,16 +244,23 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
     """
     _ensure_taichi()
     n_ctrl = int(settings.control_points) + 2
+    stride = int(settings.time_stride)
+    if stride < 1:
+        raise InputError(f"planner time_stride must be >= 1, got {settings.time_stride}")
     if detour is None:
         detour = sample_detour(settings)
     if n_samples is None:
-        n_samples = default_n_samples(world, start, goal, detour)
+        n_samples = default_n_samples(world, start, goal, detour, stride)
+    elif (int(n_samples) - 1) % stride:
+        raise InputError(f"n_samples - 1 = {int(n_samples) - 1} must be a multiple of "
+                         f"planner time_stride {stride} (try {aligned_samples(n_samples, stride)})")
     if margin_m is None:
         margin_m = search_margin_m(start, goal, n_samples, detour)
     basis = clamped_basis(n_ctrl, n_samples, settings.spline_order)
-    # the spacing margin_m stands for
-    sway = sway_margin_mps(world, LIPSCHITZ * margin_m) if sway_margin else 0.0
-    fit = TaichiFitness(search_world(world, margin_m, sway), start, goal, basis)
+    # the sample spacing margin_m stands for, times the samples per timed chord
+    sway = sway_margin_mps(world, stride * LIPSCHITZ * margin_m) if sway_margin else 0.0
+    fit = TaichiFitness(search_world(world, margin_m, sway), start, goal, basis,
+                        stride=stride)
     fit.margin_m = float(margin_m)
     return fit
 
@@ -411,7 +437,8 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
                              + (f" and {n_samples}" if n_samples else ""))
         n_samples = fitness.S
     elif n_samples is None:
-        n_samples = default_n_samples(world, start, goal, sample_detour(settings))
+        n_samples = default_n_samples(world, start, goal, sample_detour(settings),
+                                      int(settings.time_stride))
     rng = np.random.default_rng(settings.seed)
     members = None
     if guess is not None:
@@ -460,4 +487,5 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
         timings_s={"setup": t_setup - t_start, "search": t_search - t_setup,
                    "check": t_end - t_search, "total": t_end - t_start},
         n_samples=int(n_samples), seed=int(settings.seed),
-        margin_m=float(getattr(fitness, "margin_m", 0.0)))
+        margin_m=float(getattr(fitness, "margin_m", 0.0)),
+        stride=int(getattr(fitness, "stride", settings.time_stride)))

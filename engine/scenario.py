@@ -385,6 +385,8 @@ def _parse_planner(ck: _Checker, p) -> PlannerSettings:
             kw[key] = ck.integer(val, name, lo=1)
         elif key == "control_points":
             kw[key] = ck.integer(val, name, lo=1)
+        elif key == "time_stride":
+            kw[key] = ck.integer(val, name, lo=1, hi=64)
         elif key == "spline_order":
             kw[key] = ck.integer(val, name, lo=2, hi=6)
         elif key == "seed":

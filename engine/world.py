@@ -77,3 +77,4 @@ class PlannerSettings:
     spline_order: int = 4  # K: 4 = cubic
     static_radius_mode: str = "fixed"  # "fixed": radius + k sigma; "redraw": N(0, sigma) each generation
     seed_from_reference: bool = True  # start one DE member from the reference planner's path (the paper: False)
+    time_stride: int = 4  # the search times each path on chords of this many sample steps (1: every sample)

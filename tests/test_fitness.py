@@ -49,33 +49,36 @@ def world():
     return _world()
 
 
-def test_twin_matches_evaluator(world):
+@pytest.mark.parametrize("stride", [1, 3])
+def test_twin_matches_evaluator(world, stride):
     rng = np.random.default_rng(0)
     X = _population(rng, 25)
-    B = clamped_basis(7, 150)
+    B = clamped_basis(7, 151)
     xyz = path_samples(X, START, GOAL, B)
-    twin = numpy_batch_cost(world, xyz)
+    twin = numpy_batch_cost(world, xyz, stride=stride)
     for i in range(X.shape[0]):
-        ev = evaluate_path(world, xyz[i])
+        ev = evaluate_path(world, xyz[i], stride=stride)
         assert twin["cost"][i] == pytest.approx(ev.cost, rel=1e-10)
         assert twin["penalty"][i] == pytest.approx(ev.penalty, rel=1e-10, abs=1e-9)
         assert twin["time_s"][i] == pytest.approx(ev.time_s, rel=1e-12)
         assert twin["n_hits"][i] == ev.n_hits
 
 
-def test_kernel_matches_evaluator(world, taichi_arch):
+@pytest.mark.parametrize("stride,lanes", [(1, 4), (4, 4), (3, 1), (2, 3)])
+def test_kernel_matches_evaluator(world, taichi_arch, stride, lanes):
     rng = np.random.default_rng(1)
     X = _population(rng, 60)
-    B = clamped_basis(7, 180)
-    fit = TaichiFitness(world, START, GOAL, B)
+    B = clamped_basis(7, 181)
+    fit = TaichiFitness(world, START, GOAL, B, stride=stride, lanes=lanes)
     out = fit.evaluate(X)
     xyz = path_samples(X, START, GOAL, B)
-    costs = np.array([evaluate_path(world, p).cost for p in xyz])
-    pens = np.array([evaluate_path(world, p).penalty for p in xyz])
+    evs = [evaluate_path(world, p, stride=stride) for p in xyz]
+    costs = np.array([e.cost for e in evs])
+    pens = np.array([e.penalty for e in evs])
     np.testing.assert_allclose(out["cost"], costs, rtol=1e-5)
     np.testing.assert_allclose(out["penalty"], pens, rtol=1e-5, atol=1e-6)
     # and the vectorised twin to rounding
-    twin = numpy_batch_cost(world, xyz)
+    twin = numpy_batch_cost(world, xyz, stride=stride)
     np.testing.assert_allclose(out["cost"], twin["cost"], rtol=1e-10)
     np.testing.assert_array_equal(out["n_hits"], twin["n_hits"])
     # the straight member over water has (almost) only its time
@@ -209,3 +212,29 @@ def test_skipped_lookups_match_on_a_steep_clearance_field(taichi_arch):
     np.testing.assert_allclose(out["cost"], twin["cost"], rtol=1e-10)
     np.testing.assert_array_equal(out["n_hits"], twin["n_hits"])
     assert np.any(twin["n_hits"] > 0)
+
+
+def test_stride_times_the_chords_and_checks_every_sample(world):
+    """With stride m the time is that of the polyline through every m-th sample, and the
+    land, depth and obstacle terms are those of all samples at interpolated times."""
+    from engine.evaluate import sample_times
+
+    rng = np.random.default_rng(4)
+    xyz = path_samples(_population(rng, 10), START, GOAL, clamped_basis(7, 121))[3]
+    ev = evaluate_path(world, xyz, stride=4)
+    coarse = evaluate_path(world, xyz[::4])
+    assert ev.time_s == coarse.time_s
+    np.testing.assert_array_equal(ev.dt, coarse.dt)
+    np.testing.assert_array_equal(ev.t[::4], coarse.t)
+    assert ev.excess["land"].shape == (121,) and ev.excess["sway"].shape == (30,)
+    # in between, the time grows linearly along each chord
+    np.testing.assert_allclose(ev.t[1:4], coarse.t[0] + coarse.dt[0] * np.array([1, 2, 3]) / 4)
+    np.testing.assert_array_equal(sample_times(np.array([0.0, 2.0]), np.array([2.0]), 1),
+                                  [0.0, 2.0])
+    np.testing.assert_allclose(sample_times(np.array([[0.0, 2.0, 5.0]]),
+                                            np.array([[2.0, 3.0]]), 2),
+                               [[0.0, 1.0, 2.0, 3.5, 5.0]])
+    with pytest.raises(ValueError, match="stride"):
+        evaluate_path(world, xyz, stride=7)  # 120 segments are not a multiple of 7
+    with pytest.raises(ValueError, match="stride"):
+        TaichiFitness(world, START, GOAL, clamped_basis(7, 121), stride=7)

@@ -166,8 +166,8 @@ def test_sway_margin_is_opt_in_and_bounded(world, taichi_arch):
     assert m == pytest.approx(min(5.0 * g, 0.25 * world.vehicle.sway_max_mps))
     sw = search_world(world, 0.0, m)
     assert sw.vehicle.sway_max_mps == pytest.approx(world.vehicle.sway_max_mps - m)
-    f0 = make_fitness(world, START, GOAL, SMALL, n_samples=40)
-    f1 = make_fitness(world, START, GOAL, SMALL, n_samples=40, sway_margin=True)
+    f0 = make_fitness(world, START, GOAL, SMALL, n_samples=41)
+    f1 = make_fitness(world, START, GOAL, SMALL, n_samples=41, sway_margin=True)
     assert f0.world.vehicle.sway_max_mps == world.vehicle.sway_max_mps
     assert f1.world.vehicle.sway_max_mps < world.vehicle.sway_max_mps
 
@@ -178,12 +178,17 @@ def test_sample_count_follows_seeding(world, taichi_arch):
 
     seeded, paper = replace(SMALL, seed_from_reference=True), SMALL
     assert sample_detour(seeded) == SAMPLE_DETOUR_SEEDED < SAMPLE_DETOUR == sample_detour(paper)
-    n_s = default_n_samples(world, START, GOAL, sample_detour(seeded))
-    n_p = default_n_samples(world, START, GOAL, sample_detour(paper))
+    m = seeded.time_stride
+    n_s = default_n_samples(world, START, GOAL, sample_detour(seeded), m)
+    n_p = default_n_samples(world, START, GOAL, sample_detour(paper), m)
     assert n_s < n_p
+    assert (n_s - 1) % m == 0 and (n_p - 1) % m == 0  # whole timed chords
+    assert n_s - m < default_n_samples(world, START, GOAL, sample_detour(seeded)) <= n_s
     # spacing along a path detour x the distance stays at the safety distance
     d = np.linalg.norm(GOAL - START)
     assert SAMPLE_DETOUR * d / (n_p - 1) <= world.vehicle.safety_distance_m
     f = make_fitness(world, START, GOAL, seeded)
-    assert f.S == n_s
+    assert f.S == n_s and f.stride == m
+    with pytest.raises(InputError, match="time_stride"):
+        make_fitness(world, START, GOAL, seeded, n_samples=n_s + 1)
     assert f.margin_m == pytest.approx(search_margin_m(START, GOAL, n_s, SAMPLE_DETOUR_SEEDED))

@@ -18,7 +18,7 @@ recommended path, ``PlannerSettings.seed_from_reference``) take the count
 route winds; the "ctrl" columns). Usage::
 
     python -m tools.quality_table [--seeds 5] [--iterations 200] [--only NAME]
-        [--modes de,seeded] [--detour 1.0]
+        [--modes de,seeded] [--detour 1.0] [--time-stride 4]
 """
 
 from __future__ import annotations
@@ -179,7 +179,8 @@ def collision_free(world, dense_xyz) -> bool:
     return ev.max_violation["obstacle"] == 0.0
 
 
-def run_case(case: Case, seeds, iterations, log, *, detour=None, modes=("de", "seeded")):
+def run_case(case: Case, seeds, iterations, log, *, detour=None, modes=("de", "seeded"),
+             time_stride=None):
     from engine.bspline import fit_free_ctrl
     from engine.planner import (ROUTE_TOLERANCE, control_points_for_route, make_fitness,
                                 plan_path)
@@ -201,6 +202,8 @@ def run_case(case: Case, seeds, iterations, log, *, detour=None, modes=("de", "s
                 tol_m=ROUTE_TOLERANCE * world.vehicle.safety_distance_m)
         settings = PlannerSettings(iterations=iterations, control_points=n_free,
                                    seed_from_reference=seeded)
+        if time_stride is not None:
+            settings = replace(settings, time_stride=int(time_stride))
         fit = make_fitness(world, start, goal, settings, **kw)
         row["n_samples_" + label] = fit.S
         guess = fit_free_ctrl(ref.xyz, start, goal, n_free)
@@ -257,6 +260,8 @@ def main(argv=None) -> int:
                     help="sample count: the safety distance apart along a path this many times "
                          "the start-goal distance (default engine.planner.SAMPLE_DETOUR)")
     ap.add_argument("--modes", default="de,seeded", help="comma list of de, seeded")
+    ap.add_argument("--time-stride", type=int, default=None,
+                    help="samples per timed chord (default PlannerSettings.time_stride)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     from engine.backend import init_taichi
@@ -269,7 +274,8 @@ def main(argv=None) -> int:
         try:
             rows.append(run_case(case, range(args.seeds), args.iterations,
                                  lambda m: print(m, file=sys.stderr), detour=args.detour,
-                                 modes=tuple(args.modes.split(","))))
+                                 modes=tuple(args.modes.split(",")),
+                                 time_stride=args.time_stride))
         except Exception as exc:  # a chart that does not load is reported, not fatal
             rows.append({"name": case.name, "error": f"{type(exc).__name__}: {exc}"[:160]})
             print(f"{case.name}: {exc}", file=sys.stderr)
