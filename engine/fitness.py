@@ -80,6 +80,25 @@ def sparse_basis(basis) -> tuple[np.ndarray, np.ndarray]:
     return first, np.ascontiguousarray(weights)
 
 
+def chord_reach_weights(basis, stride: int) -> np.ndarray:
+    """How far a chord's samples can lie from its first vertex, per control-polygon leg.
+
+    With sample s = sum_k B[s, k] P_k and rows of B summing to 1,
+    p(s') - p(s) = sum_i (T[s', i] - T[s, i]) (P_{i+1} - P_i), T[s, i] = sum_{k > i} B[s, k];
+    so for chord c (samples c m .. c m + m, m = ``stride``) every sample lies within
+    sum_i W[c, i] |P_{i+1} - P_i| of sample c m in any norm, W[c, i] = max_j
+    |T[c m + j, i] - T[c m, i]|. Returns W: (n_chords, n_ctrl - 1).
+    """
+    B = np.asarray(basis, dtype=np.float64)
+    S, K = B.shape
+    m = int(stride)
+    n_seg = (S - 1) // m
+    T = np.cumsum(B[:, ::-1], axis=1)[:, ::-1][:, 1:]  # T[s, i] = sum_{k > i} B[s, k]
+    idx = np.arange(n_seg)[:, None] * m + np.arange(m + 1)[None, :]  # (n_seg, m + 1)
+    d = np.abs(T[idx] - T[idx[:, :1]])  # (n_seg, m + 1, K - 1)
+    return np.ascontiguousarray(d.max(axis=1))
+
+
 def draw_static_radii(tracks, rng: np.random.Generator) -> np.ndarray:
     """"redraw" mode: nominal + N(0, sigma) (>= 0) for static obstacles, NaN for moving."""
     r = np.full(tracks.n_obs, np.nan)
@@ -307,6 +326,10 @@ class TaichiFitness:
         self.B.from_numpy(weights if self.sparse else basis)
         self.first = ti.field(ti.i32, shape=(self.S,))
         self.first.from_numpy(first if self.sparse else np.zeros(self.S, np.int32))
+        # per chord, the weights of each control-polygon leg in the reach of its samples
+        rw = chord_reach_weights(basis, self.stride)
+        self.reach_w = ti.field(f64, shape=rw.shape)
+        self.reach_w.from_numpy(rw)
         self.ends = ti.field(f64, shape=(2, 3))
         self.ends.from_numpy(np.stack([self.start, self.goal]))
         H, W = grid.shape
@@ -382,6 +405,8 @@ class TaichiFitness:
         kx = float(np.abs(np.diff(cn_up, axis=0)).max(initial=0.0) / res) * (1 + 1e-9)
         ky = float(np.abs(np.diff(cn_up, axis=1)).max(initial=0.0) / res) * (1 + 1e-9)
         dsafe_skip = dsafe + 1e-6 * (1.0 + abs(dsafe))
+        kmax = max(kx, ky)
+        reach_w = self.reach_w
 
         @ti.func
         def cell(x, x0, inv_dx, n: ti.template()):
@@ -511,6 +536,17 @@ class TaichiFitness:
                             cx[k, l] = X[p, 3 * (k - 1)]
                             cy[k, l] = X[p, 3 * (k - 1) + 1]
                             cz[k, l] = X[p, 3 * (k - 1) + 2]
+                    # |dx| + |dy| of each control-polygon leg, and whether every control
+                    # point lies in the depth limits (then so does the whole spline)
+                    legs = ti.Matrix.zero(ti.f64, K - 1, L)
+                    inside = ivec(1)
+                    for l in ti.static(range(L)):
+                        for k in ti.static(range(K - 1)):
+                            legs[k, l] = (ti.abs(cx[k + 1, l] - cx[k, l])
+                                          + ti.abs(cy[k + 1, l] - cy[k, l]))
+                        for k in ti.static(range(K)):
+                            if cz[k, l] < zmin or cz[k, l] > zmax:
+                                inside[l] = 0
                     tot = vec(0.0)  # penalty
                     nh = ivec(0)  # samples with land or obstacle excess
                     clb = vec(-1e300)  # lower bound on the clearance here (none yet)
@@ -576,8 +612,55 @@ class TaichiFitness:
                         tot += acc
                         ch, sh = chn, shn
                         # the chord's samples (sample 0 too, on the first), passed at
-                        # t + dtn j / m; the last is the next vertex, at t + dtn
-                        for j in range(0 if c == 0 else 1, m + 1):
+                        # t + dtn j / m; the last is the next vertex, at t + dtn. The
+                        # inner ones are skipped where a bound proves that none of them
+                        # has an excess (so the numbers are the same): each lies within
+                        # reach = sum_i reach_w[c, i] legs_i (|dx| + |dy|) of this vertex
+                        # (the basis weights' differences; :func:`chord_reach_weights`),
+                        # and depth, land and every obstacle clear that with room to spare
+                        j0 = 0 if c == 0 else 1
+                        if ti.static(m > 1):
+                            if c > 0:
+                                reach = vec(0.0)
+                                for k in ti.static(range(K - 1)):
+                                    w = reach_w[c, k]
+                                    for l in ti.static(range(L)):
+                                        reach[l] += w * legs[k, l]
+                                reach = reach * (1.0 + 1e-9) + 1e-9
+                                # a carried bound too low to decide is refreshed by a lookup
+                                # here (this vertex is the last sample checked)
+                                for l in ti.static(range(L)):
+                                    if clb[l] - kmax * reach[l] <= dsafe_skip:
+                                        i0, i1, a = cell(x[l], 0.5 * res, inv_res, H)
+                                        j0_, j1_, bb = cell(y[l], 0.5 * res, inv_res, W)
+                                        clb[l] = blend(clr, i0, i1, a, j0_, j1_, bb)
+                                clear = inside & ti.select(clb - kmax * reach > dsafe_skip, 1, 0)
+                                for jo in ti.static(range(n_obs)):
+                                    if ti.static(const[jo]):
+                                        r = fixed[jo][2]
+                                        if rv[jo] >= 0.0:
+                                            r = rv[jo]
+                                        ddx, ddy = x - fixed[jo][0], y - fixed[jo][1]
+                                        far = ddx * ddx + ddy * ddy > (r + reach) * (r + reach)
+                                        clear &= ti.select(far, 1, 0)
+                                    else:
+                                        for l in ti.static(range(L)):
+                                            if olb[jo, l] - reach[l] - ospeed[jo] * dtn[l] <= 1e-6:
+                                                k0, k1, w = cell(t[l], 0.0, inv_odt, n_t)
+                                                o = (1.0 - w) * otab[jo, k0] + w * otab[jo, k1]
+                                                r = o[2]
+                                                if rv[jo] >= 0.0:
+                                                    r = rv[jo]
+                                                olb[jo, l] = ti.sqrt((x[l] - o[0]) * (x[l] - o[0])
+                                                                     + (y[l] - o[1]) * (y[l] - o[1])) - r
+                                                if olb[jo, l] - reach[l] - ospeed[jo] * dtn[l] <= 1e-6:
+                                                    clear[l] = 0
+                                all_clear = 1
+                                for l in ti.static(range(L)):
+                                    all_clear &= clear[l]
+                                if all_clear:
+                                    j0 = m
+                        for j in range(j0, m + 1):
                             xs, ys, zs = xe, ye, ze
                             ts = t + dtn
                             if j < m:

@@ -238,3 +238,46 @@ def test_stride_times_the_chords_and_checks_every_sample(world):
         evaluate_path(world, xyz, stride=7)  # 120 segments are not a multiple of 7
     with pytest.raises(ValueError, match="stride"):
         TaichiFitness(world, START, GOAL, clamped_basis(7, 121), stride=7)
+
+
+def test_chord_reach_bounds_every_sample_of_its_chord():
+    """chord_reach_weights: every sample of chord c lies within sum_i W[c, i] |leg_i|_1 of
+    the chord's first vertex (what lets the kernel skip a chord's inner samples)."""
+    from engine.bspline import control_polygon
+    from engine.fitness import chord_reach_weights
+
+    rng = np.random.default_rng(7)
+    for n_ctrl, S, m in ((7, 229, 4), (10, 121, 3), (5, 41, 8)):
+        B = clamped_basis(n_ctrl, S)
+        W = chord_reach_weights(B, m)
+        assert W.shape == ((S - 1) // m, n_ctrl - 1) and np.all(W >= 0)
+        for _ in range(20):
+            ctrl = rng.normal(0, 500, (n_ctrl, 3))
+            xyz = B @ ctrl
+            legs = np.abs(np.diff(ctrl[:, :2], axis=0)).sum(axis=1)
+            reach = W @ legs
+            for c in range(W.shape[0]):
+                seg = xyz[c * m: c * m + m + 1, :2]
+                moved = np.abs(seg - seg[0]).sum(axis=1).max()
+                assert moved <= reach[c] * (1 + 1e-12) + 1e-9
+    # a straight, evenly spread polygon: the bound is not loose by much
+    ctrl = np.linspace([0.0, 0.0, 10.0], [0.0, 600.0, 10.0], 7)
+    B = clamped_basis(7, 61)
+    W = chord_reach_weights(B, 4)
+    xyz = B @ ctrl
+    moved = np.abs(xyz[4::4, 1] - xyz[:-4:4, 1])
+    assert np.all(W @ np.full(6, 100.0) <= 3.0 * moved + 1e-9)
+
+
+def test_skipping_chords_keeps_the_numbers(world, taichi_arch):
+    """Members in open water far from everything (their inner samples skipped) and members
+    grazing land and obstacles give the evaluator's numbers for every stride."""
+    rng = np.random.default_rng(11)
+    X = _population(rng, 40)
+    B = clamped_basis(7, 241)
+    xyz = path_samples(X, START, GOAL, B)
+    for m in (2, 4, 8):
+        out = TaichiFitness(world, START, GOAL, B, stride=m).evaluate(X)
+        ev = [evaluate_path(world, p, stride=m) for p in xyz]
+        np.testing.assert_allclose(out["cost"], [e.cost for e in ev], rtol=1e-5)
+        np.testing.assert_array_equal(out["n_hits"], [e.n_hits for e in ev])
