@@ -82,14 +82,11 @@ class DEResult:
     history_median_penalty: np.ndarray = field(default=None, repr=False)
 
 
-def _median(a: np.ndarray) -> float:
-    """``float(np.median(a))`` of a 1-D array, without its per-call overhead (~10 us)."""
-    s = np.sort(a)
-    n = s.size
-    if n == 0 or np.isnan(s[-1]):
-        return float(np.median(a))
-    m = n // 2
-    return float(s[m]) if n % 2 else float((s[m - 1] + s[m]) / 2.0)
+def _medians(rows) -> np.ndarray:
+    """The median of each (P,) array of ``rows``: (len(rows),)."""
+    if not rows:
+        return np.zeros(0)
+    return np.median(np.stack(rows), axis=1)
 
 
 def _as_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
@@ -148,17 +145,16 @@ def select(parent: np.ndarray, parent_cost: np.ndarray, trial: np.ndarray,
 def draw_distinct(rng: np.random.Generator, P: int) -> np.ndarray:
     """(P, 3) indices r1, r2, r3, pairwise distinct and different from their row i.
 
-    Uniform over such triples: rows with a clash are drawn again until none is left.
+    Uniform over such triples: each r_j = (i + a_j) mod P with a_j uniform in 1..P-1 (so
+    r_j != i), and rows where two offsets clash are drawn again until none is left.
     """
-    i = np.arange(P)
-    r = rng.integers(0, P, (P, 3))
+    i = np.arange(P)[:, None]
+    a = rng.integers(1, P, (P, 3))
     while True:
-        bad = ((r[:, 0] == i) | (r[:, 1] == i) | (r[:, 2] == i) | (r[:, 0] == r[:, 1])
-               | (r[:, 0] == r[:, 2]) | (r[:, 1] == r[:, 2]))
-        n_bad = int(bad.sum())
-        if n_bad == 0:
-            return r
-        r[bad] = rng.integers(0, P, (n_bad, 3))
+        bad = (a[:, 0] == a[:, 1]) | (a[:, 0] == a[:, 2]) | (a[:, 1] == a[:, 2])
+        if not bad.any():
+            return (i + a) % P
+        a[bad] = rng.integers(1, P, (int(bad.sum()), 3))
 
 
 def reflect_into(x: np.ndarray, low: np.ndarray, high: np.ndarray,
@@ -218,8 +214,8 @@ class DifferentialEvolution:
         self._pending: np.ndarray | None = None
         self._hist_cost: list[float] = []
         self._hist_pen: list[float] = []
-        self._hist_med_cost: list[float] = []
-        self._hist_med_pen: list[float] = []
+        self._hist_costs: list[np.ndarray] = []  # each generation's (P,) costs
+        self._hist_pens: list[np.ndarray] = []
 
     # -- one generation -------------------------------------------------------------------
     def ask(self) -> np.ndarray:
@@ -232,11 +228,12 @@ class DifferentialEvolution:
         P, D = self.X.shape
         rng = self.rng
         r = draw_distinct(rng, P)  # r1, r2, r3 != i, distinct (Eq. 7)
-        lam = rng.random((P, 3))  # lambda_j ~ U[0, 1] (Eq. 8)
-        lam[lam.sum(axis=1) == 0.0] = 1.0  # the measure-zero all-zero draw: equal weights
-        F = rng.uniform(self.params.F_low, self.params.F_high, P)  # F ~ U[0.2, 0.8] (Eq. 7)
+        u = rng.random((P, 4 + D))  # one draw for lambda, F and the crossover's rand_j
+        lam = 1.0 - u[:, :3]  # lambda_j ~ U(0, 1] (Eq. 8; never all zero)
+        lo, hi = self.params.F_low, self.params.F_high
+        F = lo + (hi - lo) * u[:, 3]  # F ~ U[0.2, 0.8] (Eq. 7)
         V = mutants(self.X, r, lam, F)  # Eq. 7-8
-        rand = rng.random((P, D))  # rand_j ~ U[0, 1] (Eq. 9)
+        rand = u[:, 4:]  # rand_j ~ U[0, 1) (Eq. 9)
         k = rng.integers(0, D, P)  # forced index (Eq. 9)
         U = binomial_crossover(self.X, V, rand, self.params.CR, k)  # Eq. 9
         U = reflect_into(U, self.low, self.high, rng)
@@ -256,7 +253,7 @@ class DifferentialEvolution:
         P = self.X.shape[0]
         if cost.shape != (P,):
             raise InputError(f"tell() expects {P} costs, got shape {cost.shape}")
-        pen = np.zeros(P) if penalty is None else np.asarray(penalty, float).reshape(P)
+        pen = np.zeros(P) if penalty is None else np.array(penalty, float).reshape(P)
         cost = np.where(np.isnan(cost), np.inf, cost)  # a NaN never wins a comparison
         self.nfev += P
         if self.cost is None:
@@ -273,8 +270,9 @@ class DifferentialEvolution:
         b = int(np.argmin(self.cost))
         self._hist_cost.append(float(self.cost[b]))
         self._hist_pen.append(float(self.penalty[b]))
-        self._hist_med_cost.append(_median(self.cost))
-        self._hist_med_pen.append(_median(self.penalty))
+        # the medians are taken in result(), from the populations' costs kept here
+        self._hist_costs.append(self.cost)
+        self._hist_pens.append(self.penalty)
 
     # -- state ------------------------------------------------------------------------------
     @property
@@ -297,8 +295,8 @@ class DifferentialEvolution:
             history_best_cost=np.asarray(self._hist_cost),
             history_best_penalty=np.asarray(self._hist_pen),
             population=self.X.copy(), population_cost=self.cost.copy(),
-            history_median_cost=np.asarray(self._hist_med_cost),
-            history_median_penalty=np.asarray(self._hist_med_pen))
+            history_median_cost=_medians(self._hist_costs),
+            history_median_penalty=_medians(self._hist_pens))
 
 
 def minimize_de(func: Callable, bounds, *, population: int = 100, iterations: int = 200,
