@@ -246,8 +246,10 @@ class TaichiFitness:
         stride: m, samples per timed chord (``engine.evaluate.evaluate_path``'s
             ``stride``; docs/model.md, "Timed chords"); must divide n_samples - 1.
 
-    Call: ``fitness(X (P, 3 (n_ctrl - 2)), static_radii=None) -> (cost (P,), penalty (P,))``;
-    :meth:`evaluate` also returns the travel time and hit count.
+    Call: ``fitness(X (P, 3 (n_ctrl - 2)), static_radii=None, bound=None) -> (cost (P,),
+    penalty (P,))``; :meth:`evaluate` also returns the travel time and hit count. With a
+    ``bound`` (the parents' costs, in DE) a member stops once it is sure to exceed it
+    (see :meth:`__call__`; the DE's decisions, and so its path, do not change).
 
     Layout: one kernel, one parallel loop over groups of ``lanes`` members; each group
     walks its chords once, in order, carrying the last vertex, heading, time and lookup
@@ -269,6 +271,11 @@ class TaichiFitness:
     obstacle's table only where the gap to its edge at the last lookup, minus the
     distance moved (|dx| + |dy|) and (its top speed + growth) x the time elapsed, is not
     above 0 (in open water most samples need neither).
+    Early stop: with a ``bound`` per member (in the planner the parents' costs) a group
+    leaves its chord loop once every lane's cost so far is above its bound; every term
+    is >= 0, so greedy selection (Eq. 10) decides exactly as with the full cost. Most
+    losing trials lose by a little, so they stop late: measured on benoits-a, ~88 % of
+    late trials stop, having walked ~86 % of their path; a plan is ~9 % faster.
     Lanes: a member's chain of square roots and divisions is serial; two members side
     by side (``lanes=2``, the default) give the CPU two independent chains and LLVM
     2-wide vector code (measured with tools/bench_kernels: 2 lanes ~20 % less CPU time
@@ -512,6 +519,7 @@ class TaichiFitness:
         @ti.kernel
         def kernel(X: ti.types.ndarray(dtype=ti.f64, ndim=2),
                    rover: ti.types.ndarray(dtype=ti.f64, ndim=1),
+                   bound: ti.types.ndarray(dtype=ti.f64, ndim=1),
                    out: ti.types.ndarray(dtype=ti.f64, ndim=2), spread: ti.i32):
             # L members (lanes) per group, walked in step so that their dependency chains
             # interleave; group g runs at iteration g * spread of a loop of
@@ -528,8 +536,10 @@ class TaichiFitness:
                     cx = ti.Matrix.zero(ti.f64, K, L)
                     cy = ti.Matrix.zero(ti.f64, K, L)
                     cz = ti.Matrix.zero(ti.f64, K, L)
+                    thr = vec(0.0)  # stop once the cost so far is above this (inf: never)
                     for l in ti.static(range(L)):
                         p = ti.min(g * L + l, P - 1)  # a short last group repeats a member
+                        thr[l] = bound[p] * (1.0 + 1e-9) + 1e-9
                         cx[0, l], cy[0, l], cz[0, l] = ends[0, 0], ends[0, 1], ends[0, 2]
                         cx[K - 1, l], cy[K - 1, l], cz[K - 1, l] = ends[1, 0], ends[1, 1], ends[1, 2]
                         for k in ti.static(range(1, K - 1)):
@@ -556,6 +566,7 @@ class TaichiFitness:
                     xf, yf, tf = vec(0.0), vec(0.0), vec(0.0)  # the last sample, its time
                     ch, sh = vec(1.0), vec(0.0)  # heading of the last chord (psi = 0 first)
                     xv, yv, zv = spline_at(0, cx, cy, cz)  # the chord's first vertex
+                    complete = 1  # 0: stopped early (the numbers are partial)
                     for c in range(n_seg):
                         # chord c, samples c m .. (c + 1) m: its time and kinematics
                         x, y, z = xv, yv, zv
@@ -678,6 +689,16 @@ class TaichiFitness:
                         t += dtn
                         dt = dtn
                         xv, yv, zv = xe, ye, ze
+                        # every term is >= 0, so the cost only grows along the path: once
+                        # it is above the bound (with room for rounding) in every lane
+                        # the members are sure to lose their comparison and stop here
+                        over = ti.select(t + (tot + w_hit * nh) > thr, 1, 0)
+                        all_over = 1
+                        for l in ti.static(range(L)):
+                            all_over &= over[l]
+                        if all_over and c + 1 < n_seg:
+                            complete = 0
+                            break
                     tot += w_hit * nh
                     for l in ti.static(range(L)):
                         p = g * L + l
@@ -686,6 +707,7 @@ class TaichiFitness:
                             out[p, 1] = tot[l]
                             out[p, 2] = t[l]
                             out[p, 3] = nh[l]
+                            out[p, 4] = complete
 
         return kernel
 
@@ -698,10 +720,11 @@ class TaichiFitness:
             return slot
         Xb = np.empty((P, self.D), dtype=np.float64)
         rb = self._no_override.copy()
-        ob = np.empty((P, 4), dtype=np.float64)
+        bb = np.empty(P, dtype=np.float64)
+        ob = np.empty((P, 5), dtype=np.float64)
         groups = -(-P // self.lanes)
         spread = max(1, -(-self.min_iterations // groups)) if self.parallel else 1
-        slot = [Xb, rb, ob, spread, None]
+        slot = [Xb, rb, bb, ob, spread, None]
         if len(self._slots) < 8:  # P, 2P (redraw), 1 (seed repair), ...: a handful
             self._slots[P] = slot
         return slot
@@ -714,46 +737,48 @@ class TaichiFitness:
         try:
             from taichi.lang import impl
 
-            Xb, rb, ob, spread, _ = slot
-            args = (Xb, rb, ob, spread)
+            Xb, rb, bb, ob, spread, _ = slot
+            args = (Xb, rb, bb, ob, spread)
             prim = self._kernel._primal
             key = prim.ensure_compiled(*args)
             t_kernel = prim.compiled_kernels[key]
             prog = impl.get_runtime().prog
             ckd = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
             ctx = t_kernel.make_launch_context()
-            for i, a in enumerate(args[:3]):
+            for i, a in enumerate(args[:4]):
                 ctx.set_arg_external_array_with_shape((i,), int(a.ctypes.data), a.nbytes,
                                                       list(a.shape), 0)
-            ctx.set_arg_int((3,), int(spread))
+            ctx.set_arg_int((4,), int(spread))
             return prog.launch_kernel, ckd, ctx
         except Exception:  # noqa: BLE001 - another Taichi: fall back to the plain call
             return False
 
-    def _launch(self, X, rover) -> np.ndarray:
-        """Run the kernel on X (P, D) float64: the (P, 4) results (a fresh array)."""
+    def _launch(self, X, rover, bound) -> np.ndarray:
+        """Run the kernel on X (P, D) float64: the (P, 5) results (a fresh array)."""
         slot = self._slot(X.shape[0])
-        Xb, rb, ob, spread, fast = slot
+        Xb, rb, bb, ob, spread, fast = slot
         np.copyto(Xb, X)
         np.copyto(rb, rover)
+        np.copyto(bb, bound)
         if not self.fast_launch or self._slots.get(X.shape[0]) is not slot:
             fast = False
         elif fast is None:
-            fast = slot[4] = self._fast_launcher(slot)
+            fast = slot[5] = self._fast_launcher(slot)
         if fast:
             fast[0](fast[1], fast[2])
         else:
-            self._kernel(Xb, rb, ob, spread)
+            self._kernel(Xb, rb, bb, ob, spread)
         self.n_launches += 1
         return ob.copy()
 
-    def evaluate(self, X, static_radii=None) -> dict:
-        """Cost, penalty, travel time and hit count of every member: dict of (P,) arrays."""
-        out = self._evaluate(X, static_radii)
+    def evaluate(self, X, static_radii=None, bound=None) -> dict:
+        """Cost, penalty, travel time, hit count and ``complete`` (False where the member
+        stopped early above its ``bound``, see :meth:`__call__`): dict of (P,) arrays."""
+        out = self._evaluate(X, static_radii, bound)
         return {"cost": out[:, 0], "penalty": out[:, 1], "time_s": out[:, 2],
-                "n_hits": out[:, 3].astype(np.int64)}
+                "n_hits": out[:, 3].astype(np.int64), "complete": out[:, 4] > 0.5}
 
-    def _evaluate(self, X, static_radii) -> np.ndarray:
+    def _evaluate(self, X, static_radii, bound=None) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)
         if X.ndim == 1:
             X = X[None]
@@ -764,8 +789,24 @@ class TaichiFitness:
         else:
             sr = np.asarray(static_radii, float).reshape(self.n_obs)
             rover = np.where(np.isfinite(sr), np.maximum(sr, 0.0), -1.0)
-        return self._launch(X, rover)
+        if bound is None:
+            bound = np.inf
+        else:
+            bound = np.asarray(bound, dtype=np.float64)
+            if bound.shape not in ((), (X.shape[0],)):
+                raise ValueError(f"bound must be a scalar or ({X.shape[0]},), got {bound.shape}")
+            bound = np.where(np.isnan(bound), np.inf, bound)  # NaN: no bound
+        return self._launch(X, rover, bound)
 
-    def __call__(self, X, static_radii=None) -> tuple[np.ndarray, np.ndarray]:
-        out = self._evaluate(X, static_radii)
+    def __call__(self, X, static_radii=None, bound=None) -> tuple[np.ndarray, np.ndarray]:
+        """(cost, penalty) of every member of X.
+
+        ``bound`` (scalar or (P,), optional; e.g. the parents' costs in DE's greedy
+        selection): a member stops as soon as its cost so far (every term is >= 0, so
+        the cost only grows along the path) is above its bound; its returned cost is
+        then a partial sum that is still above the bound, so ``cost <= bound`` is decided
+        exactly as with the full cost, and its penalty is partial. Members at or below
+        their bound get their exact numbers.
+        """
+        out = self._evaluate(X, static_radii, bound)
         return out[:, 0], out[:, 1]

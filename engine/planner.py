@@ -453,13 +453,19 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     # obstacles as the fitness sees them (radius redraws include the search margin)
     tracks = getattr(fitness, "world", world).obstacles
     redraw = mode == "redraw" and tracks.n_obs > 0 and bool(np.any(tracks.is_static))
+    bounded = isinstance(fitness, TaichiFitness)  # stops trials that lose early
     t_setup = time.perf_counter()
 
     stopped = None
     while True:
         X = de.ask()
         if not redraw:
-            de.tell(*fitness(X))
+            if bounded and de.cost is not None:
+                # a trial stops once it is sure to lose to its parent (Eq. 10 decided
+                # exactly; the same path as the full evaluation, in less time)
+                de.tell(*fitness(X, bound=de.cost))
+            else:
+                de.tell(*fitness(X))
         else:
             radii = draw_static_radii(tracks, rng)  # nominal + N(0, sigma), this generation
             if de.cost is None:

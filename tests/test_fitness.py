@@ -146,7 +146,7 @@ def test_fast_launch_matches_plain_kernel_call(world, taichi_arch):
         np.testing.assert_array_equal(p_fast, b["penalty"])
         kept.append((a["cost"], b["cost"].copy()))
     assert all(np.array_equal(x, y) for x, y in kept)  # not overwritten by later calls
-    assert any(slot[4] for slot in fit._slots.values())  # the direct launch was used
+    assert any(slot[5] for slot in fit._slots.values())  # the direct launch was used
 
 
 def test_kernel_vertical_and_degenerate_segments(world, taichi_arch):
@@ -281,3 +281,30 @@ def test_skipping_chords_keeps_the_numbers(world, taichi_arch):
         ev = [evaluate_path(world, p, stride=m) for p in xyz]
         np.testing.assert_allclose(out["cost"], [e.cost for e in ev], rtol=1e-5)
         np.testing.assert_array_equal(out["n_hits"], [e.n_hits for e in ev])
+
+
+def test_bound_stops_only_members_sure_to_exceed_it(world, taichi_arch):
+    """With a bound a member either gets its exact numbers (cost <= bound, or it ran to
+    the goal) or stops with a partial cost that is still above the bound."""
+    rng = np.random.default_rng(21)
+    X = _population(rng, 60)
+    fit = TaichiFitness(world, START, GOAL, clamped_basis(7, 121), stride=4)
+    full = fit.evaluate(X)
+    assert full["complete"].all()
+    # bounds around the true costs: some members below theirs, some far above
+    bound = full["cost"] * rng.choice([0.3, 0.9, 0.999, 1.0, 1.5], X.shape[0])
+    part = fit.evaluate(X, bound=bound)
+    stopped = ~part["complete"]
+    assert stopped.any() and (~stopped).any()
+    assert np.all(part["cost"][stopped] > bound[stopped])
+    assert np.all(part["cost"][stopped] < full["cost"][stopped])  # it did stop early
+    for k in ("cost", "penalty", "time_s", "n_hits"):
+        np.testing.assert_array_equal(part[k][~stopped], full[k][~stopped])
+    # the comparison DE makes is the same either way
+    np.testing.assert_array_equal(part["cost"] <= bound, full["cost"] <= bound)
+    # no member at or under its bound ever stops; inf and NaN mean no bound
+    assert part["complete"][full["cost"] <= bound].all()
+    for b in (np.inf, np.full(X.shape[0], np.nan)):
+        np.testing.assert_array_equal(fit(X, bound=b)[0], full["cost"])
+    with pytest.raises(ValueError, match="bound"):
+        fit(X, bound=np.ones(3))

@@ -192,3 +192,18 @@ def test_sample_count_follows_seeding(world, taichi_arch):
     with pytest.raises(InputError, match="time_stride"):
         make_fitness(world, START, GOAL, seeded, n_samples=n_s + 1)
     assert f.margin_m == pytest.approx(search_margin_m(START, GOAL, n_s, SAMPLE_DETOUR_SEEDED))
+
+
+def test_early_stop_gives_the_same_search(world, fitness):
+    """plan_path passes the parents' costs as the bound to a TaichiFitness: the search
+    (every generation's best and median) is that of the full evaluation."""
+    def full(X, static_radii=None):  # a plain callable: evaluated in full
+        return fitness(X, static_radii)
+
+    full.world, full.margin_m, full.stride = fitness.world, fitness.margin_m, fitness.stride
+    a = plan_path(world, START, GOAL, SMALL, fitness=fitness)
+    b = plan_path(world, START, GOAL, SMALL, n_samples=fitness.S, fitness=full)
+    np.testing.assert_array_equal(a.ctrl, b.ctrl)
+    np.testing.assert_array_equal(a.de.history_best_cost, b.de.history_best_cost)
+    np.testing.assert_array_equal(a.de.history_median_cost, b.de.history_median_cost)
+    np.testing.assert_array_equal(a.de.population_cost, b.de.population_cost)
