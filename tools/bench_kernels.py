@@ -20,9 +20,11 @@ before the clock is read.
   evaluate_path per member (run for ``--scipy-loop-iterations`` generations and scaled to
   200, labelled as such).
 
-The machine is shared: the load average is printed with every section; rerun when high.
+The machine is shared, so the variants are timed round-robin (one of each per round) and
+each ratio is the median of the per-round ratios; the load average is printed with every
+section: rerun when high.
 
-Usage: ``python -m tools.bench_kernels [--scenario benoits-a] [--reps 200] [--plans 3]``
+Usage: ``python -m tools.bench_kernels [--scenario benoits-a] [--rounds 5] [--plans 3]``
 """
 
 from __future__ import annotations
@@ -57,8 +59,10 @@ def _clock(fn, reps, sync):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenario", default="benoits-a", help="a tools.quality_table case")
-    ap.add_argument("--reps", type=int, default=200, help="repetitions per fitness timing")
-    ap.add_argument("--plans", type=int, default=3, help="full plans timed (median)")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="interleaved rounds of the fitness timings (median)")
+    ap.add_argument("--plans", type=int, default=3,
+                    help="interleaved rounds of the full plans and the scipy baseline")
     ap.add_argument("--scipy-loop-iterations", type=int, default=5)
     ap.add_argument("--only-compile", action="store_true",
                     help="print the first-call time and stop (used by the cache probe)")
@@ -76,8 +80,7 @@ def main(argv=None) -> int:
     from scipy.optimize import differential_evolution
 
     from engine.fitness import TaichiFitness, numpy_population_cost
-    from engine.planner import (default_n_samples, make_fitness, plan_path, sample_detour,
-                                search_bounds)
+    from engine.planner import make_fitness, plan_path, search_bounds
     from engine.world import PlannerSettings
     from tools.quality_table import CASES, build_case
 
@@ -85,12 +88,6 @@ def main(argv=None) -> int:
     world, start, goal, _, desc = build_case(case)
     settings = PlannerSettings()
     P, D = settings.population, 3 * settings.control_points
-    S = default_n_samples(world, start, goal, sample_detour(settings))
-    print(f"# bench_kernels: {case.name} ({desc})")
-    print(f"backend {arch}, cpu threads {ti.lang.impl.current_cfg().cpu_max_num_threads}, "
-          f"os.cpu_count {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}; "
-          f"P = {P}, D = {D}, samples per path = {S}, obstacles = {world.obstacles.n_obs}")
-
     rng = np.random.default_rng(0)
     bounds = search_bounds(world, settings.control_points)
     X = bounds[:, 0] + rng.random((P, D)) * (bounds[:, 1] - bounds[:, 0])
@@ -101,19 +98,30 @@ def main(argv=None) -> int:
     fit(X)
     ti.sync()
     t_compile = time.perf_counter() - t0
-    fit1 = TaichiFitness(fit.world, start, goal, fit_basis(fit), parallel=False)
-    fit1(X)
-    print(f"first call (build + compile or offline-cache load): {t_compile * 1e3:.0f} ms")
     if args.only_compile:
+        print(f"first call (build + compile or offline-cache load): {t_compile * 1e3:.0f} ms")
         return 0
+    print(f"# bench_kernels: {case.name} ({desc})")
+    print(f"backend {arch}, cpu threads {ti.lang.impl.current_cfg().cpu_max_num_threads}, "
+          f"os.cpu_count {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}; "
+          f"P = {P}, D = {D}, samples per path = {fit.S} (chords of {fit.stride}), "
+          f"obstacles = {world.obstacles.n_obs}")
+    print(f"first call (build + compile or offline-cache load): {t_compile * 1e3:.0f} ms")
     if not args.no_cache_probe:
         print(f"offline cache probe, fresh processes: cold cache {probe[0]:.0f} ms, "
               f"warm cache {probe[1]:.0f} ms (first fitness call)")
+    fit1 = TaichiFitness(fit.world, start, goal, fit.basis, parallel=False, stride=fit.stride)
+    fit1(X)
+    # the same samples timed at every sample (stride 1) and on one lane, for scale
+    fit_m1 = TaichiFitness(fit.world, start, goal, fit.basis, stride=1)
+    fit_m1(X)
+    fit_l1 = TaichiFitness(fit.world, start, goal, fit.basis, stride=fit.stride, lanes=1)
+    fit_l1(X)
 
     # --- population fitness per generation -------------------------------------------
     # timed on the 201 populations of a real plan (a fixed population called again and
     # again flatters the kernel: its branches are learnt by the predictor)
-    basis = fit_basis(fit)
+    basis = fit.basis
     sworld = fit.world  # the search world the planner's fitness scores in
     pops = []
 
@@ -131,17 +139,31 @@ def main(argv=None) -> int:
                 f(q)
         return run
 
-    t_ti = _clock(over(fit, pops), 3, ti.sync) / len(pops)
-    fit.fast_launch = False  # the ordinary Taichi kernel call (Python argument handling)
-    t_plain = _clock(over(fit, pops), 3, ti.sync) / len(pops)
-    fit.fast_launch = True
-    t_ti1 = _clock(over(fit1, pops), 3, ti.sync) / len(pops)
-    t_same = _clock(lambda: fit(X), args.reps, ti.sync)
+    # the variants are timed round-robin, one pass over the populations each per round, so
+    # a burst of load from another tenant hits them alike; each ratio is the median of
+    # the per-round ratios against the default kernel timed in the same round
+    def plain(q):
+        fit.fast_launch = False  # the ordinary Taichi kernel call (Python argument handling)
+        try:
+            fit(q)
+        finally:
+            fit.fast_launch = True
+
+    m = fit.stride
     some = pops[:: max(1, len(pops) // 10)]
-    t_np = _clock(over(lambda q: numpy_population_cost(sworld, start, goal, q, basis), some),
-                  1, lambda: None) / len(some)
-    t_loop = _clock(lambda: numpy_population_cost(sworld, start, goal, pops[-1], basis,
-                                                  per_member=True), 2, lambda: None)
+    variants = {
+        "ti": (over(fit, pops), len(pops), ti.sync),
+        "plain": (over(plain, pops), len(pops), ti.sync),
+        "one thread": (over(fit1, pops), len(pops), ti.sync),
+        "one lane": (over(fit_l1, pops), len(pops), ti.sync),
+        "stride 1": (over(fit_m1, pops), len(pops), ti.sync),
+        "same": (over(fit, [X] * len(pops)), len(pops), ti.sync),
+        "numpy": (over(lambda q: numpy_population_cost(sworld, start, goal, q, basis,
+                                                       stride=m), some), len(some), _nosync),
+        "loop": (lambda: numpy_population_cost(sworld, start, goal, pops[-1], basis,
+                                               per_member=True, stride=m), 1, _nosync),
+    }
+    per_gen = _round_robin(variants, args.rounds)
     load_fit = _load()
     # the DE's own work per generation: ask/tell around a dummy cost
     from engine.de import DEParams, DifferentialEvolution
@@ -154,45 +176,31 @@ def main(argv=None) -> int:
 
     t_de = _clock(de_only, 3, lambda: None) / (settings.iterations + 1)
     print(f"\n## population fitness per generation (P = 100; the {len(pops)} populations of a "
-          f"plan; load average {load_fit})")
+          f"plan; chords of {m} samples, {fit.lanes} lanes; medians of {args.rounds} "
+          f"interleaved rounds; load average {load_fit})")
     print("| implementation | ms / generation | vs Taichi |")
     print("|---|---|---|")
-    for name, t in (("Taichi, one launch, all threads", t_ti),
-                    ("Taichi, all threads, the ordinary kernel call (fast_launch off)", t_plain),
-                    ("Taichi, one launch, one thread", t_ti1),
-                    ("Taichi, all threads, one random population again and again", t_same),
-                    ("NumPy twin, vectorised over the population (10 of them)", t_np),
-                    ("engine.evaluate.evaluate_path per member (the last one)", t_loop),
-                    ("DE ask/tell alone (dummy cost), for scale", t_de)):
-        print(f"| {name} | {t * 1e3:.3f} | {t / t_ti:.2f}x |")
+    rows = (("Taichi, one launch, all threads (default)", "ti"),
+            ("Taichi, all threads, the ordinary kernel call (fast_launch off)", "plain"),
+            ("Taichi, one launch, one thread", "one thread"),
+            ("Taichi, one lane (lanes=1), all threads", "one lane"),
+            ("Taichi, timed at every sample (stride 1, the same samples), all threads",
+             "stride 1"),
+            ("Taichi, all threads, one random population again and again", "same"),
+            ("NumPy twin, vectorised over the population (10 of them)", "numpy"),
+            ("engine.evaluate.evaluate_path per member (the last one)", "loop"))
+    for name, key in rows:
+        t, ratio = _summary(per_gen, key, "ti")
+        print(f"| {name} | {t * 1e3:.3f} | {ratio:.2f}x |")
+    t_ti = statistics.median(per_gen["ti"])
+    print(f"| DE ask/tell alone (dummy cost), for scale | {t_de * 1e3:.3f} | "
+          f"{t_de / t_ti:.2f}x |")
 
-    # --- full plan -------------------------------------------------------------------
+    # --- full plan and the scipy baseline, interleaved -------------------------------------
     from dataclasses import replace
 
-    def time_plans(st, f):
-        plan_path(world, start, goal, st, fitness=f)  # warm-up
-        runs, last = [], None
-        for _ in range(args.plans):
-            last = plan_path(world, start, goal, st, fitness=f)
-            runs.append(last.timings_s["search"])
-        return statistics.median(runs), runs, last
-
-    t_plan, runs, r = time_plans(settings, fit)
     paper = replace(settings, seed_from_reference=False)
     fit_u = make_fitness(world, start, goal, paper)
-    t_plan_u, runs_u, r_u = time_plans(paper, fit_u)
-    print(f"\n## full DE plan, 100 x 200 (median of {args.plans}, after warm-up; "
-          f"load average {_load()})")
-    print("| plan | samples | search s (runs) | ms / generation incl. DE | 2 m check ms | "
-          "T (s) | feasible |")
-    print("|---|---|---|---|---|---|---|")
-    for name, f, t, rs, rr in (("seeded from the reference (default)", fit, t_plan, runs, r),
-                               ("unseeded (the paper's start)", fit_u, t_plan_u, runs_u, r_u)):
-        print(f"| {name} | {f.S} | {t:.3f} ({', '.join(f'{x:.3f}' for x in rs)}) | "
-              f"{t / 201 * 1e3:.2f} | {rr.timings_s['check'] * 1e3:.1f} | "
-              f"{rr.evaluation.time_s:.1f} | {rr.evaluation.feasible} |")
-
-    # --- scipy baseline ----------------------------------------------------------------
     init = bounds[:, 0] + np.random.default_rng(1).random((P, D)) * (bounds[:, 1] - bounds[:, 0])
 
     def run_scipy(fun, maxiter):
@@ -203,21 +211,53 @@ def main(argv=None) -> int:
         return time.perf_counter() - t0, res
 
     def twin_fun(xT):
-        return numpy_population_cost(sworld, start, goal, xT.T, basis)[0]
+        return numpy_population_cost(sworld, start, goal, xT.T, basis, stride=m)[0]
 
     def loop_fun(xT):
-        return numpy_population_cost(sworld, start, goal, xT.T, basis, per_member=True)[0]
+        return numpy_population_cost(sworld, start, goal, xT.T, basis, per_member=True,
+                                     stride=m)[0]
 
-    t_sp, res = run_scipy(twin_fun, settings.iterations)
+    plan_path(world, start, goal, settings, fitness=fit)  # warm-up
+    plan_path(world, start, goal, paper, fitness=fit_u)
+    search = {"seeded": [], "unseeded": [], "scipy": []}
+    whole = {"seeded": [], "unseeded": []}
+    last = {}
+    scipy_best = None
+    for _ in range(args.plans):  # one of each per round
+        for key, st, f in (("seeded", settings, fit), ("unseeded", paper, fit_u)):
+            last[key] = plan_path(world, start, goal, st, fitness=f)
+            search[key].append(last[key].timings_s["search"])
+            whole[key].append(last[key].timings_s["total"])
+        t_sp, res = run_scipy(twin_fun, settings.iterations)
+        search["scipy"].append(t_sp)
+        scipy_best = res.fun
     n_loop = args.scipy_loop_iterations
     t_sp_loop, _ = run_scipy(loop_fun, n_loop)
     t_sp_loop_full = t_sp_loop / (n_loop + 1) * (settings.iterations + 1)
+
+    print(f"\n## full DE plan, 100 x 200 (medians of {args.plans} interleaved rounds, after "
+          f"warm-up; load average {_load()})")
+    print("| plan | samples | DE search s (runs) | ms / generation incl. DE | "
+          "whole plan_path s (with seeding and the 2 m check) | T (s) | feasible |")
+    print("|---|---|---|---|---|---|---|")
+    for name, key, f in (("seeded from the reference (default)", "seeded", fit),
+                         ("unseeded (the paper's start)", "unseeded", fit_u)):
+        t = statistics.median(search[key])
+        ev = last[key].evaluation
+        print(f"| {name} | {f.S} | {t:.3f} ({', '.join(f'{x:.3f}' for x in search[key])}) | "
+              f"{t / (settings.iterations + 1) * 1e3:.2f} | "
+              f"{statistics.median(whole[key]):.3f} | {ev.time_s:.1f} | {ev.feasible} |")
+
     print("\n## scipy.optimize.differential_evolution(vectorized=True), 100 x 200, polish off, "
           f"on the default plan's samples (load average {_load()})")
-    print("| baseline | s | our plan is faster by |")
+    print("| baseline | s | our DE search is faster by (median of per-round ratios) |")
     print("|---|---|---|")
-    print(f"| scipy on the vectorised NumPy twin (run in full; best {res.fun:.1f}) | "
-          f"{t_sp:.2f} | {t_sp / t_plan:.1f}x (seeded plan), {t_sp / t_plan_u:.1f}x (unseeded) |")
+    _, r_s = _summary(search, "scipy", "seeded")
+    _, r_u = _summary(search, "scipy", "unseeded")
+    t_sp = statistics.median(search["scipy"])
+    print(f"| scipy on the vectorised NumPy twin (run in full; best {scipy_best:.1f}) | "
+          f"{t_sp:.2f} | {r_s:.1f}x (seeded plan), {r_u:.1f}x (unseeded) |")
+    t_plan = statistics.median(search["seeded"])
     print(f"| scipy on evaluate_path per member ({n_loop} generations measured, scaled to "
           f"{settings.iterations}) | {t_sp_loop_full:.1f} | {t_sp_loop_full / t_plan:.0f}x |")
     print(f"\nload average at the end {os.getloadavg()[0]:.2f} (the machine is shared)")
@@ -242,8 +282,30 @@ def _cache_probe(scenario):
     return out
 
 
-def fit_basis(fit):
-    return fit.basis
+def _nosync():
+    pass
+
+
+def _round_robin(variants, rounds):
+    """{name: [seconds per unit, one per round]}: each round times every variant once."""
+    out = {k: [] for k in variants}
+    for fn, _, sync in variants.values():  # warm-up
+        fn()
+        sync()
+    for _ in range(rounds):
+        for k, (fn, units, sync) in variants.items():
+            sync()
+            t0 = time.perf_counter()
+            fn()
+            sync()
+            out[k].append((time.perf_counter() - t0) / units)
+    return out
+
+
+def _summary(per, key, ref):
+    """(median time of ``key``, median of its per-round ratios to ``ref``)."""
+    ratios = [a / b for a, b in zip(per[key], per[ref])]
+    return statistics.median(per[key]), statistics.median(ratios)
 
 
 if __name__ == "__main__":
