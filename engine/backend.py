@@ -64,3 +64,13 @@ def init_taichi(arch: str = "cpu", *, quiet: bool = True) -> str:
     raise BackendUnavailable(
         f"--arch {arch}: no Taichi backend among {', '.join(candidates)} could start on this "
         f"machine (use --arch cpu or auto)" + (f": {last_error}" if last_error else ""))
+
+
+def current_arch() -> str:
+    """The backend Taichi runs on now ("cpu", "cuda", "vulkan", ...), whoever started it."""
+    if _STATE["arch"] is not None:
+        return _STATE["arch"]
+    import taichi as ti
+
+    got = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+    return "cpu" if got in ("x64", "arm64") else got

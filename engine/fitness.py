@@ -80,6 +80,14 @@ def sparse_basis(basis) -> tuple[np.ndarray, np.ndarray]:
     return first, np.ascontiguousarray(weights)
 
 
+# Member-samples (P x n_samples) from which the CPU backend's default is to run a call over
+# the threads: below it one thread is faster, because a parallel launch wakes the pool's
+# threads, asleep again after the DE's own work between generations. Measured here with
+# plan_path on benoits-a (229 samples): one thread takes 0.64x the search time at P = 100,
+# 0.71x at 200, 0.90x at 400, 1.07x at 800.
+AUTO_PARALLEL_WORK = 160_000
+
+
 def chord_reach_weights(basis, stride: int) -> np.ndarray:
     """How far a chord's samples can lie from its first vertex, per control-polygon leg.
 
@@ -234,7 +242,11 @@ class TaichiFitness:
         world: engine.world.World.
         start, goal: (3,) fixed end points.
         basis: (n_samples, n_ctrl) B-spline basis (engine.bspline.clamped_basis).
-        parallel: run members in parallel over the CPU threads (True) or on one thread.
+        parallel: run members in parallel over the threads (True) or on the calling
+            thread (False); None (default) picks per population size: on the CPU backend
+            one thread below ``AUTO_PARALLEL_WORK`` member-samples (P x n_samples), the
+            threads above it; on a GPU always parallel. Each choice compiles its kernel
+            on first use; the numbers are the same either way.
         min_iterations: the members are spread over a parallel loop of at least this many
             iterations (member p at iteration p x spread), see "Why this shape".
         sparse: use the banded form of the basis (:func:`sparse_basis`: each sample from
@@ -288,14 +300,17 @@ class TaichiFitness:
     so the G = ceil(P / lanes) groups sit at iterations 0, spread, 2 spread, ... of a
     loop of G x spread >= ``min_iterations`` (1024) iterations and both threads get half of them
     (100 members of 3300 square roots each: 3.0 -> 1.65 ms a call). On this kernel the
-    two vCPUs of the development machine give 1.4x at most (P = 1600, 16 ms a call), and
-    less at P = 100 where waking the second thread costs ~0.1 ms a launch.
+    two vCPUs of the development machine give 1.3-1.4x at most (P = 800-1600), and
+    nothing at P = 100: in a plan, where the DE's NumPy work between launches lets the
+    pool's threads fall asleep, waking them costs more than the second thread saves, so
+    by default a population that small runs on the calling thread (``parallel``,
+    ``AUTO_PARALLEL_WORK``).
     Floats are f64: in f32 a position 10 km from the origin has millimetre resolution,
     so a 5 m segment's length would carry ~1e-4 relative error, above the 1e-5 the
     tests hold the kernel to.
     """
 
-    def __init__(self, world, start, goal, basis, *, parallel: bool = True,
+    def __init__(self, world, start, goal, basis, *, parallel: bool | None = None,
                  min_iterations: int = 1024, sparse: bool | None = None, lanes: int = 2,
                  stride: int = 1):
         import taichi as ti
@@ -308,7 +323,7 @@ class TaichiFitness:
         if int(stride) < 1 or (self.S - 1) % int(stride):
             raise ValueError(f"stride must be >= 1 and divide n_samples - 1 = {self.S - 1}, "
                              f"got {stride}")
-        self.parallel = bool(parallel)
+        self.parallel = None if parallel is None else bool(parallel)
         self.min_iterations = int(min_iterations)
         self.lanes = int(lanes)
         self.stride = int(stride)
@@ -360,7 +375,8 @@ class TaichiFitness:
         self.n_launches = 0
         self._slots: dict = {}
         self.fast_launch = True  # False: always the ordinary Taichi kernel call
-        self._kernel = self._build(H, W, nx, ny, n_t, self.parallel)
+        self._dims = (H, W, nx, ny, n_t)
+        self._kernels: dict = {}  # parallel (bool) -> kernel, built on first use
 
     def _build(self, H, W, nx, ny, n_t, parallel):
         ti = self._ti
@@ -711,6 +727,20 @@ class TaichiFitness:
 
         return kernel
 
+    def runs_parallel(self, P: int) -> bool:
+        """Whether a population of P members runs over the threads (see ``parallel``)."""
+        if self.parallel is not None:
+            return self.parallel
+        from engine.backend import current_arch
+
+        return current_arch() != "cpu" or P * self.S >= AUTO_PARALLEL_WORK
+
+    def _kernel(self, parallel: bool):
+        k = self._kernels.get(parallel)
+        if k is None:
+            k = self._kernels[parallel] = self._build(*self._dims, parallel)
+        return k
+
     def _slot(self, P: int):
         """Preallocated buffers (population copy, radii, results) and, where this Taichi
         allows it, a ready launch context for populations of P members: each call then
@@ -722,9 +752,10 @@ class TaichiFitness:
         rb = self._no_override.copy()
         bb = np.empty(P, dtype=np.float64)
         ob = np.empty((P, 5), dtype=np.float64)
+        par = self.runs_parallel(P)
         groups = -(-P // self.lanes)
-        spread = max(1, -(-self.min_iterations // groups)) if self.parallel else 1
-        slot = [Xb, rb, bb, ob, spread, None]
+        spread = max(1, -(-self.min_iterations // groups)) if par else 1
+        slot = [Xb, rb, bb, ob, spread, None, self._kernel(par)]
         if len(self._slots) < 8:  # P, 2P (redraw), 1 (seed repair), ...: a handful
             self._slots[P] = slot
         return slot
@@ -737,9 +768,9 @@ class TaichiFitness:
         try:
             from taichi.lang import impl
 
-            Xb, rb, bb, ob, spread, _ = slot
+            Xb, rb, bb, ob, spread, _, kernel = slot
             args = (Xb, rb, bb, ob, spread)
-            prim = self._kernel._primal
+            prim = kernel._primal
             key = prim.ensure_compiled(*args)
             t_kernel = prim.compiled_kernels[key]
             prog = impl.get_runtime().prog
@@ -756,7 +787,7 @@ class TaichiFitness:
     def _launch(self, X, rover, bound) -> np.ndarray:
         """Run the kernel on X (P, D) float64: the (P, 5) results (a fresh array)."""
         slot = self._slot(X.shape[0])
-        Xb, rb, bb, ob, spread, fast = slot
+        Xb, rb, bb, ob, spread, fast, kernel = slot
         np.copyto(Xb, X)
         np.copyto(rb, rover)
         np.copyto(bb, bound)
@@ -767,7 +798,7 @@ class TaichiFitness:
         if fast:
             fast[0](fast[1], fast[2])
         else:
-            self._kernel(Xb, rb, bb, ob, spread)
+            kernel(Xb, rb, bb, ob, spread)
         self.n_launches += 1
         return ob.copy()
 

@@ -124,6 +124,26 @@ def test_kernel_serial_equals_parallel(world, taichi_arch):
         TaichiFitness(world, START, GOAL, B)(X[:, :12])
 
 
+def test_auto_parallel_picks_by_population_size(world, taichi_arch, monkeypatch):
+    """parallel=None: one thread for small populations, the threads for large ones (on
+    the CPU backend), each kernel built on first use; the numbers do not change."""
+    import engine.fitness as fitness_mod
+
+    monkeypatch.setattr(fitness_mod, "AUTO_PARALLEL_WORK", 64 * 40)
+    X = _population(np.random.default_rng(5), 60)
+    B = clamped_basis(7, 64)
+    fit = TaichiFitness(world, START, GOAL, B)
+    assert fit.parallel is None and not fit.runs_parallel(30) and fit.runs_parallel(40)
+    small = fit.evaluate(X[:30])
+    assert set(fit._kernels) == {False}
+    big = fit.evaluate(X)
+    assert set(fit._kernels) == {False, True}
+    ref = TaichiFitness(world, START, GOAL, B, parallel=False).evaluate(X)
+    np.testing.assert_allclose(small["cost"], ref["cost"][:30], rtol=1e-12)
+    np.testing.assert_allclose(big["cost"], ref["cost"], rtol=1e-12)
+    assert TaichiFitness(world, START, GOAL, B, parallel=True).runs_parallel(1)
+
+
 def test_fast_launch_matches_plain_kernel_call(world, taichi_arch):
     # the direct launch (buffers and launch context reused) gives the ordinary Taichi
     # call's numbers bit for bit, for new populations in the same buffers, other sizes,

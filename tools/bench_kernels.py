@@ -8,9 +8,9 @@ before the clock is read.
 * compile: the first TaichiFitness call (kernel compilation, or a load from the offline
   cache on a second run),
 * population fitness per generation (P = 100), on the 201 populations of a real plan:
-  Taichi (all threads, and one thread; the ordinary ``kernel(...)`` call instead of
-  TaichiFitness's direct launch; and one random population repeated, which
-  flatters the kernel) vs the vectorised NumPy twin vs ``engine.evaluate.evaluate_path``
+  Taichi (the default, one thread at P = 100, and both threads; the ordinary
+  ``kernel(...)`` call instead of TaichiFitness's direct launch; one lane; timing every
+  sample; and one random population repeated) vs the vectorised NumPy twin vs ``engine.evaluate.evaluate_path``
   per member, and the DE's own ask/tell per generation,
 * a full plan (100 x 200, paper DE settings) with ``engine.planner.plan_path``: the
   default (seeded from the reference route, its samples) and unseeded (the paper's
@@ -110,8 +110,10 @@ def main(argv=None) -> int:
     if not args.no_cache_probe:
         print(f"offline cache probe, fresh processes: cold cache {probe[0]:.0f} ms, "
               f"warm cache {probe[1]:.0f} ms (first fitness call)")
-    fit1 = TaichiFitness(fit.world, start, goal, fit.basis, parallel=False, stride=fit.stride)
-    fit1(X)
+    # the default runs P = 100 on the calling thread (TaichiFitness's parallel=None);
+    # the same kernel over both threads, for comparison
+    fit_par = TaichiFitness(fit.world, start, goal, fit.basis, parallel=True, stride=fit.stride)
+    fit_par(X)
     # the same samples timed at every sample (stride 1) and on one lane, for scale
     fit_m1 = TaichiFitness(fit.world, start, goal, fit.basis, stride=1)
     fit_m1(X)
@@ -154,7 +156,7 @@ def main(argv=None) -> int:
     variants = {
         "ti": (over(fit, pops), len(pops), ti.sync),
         "plain": (over(plain, pops), len(pops), ti.sync),
-        "one thread": (over(fit1, pops), len(pops), ti.sync),
+        "threads": (over(fit_par, pops), len(pops), ti.sync),
         "one lane": (over(fit_l1, pops), len(pops), ti.sync),
         "stride 1": (over(fit_m1, pops), len(pops), ti.sync),
         "same": (over(fit, [X] * len(pops)), len(pops), ti.sync),
@@ -180,13 +182,13 @@ def main(argv=None) -> int:
           f"interleaved rounds; load average {load_fit})")
     print("| implementation | ms / generation | vs Taichi |")
     print("|---|---|---|")
-    rows = (("Taichi, one launch, all threads (default)", "ti"),
-            ("Taichi, all threads, the ordinary kernel call (fast_launch off)", "plain"),
-            ("Taichi, one launch, one thread", "one thread"),
-            ("Taichi, one lane (lanes=1), all threads", "one lane"),
-            ("Taichi, timed at every sample (stride 1, the same samples), all threads",
-             "stride 1"),
-            ("Taichi, all threads, one random population again and again", "same"),
+    where = "both threads" if fit.runs_parallel(P) else "one thread"
+    rows = ((f"Taichi, one launch, default ({where} at P = {P})", "ti"),
+            ("Taichi, the ordinary kernel call (fast_launch off)", "plain"),
+            ("Taichi, one launch, parallel=True (both threads)", "threads"),
+            ("Taichi, one lane (lanes=1)", "one lane"),
+            ("Taichi, timed at every sample (stride 1, the same samples)", "stride 1"),
+            ("Taichi, one random population again and again", "same"),
             ("NumPy twin, vectorised over the population (10 of them)", "numpy"),
             ("engine.evaluate.evaluate_path per member (the last one)", "loop"))
     for name, key in rows:
@@ -219,12 +221,15 @@ def main(argv=None) -> int:
 
     plan_path(world, start, goal, settings, fitness=fit)  # warm-up
     plan_path(world, start, goal, paper, fitness=fit_u)
-    search = {"seeded": [], "unseeded": [], "scipy": []}
-    whole = {"seeded": [], "unseeded": []}
+    fit_par.margin_m = fit.margin_m
+    plan_path(world, start, goal, settings, fitness=fit_par)
+    search = {"seeded": [], "unseeded": [], "threads": [], "scipy": []}
+    whole = {"seeded": [], "unseeded": [], "threads": []}
     last = {}
     scipy_best = None
     for _ in range(args.plans):  # one of each per round
-        for key, st, f in (("seeded", settings, fit), ("unseeded", paper, fit_u)):
+        for key, st, f in (("seeded", settings, fit), ("unseeded", paper, fit_u),
+                           ("threads", settings, fit_par)):
             last[key] = plan_path(world, start, goal, st, fitness=f)
             search[key].append(last[key].timings_s["search"])
             whole[key].append(last[key].timings_s["total"])
@@ -241,7 +246,9 @@ def main(argv=None) -> int:
           "whole plan_path s (with seeding and the 2 m check) | T (s) | feasible |")
     print("|---|---|---|---|---|---|---|")
     for name, key, f in (("seeded from the reference (default)", "seeded", fit),
-                         ("unseeded (the paper's start)", "unseeded", fit_u)):
+                         ("unseeded (the paper's start)", "unseeded", fit_u),
+                         ("seeded, the kernel on both threads (parallel=True)", "threads",
+                          fit_par)):
         t = statistics.median(search[key])
         ev = last[key].evaluation
         print(f"| {name} | {f.S} | {t:.3f} ({', '.join(f'{x:.3f}' for x in search[key])}) | "
