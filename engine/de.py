@@ -115,14 +115,15 @@ def mutants(X: np.ndarray, r: np.ndarray, lam: np.ndarray, F: np.ndarray) -> np.
     (so the same numbers), with X[r1] and X[r2] gathered once.
     """
     w = lam / lam.sum(axis=1, keepdims=True)
-    x1, x2 = X[r[:, 0]], X[r[:, 1]]
-    out = w[:, 0, None] * x1
-    out += w[:, 1, None] * x2
-    for j in range(2, r.shape[1]):
-        out += w[:, j, None] * X[r[:, j]]
-    x1 -= x2
-    x1 *= F[:, None]
-    out += x1
+    P, n = r.shape
+    g = X.take(r.T.ravel(), axis=0).reshape(n, P, -1)  # g[j] = X[r[:, j]], one gather
+    out = w[:, 0, None] * g[0]
+    out += w[:, 1, None] * g[1]
+    for j in range(2, n):
+        out += w[:, j, None] * g[j]
+    d = g[0] - g[1]
+    d *= F[:, None]
+    out += d
     return out
 
 
@@ -145,26 +146,34 @@ def select(parent: np.ndarray, parent_cost: np.ndarray, trial: np.ndarray,
 def draw_distinct(rng: np.random.Generator, P: int) -> np.ndarray:
     """(P, 3) indices r1, r2, r3, pairwise distinct and different from their row i.
 
-    Uniform over such triples: each r_j = (i + a_j) mod P with a_j uniform in 1..P-1 (so
-    r_j != i), and rows where two offsets clash are drawn again until none is left.
+    Uniform over such triples, with no redraws: r_j = (i + a_j) mod P, the offsets a
+    distinct in 1..P-1: a_1 uniform in 1..P-1, a_2 in 1..P-2 moved up past a_1, a_3 in
+    1..P-3 moved up past the smaller then the larger of the two.
     """
-    i = np.arange(P)[:, None]
-    a = rng.integers(1, P, (P, 3))
-    while True:
-        bad = (a[:, 0] == a[:, 1]) | (a[:, 0] == a[:, 2]) | (a[:, 1] == a[:, 2])
-        if not bad.any():
-            return (i + a) % P
-        a[bad] = rng.integers(1, P, (int(bad.sum()), 3))
+    if P < 4:
+        raise InputError(f"DE needs a population of at least 4, got {P}")
+    a = rng.integers(1, (P, P - 1, P - 2), (P, 3))
+    a1, a2, a3 = a[:, 0], a[:, 1], a[:, 2]  # views: the shifts below edit a
+    a2 += a2 >= a1
+    a3 += a3 >= np.minimum(a1, a2)
+    a3 += a3 >= np.maximum(a1, a2)
+    a += np.arange(P)[:, None]
+    a %= P
+    return a
 
 
 def reflect_into(x: np.ndarray, low: np.ndarray, high: np.ndarray,
                  rng: np.random.Generator) -> np.ndarray:
     """Reflect components back about the crossed bound; re-draw any still outside."""
-    below, above = x < low, x > high
-    if not (below.any() or above.any()):  # the usual case: nothing to reflect
-        return x
-    x = np.where(below, 2 * low - x, x)
-    x = np.where(x > high, 2 * high - x, x)
+    below = x < low
+    if below.any():
+        x = np.where(below, 2 * low - x, x)
+    above = x > high
+    if not above.any():
+        if not below.any():
+            return x  # nothing was outside
+    else:
+        x = np.where(above, 2 * high - x, x)
     out = (x < low) | (x > high)
     if out.any():
         u = rng.random(x.shape)

@@ -50,6 +50,14 @@ def test_draw_distinct():
     r = draw_distinct(rng, 100)
     assert r.min() >= 0 and r.max() < 100
     assert all(len({*row, i}) == 4 for i, row in enumerate(r.tolist()))
+    # uniform over the 4 x 3 x 2 ordered triples a row of P = 5 can have
+    from collections import Counter
+
+    counts = Counter(tuple(draw_distinct(rng, 5)[2].tolist()) for _ in range(6000))
+    assert len(counts) == 24 and all(2 not in t for t in counts)
+    assert 250 - 80 < min(counts.values()) and max(counts.values()) < 250 + 80  # ~5 sigma
+    with pytest.raises(InputError, match="at least 4"):
+        draw_distinct(rng, 3)
 
 
 def test_forced_crossover_index():
