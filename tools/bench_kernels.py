@@ -59,7 +59,7 @@ def _clock(fn, reps, sync):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenario", default="benoits-a", help="a tools.quality_table case")
-    ap.add_argument("--rounds", type=int, default=5,
+    ap.add_argument("--rounds", type=int, default=9,
                     help="interleaved rounds of the fitness timings (median)")
     ap.add_argument("--plans", type=int, default=3,
                     help="interleaved rounds of the full plans and the scipy baseline")
@@ -180,7 +180,8 @@ def main(argv=None) -> int:
     print(f"\n## population fitness per generation (P = 100; the {len(pops)} populations of a "
           f"plan; chords of {m} samples, {fit.lanes} lanes; medians of {args.rounds} "
           f"interleaved rounds; load average {load_fit})")
-    print("| implementation | ms / generation | vs Taichi |")
+    print("| implementation | ms / generation (median) | vs the default (median of per-round "
+          "ratios) |")
     print("|---|---|---|")
     where = "both threads" if fit.runs_parallel(P) else "one thread"
     rows = ((f"Taichi, one launch, default ({where} at P = {P})", "ti"),
