@@ -24,8 +24,9 @@ class PathEvaluation:
     """A path judged by the world model (docs/model.md). Shapes for N vertices.
 
     With ``stride`` m > 1 (:func:`evaluate_path`) the segment-wise arrays belong to the
-    n = (N - 1) / m + 1 timed vertices (samples 0, m, 2m, ...): read N-1 and N-2 below
-    as n-1 and n-2; the sample-wise ones (t, depth, land, obstacle) keep N.
+    n = (N - 1) / m + 1 timed vertices (samples 0, m, 2m, ...): read N-1 below as n-1;
+    the sample-wise ones (t, depth, land, obstacle) keep N, and the yaw rate keeps N-2
+    (it is judged at every sample, on the sample-to-sample headings).
 
     Attributes:
         xyz: (N, 3) the vertices (NED metres).
@@ -177,7 +178,13 @@ def evaluate_path(world, xyz, *, stride: int = 1) -> PathEvaluation:
     k = segment_kinematics(xyz[::stride], world.current, V)
     dt = k["dt"]
     t = sample_times(np.concatenate([[0.0], np.cumsum(dt)]), dt, stride)
-    psi_dot = yaw_rates(k["psi"], dt)
+    if stride == 1:
+        psi_dot = yaw_rates(k["psi"], dt)
+    else:
+        # the yaw rate at every sample, on the sample-to-sample headings, each segment
+        # taking 1/m of its chord's time: a turn between timed vertices is still seen
+        psi_s, _ = track_angles(np.diff(xyz, axis=0))
+        psi_dot = yaw_rates(psi_s, np.repeat(dt / stride, stride))
 
     z = xyz[:, 2]
     excess = {

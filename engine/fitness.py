@@ -54,6 +54,17 @@ def _bilinear(f, x0, y0, dx, dy, x, y):
             + ti * (1 - tj) * f[i1, j0] + ti * tj * f[i1, j1])
 
 
+def _kept_headings(d):
+    """Headings atan2(dy, dx) of segments d (P, n, 3); one with no horizontal extent keeps
+    the previous segment's (0 for the first)."""
+    psi = np.arctan2(d[..., 1], d[..., 0])
+    has = np.hypot(d[..., 0], d[..., 1]) > 0.0
+    if not has.all():
+        idx = np.maximum.accumulate(np.where(has, np.arange(psi.shape[1]), -1), axis=1)
+        psi = np.where(idx >= 0, np.take_along_axis(psi, np.maximum(idx, 0), axis=1), 0.0)
+    return psi
+
+
 def _wrap(a):
     w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
     return np.where(w == -np.pi, np.pi, w)
@@ -140,12 +151,8 @@ def numpy_batch_cost(world, xyz, *, static_radii=None, stride: int = 1) -> dict:
     d = np.diff(vert, axis=1)
     L = np.sqrt(np.sum(d * d, axis=-1))
     horiz = np.hypot(d[..., 0], d[..., 1])
-    psi = np.arctan2(d[..., 1], d[..., 0])
+    psi = _kept_headings(d)
     theta = np.arctan2(-d[..., 2], horiz)
-    has = horiz > 0.0
-    if not has.all():  # no horizontal extent: keep the previous heading (0 for the first)
-        idx = np.maximum.accumulate(np.where(has, np.arange(psi.shape[1]), -1), axis=1)
-        psi = np.where(idx >= 0, np.take_along_axis(psi, np.maximum(idx, 0), axis=1), 0.0)
     cp, sp, ct, st = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta)
     # unit direction; a zero-length segment takes the track frame's (the kept heading)
     pos = (L > 0)[..., None]
@@ -171,8 +178,13 @@ def numpy_batch_cost(world, xyz, *, static_radii=None, stride: int = 1) -> dict:
     sway_ex = np.maximum(0.0, np.abs(v) - veh.sway_max_mps)
     pitch_ex = np.maximum(0.0, np.abs(theta) - veh.pitch_max_rad)
     cur_ex = np.where(fly, 0.0, L)
-    den = 0.5 * (dt[:, :-1] + dt[:, 1:])
-    dpsi = _wrap(psi[:, 1:] - psi[:, :-1])
+    if stride == 1:
+        psi_y, dt_y = psi, dt
+    else:  # the yaw rate at every sample: sample-to-sample headings, dt of the chord / m
+        psi_y = _kept_headings(np.diff(xyz, axis=1))
+        dt_y = np.repeat(dt / stride, stride, axis=1)
+    den = 0.5 * (dt_y[:, :-1] + dt_y[:, 1:])
+    dpsi = _wrap(psi_y[:, 1:] - psi_y[:, :-1])
     rate = np.divide(dpsi, den, out=np.zeros_like(dpsi), where=den > 0)
     yaw_ex = np.maximum(0.0, np.abs(rate) - veh.yaw_rate_max_rad_s)
     # obstacles at the time of passage
@@ -581,6 +593,12 @@ class TaichiFitness:
                     dt = vec(0.0)  # duration of the chord (of the last one, at a vertex)
                     xf, yf, tf = vec(0.0), vec(0.0), vec(0.0)  # the last sample, its time
                     ch, sh = vec(1.0), vec(0.0)  # heading of the last chord (psi = 0 first)
+                    # with m > 1 the yaw rate is judged at every sample, on the headings of
+                    # the sample-to-sample segments: the last sample, its segment's
+                    # heading and duration (dt of its chord / m)
+                    px, py = vec(0.0), vec(0.0)
+                    pch, psh, pdt = vec(1.0), vec(0.0), vec(0.0)
+                    have_prev = 0
                     xv, yv, zv = spline_at(0, cx, cy, cz)  # the chord's first vertex
                     complete = 1  # 0: stopped early (the numbers are partial)
                     for c in range(n_seg):
@@ -625,7 +643,7 @@ class TaichiFitness:
                             if ti.abs(dz[l]) > tan_thmax * horiz[l]:  # |theta| > theta_max
                                 th = ti.atan2(-dz[l], horiz[l])
                                 acc[l] += w_pitch * ti.max(0.0, ti.abs(th) - thmax)
-                        if c >= 1:
+                        if ti.static(m == 1) and c >= 1:
                             # yaw rate at this vertex: wrap(psi_c - psi_{c-1}) / mean dt;
                             # skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24 >= cos(q),
                             # q = rate limit x mean dt (then |dpsi| <= q: no excess)
@@ -687,21 +705,45 @@ class TaichiFitness:
                                     all_clear &= clear[l]
                                 if all_clear:
                                     j0 = m
-                        for j in range(j0, m + 1):
+                        for j in range(0 if c == 0 else 1, m + 1):
                             xs, ys, zs = xe, ye, ze
                             ts = t + dtn
                             if j < m:
                                 xs, ys, zs = spline_at(c * m + j, cx, cy, cz)
                                 ts = t + dtn * (ti.cast(j, ti.f64) / m)
-                            # depth, land and obstacles at ts (bounds carried from the last
-                            # sample: it moved |dx| + |dy|, time ts - tf)
-                            stp = ti.abs(xs - xf) + ti.abs(ys - yf)
-                            a2, h2, clb, olb = check(
-                                xs, ys, zs, ts, stp, ts - tf,
-                                clb - (kx * ti.abs(xs - xf) + ky * ti.abs(ys - yf)), olb, rv)
-                            tot += a2
-                            nh += h2
-                            xf, yf, tf = xs, ys, ts
+                            if ti.static(m > 1):
+                                if c > 0 or j > 0:
+                                    # the yaw rate at the previous sample, between its
+                                    # segment and this one: wrap(dpsi) / mean dt, skipped
+                                    # as at the vertices when cos(dpsi) proves it in limits
+                                    sdx, sdy = xs - px, ys - py
+                                    shh = sdx * sdx + sdy * sdy
+                                    spos = shh > 0.0  # no horizontal extent: the kept heading
+                                    inv_s = 1.0 / ti.sqrt(ti.select(spos, shh, 1.0))
+                                    scn = ti.select(spos, sdx * inv_s, pch)
+                                    ssn = ti.select(spos, sdy * inv_s, psh)
+                                    dts = dtn * (1.0 / m)
+                                    if have_prev:
+                                        mdt = 0.5 * (pdt + dts)
+                                        q2 = (rmax * mdt) * (rmax * mdt)
+                                        dot = pch * scn + psh * ssn
+                                        for l in ti.static(range(L)):
+                                            if mdt[l] > 0.0 and dot[l] < 1.0 - 0.5 * q2[l] + q2[l] * q2[l] / 24.0:
+                                                dpsi = ti.atan2(pch[l] * ssn[l] - psh[l] * scn[l], dot[l])
+                                                tot[l] += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt[l]) - rmax)
+                                    pch, psh, pdt = scn, ssn, dts
+                                    have_prev = 1
+                                px, py = xs, ys
+                            if j >= j0:
+                                # depth, land and obstacles at ts (bounds carried from the
+                                # last sample checked: it moved |dx| + |dy|, time ts - tf)
+                                stp = ti.abs(xs - xf) + ti.abs(ys - yf)
+                                a2, h2, clb, olb = check(
+                                    xs, ys, zs, ts, stp, ts - tf,
+                                    clb - (kx * ti.abs(xs - xf) + ky * ti.abs(ys - yf)), olb, rv)
+                                tot += a2
+                                nh += h2
+                                xf, yf, tf = xs, ys, ts
                         t += dtn
                         dt = dtn
                         xv, yv, zv = xe, ye, ze

@@ -328,3 +328,29 @@ def test_bound_stops_only_members_sure_to_exceed_it(world, taichi_arch):
         np.testing.assert_array_equal(fit(X, bound=b)[0], full["cost"])
     with pytest.raises(ValueError, match="bound"):
         fit(X, bound=np.ones(3))
+
+
+def test_stride_still_sees_a_hairpin_inside_a_chord(world, taichi_arch):
+    """A turn between two timed vertices (here a back-and-forth inside chord 0) shows as
+    a yaw-rate excess with stride 4, though the chords themselves run straight; the
+    kernel and the twin agree with the evaluator on it."""
+    x = np.array([0.0, 10.0, 20.0, 12.0, 40.0, 50.0, 60.0, 70.0, 80.0])
+    xyz = np.stack([START[0] + x, np.full(9, START[1]), np.full(9, 20.0)], axis=1)
+    ev = evaluate_path(world, xyz, stride=4)
+    assert ev.excess["yaw_rate"].shape == (7,)
+    assert ev.excess["yaw_rate"][[1, 2]].min() > 0  # samples 2 and 3 turn round
+    assert evaluate_path(world, xyz[::4]).excess["yaw_rate"].max() == 0.0  # chords: straight
+    # a genome whose spline folds back on itself between vertices
+    B = clamped_basis(7, 41)
+    rng = np.random.default_rng(3)
+    X = _population(rng, 12)
+    X[0] = np.ravel([[START[0] + 300, START[1], 20], [START[0] + 320, START[1], 20],
+                     [START[0] + 200, START[1] + 5, 20], [START[0] + 400, START[1] + 5, 20],
+                     [GOAL[0], GOAL[1], 20]])
+    paths = path_samples(X, START, GOAL, B)
+    evs = [evaluate_path(world, p, stride=4) for p in paths]
+    assert evs[0].excess["yaw_rate"].max() > 0
+    out = TaichiFitness(world, START, GOAL, B, stride=4).evaluate(X)
+    np.testing.assert_allclose(out["cost"], [e.cost for e in evs], rtol=1e-5)
+    twin = numpy_batch_cost(world, paths, stride=4)
+    np.testing.assert_allclose(twin["cost"], [e.cost for e in evs], rtol=1e-9)
