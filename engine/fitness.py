@@ -279,8 +279,10 @@ class TaichiFitness:
     walks its chords once, in order, carrying the last vertex, heading, time and lookup
     bounds in registers: at chord c, the vertex sample (c+1) m (B @ ctrl), the chord's
     midpoint current, exact ground speed, the unflyable rule, body velocities and the
-    yaw rate at vertex c; then each of its samples (B @ ctrl) with its depth, land and
-    obstacle terms at its time of passage (interpolated along the chord). Algebraically
+    yaw rate at vertex c (with m > 1: at every sample instead, on the sample-to-sample
+    headings, each segment taking 1/m of the chord's time); then each of its samples
+    (B @ ctrl) with its depth, land and obstacle terms at its time of passage
+    (interpolated along the chord). Algebraically
     the same numbers as :func:`numpy_batch_cost`, written without trigonometry: the
     track frame's cos/sin(psi) are the horizontal direction (carried over a vertical
     chord), cos/sin(theta) = horiz/L, -dz/L, and wrap(psi_k - psi_{k-1}) = atan2(cross,
