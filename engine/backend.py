@@ -53,8 +53,7 @@ def init_taichi(arch: str = "cpu", *, quiet: bool = True) -> str:
         except Exception as exc:  # noqa: BLE001 - a missing backend raises many kinds
             last_error = exc
             continue
-        got = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
-        got = "cpu" if got in ("x64", "arm64") else got
+        got = _arch_name(ti)
         if got != name:
             # Taichi fell back silently (no such device); try the next candidate
             ti.reset()
@@ -72,5 +71,10 @@ def current_arch() -> str:
         return _STATE["arch"]
     import taichi as ti
 
+    return _arch_name(ti)
+
+
+def _arch_name(ti) -> str:
+    """Taichi's current arch as a backend name (the CPU archs x64/arm64 are "cpu")."""
     got = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     return "cpu" if got in ("x64", "arm64") else got

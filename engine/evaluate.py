@@ -178,13 +178,10 @@ def evaluate_path(world, xyz, *, stride: int = 1) -> PathEvaluation:
     k = segment_kinematics(xyz[::stride], world.current, V)
     dt = k["dt"]
     t = sample_times(np.concatenate([[0.0], np.cumsum(dt)]), dt, stride)
-    if stride == 1:
-        psi_dot = yaw_rates(k["psi"], dt)
-    else:
-        # the yaw rate at every sample, on the sample-to-sample headings, each segment
-        # taking 1/m of its chord's time: a turn between timed vertices is still seen
-        psi_s, _ = track_angles(np.diff(xyz, axis=0))
-        psi_dot = yaw_rates(psi_s, np.repeat(dt / stride, stride))
+    # the yaw rate at every sample, on the sample-to-sample headings, each segment taking
+    # 1/m of its chord's time: a turn between timed vertices is still seen
+    psi_s = k["psi"] if stride == 1 else track_angles(np.diff(xyz, axis=0))[0]
+    psi_dot = yaw_rates(psi_s, np.repeat(dt / stride, stride))
 
     z = xyz[:, 2]
     excess = {

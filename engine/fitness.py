@@ -178,11 +178,9 @@ def numpy_batch_cost(world, xyz, *, static_radii=None, stride: int = 1) -> dict:
     sway_ex = np.maximum(0.0, np.abs(v) - veh.sway_max_mps)
     pitch_ex = np.maximum(0.0, np.abs(theta) - veh.pitch_max_rad)
     cur_ex = np.where(fly, 0.0, L)
-    if stride == 1:
-        psi_y, dt_y = psi, dt
-    else:  # the yaw rate at every sample: sample-to-sample headings, dt of the chord / m
-        psi_y = _kept_headings(np.diff(xyz, axis=1))
-        dt_y = np.repeat(dt / stride, stride, axis=1)
+    # the yaw rate at every sample: sample-to-sample headings, dt of the chord / m
+    psi_y = psi if stride == 1 else _kept_headings(np.diff(xyz, axis=1))
+    dt_y = np.repeat(dt / stride, stride, axis=1)
     den = 0.5 * (dt_y[:, :-1] + dt_y[:, 1:])
     dpsi = _wrap(psi_y[:, 1:] - psi_y[:, :-1])
     rate = np.divide(dpsi, den, out=np.zeros_like(dpsi), where=den > 0)
@@ -279,10 +277,9 @@ class TaichiFitness:
     walks its chords once, in order, carrying the last vertex, heading, time and lookup
     bounds in registers: at chord c, the vertex sample (c+1) m (B @ ctrl), the chord's
     midpoint current, exact ground speed, the unflyable rule, body velocities and the
-    yaw rate at vertex c (with m > 1: at every sample instead, on the sample-to-sample
-    headings, each segment taking 1/m of the chord's time); then each of its samples
-    (B @ ctrl) with its depth, land and obstacle terms at its time of passage
-    (interpolated along the chord). Algebraically
+    then each of its samples (B @ ctrl) with its yaw rate (on the sample-to-sample
+    headings, each segment taking 1/m of the chord's time) and its depth, land and
+    obstacle terms at its time of passage (interpolated along the chord). Algebraically
     the same numbers as :func:`numpy_batch_cost`, written without trigonometry: the
     track frame's cos/sin(psi) are the horizontal direction (carried over a vertical
     chord), cos/sin(theta) = horiz/L, -dz/L, and wrap(psi_k - psi_{k-1}) = atan2(cross,
@@ -495,6 +492,30 @@ class TaichiFitness:
             return x, y, z
 
         @ti.func
+        def moving_gap(j: ti.template(), x, y, ts, rv):
+            """Gap |p - o(ts)| - R(ts) of one lane at (x, y) to moving obstacle j."""
+            k0, k1, w = cell(ts, 0.0, inv_odt, n_t)
+            o = (1.0 - w) * otab[j, k0] + w * otab[j, k1]
+            r = o[2]
+            if rv[j] >= 0.0:
+                r = rv[j]
+            return ti.sqrt((x - o[0]) * (x - o[0]) + (y - o[1]) * (y - o[1])) - r
+
+        @ti.func
+        def yaw_excess(c0, s0, c1, s1, mdt):
+            """Weighted yaw-rate excess between unit headings (c0, s0) and (c1, s1) over
+            mean time mdt: wrap(dpsi) / mdt, atan2 skipped where cos(dpsi) = dot >=
+            1 - q^2/2 + q^4/24 >= cos(q), q = rate limit x mdt (then |dpsi| <= q)."""
+            q2 = (rmax * mdt) * (rmax * mdt)
+            dot = c0 * c1 + s0 * s1
+            acc = vec(0.0)
+            for l in ti.static(range(L)):
+                if mdt[l] > 0.0 and dot[l] < 1.0 - 0.5 * q2[l] + q2[l] * q2[l] / 24.0:
+                    dpsi = ti.atan2(c0[l] * s1[l] - s0[l] * c1[l], dot[l])
+                    acc[l] = w_yaw * ti.max(0.0, ti.abs(dpsi / mdt[l]) - rmax)
+            return acc
+
+        @ti.func
         def check(x, y, z, ts, step, dts, clb, olb, rv):
             """The sample-wise terms at one sample (x, y, z) passed at time ts: depth,
             land and obstacles. ``step``, ``dts``: the L1 horizontal distance and the
@@ -532,13 +553,7 @@ class TaichiFitness:
                         for l in ti.static(range(L)):
                             olb[j, l] -= step[l] + ospeed[j] * dts[l]
                             if olb[j, l] <= 1e-6:  # the table's cell at ts
-                                k0, k1, w = cell(ts[l], 0.0, inv_odt, n_t)
-                                o = (1.0 - w) * otab[j, k0] + w * otab[j, k1]
-                                r = o[2]
-                                if rv[j] >= 0.0:
-                                    r = rv[j]
-                                gap = ti.sqrt((x[l] - o[0]) * (x[l] - o[0])
-                                              + (y[l] - o[1]) * (y[l] - o[1])) - r
+                                gap = moving_gap(j, x[l], y[l], ts[l], rv)
                                 olb[j, l] = gap
                                 if gap < 0.0:
                                     osum[l] -= gap
@@ -592,12 +607,11 @@ class TaichiFitness:
                     clb = vec(-1e300)  # lower bound on the clearance here (none yet)
                     olb = omat(-1e300)  # lower bounds on the moving obstacles' gaps
                     t = vec(0.0)  # time of passage of the chord's first vertex
-                    dt = vec(0.0)  # duration of the chord (of the last one, at a vertex)
                     xf, yf, tf = vec(0.0), vec(0.0), vec(0.0)  # the last sample, its time
                     ch, sh = vec(1.0), vec(0.0)  # heading of the last chord (psi = 0 first)
-                    # with m > 1 the yaw rate is judged at every sample, on the headings of
-                    # the sample-to-sample segments: the last sample, its segment's
-                    # heading and duration (dt of its chord / m)
+                    # the yaw rate is judged at every sample, on the headings of the
+                    # sample-to-sample segments: the last sample, its segment's heading
+                    # and duration (dt of its chord / m)
                     px, py = vec(0.0), vec(0.0)
                     pch, psh, pdt = vec(1.0), vec(0.0), vec(0.0)
                     have_prev = 0
@@ -645,17 +659,6 @@ class TaichiFitness:
                             if ti.abs(dz[l]) > tan_thmax * horiz[l]:  # |theta| > theta_max
                                 th = ti.atan2(-dz[l], horiz[l])
                                 acc[l] += w_pitch * ti.max(0.0, ti.abs(th) - thmax)
-                        if ti.static(m == 1) and c >= 1:
-                            # yaw rate at this vertex: wrap(psi_c - psi_{c-1}) / mean dt;
-                            # skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24 >= cos(q),
-                            # q = rate limit x mean dt (then |dpsi| <= q: no excess)
-                            mdt = 0.5 * (dt + dtn)
-                            q2 = (rmax * mdt) * (rmax * mdt)
-                            dot = ch * chn + sh * shn
-                            for l in ti.static(range(L)):
-                                if mdt[l] > 0.0 and dot[l] < 1.0 - 0.5 * q2[l] + q2[l] * q2[l] / 24.0:
-                                    dpsi = ti.atan2(ch[l] * shn[l] - sh[l] * chn[l], dot[l])
-                                    acc[l] += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt[l]) - rmax)
                         tot += acc
                         ch, sh = chn, shn
                         # the chord's samples (sample 0 too, on the first), passed at
@@ -693,13 +696,7 @@ class TaichiFitness:
                                     else:
                                         for l in ti.static(range(L)):
                                             if olb[jo, l] - reach[l] - ospeed[jo] * dtn[l] <= 1e-6:
-                                                k0, k1, w = cell(t[l], 0.0, inv_odt, n_t)
-                                                o = (1.0 - w) * otab[jo, k0] + w * otab[jo, k1]
-                                                r = o[2]
-                                                if rv[jo] >= 0.0:
-                                                    r = rv[jo]
-                                                olb[jo, l] = ti.sqrt((x[l] - o[0]) * (x[l] - o[0])
-                                                                     + (y[l] - o[1]) * (y[l] - o[1])) - r
+                                                olb[jo, l] = moving_gap(jo, x[l], y[l], t[l], rv)
                                                 if olb[jo, l] - reach[l] - ospeed[jo] * dtn[l] <= 1e-6:
                                                     clear[l] = 0
                                 all_clear = 1
@@ -713,29 +710,21 @@ class TaichiFitness:
                             if j < m:
                                 xs, ys, zs = spline_at(c * m + j, cx, cy, cz)
                                 ts = t + dtn * (ti.cast(j, ti.f64) / m)
-                            if ti.static(m > 1):
-                                if c > 0 or j > 0:
-                                    # the yaw rate at the previous sample, between its
-                                    # segment and this one: wrap(dpsi) / mean dt, skipped
-                                    # as at the vertices when cos(dpsi) proves it in limits
-                                    sdx, sdy = xs - px, ys - py
-                                    shh = sdx * sdx + sdy * sdy
-                                    spos = shh > 0.0  # no horizontal extent: the kept heading
-                                    inv_s = 1.0 / ti.sqrt(ti.select(spos, shh, 1.0))
-                                    scn = ti.select(spos, sdx * inv_s, pch)
-                                    ssn = ti.select(spos, sdy * inv_s, psh)
-                                    dts = dtn * (1.0 / m)
-                                    if have_prev:
-                                        mdt = 0.5 * (pdt + dts)
-                                        q2 = (rmax * mdt) * (rmax * mdt)
-                                        dot = pch * scn + psh * ssn
-                                        for l in ti.static(range(L)):
-                                            if mdt[l] > 0.0 and dot[l] < 1.0 - 0.5 * q2[l] + q2[l] * q2[l] / 24.0:
-                                                dpsi = ti.atan2(pch[l] * ssn[l] - psh[l] * scn[l], dot[l])
-                                                tot[l] += w_yaw * ti.max(0.0, ti.abs(dpsi / mdt[l]) - rmax)
-                                    pch, psh, pdt = scn, ssn, dts
-                                    have_prev = 1
-                                px, py = xs, ys
+                            if c > 0 or j > 0:
+                                # the yaw rate at the previous sample, between its segment
+                                # and this one (mean dt; each segment 1/m of its chord's)
+                                sdx, sdy = xs - px, ys - py
+                                shh = sdx * sdx + sdy * sdy
+                                spos = shh > 0.0  # no horizontal extent: the kept heading
+                                inv_s = 1.0 / ti.sqrt(ti.select(spos, shh, 1.0))
+                                scn = ti.select(spos, sdx * inv_s, pch)
+                                ssn = ti.select(spos, sdy * inv_s, psh)
+                                dts = dtn * (1.0 / m)
+                                if have_prev:
+                                    tot += yaw_excess(pch, psh, scn, ssn, 0.5 * (pdt + dts))
+                                pch, psh, pdt = scn, ssn, dts
+                                have_prev = 1
+                            px, py = xs, ys
                             if j >= j0:
                                 # depth, land and obstacles at ts (bounds carried from the
                                 # last sample checked: it moved |dx| + |dy|, time ts - tf)
@@ -747,7 +736,6 @@ class TaichiFitness:
                                 nh += h2
                                 xf, yf, tf = xs, ys, ts
                         t += dtn
-                        dt = dtn
                         xv, yv, zv = xe, ye, ze
                         # every term is >= 0, so the cost only grows along the path: once
                         # it is above the bound (with room for rounding) in every lane
