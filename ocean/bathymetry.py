@@ -37,7 +37,8 @@ from typing import NamedTuple
 import numpy as np
 
 from maps.errors import InputError
-from ocean.regrid import HorizontalCut, cut_for_points, fail, find_latlon_dims, open_netcdf
+from ocean.regrid import (HorizontalCut, cell_latlon, cut_for_points, fail, find_latlon_dims,
+                          open_netcdf)
 
 WHAT = "bathymetry"
 
@@ -182,10 +183,7 @@ def _to_depth(values: np.ndarray, sign: str) -> tuple[np.ndarray, np.ndarray]:
 
 def _cell_latlon(grid) -> np.ndarray:
     """(H*W, 2) lat/lon of the chart's cell centres, rows north to south."""
-    H, W = grid.shape
-    rr, cc = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
-    xy = grid.rc_to_xy(np.stack([rr, cc], axis=-1).reshape(-1, 2))
-    return grid.xy_to_latlon(xy)
+    return cell_latlon(grid).reshape(-1, 2)
 
 
 def _read_netcdf(path, grid, variable, positive):
@@ -220,6 +218,9 @@ class _Coord:
 
 
 def _read_geotiff(path, grid, positive):
+    """A one-band lon/lat GeoTIFF: only the window around the chart is converted to
+    floats (Pillow decodes the image once; a very large tile is refused by Pillow's own
+    decompression-bomb limit: cut it first, or use the NetCDF, which is read lazily)."""
     from PIL import Image
 
     from maps.georef import read_geotiff_affine
@@ -230,38 +231,41 @@ def _read_geotiff(path, grid, positive):
                 raise fail(WHAT, path, f"GeoTIFF has {len(im.getbands())} bands; a seafloor "
                            "is one band")
             tags = dict(im.tag_v2)
-            arr = np.asarray(im, dtype=np.float64)
+            W, H = im.size
+            aff = read_geotiff_affine(path)
+            if aff is None:
+                raise fail(WHAT, path, "TIFF has no GeoTIFF georeference tags "
+                           "(ModelPixelScale + ModelTiepoint or ModelTransformation)")
+            if min(H, W) < 2:
+                raise fail(WHAT, path, f"GeoTIFF raster of {H} x {W} pixels is not a grid "
+                           "of at least 2 x 2")
+            if not aff.is_geographic((H, W)):
+                raise fail(WHAT, path, "GeoTIFF is in projected coordinates; only lon/lat "
+                           "degrees (e.g. EPSG:4326, as GEBCO ships) are read")
+            if abs(aff.b) > 1e-12 * abs(aff.a) or abs(aff.d) > 1e-12 * abs(aff.e):
+                raise fail(WHAT, path, "GeoTIFF is rotated; only north-up lon/lat rasters "
+                           "are read")
+            lat = aff.f + aff.e * np.arange(H)  # pixel-centre latitudes, row by row
+            lon = aff.c + aff.a * np.arange(W)
+            cut = cut_for_points({"lat": _Coord(lat), "lon": _Coord(lon)}, "lat", "lon",
+                                 _cell_latlon(grid), WHAT, path, margin=1)
+            rows = np.arange(H)[cut.lat_index][cut.lat_order]
+            cols = np.arange(W)[cut.lon_index][cut.lon_order]
+            r0, c0 = int(rows.min()), int(cols.min())
+            window = im.crop((c0, r0, int(cols.max()) + 1, int(rows.max()) + 1))
+            arr = np.asarray(window, dtype=np.float64)
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - Pillow's own failure: a TIFF it cannot read
         raise fail(WHAT, path, f"cannot read the GeoTIFF ({exc})") from None
-    aff = read_geotiff_affine(path)
-    if aff is None:
-        raise fail(WHAT, path, "TIFF has no GeoTIFF georeference tags (ModelPixelScale + "
-                   "ModelTiepoint or ModelTransformation)")
-    if arr.ndim != 2 or min(arr.shape) < 2:
-        raise fail(WHAT, path, f"GeoTIFF raster of shape {arr.shape} is not a 2-D grid of at "
-                   "least 2 x 2")
-    if not aff.is_geographic(arr.shape):
-        raise fail(WHAT, path, "GeoTIFF is in projected coordinates; only lon/lat degrees "
-                   "(e.g. EPSG:4326, as GEBCO ships) are read")
-    if abs(aff.b) > 1e-12 * abs(aff.a) or abs(aff.d) > 1e-12 * abs(aff.e):
-        raise fail(WHAT, path, "GeoTIFF is rotated; only north-up lon/lat rasters are read")
+    values = arr[np.ix_(rows - r0, cols - c0)]
     nodata = tags.get(42113)
     if nodata is not None:
         try:
-            nd = float(str(nodata).strip().rstrip("\x00"))
-            arr = np.where(arr == nd, np.nan, arr)
+            values = np.where(values == float(str(nodata).strip().rstrip("\x00")), np.nan,
+                              values)
         except ValueError:
             pass
-    H, W = arr.shape
-    lat = aff.f + aff.e * np.arange(H)
-    lon = aff.c + aff.a * np.arange(W)
-    ds = {"lat": _Coord(lat), "lon": _Coord(lon)}
-    cut = cut_for_points(ds, "lat", "lon", _cell_latlon(grid), WHAT, path, margin=1)
-    li = np.arange(H)[cut.lat_index][cut.lat_order]
-    lj = np.arange(W)[cut.lon_index][cut.lon_order]
-    values = arr[np.ix_(li, lj)]
     sign = _sign("band 1", {}, "up" if positive is None else positive, path)
     layout = {"format": "geotiff", "lon_convention": cut.lon_convention,
               "nodata": None if nodata is None else str(nodata).strip("\x00 "),

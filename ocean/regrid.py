@@ -269,6 +269,38 @@ def cut_for_points(ds, lat_name: str, lon_name: str, latlon, what: str, path,
                          spacing_m=(float(dn), float(de)), lon_convention=convention)
 
 
+LATTICE_STEP = 16
+"""Cells between the chart points whose lat/lon :func:`cell_latlon` takes from the
+georeference; those between are bilinear in (row, col). The tangent plane's lat/lon are
+smooth (their second derivatives are ~tan(lat)/R^2): over 16 cells of 10 m the bilinear
+error is 5e-9 deg of latitude (0.6 mm; tested), while the georeference costs ~2.4 us a
+point (10 s for a 2000 x 2000 chart)."""
+
+
+def cell_latlon(grid, step: int = LATTICE_STEP) -> np.ndarray:
+    """(H, W, 2) lat/lon of the chart's cell centres (rows north to south, as
+    ``grid.free``): ``grid.xy_to_latlon`` at every ``step``-th row and column (and the
+    last), bilinear in (row, col) between."""
+    H, W = grid.shape
+
+    def lattice(n):
+        idx = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
+        k = np.clip(np.searchsorted(idx, np.arange(n), side="right") - 1, 0,
+                    max(idx.size - 2, 0))
+        k1 = np.minimum(k + 1, idx.size - 1)
+        span = np.where(k1 > k, idx[k1] - idx[k], 1)
+        return idx, k, k1, (np.arange(n) - idx[k]) / span
+
+    ri, rk, rk1, rw = lattice(H)
+    ci, ck, ck1, cw = lattice(W)
+    rc = np.stack(np.meshgrid(ri, ci, indexing="ij"), axis=-1)
+    ll = grid.xy_to_latlon(grid.rc_to_xy(rc.reshape(-1, 2))).reshape(ri.size, ci.size, 2)
+    a, b = rw[:, None, None], cw[None, :, None]
+    top = ll[rk][:, ck] + b * (ll[rk][:, ck1] - ll[rk][:, ck])
+    bot = ll[rk1][:, ck] + b * (ll[rk1][:, ck1] - ll[rk1][:, ck])
+    return top + a * (bot - top)
+
+
 class NearestFill:
     """Fill the invalid cells of 2-D layers from the nearest valid cell (Euclidean in metres
     on the file's grid, ``scipy.ndimage.distance_transform_edt``); masks seen before reuse

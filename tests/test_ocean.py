@@ -723,7 +723,8 @@ def test_gebco_elevation_reads_as_depth_on_the_chart_cells(tmp_path):
     b = read_bathymetry(_write_bathy(tmp_path / "g.nc", -depth), g)
     assert isinstance(b, Bathymetry) and b.variable == "elevation" and b.positive == "up"
     assert b.depth_m.shape == g.shape and np.isfinite(b.depth_m).all()
-    assert np.allclose(b.depth_m, _cell_depth(g), rtol=0, atol=1e-8)
+    # (the cells' lat/lon come from a 16-cell lattice: < 1e-8 deg, 2e-5 m of depth here)
+    assert np.allclose(b.depth_m, _cell_depth(g), rtol=0, atol=1e-4)
     assert b.depth_m.min() > 10.0  # the test's seafloor is all water
     assert np.array_equal(b.depth_north_up, b.depth_m[::-1])
 
@@ -743,7 +744,7 @@ def test_bathymetry_sign_conventions(tmp_path, name, attrs, positive, sign):
     b = read_bathymetry(_write_bathy(tmp_path / "s.nc", sign * depth, name=name, attrs=attrs),
                         _grid(), positive=positive)
     assert b.variable == name
-    assert np.allclose(b.depth_m, _cell_depth(_grid()), rtol=0, atol=1e-8)
+    assert np.allclose(b.depth_m, _cell_depth(_grid()), rtol=0, atol=1e-4)
 
 
 def test_bathymetry_land_and_missing_read_as_dry(tmp_path):
@@ -887,3 +888,13 @@ def test_bundled_bathymetry_has_a_shoal_on_the_default_route(bundled_chart):
     # land on the chart is dry in the bathymetry too (the sample is made from the chart)
     assert np.mean(lim.too_shallow[~g.free]) > 0.95  # (the 3" grid blurs the shore)
     assert 100.0 < b.depth_m.max() < 160.0
+
+
+def test_cell_latlon_lattice_matches_the_georeference():
+    from ocean.regrid import cell_latlon
+
+    for h, w, res in ((200, 300, 10.0), (37, 1000, 10.0), (500, 3, 25.0)):
+        g = _grid(h, w, res)
+        rc = np.stack(np.meshgrid(np.arange(h), np.arange(w), indexing="ij"), -1)
+        exact = g.xy_to_latlon(g.rc_to_xy(rc))
+        assert np.max(np.abs(cell_latlon(g) - exact)) < 1e-8  # degrees: 1.1 mm
