@@ -232,9 +232,9 @@ def _read_depths(ds, name, path) -> np.ndarray:
     std = str(c.attrs.get("standard_name", "")).strip().lower()
     units = str(c.attrs.get("units", "m")).strip().lower()
     if positive == "up" or std in ("height", "altitude"):
-        raise fail(WHAT, path, f"depth axis {name!r} is positive up (positive={positive!r}, "
-                   f"standard_name={std!r}); depth must be positive down (flip its sign and "
-                   "set positive='down')")
+        said = f"positive='{positive}'" if positive == "up" else f"standard_name '{std}'"
+        raise fail(WHAT, path, f"depth axis {name!r} is positive up ({said}); depth must be "
+                   "positive down (flip its sign and set positive='down')")
     if units not in _M_UNITS:
         raise fail(WHAT, path, f"depth axis {name!r} has units {units!r}; only depths in "
                    "metres are read (not sigma or model levels)")
