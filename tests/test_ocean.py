@@ -105,6 +105,28 @@ def test_uniform_steady_current_reads_back_exactly(tmp_path):
     assert np.allclose(cf.sample(xy), [-0.5, 0.25], rtol=0, atol=1e-15)
 
 
+def test_a_file_is_a_frozen_current_for_todays_engine(tmp_path):
+    """Forecast.at() plugs into engine.world.World: a straight path in a uniform current
+    read from a file takes the Zermelo time L / (c.e + sqrt(V^2 - |c x e|^2))."""
+    from engine.evaluate import evaluate_path
+    from engine.obstacles import ObstacleTracks
+    from engine.world import Vehicle, World
+
+    shape = (FILE_LAT.size, FILE_LON.size)
+    c_e, c_n = 0.375, -0.625  # exact in float32
+    f = read_forecast(write_nc(tmp_path / "u.nc", _uniform(shape, c_e), _uniform(shape, c_n)),
+                      _grid())
+    world = World(_grid(), f.at(0.0, 10.0), ObstacleTracks.empty(), Vehicle(speed_mps=2.0))
+    a, b = np.array([200.0, 300.0, 10.0]), np.array([1700.0, 2500.0, 10.0])
+    path = a + np.linspace(0, 1, 301)[:, None] * (b - a)
+    ev = evaluate_path(world, path)
+    L = np.linalg.norm(b - a)
+    e = (b - a)[:2] / L
+    ce = c_n * e[0] + c_e * e[1]
+    cross2 = c_n ** 2 + c_e ** 2 - ce ** 2
+    assert ev.time_s == pytest.approx(L / (ce + np.sqrt(2.0 ** 2 - cross2)), rel=1e-12)
+
+
 def test_spatially_uniform_tide_matches_the_analytic_expression(tmp_path):
     """A tide the same everywhere, records at uneven times (written in minutes since
     23:00), departure between two records at 01:22:12: at each record the analytic value to
