@@ -830,8 +830,8 @@ def load_chart(path, meters_per_pixel=None, *, n_clusters=None, water_color=None
             why = "no land cluster survives cleaning"
         raise ChartError(f"chart image {path}: no land found ({why}); a chart must show "
                          f"a coastline")
-    grid = OccupancyGrid(free=cls.free, meters_per_pixel=res,
-                         georef=geo.georef if geo is not None else None)
+    frame = None if geo is None or geo.georef is None else geo.georef.with_meters_per_pixel(res)
+    grid = OccupancyGrid(free=cls.free, meters_per_pixel=res, georef=frame)
     return LoadedChart(grid=grid, path=path, classification=cls, georeference=geo,
                        scale_source=scale_source, seed=int(seed))
 

@@ -354,7 +354,8 @@ def test_cli_grid_only_writes_occupancy_and_json(tmp_path):
     assert info["georeference"]["lat0_deg"] == pytest.approx(grid.georef.lat0_deg)
     # a second run into the existing folder replaces the files
     assert plan_from_chart.main([BUNDLED, "--grid-only", "--out", str(out), "-q"]) == 0
-    assert sorted(os.listdir(out)) == ["grid.json", "occupancy.png"]
+    assert sorted(os.listdir(out)) == ["grid.json", "occupancy.pgw", "occupancy.png",
+                                       "occupancy.prj"]
 
 
 def _bad_inputs(tmp_path):

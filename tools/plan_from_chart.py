@@ -131,16 +131,13 @@ def grid_summary(loaded) -> dict:
         }
     geo = loaded.georeference
     if geo is not None and geo.georef is not None:
-        sw = geo.georef
         corners = {}
         xm, ym = grid.extent_m
         for name, xy in (("sw", (0.0, 0.0)), ("se", (0.0, ym)), ("nw", (xm, 0.0)),
                          ("ne", (xm, ym))):
             lat, lon = grid.xy_to_latlon(np.array(xy))
             corners[name] = {"lat_deg": float(lat), "lon_deg": float(lon)}
-        info["georeference"] = {"lat0_deg": sw.lat0_deg, "lon0_deg": sw.lon0_deg,
-                                "source": geo.source, "corners": corners,
-                                "conversion": "tangent plane (ENU) at the SW corner"}
+        info["georeference"] = {**geo.as_dict(), "corners": corners}
     else:
         info["georeference"] = None
         if geo is not None:
@@ -163,11 +160,14 @@ def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
         with open(os.path.join(tmp, "grid.json"), "w") as fh:
             json.dump(grid_summary(loaded), fh, indent=2)
             fh.write("\n")
+        from maps.georef import write_world_file  # occupancy.pgw (+ .prj): the chart's CRS
+
+        written = write_world_file(loaded.georeference, os.path.join(tmp, "occupancy.png"))
         publish(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    paths = [os.path.join(out_dir, n) for n in GRID_FILES]
+    paths = [os.path.join(out_dir, n) for n in GRID_FILES + tuple(map(os.path.basename, written))]
     if not quiet:
         g = loaded.grid
         print(f"{loaded.path}: {g.shape[0]}x{g.shape[1]} px at {g.meters_per_pixel:.3f} m/px, "
