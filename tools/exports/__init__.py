@@ -1,0 +1,21 @@
+"""Mission exports in the formats AUV teams load, one module each.
+
+Every writer is a pure function: a :class:`Route` (the waypoints to fly: NED xyz (K, 3),
+times t (K,) in seconds from departure, a name), the chart's georeference (``grid.georef``)
+and an optional departure time (UTC) in, text out; nothing is written to disk here.
+
+- :mod:`tools.exports.moos`: MOOS-IvP ``mission.moos`` (LatOrigin/LongOrigin, pHelmIvP) +
+  ``mission.bhv`` (a ``BHV_Waypoint`` with ``points = x,y:x,y:...`` in MOOS local UTM
+  coordinates, and the depth of each leg);
+- :mod:`tools.exports.ros`: ``path_ros.yaml``, a ROS 2 ``nav_msgs/msg/Path`` message in ENU
+  (REP 103) as ``ros2 topic pub`` reads it;
+- :mod:`tools.exports.kml`: ``path.kml`` for Google Earth (absolute altitude = -depth);
+- :mod:`tools.exports.gpx`: ``path.gpx`` (GPX 1.1 route and track, times from the departure).
+
+The waypoints are taken as given: the caller passes the sequence it has checked against the
+world model (the exports do not thin or re-check them).
+"""
+
+from tools.exports.common import ExportError, Route
+
+__all__ = ["ExportError", "Route"]
