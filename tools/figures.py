@@ -1,7 +1,14 @@
-"""The paper's figures (Fig. 2-6) from a planned mission, as PNG files.
+"""The paper's figures (Fig. 1-6) from a planned mission, as PNG files.
 
 Plots are drawn north up: the horizontal axis is east (the frame's y), the vertical axis
-north (the frame's x), both in metres from the chart's south-west corner.
+north (the frame's x), both in metres from the chart's south-west corner. On a
+georeferenced chart a latitude/longitude graticule is drawn over the chart, labelled in
+degrees and minutes on the top and right edges (on a projected chart its lines lean by the
+meridian convergence).
+
+Only documented attributes of the mission are read: ``mission.world`` (grid, current,
+obstacles, vehicle), ``mission.scenario`` (chart image, planner settings) and per goal
+``xyz``, ``t``, ``evaluation``, ``de``, ``de_xyz``, ``reference``, ``travel_time_s``.
 """
 
 from __future__ import annotations
@@ -14,147 +21,427 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Circle, Patch, Rectangle  # noqa: E402
 
-LAND_CMAP = ListedColormap(["#c8b27a", "#ffffff"])  # land buff, water white
+LAND_COLOUR = "#c8b27a"
+LAND_CMAP = ListedColormap([LAND_COLOUR, "#ffffff"])  # land buff, water white
 PATH_COLOURS = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+LIMIT_STYLE = dict(color="0.25", ls=(0, (5, 3)), lw=1.0)  # neutral: no goal's colour
+GRATICULE_STYLE = dict(colors="0.45", linewidths=0.5, linestyles=":")
+MOVING_FACE, MOVING_EDGE = "#e377c2", "#7f1d5a"
+DPI = 110
 
 
-def _land(ax, grid, water_alpha=1.0):
+def _colour(k):
+    return PATH_COLOURS[k % len(PATH_COLOURS)]
+
+
+# --- graticule -------------------------------------------------------------------------
+_STEPS_MIN = (0.25, 0.5, 1, 2, 5, 10, 15, 30, 60, 120, 300, 600)
+
+
+def _dm(value_deg: float, pos: str, neg: str, step_min: float) -> str:
+    """Degrees-minutes label, e.g. 58°08'W or 49°01.5'N."""
+    hemi = pos if value_deg >= 0 else neg
+    total = round(abs(value_deg) * 60.0 / min(step_min, 1.0)) * min(step_min, 1.0)
+    d, m = divmod(total, 60.0)
+    mins = f"{m:04.1f}" if step_min < 1 else f"{int(round(m)):02d}"
+    return f"{int(d)}\u00b0{mins}'{hemi}"
+
+
+def _nice_levels(lo: float, hi: float, want: int = 4):
+    """Graticule values (degrees) between lo and hi at a 'nice' step in minutes."""
+    span_min = (hi - lo) * 60.0
+    step = next((s for s in _STEPS_MIN if span_min / s <= want + 1), _STEPS_MIN[-1])
+    start = np.ceil(lo * 60.0 / step) * step
+    return np.arange(start, hi * 60.0 + 1e-9, step) / 60.0, step
+
+
+def draw_graticule(ax, grid, extent=None):
+    """Latitude/longitude lines over the chart, labelled in degrees-minutes on the top
+    (longitude) and right (latitude) edges. Nothing on an ungeoreferenced chart."""
+    if grid.georef is None:
+        return
+    xm, ym = grid.extent_m if extent is None else extent
+    n = 60
+    xs, ys = np.linspace(0, xm, n), np.linspace(0, ym, n)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    ll = grid.xy_to_latlon(np.stack([X, Y], -1))
+    lat, lon = ll[..., 0], ll[..., 1]
+    lon_levels, lon_step = _nice_levels(lon.min(), lon.max())
+    lat_levels, lat_step = _nice_levels(lat.min(), lat.max())
+    kw = dict(GRATICULE_STYLE, zorder=1.5)
+    if len(lon_levels):
+        ax.contour(Y, X, lon, levels=lon_levels, **kw)
+    if len(lat_levels):
+        ax.contour(Y, X, lat, levels=lat_levels, **kw)
+    # where the lines meet the top and right edges
+    top_lon = lon[-1]  # along y at x = xm
+    right_lat = lat[:, -1]  # along x at y = ym
+    top = [(np.interp(v, top_lon, ys), v) for v in lon_levels
+           if top_lon.min() <= v <= top_lon.max()]
+    right = [(np.interp(v, right_lat, xs), v) for v in lat_levels
+             if right_lat.min() <= v <= right_lat.max()]
+    sec_x = ax.secondary_xaxis("top")
+    sec_x.set_label("longitude graticule")
+    sec_x.set_xticks([p for p, _ in top], [_dm(v, "E", "W", lon_step) for _, v in top])
+    sec_x.tick_params(labelsize=7, colors="0.3")
+    sec_y = ax.secondary_yaxis("right")
+    sec_y.set_label("latitude graticule")
+    sec_y.set_yticks([p for p, _ in right], [_dm(v, "N", "S", lat_step) for _, v in right])
+    sec_y.tick_params(labelsize=7, colors="0.3")
+    for lab in sec_y.get_yticklabels():
+        lab.set_rotation(90)
+        lab.set_va("center")
+
+
+# --- shared pieces ----------------------------------------------------------------------
+def _frame_axes(ax, grid, bounds=None):
+    """North-up metre axes; bounds (ymin, ymax, xmin, xmax) may exceed the chart, the area
+    off the chart then shaded."""
     xm, ym = grid.extent_m
-    ax.imshow(grid.free.astype(float), cmap=LAND_CMAP, extent=[0, ym, 0, xm], origin="upper",
-              interpolation="nearest", vmin=0, vmax=1, alpha=water_alpha, zorder=0)
-    ax.set_xlim(0, ym)
-    ax.set_ylim(0, xm)
+    y0, y1, x0, x1 = (0.0, ym, 0.0, xm) if bounds is None else bounds
+    ax.set_xlim(y0, y1)
+    ax.set_ylim(x0, x1)
     ax.set_aspect("equal")
     ax.set_xlabel("east y (m)")
     ax.set_ylabel("north x (m)")
+    if bounds is not None and (y0 < 0 or x0 < 0 or y1 > ym or x1 > xm):
+        ax.set_facecolor("#ececec")
+        ax.add_patch(Rectangle((0, 0), ym, xm, fill=False, ec="0.3", lw=0.8, zorder=1.6))
+        ax.text(y1, x1, "grey: off the chart ", ha="right", va="top", fontsize=7, color="0.35",
+                zorder=8)
+
+
+def _land(ax, grid):
+    xm, ym = grid.extent_m
+    ax.imshow(grid.free.astype(float), cmap=LAND_CMAP, extent=[0, ym, 0, xm], origin="upper",
+              interpolation="nearest", vmin=0, vmax=1, zorder=0)
 
 
 def _paths(ax, mission, with_label=True):
     for k, g in enumerate(mission.goals):
         xyz = g.xyz
-        c = PATH_COLOURS[k % len(PATH_COLOURS)]
+        c = _colour(k)
         ax.plot(xyz[:, 1], xyz[:, 0], "-", color=c, lw=2.0, zorder=5,
                 label=f"goal {k + 1}: {g.travel_time_s:.0f} s" if with_label else None)
         if g.reference_xyz is not None:
             ax.plot(g.reference_xyz[:, 1], g.reference_xyz[:, 0], ":", color=c, lw=1.2,
-                    zorder=4, label=f"reference {k + 1}: {g.reference_time_s:.0f} s"
+                    zorder=4, label=f"reference route {k + 1}: {g.reference_time_s:.0f} s"
                     if with_label else None)
-        ax.plot(xyz[-1, 1], xyz[-1, 0], "*", color=c, ms=14, mec="k", zorder=6)
+        ax.plot(xyz[-1, 1], xyz[-1, 0], "*", color=c, ms=15, mec="k", zorder=6)
     s = mission.goals[0].xyz[0]
-    ax.plot(s[1], s[0], "o", color="#ffdd00", ms=10, mec="k", zorder=6, label="start")
+    ax.plot(s[1], s[0], "o", color="#ffdd00", ms=10, mec="k", zorder=6,
+            label="start" if with_label else None)
 
 
-def figure_current(mission, path):
-    """Fig. 2: current magnitude (colour) and arrows, with the planned paths."""
-    grid, cur = mission.world.grid, mission.world.current
-    fig, ax = plt.subplots(figsize=(7.5, 6.5))
-    xs = cur.x0 + cur.dx * np.arange(cur.u_north.shape[0])
-    ys = cur.y0 + cur.dy * np.arange(cur.u_north.shape[1])
-    speed = np.hypot(cur.u_north, cur.v_east)
-    m = ax.pcolormesh(ys, xs, speed, cmap="jet", shading="auto", zorder=0)
-    fig.colorbar(m, ax=ax, label="current speed (m/s)", shrink=0.85)
-    step = max(1, int(round(max(speed.shape) / 25)))
-    # quiver(X=east, Y=north, U=east component, V=north component), arrays [north, east]
-    ax.quiver(ys[::step], xs[::step], cur.v_east[::step, ::step], cur.u_north[::step, ::step],
-              color="k", width=0.002, zorder=2)
-    land = np.ma.masked_where(grid.free, np.ones(grid.shape))
-    xm, ym = grid.extent_m
-    ax.imshow(land, cmap=ListedColormap(["#6b5a3a"]), extent=[0, ym, 0, xm], origin="upper",
-              interpolation="nearest", zorder=1)
-    ax.set_xlim(0, ym)
-    ax.set_ylim(0, xm)
-    ax.set_aspect("equal")
-    ax.set_xlabel("east y (m)")
-    ax.set_ylabel("north x (m)")
-    _paths(ax, mission)
-    ax.legend(loc="best", fontsize=8, framealpha=0.9)
-    ax.set_title("Fig. 2 - path in the current (Lamb vortices)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+def _legend_below(fig, ax, ncol=3, **kw):
+    """The legend under the axes: it never covers the chart."""
+    handles, labels = ax.get_legend_handles_labels()
+    extra_h, extra_l = kw.pop("extra", ([], []))
+    ax.legend(handles + list(extra_h), labels + list(extra_l), loc="upper center",
+              bbox_to_anchor=(0.5, -0.09), ncol=ncol, fontsize=8, frameon=False)
+
+
+def _colourbar(fig, ax, mappable, label):
+    """A colour bar as tall as the (equal-aspect) map, clear of its right-edge labels."""
+    from mpl_toolkits.axes_grid1 import make_axes_locatable
+
+    cax = make_axes_locatable(ax).append_axes("right", size="4%", pad=0.45)
+    cb = fig.colorbar(mappable, cax=cax)
+    cb.set_label(label)
+    cb.ax.tick_params(labelsize=8)
+    return cb
+
+
+def _save(fig, path):
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
     plt.close(fig)
 
 
-def figure_scenario(mission, path, n_times=4):
-    """Fig. 3: land, obstacles (moving ones at several times), every goal's path."""
+# --- Fig. 1: chart | classified grid | distance to land ---------------------------------
+def draw_chart(mission):
+    """Fig. 1: the chart image, the classified grid (allowed white, forbidden black, as the
+    paper's Fig. 1) and the signed distance to land, side by side."""
+    grid = mission.world.grid
+    xm, ym = grid.extent_m
+    ext = [0, ym, 0, xm]
+    image = None
+    chart = getattr(mission.scenario, "chart", None)
+    if chart is not None and getattr(chart, "image", None) is not None:
+        try:
+            from maps.chart import read_image
+
+            image = read_image(chart.image)
+        except Exception:  # noqa: BLE001 - a figure without the picture, not a failed run
+            image = None
+    panels = (["chart"] if image is not None else []) + ["grid", "clearance"]
+    widths = [1.0] * (len(panels) - 1) + [1.17]  # the last panel holds a colour bar
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 5.6),
+                             gridspec_kw={"width_ratios": widths})
+    axes = np.atleast_1d(axes)
+    for ax, what in zip(axes, panels):
+        if what == "chart":
+            ax.imshow(image, extent=ext, origin="upper", interpolation="nearest")
+            ax.set_title(f"chart: {os.path.basename(str(chart.image))}", fontsize=10)
+        elif what == "grid":
+            ax.imshow(grid.free.astype(float), cmap=ListedColormap(["black", "white"]),
+                      extent=ext, origin="upper", interpolation="nearest", vmin=0, vmax=1)
+            ax.set_title(f"classified grid: {grid.shape[0]} x {grid.shape[1]} cells of "
+                         f"{grid.meters_per_pixel:.4g} m\nwhite allowed (water "
+                         f"{100 * grid.water_fraction:.0f} %), black forbidden", fontsize=10)
+        else:
+            d = np.asarray(grid.clearance_m, float)
+            vmax = float(np.percentile(d[d > 0], 99)) if np.any(d > 0) else 1.0
+            m = ax.imshow(np.ma.masked_where(d <= 0, d), cmap="viridis", extent=ext,
+                          origin="upper", interpolation="nearest", vmin=0, vmax=vmax)
+            land = np.ma.masked_where(d > 0, np.ones_like(d))
+            ax.imshow(land, cmap=ListedColormap([LAND_COLOUR]), extent=ext, origin="upper",
+                      interpolation="nearest")
+            safety = mission.world.vehicle.safety_distance_m
+            xs = (np.arange(grid.shape[0])[::-1] + 0.5) * grid.meters_per_pixel
+            ys = (np.arange(grid.shape[1]) + 0.5) * grid.meters_per_pixel
+            ax.contour(ys, xs, d, levels=[safety], colors="#ff3030", linewidths=1.2)
+            _colourbar(fig, ax, m, "distance to land (m)")
+            ax.set_title(f"distance to land (buff: land)\nred line: safety distance "
+                         f"{safety:g} m", fontsize=10)
+        _frame_axes(ax, grid)
+        draw_graticule(ax, grid)
+    fig.suptitle("Fig. 1 - the chart, the grid the planner uses, and its clearance",
+                 fontsize=12)
+    fig.tight_layout()
+    return fig
+
+
+# --- Fig. 2: current ----------------------------------------------------------------------
+def draw_current(mission):
+    """Fig. 2: current speed (colour) and direction (arrows, over water only, with a
+    scale key) with the planned paths; the legend sits under the chart."""
+    grid, cur = mission.world.grid, mission.world.current
+    fig, ax = plt.subplots(figsize=(7.6, 8.2))
+    xs = cur.x0 + cur.dx * np.arange(cur.u_north.shape[0])
+    ys = cur.y0 + cur.dy * np.arange(cur.u_north.shape[1])
+    speed = np.hypot(cur.u_north, cur.v_east)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    wet = grid.is_free(np.stack([X, Y], -1))
+    m = ax.pcolormesh(ys, xs, np.ma.masked_where(~wet, speed), cmap="viridis", shading="auto",
+                      vmin=0, vmax=float(speed[wet].max()) if wet.any() else None, zorder=0)
+    _colourbar(fig, ax, m, "current speed (m/s)")
+    land = np.ma.masked_where(grid.free, np.ones(grid.shape))
+    xm, ym = grid.extent_m
+    ax.imshow(land, cmap=ListedColormap([LAND_COLOUR]), extent=[0, ym, 0, xm], origin="upper",
+              interpolation="nearest", zorder=1)
+    step = max(1, int(round(max(speed.shape) / 22)))
+    sub = (slice(step // 2, None, step), slice(step // 2, None, step))
+    keep = wet[sub]
+    # quiver(X=east, Y=north, U=east component, V=north component), arrays [north, east]
+    q = ax.quiver(Y[sub][keep], X[sub][keep], cur.v_east[sub][keep], cur.u_north[sub][keep],
+                  color="white", edgecolor="k", linewidth=0.4, width=0.0035, headwidth=3.5,
+                  scale_units="xy", angles="xy", scale=_arrow_scale(speed[wet], step * cur.dx),
+                  zorder=2)
+    key = _key_speed(speed[wet])
+    ax.quiverkey(q, 1.035, -0.085, key, f"{key:g} m/s", labelpos="S", coordinates="axes",
+                 color="k", fontproperties={"size": 8})
+    _paths(ax, mission)
+    _frame_axes(ax, grid)
+    draw_graticule(ax, grid)
+    _legend_below(fig, ax, ncol=3)
+    ax.set_title("Fig. 2 - path in the current (Lamb vortices)", pad=28)
+    return fig
+
+
+def _arrow_scale(speed, spacing_m):
+    """quiver scale (m/s per metre of arrow): the fastest current draws ~0.9 of a spacing."""
+    vmax = float(np.max(speed)) if np.size(speed) else 1.0
+    return max(vmax, 1e-6) / (0.9 * spacing_m)
+
+
+def _key_speed(speed):
+    vmax = float(np.max(speed)) if np.size(speed) else 1.0
+    for v in (2.0, 1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01):
+        if v <= 0.8 * vmax:
+            return v
+    return 0.01
+
+
+# --- Fig. 3: scenario -----------------------------------------------------------------------
+def _snapshot_times(mission, n_times):
+    """Per goal, n_times instants from departure to that goal's arrival."""
+    return [np.linspace(0.0, float(g.travel_time_s), n_times) for g in mission.goals]
+
+
+def draw_scenario(mission, n_times=4):
+    """Fig. 3: land, obstacles, every goal's path; moving obstacles and each vehicle at the
+    same instants, per goal (departure to that goal's arrival), labelled with the time."""
     grid, obs = mission.world.grid, mission.world.obstacles
-    fig, ax = plt.subplots(figsize=(7.5, 7))
+    fig, ax = plt.subplots(figsize=(7.6, 8.4))
     _land(ax, grid)
-    t_end = max(g.travel_time_s for g in mission.goals)
-    times = np.linspace(0.0, t_end, n_times)
-    n_obs = obs.center.shape[0]
-    for j in range(n_obs):
+    per_goal = _snapshot_times(mission, n_times)
+    t_end = max(float(g.travel_time_s) for g in mission.goals)
+    discs = []  # (y, x, r) of everything drawn, so the axes can hold them whole
+    labelled = []
+    for j in range(obs.n_obs):
         if obs.is_static[j]:
             c, r = obs.at(0.0)
             ax.add_patch(Circle((c[j, 1], c[j, 0]), r[j], fc="#444444", ec="k", alpha=0.6,
                                 zorder=3))
             ax.add_patch(Circle((c[j, 1], c[j, 0]), obs.nominal_radius[j], fc="none",
                                 ec="k", ls="--", lw=0.8, zorder=3))
-        else:
+            discs.append((c[j, 1], c[j, 0], r[j]))
+            continue
+        track = obs.at(np.linspace(0, t_end, 60))[0][:, j]
+        ax.plot(track[:, 1], track[:, 0], "-", color=MOVING_EDGE, lw=0.8, zorder=3)
+        for k, times in enumerate(per_goal):
             for a, t in enumerate(times):
                 c, r = obs.at(t)
-                alpha = 0.15 + 0.55 * a / max(1, n_times - 1)
-                ax.add_patch(Circle((c[j, 1], c[j, 0]), r[j], fc="#e377c2", ec="#7f1d5a",
-                                    alpha=alpha, zorder=3))
-            track = obs.at(np.linspace(0, t_end, 50))[0][:, j]
-            ax.plot(track[:, 1], track[:, 0], "-", color="#7f1d5a", lw=0.8, zorder=3)
-    # where each vehicle is at those times
-    for k, g in enumerate(mission.goals):
-        c = PATH_COLOURS[k % len(PATH_COLOURS)]
-        for t in times:
-            p = np.array([np.interp(t, g.t, g.xyz[:, i]) for i in range(2)])
-            ax.plot(p[1], p[0], "o", color=c, ms=4, mec="k", zorder=7)
+                alpha = 0.12 + 0.4 * a / max(1, n_times - 1)
+                ax.add_patch(Circle((c[j, 1], c[j, 0]), r[j], fc=MOVING_FACE, alpha=alpha,
+                                    ec="none", zorder=3))
+                ax.add_patch(Circle((c[j, 1], c[j, 0]), r[j], fc="none", ec=_colour(k),
+                                    lw=1.0, zorder=3.1))
+                discs.append((c[j, 1], c[j, 0], r[j]))
+                spot = (c[j, 1] + r[j], c[j, 0])
+                # label a disc with its time unless another label is within ~1/40 chart
+                if a > 0 and all(np.hypot(spot[0] - u, spot[1] - v) > 0.025 * max(grid.extent_m)
+                                 for u, v in labelled):
+                    labelled.append(spot)
+                    ax.annotate(f"{t:.0f} s", spot, xytext=(2, 0), textcoords="offset points",
+                                fontsize=6.5, color=_colour(k), va="center", zorder=7)
+    # where each vehicle is at its goal's instants
+    for k, (g, times) in enumerate(zip(mission.goals, per_goal)):
+        c = _colour(k)
+        for a, t in enumerate(times):
+            p = [np.interp(t, g.t, g.xyz[:, i]) for i in range(2)]
+            ax.plot(p[1], p[0], "o", color=c, ms=5, mec="k", zorder=7)
+            if 0 < a < len(times) - 1:
+                ax.annotate(f"{t:.0f} s", (p[1], p[0]), xytext=(4, -9),
+                            textcoords="offset points", fontsize=7, color=c, zorder=7,
+                            fontweight="bold")
     _paths(ax, mission)
-    ax.plot([], [], "o", color="#444444", alpha=0.6, label="static obstacle (R + k sigma)")
-    ax.plot([], [], "o", color="#e377c2", label="moving obstacle at t = "
-            + ", ".join(f"{t:.0f}" for t in times) + " s")
-    ax.legend(loc="best", fontsize=7, framealpha=0.9)
-    ax.set_title("Fig. 3 - one start, every goal, among uncertain obstacles")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    xm, ym = grid.extent_m
+    if discs:
+        d = np.array(discs)
+        pad = 0.02 * max(xm, ym)
+        bounds = (min(0.0, float((d[:, 0] - d[:, 2]).min()) - pad),
+                  max(ym, float((d[:, 0] + d[:, 2]).max()) + pad),
+                  min(0.0, float((d[:, 1] - d[:, 2]).min()) - pad),
+                  max(xm, float((d[:, 1] + d[:, 2]).max()) + pad))
+    else:
+        bounds = None
+    _frame_axes(ax, grid, bounds)
+    draw_graticule(ax, grid)
+    extra_h = [Patch(fc="#444444", ec="k", alpha=0.6),
+               Patch(fc=MOVING_FACE, ec=MOVING_EDGE, alpha=0.5)]
+    times_txt = "; ".join(f"goal {k + 1}: " + ", ".join(f"{t:.0f}" for t in ts) + " s"
+                          for k, ts in enumerate(per_goal))
+    extra_l = ["static obstacle: R + k sigma (dashed: R)",
+               "moving obstacle, edged in the colour of the goal whose instants it shows"]
+    _legend_below(fig, ax, ncol=2, extra=(extra_h, extra_l))
+    ax.set_title("Fig. 3 - one start, every goal, among uncertain obstacles\n"
+                 f"vehicle and moving obstacles at the same instants ({times_txt})",
+                 fontsize=10, pad=24)
+    return fig
 
 
-def figure_3d(mission, path):
-    """Fig. 4: the paths in three dimensions (depth down)."""
-    fig = plt.figure(figsize=(8, 6.5))
-    ax = fig.add_subplot(projection="3d")
-    grid = mission.world.grid
+# --- Fig. 4: 3-D -------------------------------------------------------------------------------
+def _exaggeration(horizontal_m: float, depth_m: float) -> float:
+    """A round vertical exaggeration that makes the depth axis ~0.35 of the horizontal."""
+    raw = 0.35 * horizontal_m / max(depth_m, 1e-6)
+    if raw <= 1:
+        return 1.0
+    mag = 10 ** np.floor(np.log10(raw))
+    return float(max(v for v in (1, 2, 5, 10) if v * mag <= raw) * mag)
+
+
+def draw_3d(mission):
+    """Fig. 4: the paths in three dimensions (depth down), land as a filled surface at the
+    sea surface, start, goals and obstacles; the vertical exaggeration is stated."""
+    grid, obs = mission.world.grid, mission.world.obstacles
+    fig = plt.figure(figsize=(9, 7.2))
+    # painter's order, not mplot3d's per-artist depth sort (which puts the surface-level land
+    # sheet over paths and markers in the water beside it): floor, land, obstacles, paths
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
+    xm, ym = grid.extent_m
+    zmax = max(float(np.max(g.xyz[:, 2])) for g in mission.goals)
+    zbot = max(zmax * 1.15, 1.0)
+    ex = _exaggeration(max(xm, ym), zbot)
+    # land: filled contour of the mask on the surface plane, its coast again on the floor
+    step = max(1, int(round(max(grid.shape) / 250)))
     H, W = grid.shape
-    res = grid.meters_per_pixel
-    step = max(1, int(round(max(H, W) / 80)))
-    land = ~grid.free[::step, ::step]
-    rr, cc = np.nonzero(land)
-    xy = grid.rc_to_xy(np.stack([rr * step, cc * step], axis=-1))
-    ax.scatter(xy[:, 1], xy[:, 0], np.zeros(len(xy)), s=2, c="#8c6d31", alpha=0.4)
+    xs = (H - np.arange(0, H, step) - 0.5) * grid.meters_per_pixel
+    ys = (np.arange(0, W, step) + 0.5) * grid.meters_per_pixel
+    land = (~grid.free[::step, ::step]).astype(float)
+    ax.contour(ys, xs, land, levels=[0.5], zdir="z", offset=zbot, colors=["#8c6d31"],
+               linewidths=0.6, zorder=1)
+    ax.contourf(ys, xs, land, levels=[0.5, 1.5], zdir="z", offset=0.0, colors=[LAND_COLOUR],
+                alpha=0.9, zorder=2)
+    # obstacles: static ones as cylinders from the surface to the floor, moving ones as
+    # their tracks at the surface with a cylinder where they start
+    theta = np.linspace(0, 2 * np.pi, 40)
+    zz = np.array([0.0, zbot])
+    c0, r0 = obs.at(0.0)
+    t_end = max(float(g.travel_time_s) for g in mission.goals)
+    for j in range(obs.n_obs):
+        cy = c0[j, 1] + r0[j] * np.cos(theta)
+        cx = c0[j, 0] + r0[j] * np.sin(theta)
+        col = "#555555" if obs.is_static[j] else MOVING_FACE
+        ax.plot_surface(np.tile(cy, (2, 1)), np.tile(cx, (2, 1)), np.repeat(zz[:, None], 40, 1),
+                        color=col, alpha=0.35, linewidth=0, shade=False, zorder=3)
+        if not obs.is_static[j]:
+            tr = obs.at(np.linspace(0, t_end, 60))[0][:, j]
+            ax.plot(tr[:, 1], tr[:, 0], np.zeros(len(tr)), color=MOVING_EDGE, lw=1, ls="--",
+                    zorder=3)
     for k, g in enumerate(mission.goals):
-        c = PATH_COLOURS[k % len(PATH_COLOURS)]
-        ax.plot(g.xyz[:, 1], g.xyz[:, 0], g.xyz[:, 2], color=c, lw=2.2,
-                label=f"goal {k + 1}")
+        c = _colour(k)
+        ax.plot(g.xyz[:, 1], g.xyz[:, 0], g.xyz[:, 2], color=c, lw=2.2, label=f"goal {k + 1}",
+                zorder=5)
         if g.de_xyz is not None:
             ax.plot(g.de_xyz[:, 1], g.de_xyz[:, 0], g.de_xyz[:, 2], color=c, lw=1, ls="--",
-                    label=f"goal {k + 1}: DE before refinement")
-    zmax = max(float(np.max(g.xyz[:, 2])) for g in mission.goals)
-    ax.set_zlim(max(zmax * 1.2, 1.0), 0)
-    ax.set_xlim(0, W * res)
-    ax.set_ylim(0, H * res)
+                    label=f"goal {k + 1}: DE before refinement", zorder=4)
+        e = g.xyz[-1]
+        ax.plot([e[1], e[1]], [e[0], e[0]], [0, e[2]], color=c, lw=0.7, ls=":", zorder=4)
+        ax.scatter([e[1]], [e[0]], [e[2]], marker="*", s=180, color=c, edgecolor="k",
+                   depthshade=False, zorder=6)
+    s = mission.goals[0].xyz[0]
+    ax.plot([s[1], s[1]], [s[0], s[0]], [0, s[2]], color="k", lw=0.7, ls=":", zorder=4)
+    ax.scatter([s[1]], [s[0]], [s[2]], marker="o", s=80, color="#ffdd00", edgecolor="k",
+               depthshade=False, label="start", zorder=6)
+    ax.set_zlim(zbot, 0)
+    ax.set_xlim(0, ym)
+    ax.set_ylim(0, xm)
+    ax.set_box_aspect((ym, xm, zbot * ex), zoom=1.12)
     ax.set_xlabel("east y (m)")
     ax.set_ylabel("north x (m)")
     ax.set_zlabel("depth z (m)")
-    ax.legend(fontsize=8)
-    ax.set_title("Fig. 4 - paths in 3-D")
+    ax.view_init(elev=28, azim=-60)
+    handles, labels = ax.get_legend_handles_labels()
+    handles += [Patch(fc=LAND_COLOUR), Patch(fc="#555555", alpha=0.5),
+                Patch(fc=MOVING_FACE, alpha=0.5)]
+    labels += ["land (at the surface)", "static obstacle (R + k sigma)",
+               "moving obstacle at t = 0 (dashed: its track)"]
+    ax.legend(handles, labels, fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 1.0))
+    ax.set_title(f"Fig. 4 - paths in 3-D, vertical exaggeration {ex:g}x "
+                 f"(1 m of depth drawn as {ex:g} m)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def figure_convergence(mission, path):
+# --- Fig. 5: convergence ----------------------------------------------------------------------
+def _seeded(mission) -> bool:
+    planner = getattr(mission.scenario, "planner", None)
+    return bool(getattr(planner, "seed_from_reference", False))
+
+
+def draw_convergence(mission):
     """Fig. 5: cost and violation (penalty) over generations, per goal: the best member
-    (solid) and the population's median (dashed)."""
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    (solid) and the population's median (dashed). When a member was seeded from the
+    reference route the plot says so: that is why the best curve is flat from generation 0."""
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.4, 6.6), sharex=True)
+    seeded = _seeded(mission)
+    notes = []
     for k, g in enumerate(mission.goals):
-        c = PATH_COLOURS[k % len(PATH_COLOURS)]
+        c = _colour(k)
         de = g.de
         cost = np.asarray(de.history_best_cost)
         gen = np.arange(len(cost))
@@ -164,71 +451,143 @@ def figure_convergence(mission, path):
                 label=f"goal {k + 1}: population median")
         a2.plot(gen, np.asarray(de.history_median_penalty), color=c, ls="--", lw=1,
                 label=f"goal {k + 1}: population median")
+        if seeded and g.reference is not None:
+            a1.plot([0], [cost[0]], "o", color=c, mec="k", ms=6, zorder=5)
+            notes.append(f"goal {k + 1}: best {cost[0]:.1f} s at generation 0 (reference route "
+                         f"{g.reference_time_s:.1f} s), {cost[-1]:.1f} s at {len(cost) - 1}")
+    if notes:
+        a1.text(0.98, 0.64, "A member of generation 0 was seeded from the reference route\n"
+                "(dots), so the best cost is low, and flat, from the start:\n" + "\n".join(notes),
+                transform=a1.transAxes, ha="right", va="center", fontsize=7.5,
+                bbox=dict(fc="white", ec="0.7", lw=0.5, alpha=0.9), zorder=6)
     a1.set_ylabel("cost C = T + penalty (s)")
     a1.set_yscale("log")
     a2.set_ylabel("violation (penalty, s)")
     a2.set_yscale("symlog", linthresh=1.0)
     a2.set_ylim(bottom=0)
     a2.set_xlabel("generation (0 = initial population)")
-    a1.legend(fontsize=7)
+    a1.legend(fontsize=7, loc="upper right")
     a1.grid(alpha=0.3)
     a2.grid(alpha=0.3)
-    a1.set_title("Fig. 5 - DE convergence")
+    title = "Fig. 5 - DE convergence"
+    if notes:
+        title += " (seeded from the reference route)"
+    a1.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def figure_kinematics(mission, path):
-    """Fig. 6: surge, sway, pitch, yaw rate and depth along the path against their limits."""
+# --- Fig. 6: kinematics -----------------------------------------------------------------------
+def _panel_range(data, limits, min_span):
+    """y-range showing the data unflattened, and each limit that fits without squeezing the
+    data into less than a third of the panel; the others are returned as off-scale."""
+    lo, hi = float(np.min(data)), float(np.max(data))
+    span = max(hi - lo, min_span)
+    mid = 0.5 * (lo + hi)
+    lo, hi = mid - 0.5 * span, mid + 0.5 * span
+    shown, off = [], []
+    for lim in sorted(limits, key=lambda v: min(abs(v - lo), abs(v - hi))):
+        new_lo, new_hi = min(lo, lim), max(hi, lim)
+        if span / (new_hi - new_lo) >= 1.0 / 3.0:
+            lo, hi = new_lo, new_hi
+            shown.append(lim)
+        else:
+            off.append(lim)
+    pad = 0.08 * (hi - lo)
+    return (lo - pad, hi + pad), shown, off
+
+
+def draw_kinematics(mission):
+    """Fig. 6: surge, sway, pitch, yaw rate and depth along the path against their limits
+    (neutral dashed lines); each panel's range fits its data, and a limit too far to show
+    without flattening the traces is written in the panel instead."""
     veh = mission.world.vehicle
-    fig, axes = plt.subplots(5, 1, figsize=(7.5, 10), sharex=False)
+    fig, axes = plt.subplots(5, 1, figsize=(7.6, 11), sharex=True)
     rows = [
-        ("surge u (m/s)", "u", 1.0, (veh.surge_min_mps, veh.surge_max_mps)),
-        ("sway v (m/s)", "v", 1.0, (-veh.sway_max_mps, veh.sway_max_mps)),
+        ("surge u (m/s)", "u", 1.0, (veh.surge_min_mps, veh.surge_max_mps), "m/s", 0.05),
+        ("sway v (m/s)", "v", 1.0, (-veh.sway_max_mps, veh.sway_max_mps), "m/s", 0.05),
         ("pitch theta (deg)", "theta", 180 / np.pi,
-         (-np.degrees(veh.pitch_max_rad), np.degrees(veh.pitch_max_rad))),
+         (-np.degrees(veh.pitch_max_rad), np.degrees(veh.pitch_max_rad)), "deg", 0.5),
         ("yaw rate (deg/s)", "yaw_rate", 180 / np.pi,
-         (-np.degrees(veh.yaw_rate_max_rad_s), np.degrees(veh.yaw_rate_max_rad_s))),
-        ("depth z (m)", "z", 1.0, (veh.depth_min_m, veh.depth_max_m)),
+         (-np.degrees(veh.yaw_rate_max_rad_s), np.degrees(veh.yaw_rate_max_rad_s)), "deg/s",
+         0.5),
+        ("depth z (m)", "z", 1.0, (veh.depth_min_m, veh.depth_max_m), "m", 2.0),
     ]
-    for ax, (label, key, scale, (lo, hi)) in zip(axes, rows):
+    for ax, (label, key, scale, limits, unit, min_span) in zip(axes, rows):
+        traces = []
         for k, g in enumerate(mission.goals):
             ev = g.evaluation
-            c = PATH_COLOURS[k % len(PATH_COLOURS)]
+            c = _colour(k)
             if key == "z":
-                ax.plot(ev.t, ev.xyz[:, 2], color=c, label=f"goal {k + 1}")
+                t, v = ev.t, ev.xyz[:, 2]
             elif key == "yaw_rate":
-                ax.plot(ev.t[1:-1], np.asarray(ev.yaw_rate) * scale, color=c)
+                t, v = ev.t[1:-1], np.asarray(ev.yaw_rate) * scale
             else:
-                tm = 0.5 * (ev.t[1:] + ev.t[:-1])
-                ax.plot(tm, np.asarray(getattr(ev, key)) * scale, color=c)
-        ax.axhline(lo, color="r", ls="--", lw=1)
-        ax.axhline(hi, color="r", ls="--", lw=1)
+                t, v = 0.5 * (ev.t[1:] + ev.t[:-1]), np.asarray(getattr(ev, key)) * scale
+            ax.plot(t, v, color=c, lw=1.4, label=f"goal {k + 1}")
+            traces.append((np.asarray(t, float), np.asarray(v, float)))
+        data = np.concatenate([v for _, v in traces]) if traces else np.zeros(1)
+        (lo, hi), shown, off = _panel_range(data, limits, min_span)
+        for lim in shown:
+            ax.axhline(lim, **LIMIT_STYLE, zorder=1)
+        ax.set_ylim(lo, hi)
+        if key == "z":
+            ax.invert_yaxis()
+        if off:
+            _note_in_emptiest_corner(ax, traces, f"{_limits_text(off)} {unit}: off scale")
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-    axes[-1].legend(fontsize=8)
-    if axes[-1].get_ylim()[0] < axes[-1].get_ylim()[1]:
-        axes[-1].invert_yaxis()
-    axes[0].set_title("Fig. 6 - kinematics along the path, limits dashed")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    handles, labels = axes[-1].get_legend_handles_labels()
+    handles.append(Line2D([], [], **LIMIT_STYLE))
+    labels.append("vehicle limit")
+    fig.suptitle("Fig. 6 - kinematics along the path against the vehicle's limits", y=0.995)
+    fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.972),
+               ncol=len(labels), frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    return fig
+
+
+def _limits_text(values) -> str:
+    values = sorted(values)
+    if len(values) == 2 and np.isclose(values[0], -values[1]):
+        return f"limits \u00b1{abs(values[1]):g}"
+    return ("limit " if len(values) == 1 else "limits ") + " and ".join(f"{v:g}" for v in values)
+
+
+def _note_in_emptiest_corner(ax, traces, text):
+    """Write `text` in the corner of the panel that the traces leave emptiest."""
+    fig = ax.figure
+    fig.canvas.draw_idle()
+    pts = np.concatenate([np.column_stack(tv) for tv in traces]) if traces else np.zeros((0, 2))
+    frac = ax.transAxes.inverted().transform(ax.transData.transform(pts)) if len(pts) else pts
+    best, where = None, None
+    for x0, y0, ha, va in ((0.01, 0.04, "left", "bottom"), (0.99, 0.04, "right", "bottom"),
+                           (0.01, 0.96, "left", "top"), (0.99, 0.96, "right", "top")):
+        xs = (frac[:, 0] < 0.4) if ha == "left" else (frac[:, 0] > 0.6)
+        ys = (frac[:, 1] < 0.3) if va == "bottom" else (frac[:, 1] > 0.7)
+        n = int(np.count_nonzero(xs & ys)) if len(frac) else 0
+        if best is None or n < best:
+            best, where = n, (x0, y0, ha, va)
+    x0, y0, ha, va = where
+    ax.text(x0, y0, text, transform=ax.transAxes, ha=ha, va=va, fontsize=7.5, color="0.25",
+            bbox=dict(fc="white", ec="0.7", lw=0.5, alpha=0.85), zorder=6)
 
 
 FIGURES = {
-    "fig2_current.png": figure_current,
-    "fig3_scenario.png": figure_scenario,
-    "fig4_3d.png": figure_3d,
-    "fig5_convergence.png": figure_convergence,
-    "fig6_kinematics.png": figure_kinematics,
+    "fig1_chart.png": draw_chart,
+    "fig2_current.png": draw_current,
+    "fig3_scenario.png": draw_scenario,
+    "fig4_3d.png": draw_3d,
+    "fig5_convergence.png": draw_convergence,
+    "fig6_kinematics.png": draw_kinematics,
 }
+"""File name -> function(mission) returning the matplotlib Figure."""
 
 
 def _draw(mission, names, out_dir):
     for name in names:
-        FIGURES[name](mission, os.path.join(out_dir, name))
+        _save(FIGURES[name](mission), os.path.join(out_dir, name))
 
 
 def write_figures(mission, out_dir, *, jobs: int = 2) -> list[str]:

@@ -1,0 +1,190 @@
+"""The figures (tools/figures.py) on a small real mission: what each must show, read from
+the matplotlib artists (not pixels)."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import re
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pytest
+from matplotlib.collections import QuadMesh
+from matplotlib.patches import Circle
+from matplotlib.quiver import Quiver
+
+from engine.scenario import parse_scenario
+from maps.grid import OccupancyGrid
+from tools import figures
+from tools.mission import plan_mission
+
+matplotlib.use("Agg")
+ROOT = Path(__file__).resolve().parent.parent
+CHART = ROOT / "maps" / "charts" / "benoits_cove.png"
+DM = re.compile(r"^\d+\u00b0\d\d(\.\d)?'[NSEW]$")
+
+
+@pytest.fixture(scope="module")
+def mission(taichi_arch):
+    sc = parse_scenario({
+        "chart": {"image": str(CHART)},
+        "start": [2095.0, 305.0, 10.0],
+        "goals": [[345.0, 2455.0, 30.0], [2245.0, 1605.0, 20.0]],
+        "current": {"random": {"count": 5, "seed": 3, "max_speed": 1.2}},
+        "obstacles": {"random": {"count": [4, 7], "seed": 5}, "k_sigma": 2.0},
+        "planner": {"population": 20, "iterations": 10, "control_points": 4, "seed": 1},
+    }, ROOT)
+    return plan_mission(sc, arch=taichi_arch, refine=False)
+
+
+@pytest.fixture()
+def close_all():
+    yield
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+
+
+def _no_overlap(a, b):
+    return a.x1 <= b.x0 or b.x1 <= a.x0 or a.y1 <= b.y0 or b.y1 <= a.y0
+
+
+def _legend_clear_of_the_map(fig, ax):
+    fig.canvas.draw()
+    leg = ax.get_legend().get_window_extent()
+    return _no_overlap(leg, ax.get_window_extent())
+
+
+def test_write_figures_writes_every_png(mission, tmp_path):
+    names = figures.write_figures(mission, tmp_path)
+    assert names == ["fig1_chart.png", "fig2_current.png", "fig3_scenario.png", "fig4_3d.png",
+                     "fig5_convergence.png", "fig6_kinematics.png"]
+    for n in names:
+        data = (tmp_path / n).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, n
+
+
+def test_graticule_labels_are_degrees_minutes_at_their_latlon(mission, close_all):
+    fig = figures.draw_current(mission)
+    ax = fig.axes[0]
+    grid = mission.world.grid
+    secondary = [c for c in ax.child_axes]
+    assert len(secondary) == 2
+    top = next(s for s in secondary if s.get_label() == "longitude graticule")
+    right = next(s for s in secondary if s.get_label() == "latitude graticule")
+    xm, ym = grid.extent_m
+    for pos, lab in zip(top.get_xticks(), top.get_xticklabels()):
+        text = lab.get_text()
+        assert DM.match(text), text
+        d, m = re.match(r"(\d+)\u00b0([\d.]+)'", text).groups()
+        lon = -(int(d) + float(m) / 60.0)  # W
+        assert grid.xy_to_latlon(np.array([xm, pos]))[1] == pytest.approx(lon, abs=1e-6)
+    for pos, lab in zip(right.get_yticks(), right.get_yticklabels()):
+        text = lab.get_text()
+        assert DM.match(text) and text.endswith("N"), text
+        d, m = re.match(r"(\d+)\u00b0([\d.]+)'", text).groups()
+        assert grid.xy_to_latlon(np.array([pos, ym]))[0] == pytest.approx(int(d) + float(m) / 60,
+                                                                          abs=1e-6)
+    assert figures._dm(-58.1441, "E", "W", 1) == "58\u00b009'W"
+    assert figures._dm(49.0425, "N", "S", 0.5) == "49\u00b002.5'N"
+
+
+def test_fig2_arrows_only_over_water_perceptual_colours_key_and_legend_off_the_map(mission,
+                                                                                    close_all):
+    fig = figures.draw_current(mission)
+    ax = fig.axes[0]
+    (q,) = [c for c in ax.collections if isinstance(c, Quiver)]
+    yx = q.get_offsets()  # (east, north)
+    assert len(yx) > 100
+    assert mission.world.grid.is_free(yx[:, ::-1]).all()
+    (mesh,) = [c for c in ax.collections if isinstance(c, QuadMesh)]
+    assert mesh.get_cmap().name == "viridis"
+    assert any(type(a).__name__ == "QuiverKey" for a in ax.get_children())
+    assert _legend_clear_of_the_map(fig, ax)
+
+
+def test_fig3_discs_whole_times_per_goal_and_legend_off_the_map(mission, close_all):
+    fig = figures.draw_scenario(mission)
+    ax = fig.axes[0]
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    circles = [p for p in ax.patches if isinstance(p, Circle)]
+    assert circles
+    for c in circles:
+        (cx, cy), r = c.center, c.radius
+        assert x0 <= cx - r and cx + r <= x1 and y0 <= cy - r and cy + r <= y1
+    texts = {t.get_text() for t in ax.texts}
+    for g in mission.goals:  # each goal's own instants, up to its own arrival
+        for t in np.linspace(0, g.travel_time_s, 4)[1:-1]:
+            assert f"{t:.0f} s" in texts
+    assert _legend_clear_of_the_map(fig, ax)
+
+
+def test_fig4_land_filled_markers_and_exaggeration(mission, close_all):
+    fig = figures.draw_3d(mission)
+    ax = fig.axes[0]
+    title = ax.get_title()
+    ex = float(re.search(r"vertical exaggeration (\d+(?:\.\d+)?)x", title).group(1))
+    bx, by, bz = ax.get_box_aspect()
+    zbot = max(ax.get_zlim())
+    xm, ym = mission.world.grid.extent_m
+    assert (bz / by) == pytest.approx(zbot * ex / xm, rel=1e-6)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "start" in labels and any("land" in s for s in labels)
+    assert any("static obstacle" in s for s in labels)
+    # land as filled polygons, not a scatter
+    from mpl_toolkits.mplot3d.art3d import Path3DCollection, Poly3DCollection
+
+    assert any(isinstance(c, Poly3DCollection) for c in ax.collections)
+    stars = [c for c in ax.collections if isinstance(c, Path3DCollection)]
+    assert len(stars) == len(mission.goals) + 1  # a marker per goal and the start
+
+
+def test_fig5_says_when_a_member_was_seeded(mission, close_all):
+    fig = figures.draw_convergence(mission)
+    assert any("seeded from the reference route" in t.get_text() for t in fig.axes[0].texts)
+    unseeded = copy.copy(mission)
+    unseeded.scenario = dataclasses.replace(
+        mission.scenario, planner=dataclasses.replace(mission.scenario.planner,
+                                                      seed_from_reference=False))
+    fig = figures.draw_convergence(unseeded)
+    assert not any("seeded" in t.get_text() for t in fig.axes[0].texts)
+
+
+def test_fig6_neutral_limits_and_ranges_that_show_the_data(mission, close_all):
+    fig = figures.draw_kinematics(mission)
+    axes = fig.axes[:5]
+    goal_colours = {matplotlib.colors.to_hex(c) for c in figures.PATH_COLOURS}
+    min_span = [0.05, 0.05, 0.5, 0.5, 2.0]  # m/s, m/s, deg, deg/s, m: the flattest allowed
+    for ax, floor in zip(axes, min_span):
+        lo, hi = sorted(ax.get_ylim())
+        data = np.concatenate([ln.get_ydata() for ln in ax.lines
+                               if ln.get_label().startswith("goal")])
+        assert lo <= data.min() and data.max() <= hi
+        # the traces fill at least a quarter of the panel (or of the smallest span shown)
+        assert hi - lo <= 4.0 * max(data.max() - data.min(), floor)
+        limits = [ln for ln in ax.lines if not ln.get_label().startswith("goal")]
+        for ln in limits:
+            assert matplotlib.colors.to_hex(ln.get_color()) not in goal_colours
+            assert lo <= ln.get_ydata()[0] <= hi
+        notes = " ".join(t.get_text() for t in ax.texts)
+        veh = mission.world.vehicle
+        if ax is axes[2]:  # pitch: +-20 deg does not fit beside a nearly level path
+            assert f"\u00b1{np.degrees(veh.pitch_max_rad):g}" in notes and "off scale" in notes
+
+
+def test_fig1_panels_and_without_the_chart_image_or_georeference(mission, close_all):
+    fig = figures.draw_chart(mission)
+    maps_ = [ax for ax in fig.axes if ax.get_label() != "<colorbar>" and ax.get_images()]
+    assert len(maps_) == 3
+    bare = copy.copy(mission)
+    g = mission.world.grid
+    bare.world = dataclasses.replace(mission.world, grid=OccupancyGrid(g.free, g.meters_per_pixel))
+    bare.scenario = dataclasses.replace(mission.scenario, chart=None)
+    fig = figures.draw_chart(bare)
+    maps_ = [ax for ax in fig.axes if ax.get_images() and ax.get_xlabel()]
+    assert len(maps_) == 2
+    assert all(not ax.child_axes for ax in maps_)  # no graticule without a georeference
+    for draw in (figures.draw_current, figures.draw_scenario):
+        assert not draw(bare).axes[0].child_axes
