@@ -346,3 +346,51 @@ def test_world_file_outputs_names_and_edge_cases(tmp_path):
     png = _chart_with_world_file(tmp_path, PixelAffine(a=5.0, b=0, c=5e5, d=0, e=-5.0, f=5.4e6))
     files = world_file_outputs(load_chart(png).georeference, "occupancy.png")
     assert list(files) == ["occupancy.pgw"]
+
+
+# --- the documented difference to the old tangent-plane frame (docs/model.md, Frame) -------
+def _old_tangent_plane_latlon(affine, shape):
+    """Lat/lon of every pixel centre as the frame had them before: the ENU tangent plane at
+    the SW corner, pixels of the size measured along the south and west edges."""
+    H, W = shape
+    lon0, lat0 = affine.apply(-0.5, H - 0.5)
+    old = Georef(float(lat0), float(lon0))
+    ll = affine.apply([W - 0.5, -0.5], [H - 0.5, -0.5])
+    xy = old.latlon_to_xy(ll[:, ::-1])
+    res = 0.5 * (np.hypot(*xy[0]) / W + np.hypot(*xy[1]) / H)
+    rows, cols = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    xy = np.stack([(H - rows - 0.5) * res, (cols + 0.5) * res], -1)
+    return old.xy_to_latlon(xy).reshape(-1, 2), rows.ravel(), cols.ravel(), res
+
+
+def test_old_tangent_plane_frame_was_within_063_m_on_the_bundled_chart(capsys):
+    geo = read_chart_georeference(BUNDLED, (250, 250))
+    ll_old, rows, cols, res_old = _old_tangent_plane_latlon(geo.affine, (250, 250))
+    ll_chart = geo.affine.apply(cols, rows)[:, ::-1]
+    d = _geodesic_m(ll_old[:, ::-1], ll_chart[:, ::-1])
+    with capsys.disabled():
+        print(f"\nbundled chart: old frame vs the world file at pixel centres: max {d.max():.3f} m, "
+              f"median {np.median(d):.3f} m; pixel {res_old:.6f} m -> "
+              f"{geo.meters_per_pixel:.7f} m")
+    assert 0.5 < d.max() < 0.63
+    assert geo.meters_per_pixel == pytest.approx(10.0, abs=1e-5)  # the size it was drawn at
+
+
+def test_old_tangent_plane_frame_drifts_tens_of_metres_on_a_25_km_chart(capsys):
+    """A north-up lon/lat chart of 2500 x 2500 px at 10 m (what the real-mission-size issue
+    needs): the SW tangent plane puts pixel centres tens of metres from where the chart
+    does; the frame through the affine puts them on the chart's positions."""
+    a = read_chart_georeference(BUNDLED, (250, 250)).affine
+    big = PixelAffine(a=a.a, b=0.0, c=a.c, d=0.0, e=a.e, f=a.f + 2250 * -a.e)
+    shape = (2500, 2500)
+    ll_old, rows, cols, _ = _old_tangent_plane_latlon(big, shape)
+    sub = slice(None, None, 997)
+    ll_chart = big.apply(cols[sub], rows[sub])[:, ::-1]
+    d = _geodesic_m(ll_old[sub][:, ::-1], ll_chart[:, ::-1])
+    frame = georeference_from_affine(big, shape).georef
+    xy = np.stack([(2500 - rows[sub] - 0.5), (cols[sub] + 0.5)], -1) * frame.meters_per_pixel
+    d_new = _geodesic_m(frame.xy_to_latlon(xy)[:, ::-1], ll_chart[:, ::-1])
+    with capsys.disabled():
+        print(f"\n25 km lon/lat chart: old frame vs the chart at pixel centres: max "
+              f"{d.max():.1f} m; new frame: max {d_new.max() * 1000:.2g} mm")
+    assert d.max() > 40 and d_new.max() < MM

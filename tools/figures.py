@@ -210,7 +210,7 @@ def draw_chart(mission):
         draw_graticule(ax, grid)
     fig.suptitle("Fig. 1 - the chart, the grid the planner uses, and its clearance",
                  fontsize=12)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.05, right=0.95, bottom=0.1, top=0.82, wspace=0.32)
     return fig
 
 
@@ -557,8 +557,6 @@ def _limits_text(values) -> str:
 
 def _note_in_emptiest_corner(ax, traces, text):
     """Write `text` in the corner of the panel that the traces leave emptiest."""
-    fig = ax.figure
-    fig.canvas.draw_idle()
     pts = np.concatenate([np.column_stack(tv) for tv in traces]) if traces else np.zeros((0, 2))
     frac = ax.transAxes.inverted().transform(ax.transData.transform(pts)) if len(pts) else pts
     best, where = None, None
