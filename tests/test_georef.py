@@ -363,20 +363,19 @@ def _old_tangent_plane_latlon(affine, shape):
     return old.xy_to_latlon(xy).reshape(-1, 2), rows.ravel(), cols.ravel(), res
 
 
-def test_old_tangent_plane_frame_was_within_063_m_on_the_bundled_chart(capsys):
+def test_old_tangent_plane_frame_was_within_063_m_on_the_bundled_chart():
     geo = read_chart_georeference(BUNDLED, (250, 250))
     ll_old, rows, cols, res_old = _old_tangent_plane_latlon(geo.affine, (250, 250))
     ll_chart = geo.affine.apply(cols, rows)[:, ::-1]
     d = _geodesic_m(ll_old[:, ::-1], ll_chart[:, ::-1])
-    with capsys.disabled():
-        print(f"\nbundled chart: old frame vs the world file at pixel centres: max {d.max():.3f} m, "
-              f"median {np.median(d):.3f} m; pixel {res_old:.6f} m -> "
-              f"{geo.meters_per_pixel:.7f} m")
+    print(f"\nbundled chart: old frame vs the world file at pixel centres: max {d.max():.3f} m, "
+          f"median {np.median(d):.3f} m; pixel {res_old:.6f} m -> "
+          f"{geo.meters_per_pixel:.7f} m")
     assert 0.5 < d.max() < 0.63
     assert geo.meters_per_pixel == pytest.approx(10.0, abs=1e-5)  # the size it was drawn at
 
 
-def test_old_tangent_plane_frame_drifts_tens_of_metres_on_a_25_km_chart(capsys):
+def test_old_tangent_plane_frame_drifts_tens_of_metres_on_a_25_km_chart():
     """A north-up lon/lat chart of 2500 x 2500 px at 10 m (what the real-mission-size issue
     needs): the SW tangent plane puts pixel centres tens of metres from where the chart
     does; the frame through the affine puts them on the chart's positions."""
@@ -390,7 +389,6 @@ def test_old_tangent_plane_frame_drifts_tens_of_metres_on_a_25_km_chart(capsys):
     frame = georeference_from_affine(big, shape).georef
     xy = np.stack([(2500 - rows[sub] - 0.5), (cols[sub] + 0.5)], -1) * frame.meters_per_pixel
     d_new = _geodesic_m(frame.xy_to_latlon(xy)[:, ::-1], ll_chart[:, ::-1])
-    with capsys.disabled():
-        print(f"\n25 km lon/lat chart: old frame vs the chart at pixel centres: max "
-              f"{d.max():.1f} m; new frame: max {d_new.max() * 1000:.2g} mm")
+    print(f"\n25 km lon/lat chart: old frame vs the chart at pixel centres: max "
+          f"{d.max():.1f} m; new frame: max {d_new.max() * 1000:.2g} mm")
     assert d.max() > 40 and d_new.max() < MM
