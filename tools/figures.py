@@ -184,7 +184,9 @@ def draw_chart(mission):
     for ax, what in zip(axes, panels):
         if what == "chart":
             ax.imshow(image, extent=ext, origin="upper", interpolation="nearest")
-            ax.set_title(f"chart: {os.path.basename(str(chart.image))}", fontsize=10)
+            ax.set_title(f"chart: {os.path.basename(str(chart.image))}"
+                         + ("" if grid.georef is not None else " (no georeference)"),
+                         fontsize=10)
         elif what == "grid":
             ax.imshow(grid.free.astype(float), cmap=ListedColormap(["black", "white"]),
                       extent=ext, origin="upper", interpolation="nearest", vmin=0, vmax=1)
@@ -598,15 +600,18 @@ def write_figures(mission, out_dir, *, jobs: int = 2) -> list[str]:
     if jobs > 1 and hasattr(os, "fork"):
         import multiprocessing as mp
 
+        # about half the drawing time each (Fig. 1 is the slowest, Fig. 4 the quickest)
+        theirs = [n for i, n in enumerate(names) if i in (0, 3, 5)]
+        ours = [n for n in names if n not in theirs]
         ctx = mp.get_context("fork")
-        child = ctx.Process(target=_draw, args=(mission, names[1::2], out_dir), daemon=True)
+        child = ctx.Process(target=_draw, args=(mission, theirs, out_dir), daemon=True)
         child.start()
         try:
-            _draw(mission, names[0::2], out_dir)
+            _draw(mission, ours, out_dir)
         finally:
             child.join()
         if child.exitcode != 0:
-            raise RuntimeError(f"drawing figures {names[1::2]} failed (exit {child.exitcode})")
+            raise RuntimeError(f"drawing figures {theirs} failed (exit {child.exitcode})")
     else:
         _draw(mission, names, out_dir)
     return names
