@@ -66,6 +66,7 @@ from engine.bspline import (clamped_basis, control_polygon, effective_order, fit
                             n_samples_for, spline_samples)
 from engine.de import DEParams, DEResult, DifferentialEvolution
 from engine.fitness import TaichiFitness, draw_static_radii
+from engine.safety import check_endpoints
 from maps.errors import InputError
 
 DENSE_STEP_M = 2.0
@@ -116,20 +117,6 @@ class PlanResult:
     seed: int = 0
     margin_m: float = 0.0
     stride: int = 1
-
-
-def _check_point(grid, vehicle, label: str, p) -> np.ndarray:
-    p = np.asarray(p, dtype=float).reshape(-1)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
-        raise InputError(f"{label} must be three finite numbers x, y, z, got {p.tolist()}")
-    if not grid.contains(p[:2]):
-        xm, ym = grid.extent_m
-        raise InputError(f"{label} {p.tolist()} is off the chart "
-                         f"(x in [0, {xm:g}], y in [0, {ym:g}] m)")
-    if not grid.is_free(p[:2]):
-        r, c = grid.xy_to_rc(p[:2])
-        raise InputError(f"{label} {p.tolist()} is on land (pixel row {r}, col {c})")
-    return p
 
 
 def search_bounds(world, n_free: int) -> np.ndarray:
@@ -398,8 +385,7 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     from engine.evaluate import evaluate_path
 
     t_start = time.perf_counter()
-    start = _check_point(world.grid, world.vehicle, "start", start)
-    goal = _check_point(world.grid, world.vehicle, "goal", goal)
+    start, (goal,) = check_endpoints(world, start, [goal])
     mode = settings.static_radius_mode
     if mode not in ("fixed", "redraw"):
         raise InputError(f"planner static_radius_mode must be 'fixed' or 'redraw', got {mode!r}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -25,6 +26,7 @@ import numpy as np
 from engine.current import CurrentField, LambVortex
 from engine.obstacles import (DEFAULT_DT_S, DEFAULT_GROWTH_PER_CURRENT, DEFAULT_K_SIGMA,
                               MovingObstacle, StaticObstacle, build_tracks)
+from engine.safety import check_endpoints
 from engine.world import PenaltyWeights, PlannerSettings, Vehicle, World
 from maps.errors import InputError
 
@@ -55,6 +57,39 @@ VEHICLE_KEYS = {
 }
 TOP_KEYS = ("chart", "start", "goal", "goals", "vehicle", "current", "obstacles", "planner",
             "weights", "name", "description")
+
+# --- the resource budget and physical bounds (docs/scenario.md, "Limits") -----------------
+LIMITS = {
+    "chart_cells": 25_000_000,  # pixels of a chart (5000 x 5000)
+    "chart_side_m": 500_000.0,  # a chart's side on the ground (m)
+    "meters_per_pixel": (0.01, 10_000.0),
+    "goals": 100,
+    "speed_mps": 50.0,  # vehicle speed and velocity limits, currents, obstacle velocities
+    "depth_m": 11_000.0,
+    "safety_distance_m": (1.0, 10_000.0),
+    "pitch_max_deg": 90.0,
+    "yaw_rate_max_deg_s": 360.0,
+    "vortices": 1_000,
+    "vortex_cells": 2_000_000_000,  # vortices x chart cells (each vortex is summed at every cell)
+    "vortex_radius_m": (0.1, 1.0e7),
+    "vortex_strength_m2_s": 1.0e9,
+    "obstacles": 1_000,
+    "obstacle_radius_m": 1.0e6,
+    "obstacle_dt_s": (0.01, 3600.0),
+    "horizon_s": 1.0e7,
+    "obstacle_steps": 500_000,  # rows of the obstacle table (horizon / dt_s)
+    "obstacle_entries": 20_000_000,  # obstacles x rows (24 bytes each)
+    "k_sigma": 10.0,
+    "growth_per_current": 10.0,
+    "population": 10_000,
+    "iterations": 100_000,
+    "control_points": 200,
+    "search_work": 5.0e9,  # population x (iterations + 1) x samples per path
+    "weight": 1.0e6,
+    "seed": 2**63 - 1,
+}
+"""Every size and number a scenario may ask for. Beyond them the run would hang, exhaust
+memory or crash a kernel; a value outside is a one-line error naming the limit."""
 
 
 # --- the parsed scenario --------------------------------------------------------------
@@ -88,6 +123,8 @@ class Scenario:
         k_sigma, obstacle_dt_s, horizon_s, growth_per_current: obstacle-table settings
             (horizon_s None: 4 (x_max + y_max) / V).
         name: free text.
+        cli: field -> command-line option for the fields the command line set (e.g.
+            {"start": "--start"}): error messages name the option, not the file.
     """
 
     source: str
@@ -108,6 +145,12 @@ class Scenario:
     horizon_s: float | None = None
     growth_per_current: float = DEFAULT_GROWTH_PER_CURRENT
     name: str = ""
+    cli: dict = field(default_factory=dict)
+
+    def where(self, name: str) -> str:
+        """How messages name a field: its command-line option if the command line set it,
+        else "<file>: <field>"."""
+        return self.cli.get(name) or f"{self.source}: {name}"
 
     @property
     def goal(self) -> tuple:
@@ -168,12 +211,18 @@ class ResolvedScenario:
 
 # --- validation helpers ---------------------------------------------------------------
 class _Checker:
-    """Type/range checks whose errors name the file and the field path."""
+    """Type/range checks whose errors name the file and the field path (or, for a field the
+    command line set, its option: ``labels`` maps field -> option)."""
 
-    def __init__(self, source: str):
+    def __init__(self, source: str, labels: dict | None = None):
         self.source = source
+        self.labels = dict(labels or {})
 
     def fail(self, msg: str):
+        head = msg.split(" ", 1)[0]
+        key = re.sub(r"\[\d+\]", "", head)
+        if key in self.labels:
+            raise ScenarioError(f"{self.labels[key]}{msg[len(head):]}")
         raise ScenarioError(f"{self.source}: {msg}")
 
     @staticmethod
@@ -181,7 +230,9 @@ class _Checker:
         return json.dumps(value) if isinstance(value, (str, list, dict, bool)) or value is None \
             else repr(value)
 
-    def number(self, value, name, *, positive=False, nonneg=False, lo=None, hi=None) -> float:
+    def number(self, value, name, *, positive=False, nonneg=False, lo=None, hi=None,
+               unit: str = "") -> float:
+        """A finite number; ``lo``/``hi`` bound it (both: "must be in [lo, hi]")."""
         if isinstance(value, bool) or not isinstance(value, (int, float)) \
                 or not math.isfinite(value):
             self.fail(f"{name} must be a number, got {self._show(value)}")
@@ -190,21 +241,28 @@ class _Checker:
             self.fail(f"{name} must be a positive number, got {value:g}")
         if nonneg and value < 0:
             self.fail(f"{name} must be a non-negative number, got {value:g}")
-        if (lo is not None and value < lo) or (hi is not None and value > hi):
-            lo_s = "-inf" if lo is None else f"{lo:g}"
-            hi_s = "inf" if hi is None else f"{hi:g}"
-            self.fail(f"{name} must be in [{lo_s}, {hi_s}], got {value:g}")
+        if lo is not None and hi is not None and not positive and not nonneg:
+            if not lo <= value <= hi:
+                self.fail(f"{name} must be in [{lo:g}, {hi:g}]{unit and ' ' + unit}, "
+                          f"got {value:g}")
+        else:
+            if lo is not None and value < lo:
+                self.fail(f"{name} must be at least {lo:g}{unit and ' ' + unit}, got {value:g}")
+            if hi is not None and value > hi:
+                self.fail(f"{name} must be at most {hi:g}{unit and ' ' + unit} (limit), "
+                          f"got {value:g}")
         return value
 
     def integer(self, value, name, *, lo=None, hi=None) -> int:
         if isinstance(value, bool) or not (isinstance(value, int) or (
-                isinstance(value, float) and value.is_integer())):
+                isinstance(value, float) and math.isfinite(value) and value.is_integer())):
             self.fail(f"{name} must be an integer, got {self._show(value)}")
+        shown = self._show(value)
         value = int(value)
         if lo is not None and value < lo:
-            self.fail(f"{name} must be an integer >= {lo}, got {value}")
+            self.fail(f"{name} must be an integer >= {lo}, got {shown}")
         if hi is not None and value > hi:
-            self.fail(f"{name} must be an integer <= {hi}, got {value}")
+            self.fail(f"{name} must be an integer <= {hi} (limit), got {shown}")
         return value
 
     def boolean(self, value, name) -> bool:
@@ -220,22 +278,33 @@ class _Checker:
             self.fail(f"{name}.{unknown[0]} is not a known key (known: {', '.join(known)})")
         return value
 
-    def vector(self, value, name, n) -> tuple:
+    def vector(self, value, name, n, *, bound: float | None = None) -> tuple:
+        """n finite numbers; ``bound``: each at most that in size."""
         if not isinstance(value, (list, tuple)) or len(value) != n:
             self.fail(f"{name} must be a list of {n} numbers, got {self._show(value)}")
-        return tuple(self.number(v, f"{name}[{i}]") for i, v in enumerate(value))
+        lo = None if bound is None else -bound
+        return tuple(self.number(v, f"{name}[{i}]", lo=lo, hi=bound)
+                     for i, v in enumerate(value))
 
-    def range_pair(self, value, name, *, nonneg=True, integer=False) -> tuple:
-        """A number (fixed) or [lo, hi] with lo <= hi."""
-        conv = (lambda v, n: self.integer(v, n, lo=0)) if integer else (
-            lambda v, n: self.number(v, n, nonneg=nonneg))
+    def speed(self, value, name) -> tuple:
+        """A velocity [north, east] (m/s) no faster than the speed limit."""
+        vel = self.vector(value, name, 2)
+        if math.hypot(*vel) > LIMITS["speed_mps"]:
+            self.fail(f"{name} {list(vel)} is faster than {LIMITS['speed_mps']:g} m/s "
+                      f"(limit)")
+        return vel
+
+    def range_pair(self, value, name, *, nonneg=True, integer=False, hi=None) -> tuple:
+        """A number (fixed) or [lo, hi] with lo <= hi; ``hi``: an upper bound on both."""
+        conv = (lambda v, n: self.integer(v, n, lo=0, hi=hi)) if integer else (
+            lambda v, n: self.number(v, n, nonneg=nonneg, hi=hi))
         if isinstance(value, (list, tuple)):
             if len(value) != 2:
                 self.fail(f"{name} must be a number or [min, max], got {self._show(value)}")
-            lo, hi = conv(value[0], f"{name}[0]"), conv(value[1], f"{name}[1]")
-            if lo > hi:
+            lo, hi_ = conv(value[0], f"{name}[0]"), conv(value[1], f"{name}[1]")
+            if lo > hi_:
                 self.fail(f"{name} must have min <= max, got {self._show(list(value))}")
-            return (lo, hi)
+            return (lo, hi_)
         v = conv(value, name)
         return (v, v)
 
@@ -285,9 +354,16 @@ def load_scenario(path) -> Scenario:
     return parse_scenario(data, base_dir, source=Path(path).name)
 
 
-def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>") -> Scenario:
-    """Validate a scenario dict; relative paths are taken from ``base_dir``."""
-    ck = _Checker(source)
+def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
+                   cli: dict | None = None) -> Scenario:
+    """Validate a scenario dict; relative paths are taken from ``base_dir``.
+
+    ``cli``: field -> command-line option for the fields the command line set
+    ("chart.image", "chart.meters_per_pixel", "start", "goals", "planner.seed"); their
+    errors then name the option instead of the file.
+    """
+    cli = dict(cli or {})
+    ck = _Checker(source, cli)
     ck.table(data, "scenario", TOP_KEYS)
     base_dir = Path(base_dir)
 
@@ -303,18 +379,30 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>") -> Scena
         image = Path(ch["image"])
         if not image.is_absolute():
             image = base_dir / image
+        lo, hi = LIMITS["meters_per_pixel"]
+        water_pixel = None
+        if ch.get("water_pixel") is not None:
+            wp = ch["water_pixel"]
+            if not isinstance(wp, (list, tuple)) or len(wp) != 2:
+                ck.fail(f"chart.water_pixel must be [row, col], got {ck._show(wp)}")
+            water_pixel = tuple(ck.integer(v, f"chart.water_pixel[{i}]", lo=0)
+                                for i, v in enumerate(wp))
+        water_color = None
+        if ch.get("water_color") is not None:
+            wc = ch["water_color"]
+            if not isinstance(wc, (list, tuple)) or len(wc) != 3:
+                ck.fail(f"chart.water_color must be [r, g, b] (0-255), got {ck._show(wc)}")
+            water_color = tuple(ck.number(v, f"chart.water_color[{i}]", lo=0.0, hi=255.0)
+                                for i, v in enumerate(wc))
         chart = ChartSpec(
             image=image,
             meters_per_pixel=(None if ch.get("meters_per_pixel") is None else ck.number(
-                ch["meters_per_pixel"], "chart.meters_per_pixel", positive=True)),
+                ch["meters_per_pixel"], "chart.meters_per_pixel", positive=True, lo=lo, hi=hi,
+                unit="m")),
             n_clusters=(None if ch.get("n_clusters") is None
-                        else ck.integer(ch["n_clusters"], "chart.n_clusters", lo=2)),
-            water_color=(None if ch.get("water_color") is None
-                         else ck.vector(ch["water_color"], "chart.water_color", 3)),
-            water_pixel=(None if ch.get("water_pixel") is None
-                         else tuple(int(v) for v in ck.vector(ch["water_pixel"],
-                                                              "chart.water_pixel", 2))),
-            seed=ck.integer(ch.get("seed", 0), "chart.seed", lo=0))
+                        else ck.integer(ch["n_clusters"], "chart.n_clusters", lo=2, hi=32)),
+            water_color=water_color, water_pixel=water_pixel,
+            seed=ck.integer(ch.get("seed", 0), "chart.seed", lo=0, hi=LIMITS["seed"]))
 
     if "start" not in data:
         ck.fail("start is missing (a list [x, y, z] in NED metres)")
@@ -327,6 +415,8 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>") -> Scena
         gl = data["goals"]
         if not isinstance(gl, list) or not gl:
             ck.fail(f"goals must be a non-empty list of [x, y, z], got {ck._show(gl)}")
+        if len(gl) > LIMITS["goals"]:
+            ck.fail(f"goals: {len(gl)} goals, at most {LIMITS['goals']} (limit)")
         goals = tuple(ck.vector(g, f"goals[{i}]", 3) for i, g in enumerate(gl))
     else:
         ck.fail("goal is missing (a list [x, y, z] in NED metres, or goals: a list of them)")
@@ -339,9 +429,28 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>") -> Scena
     name = data.get("name", "")
     if not isinstance(name, str):
         ck.fail(f"name must be a string, got {ck._show(name)}")
+    _check_search_work(ck, planner, vehicle, start, goals)
     return Scenario(source=source, chart=chart, start=start, goals=goals, vehicle=vehicle,
                     weights=weights, planner=planner, vortices=vortices,
-                    current_uniform=uniform, current_random=rand_cur, name=name, **obs)
+                    current_uniform=uniform, current_random=rand_cur, name=name, cli=cli,
+                    **obs)
+
+
+# vehicle key -> (lo, hi) in the scenario's units; None: no bound that side
+_VEHICLE_BOUNDS = {
+    "speed": (None, LIMITS["speed_mps"]),
+    "surge_min": (-LIMITS["speed_mps"], LIMITS["speed_mps"]),
+    "surge_max": (0.0, LIMITS["speed_mps"]),
+    "sway_max": (0.0, LIMITS["speed_mps"]),
+    "pitch_max_deg": (0.0, LIMITS["pitch_max_deg"]),
+    "yaw_rate_max_deg_s": (None, LIMITS["yaw_rate_max_deg_s"]),
+    "depth_min": (0.0, LIMITS["depth_m"]),
+    "depth_max": (0.0, LIMITS["depth_m"]),
+    "safety_distance": LIMITS["safety_distance_m"],
+}
+_VEHICLE_UNITS = {"speed": "m/s", "surge_min": "m/s", "surge_max": "m/s", "sway_max": "m/s",
+                  "pitch_max_deg": "deg", "yaw_rate_max_deg_s": "deg/s", "depth_min": "m",
+                  "depth_max": "m", "safety_distance": "m"}
 
 
 def _parse_vehicle(ck: _Checker, v) -> Vehicle:
@@ -349,10 +458,10 @@ def _parse_vehicle(ck: _Checker, v) -> Vehicle:
     kw = {}
     for key, (attr, factor) in VEHICLE_KEYS.items():
         if key in v:
-            kind = {"speed": "positive", "surge_min": None, "depth_min": None,
-                    "depth_max": None}.get(key, "nonneg")
-            val = ck.number(v[key], f"vehicle.{key}", positive=kind == "positive",
-                            nonneg=kind == "nonneg")
+            lo, hi = _VEHICLE_BOUNDS[key]
+            positive = key in ("speed", "yaw_rate_max_deg_s")
+            val = ck.number(v[key], f"vehicle.{key}", positive=positive, lo=lo, hi=hi,
+                            unit=_VEHICLE_UNITS[key])
             kw[attr] = val * factor
     if "surge_max" not in v and "speed" in v:
         kw["surge_max_mps"] = kw["speed_mps"]  # the default limit follows the speed
@@ -369,7 +478,8 @@ def _parse_vehicle(ck: _Checker, v) -> Vehicle:
 def _parse_weights(ck: _Checker, w) -> PenaltyWeights:
     names = tuple(f.name for f in fields(PenaltyWeights))
     ck.table(w, "weights", names)
-    return PenaltyWeights(**{k: ck.number(val, f"weights.{k}", nonneg=True)
+    return PenaltyWeights(**{k: ck.number(val, f"weights.{k}", nonneg=True,
+                                          hi=LIMITS["weight"])
                              for k, val in w.items()})
 
 
@@ -380,17 +490,17 @@ def _parse_planner(ck: _Checker, p) -> PlannerSettings:
     for key, val in p.items():
         name = f"planner.{key}"
         if key == "population":
-            kw[key] = ck.integer(val, name, lo=4)
+            kw[key] = ck.integer(val, name, lo=4, hi=LIMITS["population"])
         elif key == "iterations":
-            kw[key] = ck.integer(val, name, lo=1)
+            kw[key] = ck.integer(val, name, lo=1, hi=LIMITS["iterations"])
         elif key == "control_points":
-            kw[key] = ck.integer(val, name, lo=1)
+            kw[key] = ck.integer(val, name, lo=1, hi=LIMITS["control_points"])
         elif key == "time_stride":
             kw[key] = ck.integer(val, name, lo=1, hi=64)
         elif key == "spline_order":
             kw[key] = ck.integer(val, name, lo=2, hi=6)
         elif key == "seed":
-            kw[key] = ck.integer(val, name, lo=0)
+            kw[key] = ck.integer(val, name, lo=0, hi=LIMITS["seed"])
         elif key == "CR":
             kw[key] = ck.number(val, name, lo=0.0, hi=1.0)
         elif key == "F":
@@ -415,17 +525,44 @@ def _parse_planner(ck: _Checker, p) -> PlannerSettings:
     return PlannerSettings(**kw)
 
 
+def search_samples_bound(planner, vehicle, start, goal) -> int:
+    """An upper bound on the samples per path the search will use for one goal (the
+    planner's rule: the safety distance apart along 1.5x the straight distance, at most
+    2048, aligned to the time stride)."""
+    from engine.bspline import n_samples_for
+
+    n = n_samples_for(start, goal, vehicle.safety_distance_m, detour=1.5)
+    m = max(int(planner.time_stride), 1)
+    return 1 + m * -(-(max(n, 2) - 1) // m)
+
+
+def _check_search_work(ck: _Checker, planner, vehicle, start, goals) -> None:
+    """population x (iterations + 1) x samples per path within LIMITS["search_work"]."""
+    S = max(search_samples_bound(planner, vehicle, start, g) for g in goals)
+    work = planner.population * (planner.iterations + 1) * S
+    if work > LIMITS["search_work"]:
+        ck.fail(f"planner: population {planner.population} x (iterations "
+                f"{planner.iterations} + 1) x {S} samples per path = {work:.3g} path "
+                f"samples to judge, more than the {LIMITS['search_work']:.3g} limit "
+                f"(lower planner.population or planner.iterations)")
+
+
 def _parse_current(ck: _Checker, c):
     ck.table(c, "current", ("vortices", "random", "uniform", "generated_from"))
     given = [k for k in ("vortices", "random", "uniform") if k in c]
     if len(given) > 1:
         ck.fail(f"current: give one of vortices, random or uniform, not {' and '.join(given)}")
     vortices, uniform, rand = (), None, None
+    r_lo, r_hi = LIMITS["vortex_radius_m"]
+    g_max = LIMITS["vortex_strength_m2_s"]
     if "vortices" in c:
         vl = c["vortices"]
         if not isinstance(vl, list):
             ck.fail(f"current.vortices must be a list of {{x, y, strength, radius}}, "
                     f"got {ck._show(vl)}")
+        if len(vl) > LIMITS["vortices"]:
+            ck.fail(f"current.vortices: {len(vl)} vortices, at most {LIMITS['vortices']} "
+                    f"(limit)")
         out = []
         for i, v in enumerate(vl):
             nm = f"current.vortices[{i}]"
@@ -434,20 +571,25 @@ def _parse_current(ck: _Checker, c):
                 if key not in v:
                     ck.fail(f"{nm}.{key} is missing")
             out.append(LambVortex(ck.number(v["x"], f"{nm}.x"), ck.number(v["y"], f"{nm}.y"),
-                                  ck.number(v["strength"], f"{nm}.strength"),
-                                  ck.number(v["radius"], f"{nm}.radius", positive=True)))
+                                  ck.number(v["strength"], f"{nm}.strength", lo=-g_max,
+                                            hi=g_max, unit="m^2/s"),
+                                  ck.number(v["radius"], f"{nm}.radius", positive=True,
+                                            lo=r_lo, hi=r_hi, unit="m")))
         vortices = tuple(out)
     elif "uniform" in c:
-        uniform = ck.vector(c["uniform"], "current.uniform", 2)
+        uniform = ck.speed(c["uniform"], "current.uniform")
     elif "random" in c:
         r = ck.table(c["random"], "current.random", tuple(RANDOM_CURRENT_DEFAULTS))
         rand = dict(RANDOM_CURRENT_DEFAULTS)
         rand.update(r)
-        rand["count"] = ck.integer(rand["count"], "current.random.count", lo=0)
-        rand["seed"] = ck.integer(rand["seed"], "current.random.seed", lo=0)
+        rand["count"] = ck.integer(rand["count"], "current.random.count", lo=0,
+                                   hi=LIMITS["vortices"])
+        rand["seed"] = ck.integer(rand["seed"], "current.random.seed", lo=0,
+                                  hi=LIMITS["seed"])
         rand["max_speed"] = ck.number(rand["max_speed"], "current.random.max_speed",
-                                      nonneg=True)
-        lo, hi = ck.range_pair(rand["radius_fraction"], "current.random.radius_fraction")
+                                      nonneg=True, hi=LIMITS["speed_mps"], unit="m/s")
+        lo, hi = ck.range_pair(rand["radius_fraction"], "current.random.radius_fraction",
+                               hi=10.0)
         if lo <= 0:
             ck.fail(f"current.random.radius_fraction must be > 0, got {lo:g}")
         rand["radius_fraction"] = [lo, hi]
@@ -463,15 +605,19 @@ def _parse_obstacles(ck: _Checker, o) -> dict:
                                   "growth_per_current", "generated_from"))
         items = o.get("items", [])
         if "k_sigma" in o:
-            settings["k_sigma"] = ck.number(o["k_sigma"], "obstacles.k_sigma", nonneg=True)
+            settings["k_sigma"] = ck.number(o["k_sigma"], "obstacles.k_sigma", nonneg=True,
+                                            hi=LIMITS["k_sigma"])
         if "dt_s" in o:
-            settings["obstacle_dt_s"] = ck.number(o["dt_s"], "obstacles.dt_s", positive=True)
+            lo, hi = LIMITS["obstacle_dt_s"]
+            settings["obstacle_dt_s"] = ck.number(o["dt_s"], "obstacles.dt_s", positive=True,
+                                                  lo=lo, hi=hi, unit="s")
         if o.get("horizon_s") is not None:
             settings["horizon_s"] = ck.number(o["horizon_s"], "obstacles.horizon_s",
-                                              positive=True)
+                                              positive=True, hi=LIMITS["horizon_s"], unit="s")
         if "growth_per_current" in o:
             settings["growth_per_current"] = ck.number(
-                o["growth_per_current"], "obstacles.growth_per_current", nonneg=True)
+                o["growth_per_current"], "obstacles.growth_per_current", nonneg=True,
+                hi=LIMITS["growth_per_current"])
         if "random" in o:
             rand = _parse_random_obstacles(ck, o["random"])
         prefix = "obstacles.items"
@@ -483,6 +629,10 @@ def _parse_obstacles(ck: _Checker, o) -> dict:
                 f"{{items, random, k_sigma, ...}}, got {ck._show(o)}")
     if not isinstance(items, list):
         ck.fail(f"obstacles.items must be a list, got {ck._show(items)}")
+    if len(items) > LIMITS["obstacles"]:
+        ck.fail(f"{prefix}: {len(items)} obstacles, at most {LIMITS['obstacles']} (limit)")
+    r_max = LIMITS["obstacle_radius_m"]
+    v_max = LIMITS["speed_mps"]
     static, moving = [], []
     for i, ob in enumerate(items):
         nm = f"{prefix}[{i}]"
@@ -501,17 +651,22 @@ def _parse_obstacles(ck: _Checker, o) -> dict:
                 ck.fail(f"{nm}.{key} is missing")
         x = ck.number(ob["x"], f"{nm}.x")
         y = ck.number(ob["y"], f"{nm}.y")
-        radius = ck.number(ob["radius"], f"{nm}.radius", nonneg=True)
+        radius = ck.number(ob["radius"], f"{nm}.radius", nonneg=True, hi=r_max, unit="m")
         if kind == "static":
-            static.append(StaticObstacle(x, y, radius, ck.number(ob.get("sigma", 0.0),
-                                                                 f"{nm}.sigma", nonneg=True)))
+            static.append(StaticObstacle(x, y, radius, ck.number(
+                ob.get("sigma", 0.0), f"{nm}.sigma", nonneg=True, hi=r_max, unit="m")))
         else:
             growth = ob.get("growth")
             moving.append(MovingObstacle(
-                x, y, radius, ck.vector(ob.get("velocity", [0.0, 0.0]), f"{nm}.velocity", 2),
-                None if growth is None else ck.number(growth, f"{nm}.growth", nonneg=True),
+                x, y, radius, ck.speed(ob.get("velocity", [0.0, 0.0]), f"{nm}.velocity"),
+                None if growth is None else ck.number(growth, f"{nm}.growth", nonneg=True,
+                                                      hi=v_max, unit="m/s"),
                 ck.boolean(ob.get("drifts_with_current", True),
                            f"{nm}.drifts_with_current")))
+    n_random = 0 if rand is None else rand["count"][1]
+    if len(items) + n_random > LIMITS["obstacles"]:
+        ck.fail(f"obstacles: {len(items)} items + up to {n_random} random, more than "
+                f"{LIMITS['obstacles']} obstacles (limit)")
     return {"static": tuple(static), "moving": tuple(moving), "obstacles_random": rand,
             **settings}
 
@@ -521,19 +676,23 @@ def _parse_random_obstacles(ck: _Checker, r) -> dict:
     ck.table(r, nm, tuple(RANDOM_OBSTACLE_DEFAULTS))
     out = dict(RANDOM_OBSTACLE_DEFAULTS)
     out.update(r)
-    out["count"] = list(ck.range_pair(out["count"], f"{nm}.count", integer=True))
-    out["seed"] = ck.integer(out["seed"], f"{nm}.seed", lo=0)
+    r_max = LIMITS["obstacle_radius_m"]
+    v_max = LIMITS["speed_mps"]
+    out["count"] = list(ck.range_pair(out["count"], f"{nm}.count", integer=True,
+                                      hi=LIMITS["obstacles"]))
+    out["seed"] = ck.integer(out["seed"], f"{nm}.seed", lo=0, hi=LIMITS["seed"])
     out["moving_fraction"] = ck.number(out["moving_fraction"], f"{nm}.moving_fraction",
                                        lo=0.0, hi=1.0)
-    out["radius"] = list(ck.range_pair(out["radius"], f"{nm}.radius"))
-    out["sigma"] = ck.number(out["sigma"], f"{nm}.sigma", nonneg=True)
-    out["speed"] = list(ck.range_pair(out["speed"], f"{nm}.speed"))
+    out["radius"] = list(ck.range_pair(out["radius"], f"{nm}.radius", hi=r_max))
+    out["sigma"] = ck.number(out["sigma"], f"{nm}.sigma", nonneg=True, hi=r_max, unit="m")
+    out["speed"] = list(ck.range_pair(out["speed"], f"{nm}.speed", hi=v_max))
     if out["growth"] is not None:
-        out["growth"] = ck.number(out["growth"], f"{nm}.growth", nonneg=True)
+        out["growth"] = ck.number(out["growth"], f"{nm}.growth", nonneg=True, hi=v_max,
+                                  unit="m/s")
     out["drifts_with_current"] = ck.boolean(out["drifts_with_current"],
                                             f"{nm}.drifts_with_current")
     out["spread_fraction"] = ck.number(out["spread_fraction"], f"{nm}.spread_fraction",
-                                       nonneg=True)
+                                       nonneg=True, hi=10.0)
     return out
 
 
@@ -603,7 +762,12 @@ def _random_obstacles(spec: dict, sc: Scenario, grid) -> tuple:
 
 
 def resolve_scenario(scenario: Scenario, grid) -> ResolvedScenario:
-    """Draw the scenario's random vortices and obstacles (from their own seeds)."""
+    """Draw the scenario's random vortices and obstacles (from their own seeds).
+
+    Raises:
+        ScenarioError: the chart or the vortices are beyond :data:`LIMITS`.
+    """
+    check_grid_budget(scenario, grid)
     vortices = scenario.vortices
     if scenario.current_random is not None:
         vortices = _random_vortices(scenario.current_random, grid)
@@ -614,39 +778,141 @@ def resolve_scenario(scenario: Scenario, grid) -> ResolvedScenario:
     return ResolvedScenario(scenario, tuple(vortices), tuple(static), tuple(moving))
 
 
+# --- the resource budget -----------------------------------------------------------------
+def chart_image_size(path) -> tuple[int, int] | None:
+    """(height, width) of an image from its header, without decoding it (None if the header
+    cannot be read: the chart reader then reports the file)."""
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - Pillow comes with matplotlib
+        return None
+    old = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None  # the size is what we want to know
+    try:
+        with Image.open(path) as im:
+            w, h = im.size
+    except Exception:  # noqa: BLE001 - not an image PIL knows: let the chart reader say
+        return None
+    finally:
+        Image.MAX_IMAGE_PIXELS = old
+    return int(h), int(w)
+
+
+def check_chart_size(path, what: str | None = None) -> None:
+    """Refuse a chart image of more than ``LIMITS["chart_cells"]`` pixels before it is
+    decoded (``what`` names it in the message; default "chart image <path>")."""
+    hw = chart_image_size(path)
+    if hw is None:
+        return
+    h, w = hw
+    limit = LIMITS["chart_cells"]
+    if h * w > limit:
+        raise ScenarioError(f"{what or f'chart image {path}'}: {h} x {w} = {h * w:,} pixels, "
+                            f"more than the {limit:,}-pixel chart limit (about "
+                            f"{int(limit ** 0.5)} x {int(limit ** 0.5)}); crop or downsample it")
+
+
+def check_grid_budget(scenario: Scenario, grid) -> None:
+    """The chart's size and the current's cost within :data:`LIMITS` (before any work)."""
+    H, W = grid.shape
+    cells = H * W
+    where = scenario.where("chart")
+    if cells > LIMITS["chart_cells"]:
+        raise ScenarioError(f"{where}: {H} x {W} = {cells:,} cells, more than the "
+                            f"{LIMITS['chart_cells']:,}-cell chart limit")
+    side = max(grid.extent_m)
+    if side > LIMITS["chart_side_m"]:
+        raise ScenarioError(
+            f"{scenario.where('chart.meters_per_pixel')}: the chart is {side / 1000:.4g} km "
+            f"on its long side ({max(H, W)} px at {grid.meters_per_pixel:g} m/px), more than "
+            f"the {LIMITS['chart_side_m'] / 1000:g} km limit")
+    n_v = len(scenario.vortices)
+    field_name = "current.vortices"
+    if scenario.current_random is not None:
+        n_v, field_name = scenario.current_random["count"], "current.random.count"
+    if n_v * cells > LIMITS["vortex_cells"]:
+        raise ScenarioError(
+            f"{scenario.where(field_name)}: {n_v} vortices x {cells:,} chart cells = "
+            f"{n_v * cells:.3g} evaluations, more than the {LIMITS['vortex_cells']:.3g} limit "
+            f"(fewer vortices or a smaller chart)")
+
+
+def _check_obstacle_budget(scenario: Scenario, n_obs: int, horizon: float) -> None:
+    dt = scenario.obstacle_dt_s
+    if n_obs == 0:
+        return
+    steps = int(math.ceil(horizon / dt - 1e-9)) + 1
+    if steps > LIMITS["obstacle_steps"]:
+        raise ScenarioError(
+            f"{scenario.where('obstacles.dt_s')}: the obstacle table would have {steps:,} "
+            f"time steps ({horizon:.4g} s at dt_s = {dt:g} s), more than the "
+            f"{LIMITS['obstacle_steps']:,} limit (a larger obstacles.dt_s or a shorter "
+            f"obstacles.horizon_s)")
+    if steps * n_obs > LIMITS["obstacle_entries"]:
+        raise ScenarioError(
+            f"{scenario.where('obstacles')}: {n_obs} obstacles x {steps:,} time steps = "
+            f"{steps * n_obs:.3g} table entries, more than the "
+            f"{LIMITS['obstacle_entries']:.3g} limit")
+
+
+def _check_current_speed(scenario: Scenario, current, grid) -> None:
+    speed = np.hypot(current.u_north, current.v_east)
+    k = int(np.argmax(speed))
+    top = float(speed.flat[k])
+    if top > LIMITS["speed_mps"]:
+        i, j = np.unravel_index(k, speed.shape)
+        x = current.x0 + current.dx * i
+        y = current.y0 + current.dy * j
+        raise ScenarioError(
+            f"{scenario.where('current')}: the current reaches {top:.3g} m/s at x={x:.0f}, "
+            f"y={y:.0f}, faster than the {LIMITS['speed_mps']:g} m/s limit (check the "
+            f"vortices' strengths and radii)")
+
+
 # --- the world ------------------------------------------------------------------------
-def _check_point(sc: Scenario, grid, label: str, p):
-    xm, ym = grid.extent_m
-    shown = [float(v) for v in p]
-    if not (0.0 <= p[0] <= xm and 0.0 <= p[1] <= ym):
-        axis, lim = ("x", xm) if not 0.0 <= p[0] <= xm else ("y", ym)
-        raise ScenarioError(f"{sc.source}: {label} {shown} is off the chart ({axis} must be "
-                            f"in [0, {lim:g}])")
-    if not bool(grid.is_free(np.array(p[:2]))):
-        H, W = grid.shape
-        r, c = grid.xy_to_rc(np.array(p[:2]))
-        r, c = min(max(int(r), 0), H - 1), min(max(int(c), 0), W - 1)
-        raise ScenarioError(f"{sc.source}: {label} {shown} is on land (pixel row {r}, "
-                            f"col {c})")
-    veh = sc.vehicle
-    if not veh.depth_min_m <= p[2] <= veh.depth_max_m:
-        raise ScenarioError(f"{sc.source}: {label} {shown} has depth z = {p[2]:g}, outside "
-                            f"the vehicle's limits [{veh.depth_min_m:g}, "
-                            f"{veh.depth_max_m:g}]")
+CHART_OPTIONS = ("meters_per_pixel", "n_clusters", "water_color", "water_pixel")
+"""Chart options whose errors (from maps.chart) get the scenario's field prefix."""
+
+
+def chart_option_error(message: str, where) -> str:
+    """A ``maps.chart`` option error with its field named: ``where(field)`` gives the
+    prefix for "chart.<option>" (e.g. "scenario.json: chart.water_pixel" or
+    "--water-pixel"); other messages (about the image itself) are returned unchanged."""
+    for opt in CHART_OPTIONS:
+        if message.startswith(opt):
+            return f"{where('chart.' + opt)}{message[len(opt):]}"
+    if message.startswith("give water_color or water_pixel"):
+        return f"{where('chart')}: {message}"
+    return message
 
 
 def load_chart(scenario: Scenario):
-    """The scenario's chart as an ``OccupancyGrid`` (via ``maps.chart.load_grid``)."""
+    """The scenario's chart as an ``OccupancyGrid`` (via ``maps.chart.load_grid``).
+
+    The image is refused before decoding when it is beyond ``LIMITS["chart_cells"]``;
+    errors about the chart options name the scenario field (or the command-line option).
+    """
     if scenario.chart is None:
         raise ScenarioError(f"{scenario.source}: chart is missing (chart.image: the chart "
                             f"image, relative to the scenario file)")
     from maps.chart import load_grid  # lazy: the chart reader is heavy
+    from maps.errors import ChartError
 
     ch = scenario.chart
-    if not ch.image.is_file():
+    from_cli = "chart.image" in scenario.cli
+    if not ch.image.is_file() and not from_cli:
         raise ScenarioError(f"{scenario.source}: chart.image {str(ch.image)!r} not found")
-    return load_grid(ch.image, ch.meters_per_pixel, n_clusters=ch.n_clusters,
-                     water_color=ch.water_color, water_pixel=ch.water_pixel, seed=ch.seed)
+    if ch.image.is_file():
+        check_chart_size(ch.image)
+    try:
+        return load_grid(ch.image, ch.meters_per_pixel, n_clusters=ch.n_clusters,
+                         water_color=ch.water_color, water_pixel=ch.water_pixel,
+                         seed=ch.seed)
+    except ChartError as exc:
+        msg = chart_option_error(str(exc), scenario.where)
+        if msg == str(exc):
+            raise
+        raise ChartError(msg) from None
 
 
 def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | None = None
@@ -659,16 +925,22 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
         resolved: the scenario's drawn random content (default: drawn here).
 
     Raises:
-        ScenarioError: start or a goal off the chart, on land or outside the depth
-            limits; a current at least as fast as the vehicle over all the water.
+        ScenarioError: start or a goal off the chart, on land, inside the safety distance
+            or an obstacle, or outside the depth limits (``engine.safety.check_endpoints``);
+            a current at least as fast as the vehicle over all the water, or faster than
+            the speed limit anywhere; a chart, current or obstacle table beyond
+            :data:`LIMITS`.
         maps.errors.ChartError: the chart cannot be read.
     """
+    from types import SimpleNamespace
+
     if grid is None:
         grid = load_chart(scenario)
-    _check_point(scenario, grid, "start", scenario.start)
-    for i, g in enumerate(scenario.goals):
-        _check_point(scenario, grid, "goal" if len(scenario.goals) == 1 else f"goal {i + 1}",
-                     g)
+    check_grid_budget(scenario, grid)
+    labels = endpoint_labels(scenario)
+    # the chart, land and depth now (cheap); the obstacles once their table exists
+    check_endpoints(SimpleNamespace(grid=grid, vehicle=scenario.vehicle, obstacles=None),
+                    scenario.start, scenario.goals, labels=labels, error=ScenarioError)
     if resolved is None:
         resolved = resolve_scenario(scenario, grid)
     V = scenario.vehicle.speed_mps
@@ -678,6 +950,7 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
         current = CurrentField.from_vortices(resolved.vortices, grid)
     else:
         current = CurrentField.zeros(grid)
+    _check_current_speed(scenario, current, grid)
     centres = grid.rc_to_xy(np.argwhere(grid.free))
     water_speed = np.hypot(*current.sample(centres).T)
     if water_speed.size and water_speed.min() >= V:
@@ -687,8 +960,25 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
             f"be flown")
     xm, ym = grid.extent_m
     horizon = scenario.horizon_s if scenario.horizon_s is not None else 4.0 * (xm + ym) / V
+    _check_obstacle_budget(scenario, len(resolved.static) + len(resolved.moving), horizon)
     tracks = build_tracks(resolved.static, resolved.moving, current, horizon,
                           dt_s=scenario.obstacle_dt_s, k_sigma=scenario.k_sigma,
                           growth_per_current=scenario.growth_per_current)
-    return World(grid=grid, current=current, obstacles=tracks, vehicle=scenario.vehicle,
-                 weights=scenario.weights)
+    world = World(grid=grid, current=current, obstacles=tracks, vehicle=scenario.vehicle,
+                  weights=scenario.weights)
+    check_endpoints(world, scenario.start, scenario.goals, labels=labels, error=ScenarioError)
+    return world
+
+
+def endpoint_labels(scenario: Scenario) -> tuple:
+    """How messages name the start and the goals ("<file>: start", "--goal 2", ...)."""
+    n = len(scenario.goals)
+    start = scenario.where("start")
+    goal_field = "goals" if "goals" in scenario.cli else ("goal" if n == 1 else "goals")
+    if goal_field in scenario.cli:
+        opt = scenario.cli[goal_field]
+        goals = [opt if n == 1 else f"{opt} {i + 1}" for i in range(n)]
+    else:
+        goals = [f"{scenario.source}: " + ("goal" if n == 1 else f"goal {i + 1}")
+                 for i in range(n)]
+    return start, goals
