@@ -76,7 +76,8 @@ def path_geojson(goals: list[dict], grid) -> dict:
     for g in goals:
         xyz = np.asarray(g["xyz"], float)
         ll = grid.xy_to_latlon(xyz[:, :2])
-        coords = [[round(float(lo), 8), round(float(la), 8), round(-float(z), 3)]
+        coords = [[round(float(lo), LATLON_DECIMALS), round(float(la), LATLON_DECIMALS),
+                   round(-float(z), METRE_DECIMALS)]
                   for (la, lo), z in zip(ll, xyz[:, 2])]
         features.append({
             "type": "Feature",
@@ -99,59 +100,66 @@ def path_geojson(goals: list[dict], grid) -> dict:
     return {"type": "FeatureCollection", "features": features}
 
 
+# --- what a reader of each export gets back (the exports are checked on these) ----------
+LATLON_DECIMALS = 8  # 1e-8 deg: about 1 mm
+METRE_DECIMALS = 3
+
+
+def latlon_roundtrip(grid):
+    """``f(xyz (K, 3)) -> (K, 3)``: the positions a reader of an export with latitude and
+    longitude rounded to :data:`LATLON_DECIMALS` and depth to :data:`METRE_DECIMALS`
+    gets back (GeoJSON, QGroundControl). What ``engine.safety`` judges for those exports."""
+    def roundtrip(xyz):
+        xyz = np.asarray(xyz, float)
+        ll = np.round(grid.xy_to_latlon(xyz[:, :2]), LATLON_DECIMALS)
+        return np.column_stack([grid.latlon_to_xy(ll), np.round(xyz[:, 2], METRE_DECIMALS)])
+
+    return roundtrip
+
+
+def metre_roundtrip(xyz):
+    """The positions a reader of path.csv / path.json gets back (metres, 3 decimals)."""
+    return np.round(np.asarray(xyz, float), METRE_DECIMALS)
+
+
 # --- QGroundControl plan (ArduSub) ----------------------------------------------------
 MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_TYPE_SUBMARINE = 12
+SPEED_TYPE_AIRSPEED = 0  # speed through the fluid: the model's water-referenced speed V
 
 
 def thin_polyline(xyz: np.ndarray, tolerance_m: float = 3.0, max_points: int = 60) -> np.ndarray:
-    """Indices of a Douglas-Peucker thinning of a 3-D polyline (ends kept).
+    """Indices of a Douglas-Peucker thinning (``engine.safety.douglas_peucker``), NOT
+    checked: exports use ``engine.safety.checked_waypoints``."""
+    from engine.safety import douglas_peucker
 
-    The tolerance doubles until at most ``max_points`` remain.
+    return douglas_peucker(xyz, tolerance_m, max_points)
+
+
+def mission_plan(waypoints: np.ndarray, grid, speed_mps: float) -> dict:
+    """A QGroundControl .plan for ArduSub from checked waypoints (K, 3).
+
+    ``waypoints`` must come from ``engine.safety.checked_waypoints`` (with
+    ``roundtrip=latlon_roundtrip(grid)``): this writes them, it does not thin or check.
+    Items: DO_CHANGE_SPEED (178) to the water-referenced speed V first, then one
+    NAV_WAYPOINT (16) per waypoint in frame 3 with altitude = -depth.
     """
-    xyz = np.asarray(xyz, float)
-    n = len(xyz)
-    if n <= 2:
-        return np.arange(n)
-    tol = float(tolerance_m)
-    while True:
-        keep = np.zeros(n, bool)
-        keep[[0, -1]] = True
-        stack = [(0, n - 1)]
-        while stack:
-            a, b = stack.pop()
-            if b - a < 2:
-                continue
-            p, q = xyz[a], xyz[b]
-            d = q - p
-            L2 = float(d @ d)
-            pts = xyz[a + 1:b]
-            if L2 == 0.0:
-                dist = np.linalg.norm(pts - p, axis=1)
-            else:
-                s = np.clip((pts - p) @ d / L2, 0.0, 1.0)
-                dist = np.linalg.norm(pts - (p + s[:, None] * d), axis=1)
-            k = int(np.argmax(dist))
-            if dist[k] > tol:
-                m = a + 1 + k
-                keep[m] = True
-                stack += [(a, m), (m, b)]
-        idx = np.flatnonzero(keep)
-        if len(idx) <= max_points:
-            return idx
-        tol *= 2.0
-
-
-def mission_plan(xyz: np.ndarray, grid, speed_mps: float) -> dict:
-    """A QGroundControl .plan for ArduSub: NAV_WAYPOINT items, frame 3, altitude = -depth."""
-    xyz = np.asarray(xyz, float)
-    idx = thin_polyline(xyz)
-    ll = grid.xy_to_latlon(xyz[idx, :2])
-    items = []
-    for n, (k, (lat, lon)) in enumerate(zip(idx, ll), start=1):
-        alt = round(-float(xyz[k, 2]), 3)
+    xyz = np.asarray(waypoints, float)
+    ll = grid.xy_to_latlon(xyz[:, :2])
+    items = [{
+        "autoContinue": True,
+        "command": MAV_CMD_DO_CHANGE_SPEED,
+        "doJumpId": 1,
+        "frame": MAV_FRAME_MISSION,
+        "params": [SPEED_TYPE_AIRSPEED, float(speed_mps), -1, 0, 0, 0, 0],
+        "type": "SimpleItem",
+    }]
+    for n, ((lat, lon), z) in enumerate(zip(ll, xyz[:, 2]), start=2):
+        alt = round(-float(z), METRE_DECIMALS)
         items.append({
             "AMSLAltAboveTerrain": None,
             "Altitude": alt,
@@ -160,7 +168,8 @@ def mission_plan(xyz: np.ndarray, grid, speed_mps: float) -> dict:
             "command": MAV_CMD_NAV_WAYPOINT,
             "doJumpId": n,
             "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
-            "params": [0, 0, 0, None, round(float(lat), 8), round(float(lon), 8), alt],
+            "params": [0, 0, 0, None, round(float(lat), LATLON_DECIMALS),
+                       round(float(lon), LATLON_DECIMALS), alt],
             "type": "SimpleItem",
         })
     lat0, lon0 = ll[0]
@@ -174,13 +183,22 @@ def mission_plan(xyz: np.ndarray, grid, speed_mps: float) -> dict:
             "globalPlanAltitudeMode": 1,
             "hoverSpeed": float(speed_mps),
             "items": items,
-            "plannedHomePosition": [round(float(lat0), 8), round(float(lon0), 8), 0],
+            "plannedHomePosition": [round(float(lat0), LATLON_DECIMALS),
+                                    round(float(lon0), LATLON_DECIMALS), 0],
             "vehicleType": MAV_TYPE_SUBMARINE,
             "version": 2,
         },
         "rallyPoints": {"points": [], "version": 2},
         "version": 1,
     }
+
+
+def mission_plan_waypoints(plan: dict, grid) -> np.ndarray:
+    """The NAV_WAYPOINT positions of a .plan dict, back in the chart frame (K, 3)."""
+    pts = [(it["params"][4], it["params"][5], -it["params"][6])
+           for it in plan["mission"]["items"] if it["command"] == MAV_CMD_NAV_WAYPOINT]
+    a = np.array(pts, float)
+    return np.column_stack([grid.latlon_to_xy(a[:, :2]), a[:, 2]])
 
 
 def jsonable(obj):
