@@ -1,21 +1,34 @@
 """Planning mode of tools/plan_from_chart.py: scenario + overrides -> mission files.
 
 Kept apart from the argument parser so that tests can drive it with a dict.
+
+Files: every output is written into a staging folder (inside --out when it exists, else
+beside it) and moved into place at the end (:func:`publish`), with SIGINT/SIGTERM deferred
+while the files move. Only files written in this run are replaced; the run's manifest
+(names, sizes, SHA-256) goes into path.json (grid.json in --grid-only mode), and a file of
+an earlier run is removed only if that run's manifest lists it with the same content.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import errno
+import hashlib
 import json
 import os
+import re
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+from engine import safety
 from maps.errors import InputError
 from tools import outputs
 
@@ -26,6 +39,8 @@ DEFAULT_OUT = "plan_output"
 
 def parse_point(text: str, what: str) -> list[float]:
     """'x,y,z' -> [x, y, z] (metres, NED), or an InputError naming the option."""
+    if not str(text).strip():
+        raise InputError(f"{what} is empty: give x,y,z in metres (e.g. 1200,800,20)")
     parts = [p.strip() for p in str(text).split(",")]
     try:
         vals = [float(p) for p in parts]
@@ -36,19 +51,37 @@ def parse_point(text: str, what: str) -> list[float]:
     return vals
 
 
+CLI_FIELDS = {"chart.image": "IMAGE", "chart.meters_per_pixel": "--meters-per-pixel",
+              "start": "--start", "goals": "--goal", "planner.seed": "--seed"}
+"""Scenario fields the command line may set -> the option named in their errors."""
+
+
 def apply_overrides(data: dict, args) -> dict:
-    """Command-line values override the scenario file's."""
+    """Command-line values override the scenario file's.
+
+    Returns the new dict; ``data_cli(args)`` says which fields came from the command line
+    (pass it to ``parse_scenario(..., cli=...)`` so that their errors name the option).
+    """
     data = copy.deepcopy(data)
-    if getattr(args, "image", None):
+    image = getattr(args, "image", None)
+    if image is not None:
+        if not str(image).strip():
+            raise InputError("IMAGE is empty: give the chart image's path")
         chart = data.setdefault("chart", {})
         if not isinstance(chart, dict):
             raise InputError("scenario field 'chart' must be an object")
-        chart["image"] = str(Path(args.image).resolve())
+        path = Path(image)
+        if not path.exists():
+            raise InputError(f"chart image {image}: no such file")
+        chart["image"] = str(path.resolve())
     if getattr(args, "meters_per_pixel", None) is not None:
-        data.setdefault("chart", {})["meters_per_pixel"] = args.meters_per_pixel
-    if getattr(args, "start", None):
+        chart = data.setdefault("chart", {})
+        if not isinstance(chart, dict):
+            raise InputError("scenario field 'chart' must be an object")
+        chart["meters_per_pixel"] = args.meters_per_pixel
+    if getattr(args, "start", None) is not None:
         data["start"] = parse_point(args.start, "--start")
-    if getattr(args, "goal", None):
+    if getattr(args, "goal", None) is not None:
         goals = [parse_point(g, "--goal") for g in args.goal]
         data.pop("goal", None)
         data["goals"] = goals
@@ -60,8 +93,23 @@ def apply_overrides(data: dict, args) -> dict:
     return data
 
 
-def mission_document(mission, scenario_dict, out_files) -> dict:
-    """The content of path.json."""
+def data_cli(args) -> dict:
+    """The scenario fields the command line set -> their option (for error messages)."""
+    given = {"chart.image": getattr(args, "image", None),
+             "chart.meters_per_pixel": getattr(args, "meters_per_pixel", None),
+             "start": getattr(args, "start", None), "goals": getattr(args, "goal", None),
+             "planner.seed": getattr(args, "seed", None)}
+    return {k: CLI_FIELDS[k] for k, v in given.items() if v is not None}
+
+
+def mission_document(mission, scenario_dict, out_files, *, checks=None, exports=None,
+                     manifest=None) -> dict:
+    """The content of path.json.
+
+    checks: goal index -> ``engine.safety.RouteCheck`` (the final check; its verdict is
+    the goal's "feasible"); exports: goal index -> {file: summary of its checked
+    waypoints}; manifest: what this run wrote (:func:`manifest`).
+    """
     world = mission.world
     goals = []
     for g in mission.goals:
@@ -75,7 +123,9 @@ def mission_document(mission, scenario_dict, out_files) -> dict:
             "path_source": g.source,
             "travel_time_s": g.travel_time_s,
             "length_m": g.length_m,
-            "feasible": bool(ev.feasible),
+            "feasible": bool(ev.feasible if checks is None else checks[g.index].feasible),
+            "final_check": None if checks is None else checks[g.index].summary(),
+            "exports": None if exports is None else exports.get(g.index, {}),
             "violations": dict(ev.max_violation),
             "reference": None if ref is None else {
                 "travel_time_s": float(ref.time_s),
@@ -126,83 +176,310 @@ def mission_document(mission, scenario_dict, out_files) -> dict:
         "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
         "files": out_files,
     }
+    if checks is not None:
+        doc["feasible"] = all(c.feasible for c in checks.values())
+    if manifest is not None:
+        doc["manifest"] = manifest
     from tools.mission import package_versions
 
     doc["versions"] = package_versions()
     return outputs.jsonable(doc)
 
 
-OUTPUT_PATTERNS = ("path.*", "mission*.plan", "fig*_*.png", "occupancy.png", "grid.json")
+# --- signals: SIGINT and SIGTERM end the run cleanly ---------------------------------------
+class Terminated(BaseException):
+    """SIGTERM (or SIGINT) arrived: unwind, removing the staging folder, and exit."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
 
 
-def publish(tmp: Path, out_dir: Path) -> None:
-    """Move the finished files of ``tmp`` into ``out_dir`` and remove ``tmp``.
+_SIGNALS = {"defer": 0, "pending": None}
 
-    A missing out_dir becomes tmp by one rename. An existing one keeps everything that
-    is not ours; our outputs of an earlier run (OUTPUT_PATTERNS) are replaced, so no
-    stale file (say, a goal planned last time but not now) is left beside the new ones.
-    """
-    tmp, out_dir = Path(tmp), Path(out_dir)
-    if not out_dir.exists():
-        os.replace(tmp, out_dir)
+
+def _on_signal(signum, frame):  # noqa: ARG001 - the signal module's signature
+    if _SIGNALS["defer"]:
+        _SIGNALS["pending"] = signum
         return
-    for pattern in OUTPUT_PATTERNS:
-        for old in out_dir.glob(pattern):
-            if old.is_file() and not (tmp / old.name).exists():
-                old.unlink()
-    for f in tmp.iterdir():
-        os.replace(f, out_dir / f.name)
-    tmp.rmdir()
+    raise Terminated(signum)
 
 
-def check_out_dir(out_dir) -> Path:
-    """out_dir, absolute, if it can receive the outputs; else an InputError."""
+@contextlib.contextmanager
+def signals_handled():
+    """Within: SIGINT and SIGTERM raise :class:`Terminated` (so every ``finally`` and
+    staging clean-up runs), or wait while :func:`signals_deferred` holds them. The
+    previous handlers come back at the end. A no-op outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in old:
+        signal.signal(s, _on_signal)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        _SIGNALS["pending"] = None
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGINT/SIGTERM while the outputs move into place: a signal arriving then is
+    acted on (Terminated raised) once every file is in place, never half-way."""
+    _SIGNALS["defer"] += 1
+    try:
+        yield
+    finally:
+        _SIGNALS["defer"] -= 1
+        pending = _SIGNALS["pending"]
+        if not _SIGNALS["defer"] and pending is not None:
+            _SIGNALS["pending"] = None
+            raise Terminated(pending)
+
+
+# --- the output folder --------------------------------------------------------------------
+STAGING_PREFIX = ".plan_from_chart.tmp-"
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,200}$")
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def check_out_dir(out_dir, option: str = "--out") -> Path:
+    """out_dir, absolute, if it can receive the outputs; else an InputError (one line).
+
+    Checked before any work: not empty, a folder (or absent with an existing parent), and
+    writable -- a staging folder is made and removed where the real one will be.
+    """
+    if out_dir is None or not str(out_dir).strip():
+        raise InputError(f"{option} is empty: give the output folder")
     out_dir = Path(out_dir).resolve()
     if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"--out {out_dir}: exists and is not a folder")
-    if not out_dir.parent.is_dir():
-        raise InputError(f"--out {out_dir}: its parent folder does not exist")
+        raise InputError(f"{option} {out_dir}: exists and is not a folder")
+    if not out_dir.exists() and not out_dir.parent.is_dir():
+        raise InputError(f"{option} {out_dir}: its parent folder does not exist")
+    where = out_dir if out_dir.is_dir() else out_dir.parent
+    try:
+        probe = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=where)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise InputError(f"{option} {out_dir}: cannot write there "
+                         f"({exc.strerror or exc})") from None
     return out_dir
 
 
 def staging_dir(out_dir) -> Path:
-    """A temporary folder beside out_dir (same file system, so publish() renames)."""
+    """A new empty folder for the outputs: inside out_dir when it exists (same file
+    system, whatever is mounted where), else beside it (it becomes out_dir by a rename).
+    Its permissions follow the umask (mkdtemp makes it 0700)."""
     out_dir = check_out_dir(out_dir)
-    return Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    if out_dir.is_dir():
+        tmp = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out_dir)
+    else:
+        tmp = tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent)
+    os.chmod(tmp, 0o777 & ~_umask())
+    return Path(tmp)
 
 
-def write_mission(mission, scenario_dict, out_dir, *, figures=True) -> list[str]:
-    """Write every output into a temporary folder, then move it into out_dir."""
+def file_entry(path: Path) -> dict:
+    """{"name", "bytes", "sha256"} of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return {"name": path.name, "bytes": path.stat().st_size, "sha256": h.hexdigest()}
+
+
+def manifest(tmp: Path, names, doc_name: str) -> dict:
+    """What this run writes: every file of ``names`` in ``tmp`` with its size and SHA-256,
+    and ``doc_name`` (the document holding the manifest, written last) by name."""
+    files = [file_entry(Path(tmp) / n) for n in names if n != doc_name]
+    files.append({"name": doc_name})
+    return {"written_by": "tools/plan_from_chart.py", "files": files,
+            "note": "only files listed here, unchanged, are ever removed by a later run"}
+
+
+def previous_outputs(out_dir: Path, doc_name: str) -> list[dict]:
+    """The manifest entries of the earlier run recorded in out_dir/doc_name (plain names
+    with a SHA-256 only); [] when there is none or it cannot be read."""
+    try:
+        doc = json.loads((Path(out_dir) / doc_name).read_text(encoding="utf-8"))
+        files = doc["manifest"]["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    out = []
+    for e in files if isinstance(files, list) else []:
+        if (isinstance(e, dict) and isinstance(e.get("name"), str)
+                and _SAFE_NAME.match(e["name"]) and isinstance(e.get("sha256"), str)):
+            out.append(e)
+    return out
+
+
+def stale_outputs(out_dir: Path, previous: list[dict], new_names) -> list[Path]:
+    """Files of the earlier run not written now, still exactly as that run wrote them
+    (regular files, same SHA-256): the only files a run ever removes."""
+    new = set(new_names)
+    stale = []
+    for e in previous:
+        p = Path(out_dir) / e["name"]
+        if e["name"] in new or p.is_symlink() or not p.is_file():
+            continue
+        try:
+            if file_entry(p)["sha256"] == e["sha256"]:
+                stale.append(p)
+        except OSError:
+            continue
+    return stale
+
+
+def _move(src: Path, dst: Path) -> None:
+    """Move one file, replacing dst; across file systems (EXDEV) by a copy into a hidden
+    name beside dst and a rename, so dst is never seen half-written."""
+    try:
+        os.replace(src, dst)
+        return
+    except OSError as exc:
+        if exc.errno != errno.EXDEV:
+            raise
+    part = dst.parent / f".{dst.name}.part-{os.getpid()}"
+    try:
+        shutil.copy2(src, part)
+        os.replace(part, dst)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            part.unlink()
+        raise
+    src.unlink()
+
+
+def publish(tmp: Path, out_dir: Path, names=None, doc_name: str | None = None) -> None:
+    """Move the finished files ``names`` (default: all) of ``tmp`` into ``out_dir`` and
+    remove ``tmp``. Signals wait until every file is in place.
+
+    A missing out_dir becomes tmp by one rename (its permissions follow the umask). An
+    existing one: each new file replaces the file of that name (``doc_name`` last); of the
+    files the earlier run's manifest (in out_dir/doc_name) lists, those not written now
+    and unchanged since are removed; nothing else in out_dir is touched.
+    """
+    tmp, out_dir = Path(tmp), Path(out_dir)
+    names = sorted(p.name for p in tmp.iterdir()) if names is None else list(names)
+    if doc_name in names:
+        names = [n for n in names if n != doc_name] + [doc_name]
+    with signals_deferred():
+        if not out_dir.exists():
+            try:
+                os.rename(tmp, out_dir)
+                return
+            except OSError as exc:
+                if exc.errno not in (errno.EXDEV, errno.EEXIST, errno.ENOTEMPTY):
+                    raise
+                if exc.errno == errno.EXDEV:
+                    os.mkdir(out_dir, 0o777)  # the umask applies
+        previous = previous_outputs(out_dir, doc_name) if doc_name else []
+        for n in names:
+            _move(tmp / n, out_dir / n)
+        for p in stale_outputs(out_dir, previous, names):
+            with contextlib.suppress(OSError):
+                p.unlink()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+# --- the final check and the exports -----------------------------------------------------
+def final_checks(mission) -> dict:
+    """goal index -> ``engine.safety.RouteCheck`` of its path as flown (the final check)."""
+    return {g.index: safety.judge_route(mission.world, g.xyz) for g in mission.goals}
+
+
+def infeasible_error(mission, checks) -> safety.NoFeasiblePathError | None:
+    """The error for the first goal whose final check failed (None if all passed)."""
+    bad = [g.index for g in mission.goals if not checks[g.index].feasible]
+    if not bad:
+        return None
+    k = bad[0]
+    w = checks[k].worst
+    more = "" if len(bad) == 1 else "; " + ", ".join(f"goal {j}" for j in bad[1:]) + \
+        (" is" if len(bad) == 2 else " are") + " infeasible too"
+    return safety.NoFeasiblePathError(f"no feasible path to goal {k}: {w.describe()}{more}",
+                                      w, goal=k)
+
+
+def _check_export(world, xyz, what: str, goal: int) -> None:
+    """The positions a reader of an export gets back must still pass the final check."""
+    chk = safety.judge_route(world, xyz)
+    if not chk.feasible:
+        raise safety.UnsafeExportError(f"{what} for goal {goal}: the exported positions fail "
+                                       f"the check: {chk.worst.describe()}", chk.worst)
+
+
+def write_mission(mission, scenario_dict, out_dir, *, figures=True, checks=None,
+                  allow_infeasible: bool = False) -> list[str]:
+    """Write every output into a staging folder, then move it into out_dir.
+
+    ``checks``: the final checks (default: :func:`final_checks`). A goal that fails its
+    final check gets no vehicle-loadable file (no mission*.plan, not in path.csv or
+    path.geojson); unless ``allow_infeasible`` no file is written at all and
+    ``engine.safety.NoFeasiblePathError`` is raised. Each export is re-checked as its
+    reader gets it back; a mission.plan's waypoints come from
+    ``engine.safety.checked_waypoints``. Returns the file names written.
+    """
+    if checks is None:
+        checks = final_checks(mission)
+    err = infeasible_error(mission, checks)
+    if err is not None and not allow_infeasible:
+        raise err
     out_dir = Path(out_dir).resolve()
     tmp = staging_dir(out_dir)
     try:
-        grid = mission.world.grid
-        files = ["path.json", "path.csv"]
-        rows = []
-        for g in mission.goals:
-            for w in outputs.waypoints_from_evaluation(g.evaluation):
-                rows.append({"goal": g.index, **w})
-        (tmp / "path.csv").write_text(outputs.waypoints_csv(rows))
-        if grid.georef is not None:
+        world = mission.world
+        grid = world.grid
+        ok = [g for g in mission.goals if checks[g.index].feasible]
+        files = ["path.json"]
+        exports: dict = {g.index: {} for g in mission.goals}
+        if ok:
+            rows = []
+            for g in ok:
+                _check_export(world, outputs.metre_roundtrip(g.xyz), "path.csv", g.index)
+                for w in outputs.waypoints_from_evaluation(g.evaluation):
+                    rows.append({"goal": g.index, **w})
+            (tmp / "path.csv").write_text(outputs.waypoints_csv(rows))
+            files.append("path.csv")
+        if ok and grid.georef is not None:
+            roundtrip = outputs.latlon_roundtrip(grid)
+            for g in ok:
+                _check_export(world, roundtrip(g.xyz), "path.geojson", g.index)
             gj = outputs.path_geojson(
                 [{"index": g.index, "xyz": g.xyz, "travel_time_s": g.travel_time_s,
-                  "length_m": g.length_m} for g in mission.goals], grid)
+                  "length_m": g.length_m} for g in ok], grid)
             (tmp / "path.geojson").write_text(json.dumps(gj))
             files.append("path.geojson")
-            for g in mission.goals:
+            for g in ok:
                 name = "mission.plan" if g.index == 1 else f"mission_goal{g.index}.plan"
-                plan = outputs.mission_plan(g.xyz, grid, mission.world.vehicle.speed_mps)
+                try:
+                    cw = safety.checked_waypoints(world, g.xyz, g.t, roundtrip=roundtrip)
+                except safety.UnsafeExportError as exc:
+                    raise safety.UnsafeExportError(f"{name} for goal {g.index}: {exc}",
+                                                   exc.violation) from None
+                plan = outputs.mission_plan(cw.xyz, grid, world.vehicle.speed_mps)
                 (tmp / name).write_text(json.dumps(plan, indent=1))
                 files.append(name)
+                exports[g.index][name] = {**cw.summary(),
+                                          "t": [round(float(v), 3) for v in cw.t]}
         if figures:
             t0 = time.perf_counter()
             from tools.figures import write_figures
 
             files += write_figures(mission, tmp)
             mission.timings_s["figures"] = time.perf_counter() - t0
-        doc = mission_document(mission, scenario_dict, files)
+        man = manifest(tmp, files, "path.json")
+        doc = mission_document(mission, scenario_dict, files, checks=checks, exports=exports,
+                               manifest=man)
         (tmp / "path.json").write_text(json.dumps(doc, indent=1))
-        publish(tmp, out_dir)
+        publish(tmp, out_dir, files, "path.json")
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
