@@ -20,10 +20,11 @@ A vehicle will fly what this program writes, so nothing leaves it unchecked:
 * :func:`checked_waypoints` -- the thinned waypoints every export (QGroundControl today;
   MOOS, ROS, KML, GPX as they come) must use: Douglas-Peucker thinning whose every
   shortcut is re-judged (:func:`judge_route`, after the export's own coordinate round trip)
-  and kept only if it clears land by the safety distance + ``margin_m``, every obstacle by
-  its radius + ``margin_m`` and breaks no hard limit; legs that fail are split at the
-  planned path's vertices until none does. Raises :class:`UnsafeExportError` when no
-  thinning (not even the planned path itself) passes.
+  and kept only if it clears land by the safety distance + ``margin_m`` and every obstacle
+  by its radius + ``margin_m`` (or, where the plan itself runs closer, by as much as the
+  plan does) and breaks no hard limit; legs that fail are split at the planned path's
+  vertices until none does. Raises :class:`UnsafeExportError` when no thinning (not even
+  the planned path itself) passes.
 
 Errors for the command line: :class:`NoFeasiblePathError` (the final check of a planned
 path failed) and :class:`UnsafeExportError` (an export cannot be made safe) are both
@@ -55,6 +56,10 @@ waypoint spacing (tools.mission.WAYPOINT_SPACING_M)."""
 EXPORT_MARGIN_M = 1.0
 """A thinned leg (one that replaces planned vertices by a straight line) must clear land by
 the safety distance + this, and every obstacle by its radius + this (m)."""
+
+ROUNDTRIP_SLACK_M = 0.01
+"""A thinned leg may come this much (m) closer than the gap it must keep, for the export's
+coordinate rounding (1e-8 degrees is about 1 mm)."""
 
 START_GOAL_MIN_M = 1.0
 """A goal closer than this (m, 3-D) to the start is refused: there is nothing to plan."""
@@ -655,8 +660,11 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
             ``target_points`` remain; None: no target).
         margin_m: a thinned leg (one that skips planned vertices) must keep the safety
             distance + margin from land and radius + margin from every obstacle at the
-            times of passage; legs between consecutive planned vertices need only be
-            feasible (they are the planned path).
+            times of passage -- or, where the planned path itself runs closer than that
+            over the stretch the leg replaces, no closer than the planned path does there
+            (less :data:`ROUNDTRIP_SLACK_M`): thinning never brings the route nearer to a
+            hazard than margin or plan. Legs between consecutive planned vertices, and the
+            waypoints themselves, need only be feasible (they are the planned path).
         roundtrip: ``f(xyz (K, 3)) -> (K, 3)``: the positions the vehicle will read back
             from the export (e.g. through rounded latitude/longitude); they are what is
             judged and returned. None: exported as they are.
@@ -668,7 +676,8 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
         straight legs (moving obstacles are judged at these times, not the planned ones).
 
     The thinned legs are judged (:func:`judge_route`) as a whole route at the times of
-    passage along them; every leg with a violation, a gap below the margin, or a corner cut
+    passage along them; every leg with a violation, a gap below what it must keep, or a
+    corner cut
     (``a tan(turn / 4)``, ``a`` half the yaw step) above the margin is split at the planned
     vertex farthest from it, and the route judged again, until none fails. If a leg between
     two consecutive planned vertices fails (time shifted by the shortcuts before it), every
@@ -685,6 +694,14 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
             raise ValueError(f"t must have shape ({n},), got {t.shape}")
     if not (np.isfinite(margin_m) and margin_m >= 0):
         raise ValueError(f"margin_m must be >= 0, got {margin_m}")
+    planned = judge_route(world, xyz)
+    if not planned.feasible:
+        raise UnsafeExportError("the planned path itself fails the check: "
+                                + planned.worst.describe(), planned.worst)
+    # per planned leg i (vertex i to i + 1): its smallest gap to land and to obstacles
+    starts = np.searchsorted(planned.leg, np.arange(n - 1), side="left")
+    floor = {"land": np.minimum.reduceat(planned.land_gap, starts),
+             "obstacle": np.minimum.reduceat(planned.obstacle_gap, starts)}
     keep = np.zeros(n, bool)
     keep[douglas_peucker(xyz, tolerance_m, target_points)] = True
     full = False
@@ -694,7 +711,7 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
         idx = np.flatnonzero(keep)
         wp = xyz[idx] if roundtrip is None else _checked_route(roundtrip(xyz[idx]))
         chk = judge_route(world, wp)
-        split, fatal = _failing_legs(chk, idx, margin_m)
+        split, fatal = _failing_legs(chk, idx, margin_m, floor)
         if not split and not fatal:
             break
         if fatal:
@@ -706,8 +723,12 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
             keep[:] = True
             full = True
             continue
-        for leg in split:
-            k, _ = _farthest(xyz, int(idx[leg]), int(idx[leg + 1]))
+        for leg, place in split.items():
+            a, b = int(idx[leg]), int(idx[leg + 1])
+            k, dist = _farthest(xyz, a, b)
+            if place is not None and dist < 0.5 * max(margin_m, 0.1):
+                # a (nearly) straight leg: split it next to where it fails
+                k = a + 1 + int(np.argmin(np.linalg.norm(xyz[a + 1:b] - place, axis=1)))
             keep[k] = True
     if max_points is not None and len(idx) > max_points:
         raise UnsafeExportError(f"the export needs {len(idx)} waypoints to stay clear "
@@ -717,29 +738,48 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
                             margin_m=float(margin_m), rounds=rounds, full_path=full)
 
 
-def _failing_legs(chk: RouteCheck, idx: np.ndarray, margin: float):
-    """Legs to split (sorted), and whether a leg that cannot be split fails."""
+def _failing_legs(chk: RouteCheck, idx: np.ndarray, margin: float, floor: dict):
+    """Legs to split, each with the place it fails (None: a turn at its ends; split it
+    at the planned vertex farthest from it), and whether a leg that cannot be split fails.
+    """
     tol = chk.tol
     splittable = np.diff(idx) > 1
     n_legs = len(idx) - 1
     bad = np.zeros(n_legs, bool)
-    # sample-wise: land and obstacles (margin on thinned legs), depth
-    short = np.minimum(chk.land_gap, chk.obstacle_gap)
-    sample_bad = np.where(splittable[chk.leg], short < margin - tol, short < -tol)
-    sample_bad |= chk.excess["depth"] > tol
-    # a sample at a waypoint lies on the legs either side
-    bad[chk.leg[sample_bad]] = True
-    at = np.searchsorted(chk.leg, np.arange(1, n_legs), side="left")  # waypoints 1..K-2
+    where: dict = {}
+    # sample-wise: land and obstacles, depth. A thinned leg from planned vertex a to b
+    # must keep min(margin, the planned path's own smallest gap from a to b) (less
+    # ROUNDTRIP_SLACK_M for the export's rounding); the waypoints themselves and legs
+    # between consecutive planned vertices must not be violated.
+    at = np.searchsorted(chk.leg, np.arange(1, n_legs + 1), side="left")
     on_wp = np.zeros(len(chk.leg), bool)
-    on_wp[at] = True
-    prev = chk.leg[sample_bad & on_wp] - 1
-    bad[prev[prev >= 0]] = True
-    # segment-wise kinematics
+    on_wp[at[:-1]] = True
+    on_wp[[0, -1]] = True
+    deficit = np.maximum(-tol - chk.land_gap, -tol - chk.obstacle_gap)
+    for name, gap in (("land", chk.land_gap), ("obstacle", chk.obstacle_gap)):
+        need = np.array([min(margin, float(floor[name][idx[k]:idx[k + 1]].min()))
+                         - ROUNDTRIP_SLACK_M if splittable[k] else -tol
+                         for k in range(n_legs)])
+        d = np.where(on_wp, -np.inf, need[chk.leg] - gap)
+        deficit = np.maximum(deficit, d)
+    deficit = np.where(chk.excess["depth"] > tol, np.inf, deficit)  # > 0: fails
+    for k in np.flatnonzero(deficit > 0):
+        legs = {int(chk.leg[k])}
+        if on_wp[k] and 0 < k < len(chk.leg) - 1:
+            legs.add(int(chk.leg[k]) - 1)  # a waypoint lies on the legs either side
+        for leg in legs:
+            bad[leg] = True
+            if leg not in where or deficit[k] > where[leg][0]:
+                where[leg] = (deficit[k], chk.xyz[k])
+    # segment-wise kinematics: at the sub-segment's midpoint
     for name in _SEGMENT:
-        ex = chk.excess[name] > tol
-        bad[chk.seg_leg[ex]] = True
+        for i in np.flatnonzero(chk.excess[name] > tol):
+            leg = int(chk.seg_leg[i])
+            bad[leg] = True
+            where.setdefault(leg, (0.0, 0.5 * (chk.xyz[i] + chk.xyz[i + 1])))
     # the turn at each interior waypoint: yaw rate and corner cut
     wp = chk.waypoints
+    turned = set()
     if n_legs >= 2:
         d = np.diff(wp[:, :2], axis=0)
         head = np.arctan2(d[:, 1], d[:, 0])
@@ -752,12 +792,14 @@ def _failing_legs(chk: RouteCheck, idx: np.ndarray, margin: float):
             (cut > margin) & (splittable[:-1] | splittable[1:]))
         for j in np.flatnonzero(corner):  # waypoint j + 1 joins legs j and j + 1
             bad[j] = bad[j + 1] = True
+            turned |= {int(j), int(j) + 1}
     fatal = bool(np.any(bad & ~splittable))
     # a leg that cannot be split only matters if it is truly violated (not just inside
     # the margin): re-test those against the true limits
     if fatal:
         fatal = _unsplittable_violated(chk, bad & ~splittable)
-    split = [int(k) for k in np.flatnonzero(bad & splittable)]
+    split = {int(k): (None if k in turned or k not in where else where[k][1])
+             for k in np.flatnonzero(bad & splittable)}
     return split, fatal
 
 

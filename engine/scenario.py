@@ -289,7 +289,9 @@ class _Checker:
     def speed(self, value, name) -> tuple:
         """A velocity [north, east] (m/s) no faster than the speed limit."""
         vel = self.vector(value, name, 2)
-        if math.hypot(*vel) > LIMITS["speed_mps"]:
+        lim = LIMITS["speed_mps"]
+        # not math.hypot: it returns nan for 1e308 once Taichi has set the FPU modes
+        if max(abs(vel[0]), abs(vel[1])) > lim or vel[0] ** 2 + vel[1] ** 2 > lim ** 2:
             self.fail(f"{name} {list(vel)} is faster than {LIMITS['speed_mps']:g} m/s "
                       f"(limit)")
         return vel
@@ -816,7 +818,8 @@ def check_grid_budget(scenario: Scenario, grid) -> None:
     """The chart's size and the current's cost within :data:`LIMITS` (before any work)."""
     H, W = grid.shape
     cells = H * W
-    where = scenario.where("chart")
+    where = (f"chart image {scenario.chart.image}" if scenario.chart is not None
+             else scenario.where("chart"))
     if cells > LIMITS["chart_cells"]:
         raise ScenarioError(f"{where}: {H} x {W} = {cells:,} cells, more than the "
                             f"{LIMITS['chart_cells']:,}-cell chart limit")
