@@ -83,7 +83,7 @@ LIMITS = {
     "growth_per_current": 10.0,
     "population": 10_000,
     "iterations": 100_000,
-    "control_points": 200,
+    "control_points": 64,  # the kernel unrolls them: 100 took 505 s to compile, 60 took 53 s
     "search_work": 5.0e9,  # population x (iterations + 1) x samples per path
     "weight": 1.0e6,
     "seed": 2**63 - 1,

@@ -774,18 +774,24 @@ def test_a_signal_while_writing_leaves_nothing_behind(tmp_path, sig, existing):
     assert not _leftovers(tmp_path)
 
 
-def test_sigterm_while_planning_leaves_nothing_behind(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_while_planning_leaves_nothing_behind(tmp_path, sig):
+    """While planning nothing of ours is on disk: SIGTERM ends the process at once (its
+    default action, even inside a kernel compile), SIGINT unwinds with one line."""
     out = tmp_path / "out"
     proc = _start(["--scenario", write_scenario(tmp_path, planner={**SMALL_PLANNER,
                                                                    "iterations": 5000}),
                    "--out", out, "-q"])
     time.sleep(4.0)
     assert proc.poll() is None
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 143
-    assert err.decode().strip().splitlines() == [
-        "error: interrupted by SIGTERM: nothing written"]
+    if sig == signal.SIGTERM:
+        assert proc.returncode == -signal.SIGTERM and err == b""
+    else:
+        assert proc.returncode == 130
+        assert err.decode().strip().splitlines() == [
+            "error: interrupted by SIGINT: nothing written"]
     assert not out.exists() and not _leftovers(tmp_path)
 
 

@@ -195,7 +195,7 @@ class Terminated(BaseException):
         self.signum = signum
 
 
-_SIGNALS = {"defer": 0, "pending": None}
+_SIGNALS = {"defer": 0, "pending": None, "active": False, "writing": 0, "term": None}
 
 
 def _on_signal(signum, frame):  # noqa: ARG001 - the signal module's signature
@@ -205,23 +205,48 @@ def _on_signal(signum, frame):  # noqa: ARG001 - the signal module's signature
     raise Terminated(signum)
 
 
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
 @contextlib.contextmanager
 def signals_handled():
-    """Within: SIGINT and SIGTERM raise :class:`Terminated` (so every ``finally`` and
-    staging clean-up runs), or wait while :func:`signals_deferred` holds them. The
-    previous handlers come back at the end. A no-op outside the main thread."""
-    if threading.current_thread() is not threading.main_thread():
+    """For the whole run: SIGINT raises :class:`Terminated` (so every ``finally`` and
+    staging clean-up runs). SIGTERM keeps its default action -- the process ends at once,
+    even inside a long compile -- except while our files are on disk (:func:`staged`),
+    where it raises :class:`Terminated` too. Both wait while :func:`signals_deferred`
+    holds them. The previous handlers come back at the end. A no-op outside the main
+    thread."""
+    if not _main_thread():
         yield
         return
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    for s in old:
-        signal.signal(s, _on_signal)
+    _SIGNALS.update(active=True, term=old[signal.SIGTERM])
+    signal.signal(signal.SIGINT, _on_signal)
     try:
         yield
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-        _SIGNALS["pending"] = None
+        _SIGNALS.update(active=False, pending=None, writing=0, term=None)
+
+
+@contextlib.contextmanager
+def _term_caught():
+    """SIGTERM raises Terminated within (only under :func:`signals_handled`, and not when
+    the caller's SIGTERM was ignored)."""
+    arm = _SIGNALS["active"] and _main_thread() and _SIGNALS["term"] is not signal.SIG_IGN
+    if arm:
+        if _SIGNALS["writing"] == 0:
+            signal.signal(signal.SIGTERM, _on_signal)
+        _SIGNALS["writing"] += 1
+    try:
+        yield
+    finally:
+        if arm:
+            _SIGNALS["writing"] -= 1
+            if _SIGNALS["writing"] == 0:
+                signal.signal(signal.SIGTERM, _SIGNALS["term"])
 
 
 @contextlib.contextmanager
@@ -265,8 +290,9 @@ def check_out_dir(out_dir, option: str = "--out") -> Path:
         raise InputError(f"{option} {out_dir}: its parent folder does not exist")
     where = out_dir if out_dir.is_dir() else out_dir.parent
     try:
-        probe = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=where)
-        os.rmdir(probe)
+        with _term_caught():
+            probe = tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=where)
+            os.rmdir(probe)
     except OSError as exc:
         raise InputError(f"{option} {out_dir}: cannot write there "
                          f"({exc.strerror or exc})") from None
@@ -284,6 +310,24 @@ def staging_dir(out_dir) -> Path:
         tmp = tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent)
     os.chmod(tmp, 0o777 & ~_umask())
     return Path(tmp)
+
+
+@contextlib.contextmanager
+def staged(out_dir):
+    """A staging folder for out_dir (:func:`staging_dir`), removed if the block fails or
+    a signal arrives (SIGTERM included: it is caught while the folder exists). The block
+    ends with :func:`publish`."""
+    with _term_caught():
+        tmp = staging_dir(out_dir)
+        try:
+            yield tmp
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        finally:
+            if tmp.exists() and not any(tmp.iterdir()):  # published: an empty husk
+                with contextlib.suppress(OSError):
+                    tmp.rmdir()
 
 
 def file_entry(path: Path) -> dict:
@@ -433,8 +477,7 @@ def write_mission(mission, scenario_dict, out_dir, *, figures=True, checks=None,
     if err is not None and not allow_infeasible:
         raise err
     out_dir = Path(out_dir).resolve()
-    tmp = staging_dir(out_dir)
-    try:
+    with staged(out_dir) as tmp:
         world = mission.world
         grid = world.grid
         ok = [g for g in mission.goals if checks[g.index].feasible]
@@ -480,9 +523,6 @@ def write_mission(mission, scenario_dict, out_dir, *, figures=True, checks=None,
                                manifest=man)
         (tmp / "path.json").write_text(json.dumps(doc, indent=1))
         publish(tmp, out_dir, files, "path.json")
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return files
 
 

@@ -38,7 +38,6 @@ import contextlib
 import io
 import json
 import os
-import shutil
 import signal
 import sys
 import tempfile
@@ -181,11 +180,10 @@ def grid_summary(loaded) -> dict:
 def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
     """Write DIR/occupancy.png and DIR/grid.json for a loaded chart, via a staging folder
     moved into place (grid.json records the manifest). Returns the paths written."""
-    from tools.plan_cli import manifest, publish, staging_dir
+    from tools.plan_cli import manifest, publish, staged
 
     out_dir = os.path.abspath(out_dir)
-    tmp = staging_dir(out_dir)
-    try:
+    with staged(out_dir) as tmp:
         occ = np.where(loaded.grid.free, 255, 0).astype(np.uint8)
         if not cv2.imwrite(os.path.join(tmp, "occupancy.png"), occ):
             raise OSError(f"cannot write {os.path.join(out_dir, 'occupancy.png')}")
@@ -195,9 +193,6 @@ def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
             json.dump(info, fh, indent=2)
             fh.write("\n")
         publish(tmp, out_dir, GRID_FILES, "grid.json")
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     paths = [os.path.join(out_dir, n) for n in GRID_FILES]
     if not quiet:
         g = loaded.grid
