@@ -91,6 +91,9 @@ LIMITS = {
 """Every size and number a scenario may ask for. Beyond them the run would hang, exhaust
 memory or crash a kernel; a value outside is a one-line error naming the limit."""
 
+MAX_SCENARIO_BYTES = 50_000_000
+"""A scenario file larger than this is refused before it is read."""
+
 
 # --- the parsed scenario --------------------------------------------------------------
 @dataclass(frozen=True)
@@ -330,6 +333,11 @@ def read_scenario_file(path) -> tuple[dict, Path]:
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"{path}: scenario file not found")
+    kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
+    size = path.stat().st_size
+    if size > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"{path.name}: {size:,} bytes, more than the "
+                            f"{MAX_SCENARIO_BYTES:,}-byte limit for a scenario file")
     try:
         text = path.read_text(encoding="utf-8")
         data = _toml_loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
@@ -338,8 +346,11 @@ def read_scenario_file(path) -> tuple[dict, Path]:
     except json.JSONDecodeError as exc:
         raise ScenarioError(f"{path.name}: not valid JSON: {exc.msg} (line {exc.lineno}, "
                             f"column {exc.colno})") from None
-    except Exception as exc:  # tomllib.TOMLDecodeError
-        raise ScenarioError(f"{path.name}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path.name}: not valid {kind}: nested too deeply") from None
+    except Exception as exc:  # tomllib.TOMLDecodeError; int() of a 4300+ digit number
+        raise ScenarioError(f"{path.name}: not valid {kind}: "
+                            f"{' '.join(str(exc).split())}") from None
     if not isinstance(data, dict):
         raise ScenarioError(f"{path.name}: a scenario must be an object at the top level, "
                             f"got {type(data).__name__}")

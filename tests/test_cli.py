@@ -226,6 +226,11 @@ def _near_land_point(gap=3.0):
 BAD = {
     "missing image": (dict(chart={"image": "nope.png"}), "nope.png"),
     "malformed json": ("{not json", "not valid JSON"),
+    "json nested 100000 deep": ('{"start": ' + "[" * 100000 + "]" * 100000 + "}",
+                                "scenario.json: not valid JSON: nested too deeply"),
+    "a 5000-digit number": ('{"start": [1' + "0" * 5000 + ', 1, 1], "goal": [1, 2, 3]}',
+                            "scenario.json: not valid JSON"),
+    "json NaN": ('{"start": [NaN, 1, 1], "goal": [1, 2, 3]}', "start[0] must be a number"),
     "wrong type": (dict(vehicle={"speed": "fast"}), "vehicle.speed"),
     "start on land": (dict(start=_on_land_point()), "start"),
     "goal off chart": (dict(goals=[[1500.0, 9000.0, 10.0]]), "goal"),
