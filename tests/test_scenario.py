@@ -162,3 +162,95 @@ def test_invalid_json_names_the_line(tmp_path):
     p.write_text('{"start": [1, 2, 3],\n "goal": [1, 2, 3\n}')
     with pytest.raises(ScenarioError, match=r"broken.json: not valid JSON: .*line 3"):
         load_scenario(p)
+
+
+# --- bounds, limits and the command line's names ---------------------------------------------
+def test_every_limit_is_named_in_its_error(monkeypatch):
+    from engine import scenario as scn
+
+    grid = _grid()
+    # the obstacle table: horizon / dt_s rows
+    sc = parse_scenario(_base(obstacles={"items": [{"type": "moving", "x": 900, "y": 900,
+                                                    "radius": 5}],
+                                         "dt_s": 0.01, "horizon_s": 1e5}), source="s.json")
+    with pytest.raises(ScenarioError, match=r"s.json: obstacles.dt_s: the obstacle table would "
+                                            r"have 10,000,001 time steps"):
+        build_world(sc, grid)
+    # vortices x cells
+    monkeypatch.setitem(scn.LIMITS, "vortex_cells", 100_000)
+    sc = parse_scenario(_base(current={"random": {"count": 4}}), source="s.json")
+    with pytest.raises(ScenarioError, match=r"s.json: current.random.count: 4 vortices x "
+                                            r"62,500 chart cells"):
+        resolve_scenario(sc, grid)
+    # a chart too wide on the ground, and too many cells
+    with pytest.raises(ScenarioError, match=r"the chart is 600 km on its long side"):
+        build_world(parse_scenario(_base(start=[1e5, 1e5, 10.0], goal=[2e5, 2e5, 10.0])),
+                    OccupancyGrid(np.ones((120, 120), bool), 5000.0))
+    monkeypatch.setitem(scn.LIMITS, "chart_cells", 1000)
+    with pytest.raises(ScenarioError, match=r"62,500 cells, more than the 1,000-cell"):
+        build_world(parse_scenario(_base()), grid)
+
+
+def test_a_current_faster_than_the_limit_is_refused():
+    sc = parse_scenario(_base(current={"vortices": [{"x": 1000, "y": 1000,
+                                                     "strength": 1e8, "radius": 30}]}),
+                        source="s.json")
+    with pytest.raises(ScenarioError, match=r"s.json: current: the current reaches .* m/s at "
+                                            r"x=.*, faster than the 50 m/s limit"):
+        build_world(sc, _grid())
+
+
+@pytest.mark.parametrize("data, message", [
+    (_base(vehicle={"speed": 1e308}), r"vehicle.speed must be at most 50 m/s \(limit\)"),
+    (_base(vehicle={"safety_distance": 0.2}), r"vehicle.safety_distance must be in \[1, 10000\]"),
+    (_base(vehicle={"depth_max": 20000}), r"vehicle.depth_max must be in \[0, 11000\] m"),
+    (_base(current={"uniform": [30.0, 45.0]}), r"current.uniform \[30.0, 45.0\] is faster "
+                                                r"than 50 m/s"),
+    (_base(current={"vortices": [{"x": 1, "y": 1, "strength": 1, "radius": 1e-300}]}),
+     r"current.vortices\[0\].radius must be at least 0.1 m"),
+    (_base(obstacles=[{"type": "moving", "x": 1, "y": 2, "radius": 3,
+                       "velocity": [1e308, 0]}]), r"obstacles\[0\].velocity .* faster than"),
+    (_base(obstacles={"random": {"count": [2, 10 ** 9]}}),
+     r"obstacles.random.count\[1\] must be an integer <= 1000 \(limit\)"),
+    (_base(planner={"population": 5000, "iterations": 50000}), r"path samples to judge"),
+    (_base(planner={"control_points": 100}), r"planner.control_points must be an integer <= 64"),
+    (_base(chart={"image": "x.png", "water_pixel": [-1, 3]}), r"chart.water_pixel\[0\]"),
+    (_base(chart={"image": "x.png", "meters_per_pixel": 0.001}),
+     r"chart.meters_per_pixel must be at least 0.01 m"),
+])
+def test_bounds(data, message):
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenario(data, source="scenario.json")
+
+
+def test_velocity_bound_holds_after_taichi_changed_the_fpu(taichi_arch):
+    """math.hypot(1e308, 0) is nan once Taichi is initialised; the bound must not use it."""
+    with pytest.raises(ScenarioError, match="faster than 50 m/s"):
+        parse_scenario(_base(obstacles=[{"type": "moving", "x": 1, "y": 2, "radius": 3,
+                                         "velocity": [1e308, 0.0]}]))
+
+
+def test_fields_set_on_the_command_line_are_named_by_their_option():
+    cli = {"start": "--start", "planner.seed": "--seed", "goals": "--goal"}
+    with pytest.raises(ScenarioError, match=r"^--seed must be an integer >= 0, got -1$"):
+        parse_scenario({**_base(), "planner": {"seed": -1}}, source="default.json", cli=cli)
+    sc = parse_scenario({"start": [120.0, 30.0, 10.0], "goals": [[1500.0, 1600.0, 20.0]]},
+                        source="default.json", cli=cli)
+    with pytest.raises(ScenarioError, match=r"^--start \[120.0, 30.0, 10.0\] is on land"):
+        build_world(sc, _grid(land_box=(200, 250, 0, 50)))
+    # a field the file gave is still the file's
+    with pytest.raises(ScenarioError, match=r"^default.json: vehicle.speed"):
+        parse_scenario({**_base(), "vehicle": {"speed": -1}}, source="default.json", cli=cli)
+
+
+def test_the_scenario_names_an_obstacle_over_the_start_or_a_goal():
+    grid = _grid()
+    sc = parse_scenario(_base(obstacles=[{"type": "static", "x": 1500, "y": 1590,
+                                          "radius": 20, "sigma": 1}]), source="s.json")
+    with pytest.raises(ScenarioError, match=r"^s.json: goal \[1500.0, 1600.0, 20.0\] is inside "
+                                            r"static obstacle 1"):
+        build_world(sc, grid)
+    sc = parse_scenario(_base(obstacles=[{"type": "moving", "x": 310, "y": 300,
+                                          "radius": 20}]), source="s.json")
+    with pytest.raises(ScenarioError, match=r"^s.json: start .* inside moving obstacle 1 at t = 0"):
+        build_world(sc, grid)
