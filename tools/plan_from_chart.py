@@ -187,13 +187,15 @@ def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
         occ = np.where(loaded.grid.free, 255, 0).astype(np.uint8)
         if not cv2.imwrite(os.path.join(tmp, "occupancy.png"), occ):
             raise OSError(f"cannot write {os.path.join(out_dir, 'occupancy.png')}")
+        # every file staged so far, then grid.json (which lists them all) last
+        names = sorted(os.listdir(tmp)) + ["grid.json"]
         info = grid_summary(loaded)
-        info["manifest"] = manifest(tmp, GRID_FILES, "grid.json")
+        info["manifest"] = manifest(tmp, names, "grid.json")
         with open(os.path.join(tmp, "grid.json"), "w") as fh:
             json.dump(info, fh, indent=2)
             fh.write("\n")
-        publish(tmp, out_dir, GRID_FILES, "grid.json")
-    paths = [os.path.join(out_dir, n) for n in GRID_FILES]
+        publish(tmp, out_dir, names, "grid.json")
+    paths = [os.path.join(out_dir, n) for n in names]
     if not quiet:
         g = loaded.grid
         print(f"{loaded.path}: {g.shape[0]}x{g.shape[1]} px at {g.meters_per_pixel:.3f} m/px, "
