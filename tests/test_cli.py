@@ -561,8 +561,9 @@ def default_run(tmp_path_factory, taichi_arch):
 def test_default_run_every_exported_mission_is_clear(default_run):
     """The QGC missions of the default run, read back from the files and judged here as
     straight legs at their times of passage: clear of land and obstacles, within the hard
-    limits, every thinned leg keeping the 1 m margin; the naive thinning of the same path
-    (the issue: 0.0-0.4 m inside a static obstacle on goal 2) does not."""
+    limits, every thinned leg keeping the 1 m margin. (Whether the naive thinning of this
+    particular path cuts an obstacle depends on the path; the route that hugs an obstacle
+    in tests/test_safety.py is the case where it must.)"""
     from engine import safety
     from engine.scenario import build_world, parse_scenario
     from maps.chart import load_grid
@@ -571,7 +572,6 @@ def test_default_run_every_exported_mission_is_clear(default_run):
     doc = json.loads((default_run / "path.json").read_text())
     grid = load_grid(CHART)
     world = build_world(parse_scenario(doc["scenario"]), grid)
-    naive_hits = 0
     for g in doc["goals"]:
         name = "mission.plan" if g["index"] == 1 else f"mission_goal{g['index']}.plan"
         plan = json.loads((default_run / name).read_text())
@@ -586,10 +586,7 @@ def test_default_run_every_exported_mission_is_clear(default_run):
         assert chk.min_obstacle_gap_m >= need and chk.min_land_gap_m >= need
         assert np.isclose(wp[0], planned[0], atol=1e-3).all()
         assert np.isclose(wp[-1], planned[-1], atol=1e-3).all()
-        naive = safety.judge_route(world, planned[safety.douglas_peucker(planned, 3.0, 60)])
-        naive_hits += not naive.feasible
         assert plan["mission"]["items"][0]["command"] == 178
-    assert naive_hits >= 1  # the check is what keeps the export clear
 
 
 def test_default_run_manifest_matches_the_files(default_run):
@@ -673,7 +670,9 @@ def test_grid_only_leaves_an_earlier_plan_alone(tmp_path, taichi_arch, capsys):
     assert {k: after[k] for k in before} == before
     assert {"occupancy.png", "grid.json"} <= set(after)
     grid_doc = json.loads((out / "grid.json").read_text())
-    assert [e["name"] for e in grid_doc["manifest"]["files"]] == ["occupancy.png", "grid.json"]
+    # the bundled chart is georeferenced: occupancy.png gets its world file (+ .prj)
+    assert [e["name"] for e in grid_doc["manifest"]["files"]] == [
+        "occupancy.pgw", "occupancy.png", "occupancy.prj", "grid.json"]
 
 
 def test_only_unchanged_files_of_the_last_manifest_are_removed(tmp_path, capsys):
@@ -729,7 +728,8 @@ def test_a_cross_device_out_works(tmp_path, capsys, monkeypatch, existing):
     assert doc["shape"] == [250, 250]
     assert cv2.imread(str(out / "occupancy.png")) is not None
     names = {p.name for p in out.iterdir()}
-    assert names == {"occupancy.png", "grid.json"} | ({"notes.txt"} if existing else set())
+    grid_files = {"occupancy.png", "occupancy.pgw", "occupancy.prj", "grid.json"}
+    assert names == grid_files | ({"notes.txt"} if existing else set())
     assert not _leftovers(tmp_path)
 
 
