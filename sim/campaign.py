@@ -52,12 +52,12 @@ class TaichiPlugin(WorkerPlugin):
 
 
 def trial_task(spec: MissionSpec, seed: int, trial: int, modes=MODES) -> dict:
-    """One trial on a worker: {"rows": [row per mode], "trajectories": [(n, 4) per
-    mode], "setup_s": the mission's setup time on this worker, "pid": the worker's pid}."""
+    """One trial on a worker: {"rows": [row per mode], "trajectories": [(n, 4) t, x, y, z
+    per mode], "setup_s": the mission's setup time on this worker, "pid": the worker's pid}."""
     mission = cached_mission(spec)
     results = run_trial(mission, seed, trial=trial, modes=modes)
     return {"rows": [r.row() for r in results],
-            "trajectories": [r.trajectory.astype(np.float32) for r in results],
+            "trajectories": [r.trajectory[:, :4].astype(np.float32) for r in results],
             "setup_s": float(mission.timings_s["total"]), "pid": os.getpid()}
 
 

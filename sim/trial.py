@@ -61,7 +61,7 @@ class TrialResult:
     steps: int
     sim_wall_s: float
     replan_wall_s: float
-    trajectory: np.ndarray = field(repr=False)  # (n, 4) t, x, y, z
+    trajectory: np.ndarray = field(repr=False)  # (n, 6) t, x, y, z, heading, pitch
 
     @property
     def success(self) -> bool:
@@ -135,21 +135,59 @@ def current_lookup(current) -> _Bilinear:
                      current.v_east)
 
 
+class TrueMovers:
+    """The true moving obstacles of a trial, integrated at the simulation step: the
+    model's ODE (docs/model.md, "Obstacles") in the true current, with Heun's method:
+    d(centre)/dt = own velocity + (current at the centre if drifting), dR/dt = fixed
+    growth + growth per current x |current|. ``x``, ``y``, ``r``: lists, updated in place.
+    """
+
+    def __init__(self, truth, cur):
+        self.cur = cur
+        self.n = truth.n_moving
+        self.x = truth.moving_xy0[:, 0].tolist()
+        self.y = truth.moving_xy0[:, 1].tolist()
+        self.r = truth.moving_r0.tolist()
+        self.vx = truth.moving_vel[:, 0].tolist()
+        self.vy = truth.moving_vel[:, 1].tolist()
+        self.drift = [1.0 if d else 0.0 for d in truth.moving_drifts]
+        self.g_fixed = [0.0 if math.isnan(g) else g for g in truth.moving_growth]
+        self.g_cur = truth.moving_growth_per_current.tolist()
+
+    def step(self, dt: float) -> None:
+        two = self.cur.two
+        for k in range(self.n):
+            d, gc = self.drift[k], self.g_cur[k]
+            c1n, c1e = two(self.x[k], self.y[k])
+            ax, ay = self.vx[k] + d * c1n, self.vy[k] + d * c1e
+            g1 = self.g_fixed[k] + gc * math.hypot(c1n, c1e)
+            c2n, c2e = two(self.x[k] + dt * ax, self.y[k] + dt * ay)
+            bx, by = self.vx[k] + d * c2n, self.vy[k] + d * c2e
+            g2 = self.g_fixed[k] + gc * math.hypot(c2n, c2e)
+            self.x[k] += 0.5 * dt * (ax + bx)
+            self.y[k] += 0.5 * dt * (ay + by)
+            self.r[k] += 0.5 * dt * (g1 + g2)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def run_trial(mission, seed: int, *, trial: int = -1, modes=MODES) -> list:
+def run_trial(mission, seed: int, *, trial: int = -1, modes=MODES, truth=None) -> list:
     """Fly one trial (the truth drawn from ``seed``) in each of ``modes`` ("closed":
-    replanning, "open": the mission plan only). Returns a :class:`TrialResult` per mode."""
+    replanning, "open": the mission plan only). Returns a :class:`TrialResult` per mode.
+
+    ``truth``: a :class:`sim.truth.TrueWorld` to fly instead of the one ``seed`` draws
+    (the sensor noise and the replans' seeds still come from ``seed``)."""
     unknown = [m for m in modes if m not in MODES]
     if unknown:
         raise ValueError(f"modes must be among {MODES}, got {unknown}")
     ss = np.random.SeedSequence(int(seed))
     s_truth, s_sensor, s_plan = ss.spawn(3)
-    truth = draw_truth(mission.world.current, mission.static, mission.moving,
-                       mission.config.uncertainty, np.random.default_rng(s_truth),
-                       mission.scenario.growth_per_current)
+    if truth is None:
+        truth = draw_truth(mission.world.current, mission.static, mission.moving,
+                           mission.config.uncertainty, np.random.default_rng(s_truth),
+                           mission.scenario.growth_per_current)
     cur = current_lookup(truth.current)
     out = []
     for mode in modes:
@@ -180,23 +218,14 @@ def _fly(mission, truth, cur, sensor_rng, plan_rng, closed: bool, seed: int, tri
     guide = Guide(plan.xyz)
 
     # true obstacles, in the forecast's table order (static first)
-    n_s, n_m = truth.n_static, truth.n_moving
-    n_obs = n_s + n_m
+    n_s = truth.n_static
+    n_obs = n_s + truth.n_moving
     sx = truth.static_xy[:, 0].tolist()
     sy = truth.static_xy[:, 1].tolist()
     sr = truth.static_radius.tolist()
-    mx = truth.moving_xy0[:, 0].tolist()
-    my = truth.moving_xy0[:, 1].tolist()
-    mr = truth.moving_r0.tolist()
-    mvx = truth.moving_vel[:, 0].tolist()
-    mvy = truth.moving_vel[:, 1].tolist()
-    mdr = [1.0 if d else 0.0 for d in truth.moving_drifts]
-    mgf = [0.0 if math.isnan(g) else g for g in truth.moving_growth]
-    mgc = truth.moving_growth_per_current.tolist()
-
-    def moving_rates(px, py):
-        cn, ce = cur.two(px, py)
-        return cn, ce, math.hypot(cn, ce)
+    movers = TrueMovers(truth, cur)
+    mx, my, mr = movers.x, movers.y, movers.r
+    n_m = movers.n
 
     tracker = Tracker(n_obs, mission.prior.is_static, mission.prior_velocity_var, sen)
     sensor_every = max(1, int(round(sen.period_s / dt)))
@@ -223,7 +252,7 @@ def _fly(mission, truth, cur, sensor_rng, plan_rng, closed: bool, seed: int, tri
     triggers = {"schedule": 0, "deviation": 0, "obstacle": 0}
     last_replan = 0.0
     pending_new = False
-    traj = [(0.0, x, y, z)]
+    traj = [(0.0, x, y, z, psi, theta)]
     replan_wall = 0.0
 
     while True:
@@ -332,24 +361,13 @@ def _fly(mission, truth, cur, sensor_rng, plan_rng, closed: bool, seed: int, tri
         x, y = nx_, ny_
         z = z + dt * wz
         z = zmin if z < zmin else (zmax if z > zmax else z)
-        # --- the moving obstacles (Heun), drifting in the true current ---
-        for k in range(n_m):
-            c1n, c1e, c1s = moving_rates(mx[k], my[k])
-            ax, ay = mvx[k] + mdr[k] * c1n, mvy[k] + mdr[k] * c1e
-            g1 = mgf[k] + mgc[k] * c1s
-            px, py = mx[k] + dt * ax, my[k] + dt * ay
-            c2n, c2e, c2s = moving_rates(px, py)
-            bx, by = mvx[k] + mdr[k] * c2n, mvy[k] + mdr[k] * c2e
-            g2 = mgf[k] + mgc[k] * c2s
-            mx[k] += 0.5 * dt * (ax + bx)
-            my[k] += 0.5 * dt * (ay + by)
-            mr[k] += 0.5 * dt * (g1 + g2)
+        movers.step(dt)  # the moving obstacles, drifting in the true current
         step += 1
         t = step * dt
         if step % record_every == 0:
-            traj.append((t, x, y, z))
+            traj.append((t, x, y, z, psi, theta))
 
-    traj.append((t, x, y, z))
+    traj.append((t, x, y, z, psi, theta))
     return TrialResult(
         trial=trial, seed=seed, mode=mode, arrived=arrived, collided=bool(contact),
         contact=contact, contact_obstacle=contact_j, contact_time_s=contact_t,
