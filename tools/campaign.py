@@ -63,6 +63,9 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0, help="base seed: trial i has seed+i")
     p.add_argument("--modes", default="closed,open",
                    help="comma-separated: closed (replanning), open (mission plan only)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a scenario key (VALUE in JSON), e.g. "
+                        "--set replan.population=24; repeatable")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     return p.parse_args(argv)
 
@@ -91,6 +94,8 @@ def check_args(args):
         raise InputError(f"--scheduler must be an address like tcp://127.0.0.1:8786, "
                          f"got {args.scheduler!r}")
     spec = MissionSpec.from_file(args.scenario)
+    if args.set:
+        spec = MissionSpec(apply_sets(spec.data, args.set), spec.base_dir, spec.source)
     plan_keys, closed = split_scenario(spec.data)
     sc = parse_scenario(plan_keys, spec.base_dir, source=spec.source)
     cfg = parse_closed_loop(closed, spec.source)
@@ -101,6 +106,29 @@ def check_args(args):
         raise InputError(f"{spec.source}: simulation.goal {cfg.simulation.goal} is not one "
                          f"of the scenario's {len(sc.goals)} goal(s)")
     return spec, sc, cfg, modes, check_out_dir(args.out)
+
+
+def apply_sets(data: dict, sets) -> dict:
+    """A copy of the scenario dict with each "a.b.c=JSON" of ``sets`` applied."""
+    import copy
+
+    data = copy.deepcopy(data)
+    for item in sets:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise InputError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            value = json.loads(val)
+        except json.JSONDecodeError:
+            value = val  # a bare word: a string
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise InputError(f"--set {item!r}: {part} is not a section")
+        node[parts[-1]] = value
+    return data
 
 
 def make_progress(quiet: bool, total: int):
