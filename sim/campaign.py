@@ -110,7 +110,7 @@ def local_cluster(n_workers: int = 2):
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
-                        dashboard_address=None, silence_logs=logging.ERROR)
+                        dashboard_address=None, silence_logs=logging.CRITICAL)
 
 
 def run_campaign(spec: MissionSpec, n_trials: int, *, seed: int = 0, scheduler=None,

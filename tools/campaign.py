@@ -230,7 +230,9 @@ def figures(result, modes) -> dict:
             v = np.array([r[key] for r in result.rows if r["mode"] == mode], float)
             vals[mode] = v[np.isfinite(v)]
         every = np.concatenate(list(vals.values()))
-        edges = np.linspace(every.min(), every.max() + 1e-9, 41) if every.size else 10
+        lo, hi = (every.min(), every.max()) if every.size else (0.0, 1.0)
+        pad = max(0.0, 1.0 - (hi - lo)) / 2  # a visible bin even when all are equal
+        edges = np.linspace(lo - pad, hi + pad, 41)
         for mode, v in vals.items():
             if v.size:
                 ax.hist(v, bins=edges, alpha=0.55, color=colours[mode], label=mode)
