@@ -260,3 +260,21 @@ def test_a_seed_alone_reproduces_a_trial(mission, taichi_arch):
         assert x.row()["replans"] == z.row()["replans"]
     d = run_trial(mission, 6, trial=6)
     assert not np.array_equal(a[0].trajectory[:, 1:3][:50], d[0].trajectory[:, 1:3][:50])
+
+
+def test_replan_with_refinement_returns_a_checked_path(mission):
+    """replan.refine: the CasADi refinement on the replanned path (built per call); the
+    path it returns is judged at 2 m in the believed world."""
+    m = mission
+    c, r = m.planner.prior_tables(30.0)
+    start = m.plan.xyz[40]
+    plain = m.planner.replan(start, c, r, m.plan.xyz[41:], seed=1, population=16,
+                             iterations=30, spread_m=30.0)
+    refined = m.planner.replan(start, c, r, m.plan.xyz[41:], seed=1, population=16,
+                               iterations=30, spread_m=30.0, refine=True)
+    assert np.allclose(refined.xyz[0], start) and np.allclose(refined.xyz[-1], m.goal)
+    if refined.t.size:  # refined: timed by the evaluator at 2 m, no faster than DE's
+        assert refined.feasible and refined.time_s <= 1.005 * plain.time_s
+        assert np.max(np.linalg.norm(np.diff(refined.xyz, axis=0), axis=1)) <= 2.0 + 1e-9
+    else:  # the refinement kept DE's path
+        assert np.array_equal(refined.ctrl, plain.ctrl)
