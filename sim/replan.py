@@ -19,12 +19,13 @@ setter for those, so :meth:`PlannerAdapter._load` writes its ``ends`` and ``otab
 The sample count S and the control-point count K stay those of the mission plan: the
 remaining route only gets shorter, so its samples only get denser.
 
-Replan: the remaining plan (the current guidance path from the vehicle's projection on,
-the vehicle's position prepended) is fitted with K - 2 free control points
-(``engine.bspline.fit_free_ctrl``), and ``plan_path`` gets that fit as its ``init``: it
-is repaired by the planner's deterministic compass search and seeds a short DE
-(``replan.population`` x ``replan.iterations``, the replan's own seed); the best path is
-judged at 2 m in the believed world (forecast current, predicted obstacles).
+Replan (:meth:`PlannerAdapter.replan`): the remaining plan (the current guidance path
+from the vehicle's projection on, the vehicle's position prepended) is fitted with the
+mission plan's free control points; the initial population is that fit and copies
+perturbed around it, and the paper's DE (``engine.de``, the planner's early-stop bound)
+runs ``replan.population`` x ``replan.iterations`` on the compiled fitness. Replans do not
+go through ``plan_path``: its seed repair (a compass search from a 40 m step) was half of
+a replan's time and it seeds one member of a uniform population (docs/closed_loop.md).
 """
 
 from __future__ import annotations
