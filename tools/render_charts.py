@@ -56,6 +56,7 @@ class ChartSpec:
     bundled: bool = False
     labels: tuple[str, ...] = field(default=())
     character: str = ""
+    out_subdir: str = ""  # folder under the repository root for every file (default: above)
 
 
 CHARTS = (
@@ -77,6 +78,27 @@ CHARTS = (
     ChartSpec("landes", 44.10, -1.30, 200, 300, 30.0, ("chart", "imagery"),
               labels=("Golfe de Gascogne", "Landes"),
               character="straight sandy open coast, France"),
+)
+
+# Bench charts of issue 10 (tools/bench_scale.py, tools/lattice_optimum.py): archipelagos at
+# 10 m/px, 500 / 1000 / 2000 px, printed-chart look only, written to tests/data/scale/.
+SCALE_DIR = os.path.join("tests", "data", "scale")
+CHARTS += (
+    ChartSpec("portland_500", 43.66, -70.20, 500, 500, 10.0, ("chart",),
+              labels=("Casco Bay", "PORTLAND", "House I.", "Cushing I.", "Peaks I."),
+              character="archipelago: Portland Harbor islands, Maine, USA",
+              out_subdir=SCALE_DIR),
+    ChartSpec("casco_1000", 43.73, -70.05, 1000, 1000, 10.0, ("chart",),
+              labels=("CASCO BAY", "Long I.", "Chebeague I.", "Cliff I.", "Great Diamond I.",
+                      "Hussey Sound", "Luckse Sound"),
+              character="archipelago: long parallel islands of Casco Bay, Maine, USA",
+              out_subdir=SCALE_DIR),
+    ChartSpec("stockholm_2000", 59.45, 18.75, 2000, 2000, 10.0, ("chart",),
+              labels=("STOCKHOLMS SKARGARD", "Ljustero", "Varmdo", "Vaxholm", "Resaro",
+                      "Husaro", "Kanholmsfjarden", "Tralhavet", "Saxarfjarden", "Ingmarso",
+                      "Kalvholmen", "Svartsofjarden"),
+              character="archipelago: the inner and middle Stockholm skerries, Sweden",
+              out_subdir=SCALE_DIR),
 )
 
 
@@ -304,6 +326,8 @@ def render(spec: ChartSpec, seed: int, *, quiet=False) -> list[str]:
     water = regularize(raw_water)
     affine = fit_pixel_affine(ll)
     out_dir = BUNDLED_DIR if spec.bundled else TEST_DIR
+    if spec.out_subdir:
+        out_dir = os.path.join(ROOT, spec.out_subdir)
     os.makedirs(out_dir, exist_ok=True)
     written = []
     # one generator per chart, from the seed and the chart's name (stable across runs)
@@ -329,7 +353,7 @@ def render(spec: ChartSpec, seed: int, *, quiet=False) -> list[str]:
         with open(wf, "w") as fh:
             fh.write(format_world_file(affine))
         written += [img_path, wf]
-    truth_dir = TEST_DIR
+    truth_dir = os.path.join(ROOT, spec.out_subdir) if spec.out_subdir else TEST_DIR
     os.makedirs(truth_dir, exist_ok=True)
     truth_path = os.path.join(truth_dir, f"{spec.name}_truth.png")
     cv2.imwrite(truth_path, np.where(water, 255, 0).astype(np.uint8),
