@@ -1,20 +1,61 @@
 """A reference planner: time-optimal graph search over the chart's cells in the current.
 
-After Garau et al.'s A* in current fields: the nodes are the centres of the water cells
-whose clearance is at least the safety distance and that lie outside every static
-obstacle's collision radius; each node links to its neighbours in 16 (or 8, or 32)
-directions. An edge's time is integrated in the current with the exact kinematics of
-docs/model.md: the edge is cut into ceil(L / step) equal parts (the same parts
-:func:`engine.evaluate.densify` makes), each flown at the ground speed for the current at
-its midpoint. An edge exists only if every part is flyable, every cut point keeps the
-safety distance and the whole segment stays outside every static obstacle (exact
-segment-circle distance). Dijkstra (scipy.sparse.csgraph) gives the fastest route; a
-line-of-sight pass (dynamic programming over the route's corners) then replaces runs of
-edges by straight segments wherever that is still clear and faster, and the straight
-start-goal line is taken when it is clear and faster still, so that in still open water
-the route is the straight line. Edges near the coast have their cut points checked; one
-whose end nodes are both farther than d + L/sqrt(2) from land is clear by the Lipschitz
-bound of docs/model.md.
+After Garau et al.'s A* in current fields, made to scale to 2000 x 2000 px charts and
+20-30 km routes by searching coarse to fine:
+
+1. **Fine cells and edges.** The nodes are the centres of the water cells whose clearance
+   is at least the safety distance and that lie outside every static obstacle's collision
+   radius; a node links to its neighbours by the moves of a lattice (8, 16, 32, 48 or 80
+   directions: every move of at most 1-5 cells per axis). An edge's time is integrated in
+   the current with the exact kinematics of docs/model.md (``engine.kinematics.
+   ground_speed``): the edge is cut into equal parts, each flown at the ground speed for
+   the current at its midpoint (parts of at most one cell where the current is slower
+   than the vehicle everywhere, else the sample step's parts that
+   :func:`engine.evaluate.densify` makes). An edge exists only if every part is flyable,
+   every cut point (sample step) keeps the safety distance and the whole segment stays outside every static obstacle (exact
+   segment-circle distance). Edges near the coast have their cut points checked; one
+   whose end nodes are both farther than d + L/sqrt(2) from land is clear by the
+   Lipschitz bound of docs/model.md.
+2. **Coarse graph** (``method="multires"``, the default). The chart is cut into blocks of
+   ``coarse_cell_px`` x ``coarse_cell_px`` cells; every 8-connected piece of allowed cells
+   inside a block is one coarse node, placed at its clearest cell (the one nearest the
+   block's centre among those more than a block from land). Two pieces
+   are linked when some allowed fine cell of one touches (8-neighbourhood) one of the
+   other, so the coarse graph joins what the fine graph joins (it never closes a channel)
+   and never joins what the fine graph cannot: a thin island between two pieces keeps them
+   apart. Knight-move links join the main pieces of blocks two apart where the straight
+   link is clear. Coarse edge times use the same ground speed in the mean of the two
+   ends' currents; they only rank corridors, they are never reported.
+3. **Corridor.** Dijkstra on the coarse graph from the start and, backwards, from each
+   goal. The corridor is the band of ``corridor_m`` metres around each goal's best coarse
+   route, and the near-optimal region: every coarse node whose best route through it is
+   at most ``corridor_eps`` slower than the best, fastest first, up to
+   ``corridor_budget`` times the band's cells (coarse times are rough in narrow water, and
+   on the Stockholm chart the fine optimum runs up to 1.7 km from the best coarse route,
+   in another channel). The fine graph is built on the allowed cells of the corridor only
+   and searched once from the start for every goal. If a goal is not reached inside the
+   corridor (the coarse graph is optimistic), the corridor widens, then the whole chart
+   is searched: the answer is that of the fine lattice, only cheaper.
+4. **Line of sight and polish.** The fine route's runs of edges are replaced by straight
+   segments wherever that is still clear and faster (dynamic programming over the
+   corners), the result is cut into pieces of at most 50 m, then each corner is moved
+   (red-black coordinate descent with shrinking steps, every candidate checked for
+   clearance, obstacles and flyability) while that makes the route faster; the straight start-goal line is taken when it is clear and
+   faster still, so that in still open water the route is the straight line.
+
+``method="lattice"`` searches the fine lattice on the whole chart (the planner before
+issue 10; kept as a baseline and as the fallback above).
+
+**Distinct routes** (:meth:`ReferencePlanner.plan_alternatives`): on the coarse graph, the
+route through each node v is the forward tree's route to v and the backward tree's from v
+(the "via-node" alternatives of road routing). Each is labelled by its homotopy class:
+every island (connected forbidden region, land widened by the safety distance or a static
+obstacle, that does not touch the chart's edge and is at least ``island_min_px`` cells)
+has a ray to the north edge, and a route's class is the hash of its signed crossings of
+all rays (an h-signature; two routes with the same ends are homologous exactly when all
+crossing counts agree). The best route of each class is kept when it is not much slower
+(``max_stretch``) and shares little with routes already taken (``max_shared``); each is
+then searched at fine level in a narrow corridor of its own.
 
 What it does not model: moving obstacles are ignored (a static graph cannot hold them
 exactly); they are, like every other constraint, judged in the returned ``evaluation``.
@@ -22,17 +63,21 @@ The search is horizontal; depth then varies linearly with horizontal distance fr
 start depth to the goal depth. Corners are sharp, so the yaw-rate limit is not respected:
 this is an oracle for the travel time, not a flyable plan.
 
-It runs with every plan: the graph is built once per world with vectorised NumPy
-(:class:`ReferencePlanner`) and searched once per start (several goals share one search).
+Time-varying currents (issue 12): the fine search is a forward, label-setting search from
+the start and an edge's time is computed from its tail, its move and the current alone
+(:meth:`ReferencePlanner._move_times`); a time-dependent Dijkstra (exact for FIFO travel
+times) would evaluate that at the tail's arrival time instead of beforehand. The coarse
+stage only chooses the corridor and can keep a frozen (or time-averaged) current.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import sparse
+from scipy import ndimage, sparse
 from scipy.sparse.csgraph import dijkstra
 
 from engine.evaluate import PathEvaluation, densify, evaluate_path
@@ -45,13 +90,27 @@ class UnreachableError(InputError):
     than twice the safety distance, or a current too strong)."""
 
 
-_HALF_DIRECTIONS = {
-    # one of each opposite pair; the reverse edge shares its sample points
-    8: [(1, 0), (0, 1), (1, 1), (1, -1)],
-    16: [(1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2)],
-}
-_HALF_DIRECTIONS[32] = _HALF_DIRECTIONS[16] + [(3, 1), (1, 3), (3, -1), (1, -3),
-                                               (3, 2), (2, 3), (3, -2), (2, -3)]
+_REACH = {8: 1, 16: 2, 32: 3, 48: 4, 80: 5}
+
+
+def lattice_moves(n_directions: int) -> list[tuple[int, int]]:
+    """One move of each opposite pair of a lattice of ``n_directions`` directions.
+
+    The lattice of reach r holds every move (di, dj) with max(|di|, |dj|) <= r and
+    gcd(|di|, |dj|) = 1: 8, 16, 32, 48 and 80 directions for r = 1..5. In still open water
+    its worst direction is 1/cos(a/2) - 1 slower than the straight line, a the widest gap
+    between two moves: 8.2, 2.6, 1.4, 0.76 and 0.49 %.
+    """
+    if n_directions not in _REACH:
+        raise ValueError(f"n_directions must be one of {sorted(_REACH)}, got {n_directions}")
+    r = _REACH[n_directions]
+    moves = []
+    for di in range(0, r + 1):
+        for dj in range(-r, r + 1):
+            if math.gcd(di, abs(dj)) != 1 or (di == 0 and dj <= 0):
+                continue
+            moves.append((di, dj))
+    return moves
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,11 +122,13 @@ class ReferenceResult:
         time_s: travel time of ``xyz`` by the evaluator (s).
         length_m: 3-D length of ``xyz`` (m).
         evaluation: the evaluator's full judgement of ``xyz`` (moving obstacles included).
-        waypoints: (K, 3) the route's corners after the line-of-sight pass.
-        graph_time_s: the graph's own (horizontal) time of the Dijkstra route, before the
-            line-of-sight pass.
-        n_nodes, n_edges: size of the graph.
-        timings_s: wall-clock seconds of the stages ("graph", "search", "shortcut", ...).
+        waypoints: (K, 3) the route's corners after the line-of-sight pass and polish.
+        graph_time_s: the fine graph's own (horizontal) time of the Dijkstra route, before
+            the line-of-sight pass.
+        n_nodes, n_edges: size of the fine graph searched.
+        timings_s: wall-clock seconds of the stages ("coarse", "corridor", "graph",
+            "search", "shortcut", "polish", "evaluate").
+        stats: sizes and decisions (coarse nodes, corridor cells, fallbacks, class).
     """
 
     xyz: np.ndarray
@@ -79,39 +140,112 @@ class ReferenceResult:
     n_nodes: int
     n_edges: int
     timings_s: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
 
 
 def _segment_circle_clear(a, b, centers, radii) -> np.ndarray:
     """True where segment a-b (m, 2) stays at distance >= radius from every circle."""
-    if len(radii) == 0:
-        return np.ones(a.shape[0], dtype=bool)
-    ab = b - a
-    L2 = np.sum(ab * ab, axis=-1)
     ok = np.ones(a.shape[0], dtype=bool)
+    if len(radii) == 0 or a.shape[0] == 0:
+        return ok
+    ab = b - a
+    L = np.hypot(ab[:, 0], ab[:, 1])
     for cxy, r in zip(centers, radii):
-        ap = cxy - a
-        f = np.clip(np.divide(np.sum(ap * ab, axis=-1), L2, out=np.zeros_like(L2),
+        # only a segment whose tail is within r + L of the centre can reach the circle
+        near = np.flatnonzero(np.hypot(a[:, 0] - cxy[0], a[:, 1] - cxy[1]) < r + L)
+        if near.size == 0:
+            continue
+        an, abn = a[near], ab[near]
+        L2 = np.sum(abn * abn, axis=-1)
+        f = np.clip(np.divide(np.sum((cxy - an) * abn, axis=-1), L2, out=np.zeros_like(L2),
                               where=L2 > 0), 0.0, 1.0)
-        closest = a + f[:, None] * ab
-        ok &= np.hypot(closest[:, 0] - cxy[0], closest[:, 1] - cxy[1]) >= r
+        closest = an + f[:, None] * abn
+        ok[near] &= np.hypot(closest[:, 0] - cxy[0], closest[:, 1] - cxy[1]) >= r
     return ok
 
 
+def _unique(keys: np.ndarray) -> np.ndarray:
+    """Sorted distinct values (np.unique by sorting: its hash path is slow on int64)."""
+    keys = np.sort(keys)
+    if keys.size:
+        keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
+    return keys
+
+
+def _argmax_by_label(cells, labels, values, n, missing=None) -> np.ndarray:
+    """For labels 1..n: the first cell (lowest index) of ``cells`` with the largest value.
+
+    ``labels`` and ``values`` are indexed by cell. A label that owns no cell gets
+    ``missing`` (default: the int64 maximum).
+    """
+    L = labels[cells].astype(np.int64)
+    v = values[cells]
+    best = np.full(n + 1, -np.inf)
+    np.maximum.at(best, L, v)
+    top = v == best[L]
+    empty = np.iinfo(np.int64).max
+    first = np.full(n + 1, empty)
+    np.minimum.at(first, L[top], cells[top])
+    first = first[1:]
+    if missing is not None:
+        first[first == empty] = missing
+    return first
+
+
+@dataclass
+class _FineGraph:
+    """The fine lattice on a set of cells: node k is flat (north-up) cell ``cells[k]``."""
+
+    cells: np.ndarray  # (n,) int64 flat indices i * W + j, i ascending north
+    ids: np.ndarray  # (H * W,) int32: node of a cell, -1 if none
+    csr: sparse.csr_matrix
+    build_s: float
+
+    @property
+    def n(self) -> int:
+        return int(self.cells.size)
+
+
 class ReferencePlanner:
-    """The graph of one world, reusable for many start/goal pairs.
+    """The reference planner of one world, reusable for many start/goal pairs.
+
+    The fine route is shortened by dynamic programming over its corners (every
+    ``RUN_KEEP``-th cell of a straight run kept as a possible corner), cut into pieces of
+    at most ``INSERT_M`` metres, and polished (module docstring).
 
     Args:
         world: engine.world.World.
-        n_directions: 8, 16 (default) or 32 move directions.
+        n_directions: directions of the fine lattice: 8, 16, 32 (default), 48 or 80.
         sample_step_m: cut edges into parts no longer than this (default
             min(res / 2, safety distance), or res / 2 with no safety distance).
+        method: "multires" (default: coarse graph, corridor, fine lattice in the
+            corridor) or "lattice" (fine lattice on the whole chart).
+        coarse_cell_px: block size of the coarse graph in cells (default 4, more on
+            charts of over 4 M cells so that the coarse graph stays <= 250 k blocks).
+        corridor_m: half-width of the fine corridor around a coarse route (default
+            max(150 m, 3 blocks)).
+        corridor_eps: coarse nodes whose best route is at most this much slower than the
+            best (fraction) join the corridor (default 0.01), ...
+        corridor_budget: ... up to this many times the cells of the band around the best
+            coarse route (default 3).
+        island_min_px: islands (forbidden regions) smaller than this many cells do not
+            tell routes apart (default 4 blocks: 4 coarse_cell_px^2).
     """
 
-    def __init__(self, world, *, n_directions: int = 16, sample_step_m: float | None = None):
-        if n_directions not in _HALF_DIRECTIONS:
-            raise ValueError(f"n_directions must be 8, 16 or 32, got {n_directions}")
+    RUN_KEEP = 4
+    INSERT_M = 50.0
+
+    def __init__(self, world, *, n_directions: int = 32, sample_step_m: float | None = None,
+                 method: str = "multires", coarse_cell_px: int | None = None,
+                 corridor_m: float | None = None, corridor_eps: float = 0.01,
+                 corridor_budget: float = 2.0, island_min_px: int | None = None):
+        self.moves = lattice_moves(n_directions)
+        if method not in ("multires", "lattice"):
+            raise ValueError(f"method must be 'multires' or 'lattice', got {method!r}")
         t0 = time.perf_counter()
         self.world = world
+        self.method = method
+        self.n_directions = n_directions
         grid = world.grid
         self.res = res = grid.meters_per_pixel
         self.V = float(world.vehicle.speed_mps)
@@ -121,150 +255,279 @@ class ReferencePlanner:
         if not (np.isfinite(sample_step_m) and sample_step_m > 0):
             raise ValueError(f"sample_step_m must be > 0, got {sample_step_m}")
         self.step = float(sample_step_m)
+        # Graph edges are timed on parts of at most one cell when the current is slower
+        # than the vehicle everywhere (then every part is flyable, and the midpoint rule
+        # on 10 m parts is within ~1e-5 of the 5 m parts in currents that vary over
+        # hundreds of metres); otherwise on the sample step, so that flyability is judged
+        # part by part as the evaluator does. Returned routes are always timed by the
+        # evaluator on the sample step.
+        slow = world.current is None or world.current.max_speed < self.V
+        self.time_step = max(self.step, res) if slow else self.step
         self.H, self.W = H, W = grid.shape
-        self._current = world.current
-        self._still = world.current is None or world.current.max_speed == 0.0
+        self._current = cf = world.current
+        self._still = cf is None or cf.max_speed == 0.0
+        self._current_on_cells = (not self._still and cf.shape == (H, W)
+                                  and cf.x0 == 0.5 * res and cf.y0 == 0.5 * res
+                                  and cf.dx == res and cf.dy == res)
+        if self._current_on_cells:
+            self._current_flat = (cf.u_north.reshape(-1), cf.v_east.reshape(-1))
         obs = world.obstacles
         if obs is not None and obs.n_obs and obs.is_static.any():
             st = obs.is_static
-            self._obs_c = obs.center[st, 0]
-            self._obs_r = obs.radius[st, 0]
+            self._obs_c = np.asarray(obs.center[st, 0], float)
+            self._obs_r = np.asarray(obs.radius[st, 0], float)
         else:
             self._obs_c = np.zeros((0, 2))
             self._obs_r = np.zeros(0)
 
         clr = grid.clearance_north_up  # [i north, j east]
-        free = grid.free[::-1]
-        mask = free & (clr >= d)
+        mask = grid.free[::-1] & (clr >= d)
         xs = (np.arange(H) + 0.5) * res
         ys = (np.arange(W) + 0.5) * res
         for cxy, r in zip(self._obs_c, self._obs_r):
-            mask &= np.hypot(xs[:, None] - cxy[0], ys[None, :] - cxy[1]) >= r
+            i0, i1 = max(0, int((cxy[0] - r) / res) - 1), min(H, int((cxy[0] + r) / res) + 2)
+            j0, j1 = max(0, int((cxy[1] - r) / res) - 1), min(W, int((cxy[1] + r) / res) + 2)
+            if i1 > i0 and j1 > j0:
+                mask[i0:i1, j0:j1] &= np.hypot(xs[i0:i1, None] - cxy[0],
+                                               ys[None, j0:j1] - cxy[1]) >= r
         self.mask = mask
         self._clr = clr
-
-        rows, cols, wts = [], [], []
-        for di, dj in _HALF_DIRECTIONS[n_directions]:
-            si0, si1 = max(0, -di), H - max(0, di)
-            sj0, sj1 = max(0, -dj), W - max(0, dj)
-            if si1 <= si0 or sj1 <= sj0:
-                continue
-            ok = mask[si0:si1, sj0:sj1] & mask[si0 + di:si1 + di, sj0 + dj:sj1 + dj]
-            I, J = np.nonzero(ok)
-            if I.size == 0:
-                continue
-            I = I + si0
-            J = J + sj0
-            a = np.stack([xs[I], ys[J]], axis=-1)
-            b = np.stack([xs[I + di], ys[J + dj]], axis=-1)
-            L = res * np.hypot(di, dj)
-            n_sub = max(1, int(np.ceil(L / self.step - 1e-12)))
-            keep = np.ones(I.size, dtype=bool)
-            # land: only edges near the coast need their cut points checked
-            near = np.minimum(clr[I, J], clr[I + di, J + dj]) - L / np.sqrt(2.0) < d
-            if near.any() and n_sub > 1:
-                f = np.arange(1, n_sub) / n_sub
-                pts = a[near, None, :] + f[None, :, None] * (b - a)[near, None, :]
-                keep[near] = (grid.clearance_at(pts) >= d).all(axis=1)
-            keep &= _segment_circle_clear(a, b, self._obs_c, self._obs_r)
-            I, J, a, b = I[keep], J[keep], a[keep], b[keep]
-            t_fwd, fly_fwd, t_bwd, fly_bwd = self._part_times(
-                I - si0, J - sj0, (si0, si1, sj0, sj1), di, dj, n_sub, L)
-            src = I * W + J
-            dst = (I + di) * W + (J + dj)
-            rows += [src[fly_fwd], dst[fly_bwd]]
-            cols += [dst[fly_fwd], src[fly_bwd]]
-            wts += [t_fwd[fly_fwd], t_bwd[fly_bwd]]
-        rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-        cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-        wts = np.concatenate(wts) if wts else np.zeros(0)
-        n = H * W
-        self.graph = sparse.csr_matrix((wts, (rows, cols)), shape=(n, n))
+        self._clr_flat = np.ascontiguousarray(clr).reshape(-1)
+        if coarse_cell_px is None:
+            coarse_cell_px = max(4, int(math.ceil(math.sqrt(H * W / 250_000))))
+        self.coarse_cell_px = int(coarse_cell_px)
+        if self.coarse_cell_px < 2:
+            raise ValueError(f"coarse_cell_px must be >= 2, got {coarse_cell_px}")
+        if corridor_m is None:
+            corridor_m = max(150.0, 3 * self.coarse_cell_px * res)
+        self.corridor_m = float(corridor_m)
+        self.corridor_eps = float(corridor_eps)
+        self.corridor_budget = float(corridor_budget)
+        if island_min_px is None:
+            island_min_px = 4 * self.coarse_cell_px ** 2
+        self.island_min_px = int(island_min_px)
         self.n_nodes = int(mask.sum())
-        self.n_edges = int(self.graph.nnz)
+        self.n_edges = 0
+        self._coarse = None
+        self._full = None
+        self._islands = None
         self.build_time_s = time.perf_counter() - t0
 
     # --- edge times -------------------------------------------------------------------
-    def _part_times(self, I, J, box, di, dj, n_sub, L):
-        """Times of the edges from cells (si0 + I, sj0 + J) to (.. + di, .. + dj) and back.
+    def _move_times(self, I, J, di, dj, L, n_sub):
+        """Times of the edges from cells (I, J) (north-up indices) by move (di, dj)
+        (length L, n_sub parts) and back: (t_fwd, flyable_fwd, t_bwd, flyable_bwd).
 
-        Each edge (length L) is cut into n_sub parts flown at the ground speed of
-        docs/model.md for the current at the part's midpoint. The midpoints of one part of
-        every edge form a shifted copy of the cell-centre grid, so the whole box is
-        sampled at once. Returns (t_fwd, flyable_fwd, t_bwd, flyable_bwd), each (m,).
+        Each part is flown at ``ground_speed`` for the current at its midpoint. Depends on
+        the tail and the move only (a time-dependent search would add the departure time).
         """
+        m = I.size
         if self._still:
-            t = np.full(I.size, L / self.V)
-            ok = np.ones(I.size, dtype=bool)
+            t = np.full(m, L / self.V)
+            ok = np.ones(m, dtype=bool)
             return t, ok, t, ok
-        si0, si1, sj0, sj1 = box
-        res = self.res
-        V2 = self.V * self.V
-        en, ee = di * res / L, dj * res / L
-        shape = (si1 - si0, sj1 - sj0)
-        t_f, t_b = np.zeros(shape), np.zeros(shape)
-        fly_f, fly_b = np.ones(shape, dtype=bool), np.ones(shape, dtype=bool)
+        e = np.array([di * self.res / L, dj * self.res / L, 0.0])
+        t_f, t_b = np.zeros(m), np.zeros(m)
+        fly_f, fly_b = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
+        part = L / n_sub
         for f in (np.arange(n_sub) + 0.5) / n_sub:
-            xs = (np.arange(si0, si1) + 0.5 + f * di) * res
-            ys = (np.arange(sj0, sj1) + 0.5 + f * dj) * res
-            c = self._current.sample_tensor(xs, ys)
-            ce = c[..., 0] * en + c[..., 1] * ee
-            disc = V2 - (c[..., 0] ** 2 + c[..., 1] ** 2 - ce * ce)
-            root = np.sqrt(np.maximum(disc, 0.0))
-            for sign, t, fly in ((1.0, t_f, fly_f), (-1.0, t_b, fly_b)):
-                s = sign * ce + root  # ground speed along +e or -e
-                ok = (disc >= 0.0) & (s > 0.0)
-                t += L / n_sub / np.where(ok, s, 1.0)
-                fly &= ok
-        return t_f[I, J], fly_f[I, J], t_b[I, J], fly_b[I, J]
+            c = self._current_on_move(I, J, di, dj, f)
+            s, ok = ground_speed(e, c, self.V)
+            t_f += part / s
+            fly_f &= ok
+            s, ok = ground_speed(-e, c, self.V)
+            t_b += part / s
+            fly_b &= ok
+        return t_f, fly_f, t_b, fly_b
+
+    def _current_on_move(self, I, J, di, dj, f) -> np.ndarray:
+        """Current (m, 3) (third column 0) at cell centres (I, J) + f (di, dj) cells.
+
+        ``CurrentField.sample`` at those points; when the field's nodes are the chart's
+        cell centres (the default), the bilinear weights are the same for every point and
+        the sample is four gathers (the same numbers; the point never leaves the nodes'
+        span, so nothing is clamped but the upper neighbour on the last row or column).
+        """
+        cf = self._current
+        res = self.res
+        out = np.zeros((I.size, 3))
+        if not self._current_on_cells:
+            pts = np.stack([(I + 0.5 + f * di) * res, (J + 0.5 + f * dj) * res], axis=-1)
+            out[:, :2] = cf.sample(pts)
+            return out
+        nx, ny = cf.shape
+        a, b = f * di, f * dj
+        a0, b0 = math.floor(a), math.floor(b)
+        ta, tb = a - a0, b - b0
+        i0 = I + a0
+        j0 = J + b0
+        i1 = np.minimum(i0 + 1, nx - 1)
+        j1 = np.minimum(j0 + 1, ny - 1)
+        k00, k01 = i0 * ny + j0, i0 * ny + j1
+        k10, k11 = i1 * ny + j0, i1 * ny + j1
+        w00, w01 = (1 - ta) * (1 - tb), (1 - ta) * tb
+        w10, w11 = ta * (1 - tb), ta * tb
+        for k, g in enumerate(self._current_flat):
+            out[:, k] = w00 * g[k00] + w01 * g[k01] + w10 * g[k10] + w11 * g[k11]
+        return out
+
+    def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
+        """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
+        t0 = time.perf_counter()
+        moves = self.moves if moves is None else moves
+        H, W, res, d = self.H, self.W, self.res, self.d_safe
+        cells = np.flatnonzero(node_mask)
+        n = cells.size
+        ids = np.full(H * W, -1, dtype=np.int32)
+        ids[cells] = np.arange(n, dtype=np.int32)
+        I, J = cells // W, cells % W
+        clr = self._clr_flat
+        rows, cols, wts = [], [], []
+        for di, dj in moves:
+            L = res * math.hypot(di, dj)
+            n_sub = max(1, int(math.ceil(L / self.step - 1e-12)))
+            I2, J2 = I + di, J + dj
+            a = np.flatnonzero((I2 < H) & (J2 >= 0) & (J2 < W))
+            b = ids[I2[a] * W + J2[a]]
+            keep = b >= 0
+            a, b = a[keep], b[keep].astype(np.int64)
+            if a.size == 0:
+                continue
+            xa = (I[a] + 0.5) * res
+            ya = (J[a] + 0.5) * res
+            keep = np.ones(a.size, dtype=bool)
+            # land: only edges near the coast need their cut points checked
+            near = np.flatnonzero(np.minimum(clr[cells[a]], clr[cells[b]]) - L / math.sqrt(2.0)
+                                  < d)
+            if near.size and n_sub > 1:
+                ok = np.ones(near.size, dtype=bool)
+                pts = np.empty((near.size, 2))
+                for k in range(1, n_sub):
+                    f = k / n_sub
+                    pts[:, 0] = xa[near] + f * di * res
+                    pts[:, 1] = ya[near] + f * dj * res
+                    ok &= self.world.grid.clearance_at(pts) >= d
+                keep[near] = ok
+            for cxy, r in zip(self._obs_c, self._obs_r):
+                cand = np.flatnonzero(np.hypot(xa - cxy[0], ya - cxy[1]) < r + L)
+                if cand.size:
+                    pa = np.stack([xa[cand], ya[cand]], axis=-1)
+                    pb = pa + np.array([di * res, dj * res])
+                    keep[cand] &= _segment_circle_clear(pa, pb, cxy[None], np.array([r]))
+            a, b = a[keep], b[keep]
+            n_time = max(1, int(math.ceil(L / self.time_step - 1e-12)))
+            t_f, fly_f, t_b, fly_b = self._move_times(I[a], J[a], di, dj, L, n_time)
+            rows += [a[fly_f], b[fly_b]]
+            cols += [b[fly_f], a[fly_b]]
+            wts += [t_f[fly_f], t_b[fly_b]]
+        rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+        wts = np.concatenate(wts) if wts else np.zeros(0)
+        csr = sparse.csr_matrix((wts, (rows, cols)), shape=(n, n))
+        return _FineGraph(cells=cells, ids=ids, csr=csr, build_s=time.perf_counter() - t0)
 
     def _segments(self, a, b, min_clearance):
         """Times and clearness of straight segments a -> b (m, 2), cut as densify does.
 
-        Returns (time (m,), clear (m,)): clear means every cut point has clearance >=
-        min_clearance (scalar or (m,)), every part is flyable and no static obstacle is
-        touched.
+        Returns (time (m,), clear (m,)): clear means every cut point (the ceil(L / step)
+        equal parts' ends, and a) has clearance >= min_clearance (scalar or (m,)), every
+        part is flyable and no static obstacle is touched. The time (every part at the
+        ground speed for the current at its midpoint) is computed for clear segments only;
+        the others get inf. Clearness: :meth:`_clear`, and every part flyable.
         """
         a = np.asarray(a, float).reshape(-1, 2)
         b = np.asarray(b, float).reshape(-1, 2)
         m = a.shape[0]
+        t = np.full(m, np.inf)
+        if m == 0:
+            return t, np.zeros(0, dtype=bool)
         d = b - a
         L = np.hypot(d[:, 0], d[:, 1])
         n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
-        seg = np.repeat(np.arange(m), n_sub)
-        k = np.arange(n_sub.sum()) - np.repeat(np.cumsum(n_sub) - n_sub, n_sub)
-        nn = n_sub[seg]
-        p0 = a[seg] + (k / nn)[:, None] * d[seg]
-        p1 = a[seg] + ((k + 1) / nn)[:, None] * d[seg]
-        mc = np.broadcast_to(np.asarray(min_clearance, float), (m,))
-        clr_bad = self.world.grid.clearance_at(p1) < mc[seg]
-        clear = np.bincount(seg, weights=clr_bad, minlength=m) == 0
-        clear &= self.world.grid.clearance_at(a) >= mc
-        clear &= _segment_circle_clear(a, b, self._obs_c, self._obs_r)
-        part_L = (L / n_sub)[seg]
-        e = np.zeros((seg.size, 3))
-        e[:, :2] = np.divide(d[seg], L[seg, None], out=np.zeros((seg.size, 2)),
-                             where=L[seg, None] > 0)
-        if self._still:
-            s = np.full(seg.size, self.V)
-            fly = np.ones(seg.size, dtype=bool)
-        else:
-            s, fly = ground_speed(e, self._current.sample(0.5 * (p0 + p1)), self.V)
-        t = np.bincount(seg, weights=part_L / s, minlength=m)
-        clear &= np.bincount(seg, weights=~fly, minlength=m) == 0
+        clear = self._clear(a, b, min_clearance)
+        idx = np.flatnonzero(clear)
+        if idx.size:
+            ns = n_sub[idx]
+            seg = np.repeat(idx, ns)
+            k = np.arange(ns.sum()) - np.repeat(np.cumsum(ns) - ns, ns)
+            mid = a[seg] + ((k + 0.5) / n_sub[seg])[:, None] * d[seg]
+            part_L = (L / n_sub)[seg]
+            if self._still:
+                s = np.full(seg.size, self.V)
+                fly = np.ones(seg.size, dtype=bool)
+            else:
+                e = np.zeros((seg.size, 3))
+                e[:, :2] = np.divide(d[seg], L[seg, None], out=np.zeros((seg.size, 2)),
+                                     where=L[seg, None] > 0)
+                s, fly = ground_speed(e, self._current.sample(mid), self.V)
+            t[idx] = np.bincount(seg, weights=part_L / s, minlength=m)[idx]
+            unfly = np.bincount(seg, weights=~fly, minlength=m) > 0
+            clear &= ~unfly
+            t[unfly] = np.inf
         return t, clear
 
-    # --- search -----------------------------------------------------------------------
-    def _link(self, p, outgoing: bool):
-        """Edges between point p (2,) and the allowed nodes around it: (node ids, times)."""
+    def _clear(self, a, b, min_clearance) -> np.ndarray:
+        """True where segment a -> b (m, 2) keeps min_clearance (scalar or (m,)) at every
+        cut point of its ceil(L / step) equal parts (a included) and keeps off every
+        static obstacle.
+
+        The cut points are checked coarse to fine: every 8th is sampled first; a run of 8
+        parts between two samples both at least min_clearance + run / sqrt(2) clear is
+        clear at every point by the Lipschitz bound of docs/model.md, the other runs have
+        each of their cut points checked. The answer is that of checking them all.
+        """
+        m = a.shape[0]
+        clr_at = self.world.grid.clearance_at
+        d = b - a
+        L = np.hypot(d[:, 0], d[:, 1])
+        n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
+        mc = np.broadcast_to(np.asarray(min_clearance, float), (m,)).copy()
+        clear = clr_at(a) >= mc
+        clear &= _segment_circle_clear(a, b, self._obs_c, self._obs_r)
+        G = 8
+        idx = np.flatnonzero(clear)
+        if idx.size == 0:
+            return clear
+        # coarse samples: cut points 0, G, 2G, ..., n (runs of at most G parts)
+        n_run = -(-n_sub[idx] // G)
+        seg = np.repeat(idx, n_run)
+        j = np.arange(n_run.sum()) - np.repeat(np.cumsum(n_run) - n_run, n_run)
+        k0 = j * G
+        k1 = np.minimum(k0 + G, n_sub[seg])
+        c1 = clr_at(a[seg] + (k1 / n_sub[seg])[:, None] * d[seg])
+        # the run's start: a for the first run, else the previous run's end
+        c0 = np.empty_like(c1)
+        c0[1:] = c1[:-1]
+        c0[j == 0] = clr_at(a[seg[j == 0]])
+        bad = np.bincount(seg, weights=c1 < mc[seg], minlength=m) > 0
+        run_len = (k1 - k0) * (L / n_sub)[seg]
+        proven = np.minimum(c0, c1) >= mc[seg] + run_len / math.sqrt(2.0)
+        todo = np.flatnonzero(~proven & (k1 - k0 > 1) & ~bad[seg])
+        if todo.size:
+            cnt = k1[todo] - k0[todo] - 1
+            rs = np.repeat(todo, cnt)
+            kk = k0[rs] + 1 + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+            sg = seg[rs]
+            cc = clr_at(a[sg] + (kk / n_sub[sg])[:, None] * d[sg])
+            bad |= np.bincount(sg, weights=cc < mc[sg], minlength=m) > 0
+        return clear & ~bad
+
+    # --- linking the start and goals --------------------------------------------------
+    def _link(self, p, outgoing: bool, node_mask=None):
+        """Straight, clear edges between point p (2,) and the allowed cells around it.
+
+        Returns (flat cell indices, times); ``node_mask`` (default: every allowed cell)
+        limits the cells.
+        """
         res = self.res
+        mask = self.mask if node_mask is None else node_mask
         ic = int(np.clip(np.floor(p[0] / res), 0, self.H - 1))
         jc = int(np.clip(np.floor(p[1] / res), 0, self.W - 1))
         r = max(2, int(np.ceil(self.d_safe / res)) + 2)
         ii, jj = np.mgrid[max(0, ic - r):min(self.H, ic + r + 1),
                           max(0, jc - r):min(self.W, jc + r + 1)]
         ii, jj = ii.ravel(), jj.ravel()
-        sel = self.mask[ii, jj]
+        sel = mask[ii, jj]
         ii, jj = ii[sel], jj[sel]
         if ii.size == 0:
             return np.zeros(0, np.int64), np.zeros(0)
@@ -277,86 +540,187 @@ class ReferencePlanner:
             t, ok = self._segments(nodes, pp, thr)
         return (ii * self.W + jj)[ok], np.maximum(t[ok], 1e-12)
 
+    def _cell_xy(self, cells) -> np.ndarray:
+        cells = np.asarray(cells, np.int64)
+        return np.stack([(cells // self.W + 0.5) * self.res,
+                         (cells % self.W + 0.5) * self.res], axis=-1)
+
+    # --- fine search ------------------------------------------------------------------
+    def _fine_search(self, fg: _FineGraph, start):
+        """Dijkstra on ``fg`` from ``start`` (2,): (dist, pred) over fg's nodes + start."""
+        s_cells, s_t = self._link(start, outgoing=True)
+        s_nodes = fg.ids[s_cells]
+        ok = s_nodes >= 0
+        s_nodes, s_t = s_nodes[ok].astype(np.int64), s_t[ok]
+        n = fg.n
+        g = fg.csr
+        indptr = np.concatenate([g.indptr, [g.indptr[-1] + s_nodes.size]])
+        indices = np.concatenate([g.indices, s_nodes])
+        data = np.concatenate([g.data, s_t])
+        ext = sparse.csr_matrix((data, indices, indptr), shape=(n + 1, n + 1))
+        dist, pred = dijkstra(ext, directed=True, indices=n, return_predecessors=True)
+        return dist, pred
+
+    def _fine_route(self, fg: _FineGraph, dist, pred, goal):
+        """Best route in ``fg`` to goal (2,): (cell centres (K, 2), time) or (None, inf)."""
+        g_cells, g_t = self._link(goal, outgoing=False)
+        g_nodes = fg.ids[g_cells]
+        ok = g_nodes >= 0
+        if not ok.any():
+            return None, np.inf
+        g_nodes, g_t = g_nodes[ok], g_t[ok]
+        total = dist[g_nodes] + g_t
+        k = int(np.argmin(total))
+        if not np.isfinite(total[k]):
+            return None, np.inf
+        node, n = int(g_nodes[k]), fg.n
+        ids = []
+        while node != n and node >= 0:
+            ids.append(node)
+            node = int(pred[node])
+        ids = np.array(ids[::-1], dtype=np.int64)
+        return self._cell_xy(fg.cells[ids]), float(total[k])
+
+    def _full_graph(self) -> _FineGraph:
+        if self._full is None:
+            self._full = self._fine_graph(self.mask)
+        return self._full
+
+    # --- the public searches ----------------------------------------------------------
     def plan(self, start, goal) -> ReferenceResult:
         """Fastest route from ``start`` to ``goal`` ((x, y, z) NED metres)."""
         return self.plan_many(start, [goal])[0]
 
     def plan_many(self, start, goals) -> list[ReferenceResult]:
-        """Fastest routes from one ``start`` to each of ``goals`` (one graph search).
+        """Fastest routes from one ``start`` to each of ``goals`` (one fine search).
 
         Raises:
             UnreachableError: a goal (or the start) cannot be linked to the graph, or no
                 route joins them.
         """
-        t0 = time.perf_counter()
         start = np.asarray(start, dtype=float).reshape(3)
         goals = [np.asarray(g, dtype=float).reshape(3) for g in goals]
-        n = self.H * self.W
-        s_nodes, s_t = self._link(start[:2], outgoing=True)
-        if s_nodes.size == 0:
+        return self._plan(start, goals)[0]
+
+    def _plan(self, start, goals, keep_coarse=False):
+        t0 = time.perf_counter()
+        timings = {"setup": self.build_time_s}
+        stats = {"method": self.method, "n_directions": self.n_directions}
+        s_cells, _ = self._link(start[:2], outgoing=True)
+        if s_cells.size == 0:
             raise UnreachableError(
                 f"start {start.tolist()} cannot leave its position: no water cell with "
                 f"{self.d_safe:g} m clearance is in straight, clear reach")
-        # the start as an extra node n with edges to its neighbours
-        g = self.graph
-        indptr = np.concatenate([g.indptr, [g.indptr[-1] + s_nodes.size]])
-        indices = np.concatenate([g.indices, s_nodes])
-        data = np.concatenate([g.data, s_t])
-        ext = sparse.csr_matrix((data, indices, indptr), shape=(n + 1, n + 1))
-        t_link = time.perf_counter()
-        dist, pred = dijkstra(ext, directed=True, indices=n, return_predecessors=True)
-        t_search = time.perf_counter()
+        labels = ["goal" if len(goals) == 1 else f"goal {k + 1}" for k in range(len(goals))]
+        direct = []
+        for goal in goals:
+            thr = min(self.d_safe, float(self.world.grid.clearance_at(start[:2])),
+                      float(self.world.grid.clearance_at(goal[:2])))
+            t_d, ok_d = self._segments(start[None, :2], goal[None, :2], thr)
+            direct.append((float(t_d[0]), bool(ok_d[0])))
+
+        coarse_info = None
+        if self.method == "multires":
+            tc = time.perf_counter()
+            cg = self._coarse_graph()
+            timings["coarse_build"] = cg.build_s
+            coarse_info = cg.plan_corridor(start, goals, direct)
+            timings["coarse"] = time.perf_counter() - tc
+            stats.update(coarse_info["stats"])
+        # the corridor (or, failing that, the chart) on the fine lattice
+        moves1 = self.moves
+        fallbacks = []
+        routes = [None] * len(goals)
+        fg = None
+        attempt = 0
+        while True:
+            tg = time.perf_counter()
+            if self.method == "lattice":
+                fg = self._full_graph()
+                region = "chart"
+            elif attempt >= 2:
+                fg = self._fine_graph(self.mask, moves1)
+                region = "chart"
+            else:
+                widen = (1.0, 4.0)[attempt]
+                fg = self._fine_graph(coarse_info["corridor"](widen), moves1)
+                region = f"corridor x{widen:g}"
+            timings["graph"] = timings.get("graph", 0.0) + (time.perf_counter() - tg)
+            ts = time.perf_counter()
+            dist, pred = self._fine_search(fg, start[:2])
+            timings["search"] = timings.get("search", 0.0) + (time.perf_counter() - ts)
+            missing = []
+            for k, goal in enumerate(goals):
+                if routes[k] is not None:
+                    continue
+                cells, t_graph = self._fine_route(fg, dist, pred, goal[:2])
+                if cells is not None or (region == "chart"):
+                    routes[k] = (cells, t_graph)
+                elif coarse_info is not None and not coarse_info["reachable"][k]:
+                    routes[k] = (None, np.inf)  # the coarse graph proves it unreachable
+                else:
+                    missing.append(k)
+            if not missing:
+                break
+            fallbacks.append(f"{region}: goals {[k + 1 for k in missing]} not reached")
+            attempt += 1
+        stats.update({"fine_nodes": fg.n, "fine_edges": int(fg.csr.nnz), "region": region,
+                      "fallbacks": fallbacks})
+        self.n_edges = int(fg.csr.nnz)
         out = []
-        for gi, goal in enumerate(goals):
-            label = "goal" if len(goals) == 1 else f"goal {gi + 1}"
-            g_nodes, g_t = self._link(goal[:2], outgoing=False)
-            total = dist[g_nodes] + g_t if g_nodes.size else np.zeros(0)
-            # a straight start -> goal segment may need no node at all
-            t_direct, ok_direct = self._segments(
-                start[None, :2], goal[None, :2],
-                min(self.d_safe, float(self.world.grid.clearance_at(start[:2])),
-                    float(self.world.grid.clearance_at(goal[:2]))))
-            best_graph = float(total.min()) if total.size else np.inf
-            if not np.isfinite(best_graph) and not ok_direct[0]:
+        for k, goal in enumerate(goals):
+            cells, t_graph = routes[k]
+            t_direct, ok_direct = direct[k]
+            if cells is None and not ok_direct:
                 raise UnreachableError(
-                    f"{label} {goal.tolist()} cannot be reached from start "
+                    f"{labels[k]} {goal.tolist()} cannot be reached from start "
                     f"{start.tolist()}: it lies in another water body, behind passages "
                     f"narrower than twice the {self.d_safe:g} m safety distance, or "
                     f"against a current the vehicle cannot overcome")
-            t_sc = time.perf_counter()
-            candidates = []  # (corners, graph time)
-            if np.isfinite(best_graph):
-                k = int(np.argmin(total))
-                node = int(g_nodes[k])
-                ids = []
-                while node != n and node >= 0:
-                    ids.append(node)
-                    node = int(pred[node])
-                ids = np.array(ids[::-1])
-                cells = np.stack([(ids // self.W + 0.5) * self.res,
-                                  (ids % self.W + 0.5) * self.res], axis=-1)
-                corners = self._shortcut(np.vstack([start[:2], cells, goal[:2]]))
-                candidates.append((corners, best_graph))
-            if ok_direct[0]:
-                candidates.append((np.array([start[:2], goal[:2]]), float(t_direct[0])))
-            t_done_sc = time.perf_counter()
-            best = None
-            for corners, graph_time in candidates:
-                xyz = self._with_depth(corners, start[2], goal[2])
-                dense = densify(xyz, self.step)
-                ev = evaluate_path(self.world, dense)
-                if best is None or ev.time_s < best[0].time_s:
-                    best = (ev, xyz, dense, graph_time)
-            ev, xyz, dense, graph_time = best
-            t_end = time.perf_counter()
+            res, t_post = self._finish(start, goal, cells, t_graph, direct[k])
+            tm = dict(timings)
+            tm.update(t_post)
+            tm["total"] = time.perf_counter() - t0
             out.append(ReferenceResult(
-                xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
-                waypoints=xyz, graph_time_s=graph_time, n_nodes=self.n_nodes,
-                n_edges=self.n_edges,
-                timings_s={"graph": self.build_time_s, "link": t_link - t0,
-                           "search": t_search - t_link, "shortcut": t_done_sc - t_sc,
-                           "evaluate": t_end - t_done_sc}))
-        return out
+                xyz=res[0], time_s=res[1].time_s, length_m=res[1].length_m,
+                evaluation=res[1], waypoints=res[2], graph_time_s=res[3], n_nodes=fg.n,
+                n_edges=int(fg.csr.nnz), timings_s=tm, stats=dict(stats)))
+        return out, coarse_info
+
+    def _finish(self, start, goal, cells, t_graph, direct):
+        """Shortcut, polish and evaluate one route; compare with the straight line."""
+        t_post = {}
+        candidates = []  # (corners, graph time)
+        if cells is not None:
+            ts = time.perf_counter()
+            corners = self._shortcut(np.vstack([start[:2], cells, goal[:2]]))
+            t_post["shortcut"] = time.perf_counter() - ts
+            tp = time.perf_counter()
+            # corners every INSERT_M metres at most, so the polish can bend the route
+            corners = densify(np.column_stack([corners, np.zeros(len(corners))]),
+                              self.INSERT_M)[:, :2]
+            corners = self._polish(corners)
+            t_post["polish"] = time.perf_counter() - tp
+            candidates.append((corners, t_graph))
+        t_direct, ok_direct = direct
+        if ok_direct:
+            candidates.append((np.array([start[:2], goal[:2]]), t_direct))
+        te = time.perf_counter()
+        best = None
+        for corners, graph_time in candidates:
+            xyz = self._with_depth(corners, start[2], goal[2])
+            dense = densify(xyz, self.step)
+            ev = evaluate_path(self.world, dense)
+            if best is None or ev.time_s < best[1].time_s:
+                best = (dense, ev, xyz, graph_time)
+        t_post["evaluate"] = time.perf_counter() - te
+        return best, t_post
+
+    # --- line of sight and polish -----------------------------------------------------
+    def _end_thresholds(self, chain):
+        thr_start = min(self.d_safe, float(self.world.grid.clearance_at(chain[0])))
+        thr_goal = min(self.d_safe, float(self.world.grid.clearance_at(chain[-1])))
+        return thr_start, thr_goal
 
     def _shortcut(self, chain: np.ndarray, window: int = 24, rounds: int = 4) -> np.ndarray:
         """Line-of-sight pass: the fastest route through a subset of the chain's corners.
@@ -367,8 +731,8 @@ class ReferencePlanner:
         is kept, so the time never grows. Repeated on the result (the window then spans
         farther) until nothing changes.
         """
-        thr_start = min(self.d_safe, float(self.world.grid.clearance_at(chain[0])))
-        thr_goal = min(self.d_safe, float(self.world.grid.clearance_at(chain[-1])))
+        thr_start, thr_goal = self._end_thresholds(chain)
+        chain = self._compress(chain, thr_start, thr_goal)
         for _ in range(rounds):
             K = chain.shape[0]
             if K <= 2:
@@ -395,6 +759,8 @@ class ReferencePlanner:
                 cand = np.where(ok, best[I[lo:hi]] + t[lo:hi], np.inf)
                 k = int(np.argmin(cand))
                 best[j], prev[j] = cand[k], I[lo + k]
+            if not np.isfinite(best[K - 1]):  # a segment of the chain itself is not clear
+                break
             keep = [K - 1]
             while keep[-1] != 0:
                 keep.append(int(prev[keep[-1]]))
@@ -404,6 +770,95 @@ class ReferencePlanner:
             chain = chain[keep]
         return chain
 
+    def _compress(self, chain, thr_start, thr_goal) -> np.ndarray:
+        """Drop the corners inside runs of one move (the chain goes straight on there),
+        keeping a run whole wherever the straight segment is not clear when checked as
+        one (its cut points differ from the edges')."""
+        K = chain.shape[0]
+        if K <= 2:
+            return chain
+        d = np.diff(chain, axis=0)
+        cross = d[:-1, 0] * d[1:, 1] - d[:-1, 1] * d[1:, 0]
+        dot = np.sum(d[:-1] * d[1:], axis=1)
+        keep = np.ones(K, dtype=bool)
+        keep[1:-1] = ~((np.abs(cross) <= 1e-9 * np.abs(dot)) & (dot > 0))
+        every = self.RUN_KEEP
+        if every:  # keep every few cells of a long run as a corner the DP may end at
+            run_start = np.maximum.accumulate(np.where(keep, np.arange(K), 0))
+            keep |= (np.arange(K) - run_start) % every == 0
+        idx = np.flatnonzero(keep)
+        if idx.size == K:
+            return chain
+        thr = np.full(idx.size - 1, self.d_safe)
+        thr[0] = min(thr[0], thr_start)
+        thr[-1] = min(thr[-1], thr_goal)
+        _, clear = self._segments(chain[idx[:-1]], chain[idx[1:]], thr)
+        for k in np.flatnonzero(~clear):
+            keep[idx[k]:idx[k + 1] + 1] = True
+        return chain[keep]
+
+    def _polish(self, corners: np.ndarray, max_sweeps: int = 6) -> np.ndarray:
+        """Move the interior corners while that makes the route faster.
+
+        Red-black coordinate descent: every other corner at once (they share no segment)
+        tries 8 displacements of h, h = res, res/2, res/4, res/8, and takes the best one
+        that keeps both of its segments clear (safety distance at every cut point, static
+        obstacles, flyable) and lowers their time. The time never grows.
+        """
+        P = np.array(corners, dtype=float)
+        K = P.shape[0]
+        if K <= 2:
+            return P
+        thr_start, thr_goal = self._end_thresholds(P)
+        thr = np.full(K - 1, self.d_safe)
+        thr[0] = min(thr[0], thr_start)
+        thr[-1] = min(thr[-1], thr_goal)
+        t_seg, clear = self._segments(P[:-1], P[1:], thr)
+        if not clear.all():  # a corner set this pass cannot keep clear: leave it
+            return P
+        ang = np.arange(8) * (np.pi / 4)
+        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+        for h in self.res * np.array([1.0, 0.5, 0.25, 0.125]):
+            active = np.ones(K, dtype=bool)
+            active[[0, K - 1]] = False
+            for _ in range(max_sweeps):
+                moved = np.zeros(K, dtype=bool)
+                for parity in (1, 2):
+                    ks = np.arange(parity, K - 1, 2)
+                    ks = ks[active[ks]]
+                    if ks.size == 0:
+                        continue
+                    base = t_seg[ks - 1] + t_seg[ks]
+                    m = ks.size
+                    # every candidate of every corner in one call: (8 m) first segments,
+                    # then (8 m) second segments
+                    Q = (P[ks][None, :, :] + h * dirs[:, None, :]).reshape(-1, 2)
+                    prev = np.tile(P[ks - 1], (8, 1))
+                    nxt = np.tile(P[ks + 1], (8, 1))
+                    t, c = self._segments(np.vstack([prev, Q]), np.vstack([Q, nxt]),
+                                          np.concatenate([np.tile(thr[ks - 1], 8),
+                                                          np.tile(thr[ks], 8)]))
+                    t1, t2 = t[:8 * m].reshape(8, m), t[8 * m:].reshape(8, m)
+                    ok = (c[:8 * m] & c[8 * m:]).reshape(8, m)
+                    gain = np.where(ok, base[None, :] - (t1 + t2), -np.inf)
+                    kbest = np.argmax(gain, axis=0)
+                    cols = np.arange(m)
+                    sel = gain[kbest, cols] > 1e-9
+                    upd = ks[sel]
+                    if upd.size:
+                        P[upd] = Q.reshape(8, m, 2)[kbest[sel], cols[sel]]
+                        t_seg[upd - 1] = t1[kbest[sel], cols[sel]]
+                        t_seg[upd] = t2[kbest[sel], cols[sel]]
+                        moved[upd] = True
+                if not moved.any():
+                    break
+                # a corner is worth trying again when it or a neighbour moved
+                active = moved.copy()
+                active[1:] |= moved[:-1]
+                active[:-1] |= moved[1:]
+                active[[0, K - 1]] = False
+        return P
+
     @staticmethod
     def _with_depth(corners: np.ndarray, z_start: float, z_goal: float) -> np.ndarray:
         """Corners (K, 2) -> (K, 3) with depth linear in horizontal distance."""
@@ -411,8 +866,446 @@ class ReferencePlanner:
         frac = h / h[-1] if h[-1] > 0 else np.linspace(0.0, 1.0, len(h))
         return np.column_stack([corners, z_start + frac * (z_goal - z_start)])
 
+    # --- coarse graph -----------------------------------------------------------------
+    def _coarse_graph(self) -> "_CoarseGraph":
+        if self._coarse is None:
+            self._coarse = _CoarseGraph(self, self.coarse_cell_px)
+        return self._coarse
 
-def reference_path(world, start, goal, *, n_directions: int = 16) -> ReferenceResult:
+    # --- homotopy classes -------------------------------------------------------------
+    def _island_rays(self):
+        """The islands that tell routes apart, each with a ray to the north edge.
+
+        An island is a 4-connected forbidden region (not allowed: land within the safety
+        distance, or a static obstacle), not touching the chart's edge, of at least
+        ``island_min_px`` cells. Its ray starts at its deepest cell (largest d - clearance
+        or radius - distance) and runs north (+x). Returns (y, x, weight) sorted by y:
+        ray positions and random uint64 weights (fixed seed), or None without islands.
+        """
+        if self._islands is not None:
+            return self._islands if len(self._islands[0]) else None
+        H, W, res = self.H, self.W, self.res
+        forb = ~self.mask
+        lab, n = ndimage.label(forb)  # 4-connected: the dual of the allowed 8-connectivity
+        if n == 0:
+            self._islands = (np.zeros(0), np.zeros(0), np.zeros(0, np.uint64))
+            return None
+        size = np.bincount(lab.ravel(), minlength=n + 1)
+        edge = _unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+        keep = size >= self.island_min_px
+        keep[0] = False
+        keep[edge] = False
+        depth = self.d_safe - self._clr
+        xs = (np.arange(H) + 0.5) * res
+        ys = (np.arange(W) + 0.5) * res
+        depth = np.array(depth)
+        for cxy, r in zip(self._obs_c, self._obs_r):
+            i0, i1 = max(0, int((cxy[0] - r) / res) - 1), min(H, int((cxy[0] + r) / res) + 2)
+            j0, j1 = max(0, int((cxy[1] - r) / res) - 1), min(W, int((cxy[1] + r) / res) + 2)
+            if i1 > i0 and j1 > j0:
+                inside = r - np.hypot(xs[i0:i1, None] - cxy[0], ys[None, j0:j1] - cxy[1])
+                depth[i0:i1, j0:j1] = np.maximum(depth[i0:i1, j0:j1], inside)
+        cells = np.flatnonzero(keep[lab.ravel()])
+        if cells.size == 0:
+            self._islands = (np.zeros(0), np.zeros(0), np.zeros(0, np.uint64))
+            return None
+        deep = _argmax_by_label(cells, lab.ravel(), depth.ravel(), n)[keep[1:]]
+        xy = self._cell_xy(deep)
+        w = np.random.default_rng(20261216).integers(1, 2 ** 63, size=deep.size,
+                                                      dtype=np.uint64) * np.uint64(2) + np.uint64(1)
+        o = np.argsort(xy[:, 1], kind="stable")
+        self._islands = (xy[o, 1], xy[o, 0], w[o])
+        return self._islands
+
+    def _crossings(self, P, Q) -> np.ndarray:
+        """h-signature hash of segments P -> Q (m, 2): sum of +-weight of every island ray
+        crossed (+ eastward), in uint64 arithmetic (m,)."""
+        out = np.zeros(P.shape[0], dtype=np.uint64)
+        isl = self._island_rays()
+        if isl is None or P.shape[0] == 0:
+            return out
+        yo, xo, w = isl
+        ylo = np.minimum(P[:, 1], Q[:, 1])
+        yhi = np.maximum(P[:, 1], Q[:, 1])
+        lo = np.searchsorted(yo, ylo, side="right")
+        hi = np.searchsorted(yo, yhi, side="right")
+        cnt = hi - lo
+        if cnt.sum() == 0:
+            return out
+        seg = np.repeat(np.arange(P.shape[0]), cnt)
+        o = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt) + lo[seg]
+        py, qy = P[seg, 1], Q[seg, 1]
+        x = P[seg, 0] + (yo[o] - py) / (qy - py) * (Q[seg, 0] - P[seg, 0])
+        hit = x >= xo[o]
+        seg, o, east = seg[hit], o[hit], (qy > py)[hit]
+        contrib = np.where(east, w[o], np.uint64(0) - w[o])
+        np.add.at(out, seg, contrib)
+        return out
+
+    def route_key(self, xy) -> int:
+        """Homotopy-class hash of a polyline (K, 2) (equal for routes of one class)."""
+        xy = np.asarray(xy, float)[:, :2]
+        return int(self._crossings(xy[:-1], xy[1:]).sum(dtype=np.uint64))
+
+    @staticmethod
+    def _propagate(e, pred, root):
+        """Sums of ``e`` (uint64 per node: its tree edge) from the root down to every node
+        (pointer jumping)."""
+        P = np.where(pred < 0, root, pred).astype(np.int64)
+        P[root] = root
+        Hs = e.copy()
+        Hs[root] = 0
+        while True:
+            if np.all(P == root):
+                return Hs
+            Hs = Hs + Hs[P]
+            P = P[P]
+
+    def _classes(self, cg, fwd, bwd, start_xy, goal_xy, T):
+        """Best via-node route of each homotopy class: [(coarse time, node)], fastest first."""
+        n = cg.n
+        pos_f = np.vstack([cg.rep_xy, start_xy[None]])
+        pos_b = np.vstack([cg.rep_xy, goal_xy[None]])
+        pf = np.where(fwd[1] < 0, n, fwd[1])
+        pb = np.where(bwd[1] < 0, n, bwd[1])
+        ef = self._crossings(pos_f[pf], pos_f)  # edge parent -> node
+        eb = self._crossings(pos_b, pos_b[pb])  # edge node -> parent (towards the goal)
+        ef[n] = 0
+        eb[n] = 0
+        key = (self._propagate(ef, pf, n) + self._propagate(eb, pb, n))[:n]
+        ok = np.flatnonzero(np.isfinite(T))
+        order = ok[np.lexsort((T[ok], key[ok]))]
+        ks = key[order]
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = ks[1:] != ks[:-1]
+        best = order[first]
+        best = best[np.argsort(T[best], kind="stable")]
+        return [(float(T[v]), int(v)) for v in best]
+
+    def plan_alternatives(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
+                          max_shared: float = 0.8) -> list[ReferenceResult]:
+        """Up to ``k`` genuinely different routes from ``start`` to ``goal``, fastest first.
+
+        The first is :meth:`plan`'s route. The others are the best coarse routes of other
+        homotopy classes (other sides of islands, other channels: see the module
+        docstring) that are at most ``max_stretch`` times slower on the coarse graph and
+        of which at most ``max_shared`` of the length lies within two blocks of a route
+        already taken; each is searched on the fine lattice (16 directions) in a narrow
+        corridor of its own, shortened and polished like the main route, and kept if it is
+        still of a class of its own. Each result's ``stats["route_key"]`` is its class.
+
+        Raises:
+            UnreachableError: as :meth:`plan`.
+        """
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        start = np.asarray(start, dtype=float).reshape(3)
+        goal = np.asarray(goal, dtype=float).reshape(3)
+        results, info = self._plan(start, [goal])
+        main = results[0]
+        main.stats["route_key"] = self.route_key(main.waypoints)
+        out = [main]
+        if k == 1:
+            return out
+        t0 = time.perf_counter()
+        cg = self._coarse_graph()
+        if info is None:
+            fwd = cg.search(start[:2], forward=True)
+            bwd = cg.search(goal[:2], forward=False)
+        else:
+            fwd, bwd = info["fwd"], info["bwd"][0]
+        T = fwd[0][:cg.n] + bwd[0][:cg.n]
+        if not np.isfinite(T).any():
+            return out
+        classes = self._classes(cg, fwd, bwd, start[:2], goal[:2], T)
+        best_T = classes[0][0]
+        near_m = 2 * cg.f * self.res
+        taken_blocks = [cg.widen(cg.blocks_of([main.waypoints[:, :2]]), near_m)]
+        keys = {main.stats["route_key"]}
+        moves16 = lattice_moves(16)
+        tried = 0
+        for T_c, v in classes:
+            if len(out) >= k or tried >= 3 * k or T_c > max_stretch * best_T:
+                break
+            route = cg.via_route(fwd, bwd, v, start[:2], goal[:2])
+            if self.route_key(route) in keys or any(
+                    self._shared(cg, route, tb) > max_shared for tb in taken_blocks):
+                continue
+            tried += 1
+            ta = time.perf_counter()
+            node_mask = cg.cells_of_blocks(cg.widen(cg.blocks_of([route]), near_m))
+            fg = self._fine_graph(node_mask, moves16)
+            dist, pred = self._fine_search(fg, start[:2])
+            cells, t_graph = self._fine_route(fg, dist, pred, goal[:2])
+            if cells is None:
+                continue
+            best, t_post = self._finish(start, goal, cells, t_graph, (np.inf, False))
+            dense, ev, xyz, graph_time = best
+            key = self.route_key(xyz)
+            if key in keys or any(self._shared(cg, xyz[:, :2], tb) > max_shared
+                                  for tb in taken_blocks):
+                continue
+            keys.add(key)
+            taken_blocks.append(cg.widen(cg.blocks_of([xyz[:, :2]]), near_m))
+            tm = {"alternative": time.perf_counter() - ta}
+            tm.update(t_post)
+            out.append(ReferenceResult(
+                xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
+                waypoints=xyz, graph_time_s=graph_time, n_nodes=fg.n,
+                n_edges=int(fg.csr.nnz), timings_s=tm,
+                stats={"route_key": key, "coarse_time_s": T_c, "fine_nodes": fg.n}))
+        out.sort(key=lambda r: r.time_s)
+        for r in out:
+            r.stats["alternatives_s"] = time.perf_counter() - t0
+        return out
+
+    def _shared(self, cg, xy, blocks) -> float:
+        """Fraction of polyline xy (K, 2) that lies in the given (Hb, Wb) blocks."""
+        step = 0.5 * cg.f * self.res
+        pts = densify(np.column_stack([xy, np.zeros(len(xy))]), step)[:, :2]
+        bi = np.clip((pts[:, 0] / self.res).astype(np.int64) // cg.f, 0, cg.Hb - 1)
+        bj = np.clip((pts[:, 1] / self.res).astype(np.int64) // cg.f, 0, cg.Wb - 1)
+        return float(blocks[bi, bj].mean())
+
+
+class _CoarseGraph:
+    """Blocks of f x f cells; each 8-connected piece of allowed cells in a block is a node.
+
+    Node k (label k + 1) sits at its piece's representative cell. Built once per planner;
+    see the module docstring.
+    """
+
+    def __init__(self, rp: ReferencePlanner, f: int):
+        t0 = time.perf_counter()
+        self.rp = rp
+        self.f = f
+        H, W = rp.H, rp.W
+        self.Hb, self.Wb = Hb, Wb = -(-H // f), -(-W // f)
+        mask = rp.mask
+        # label the pieces: a one-cell gap between blocks keeps 8-connectivity inside them
+        ri = np.arange(H) + np.arange(H) // f
+        ci = np.arange(W) + np.arange(W) // f
+        ext = np.zeros((H + Hb - 1, W + Wb - 1), dtype=bool)
+        ext[np.ix_(ri, ci)] = mask
+        lab_ext, n = ndimage.label(ext, structure=np.ones((3, 3), dtype=bool))
+        lab = lab_ext[np.ix_(ri, ci)].astype(np.int32)
+        del lab_ext, ext
+        self.n = n
+        self.lab = lab.reshape(-1)  # flat, 0 = no node
+        # representative: the cell of largest clearance of each piece
+        # representative: the piece's clearest cell, the one nearest the block's centre
+        # among those more than a block clear (a regular lattice in open water)
+        cells = np.flatnonzero(mask)
+        ci, cj = cells // W, cells % W
+        off = 0.5 * (f - 1)
+        dist2 = (ci % f - off) ** 2 + (cj % f - off) ** 2
+        score = np.full(H * W, -np.inf)
+        score[cells] = (np.minimum(rp._clr_flat[cells], rp.d_safe + f * rp.res)
+                        - 1e-3 * rp.res * dist2)
+        self.rep_cell = _argmax_by_label(cells, self.lab, score, n)
+        del cells, ci, cj, dist2
+        self.rep_xy = rp._cell_xy(self.rep_cell)
+        rep_clr = rp._clr_flat[self.rep_cell]
+        self.node_block = (self.rep_cell // W // f) * Wb + (self.rep_cell % W) // f
+        # links: fine 8-neighbours in different pieces (across a block boundary)
+        keys = []
+        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            a = lab[0:H - di, max(0, -dj):W - max(0, dj)]
+            b = lab[di:H, max(0, dj):W - max(0, -dj)]
+            if dj == 1 and di == 0:  # walk down the columns: one boundary's pairs in a row
+                a, b = a.T, b.T
+            sel = (a > 0) & (b > 0) & (a != b)
+            u, v = a[sel].astype(np.int64), b[sel].astype(np.int64)
+            k = np.minimum(u, v) * (n + 1) + np.maximum(u, v)
+            if k.size:  # most repeats are neighbours: drop them before the sort
+                k = k[np.concatenate([[True], k[1:] != k[:-1]])]
+            keys.append(k)
+        keys = _unique(np.concatenate(keys))
+        eu, ev = keys // (n + 1) - 1, keys % (n + 1) - 1
+        # knight moves between the main pieces (best representative) of blocks, where the
+        # straight link is clear (Lipschitz bound, else the cut points are checked)
+        rep_score = score[self.rep_cell]
+        main = _argmax_by_label(np.arange(n), self.node_block + 1, rep_score, Hb * Wb,
+                                missing=-1)
+        bi, bj = np.divmod(np.arange(Hb * Wb), Wb)
+        ku, kv = [], []
+        for di, dj in ((1, 2), (2, 1), (1, -2), (2, -1)):
+            ok = (bi + di < Hb) & (bj + dj >= 0) & (bj + dj < Wb)
+            src = np.flatnonzero(ok)
+            dst = (bi[src] + di) * Wb + bj[src] + dj
+            u, v = main[src], main[dst]
+            sel = (u >= 0) & (v >= 0)
+            u, v = u[sel], v[sel]
+            pa, pb = self.rep_xy[u], self.rep_xy[v]
+            Lk = np.hypot(*(pa - pb).T)
+            easy = np.minimum(rep_clr[u], rep_clr[v]) - Lk / math.sqrt(2.0) >= rp.d_safe
+            easy &= _segment_circle_clear(pa, pb, rp._obs_c, rp._obs_r)
+            hard = np.flatnonzero(~easy)
+            if hard.size:
+                easy[hard] = rp._clear(pa[hard], pb[hard], rp.d_safe)
+            ku.append(u[easy])
+            kv.append(v[easy])
+        eu = np.concatenate([eu] + ku)
+        ev = np.concatenate([ev] + kv)
+        t_f, t_b = self._edge_times(eu, ev)
+        self.eu, self.ev = eu, ev
+        rows = np.concatenate([eu, ev])
+        cols = np.concatenate([ev, eu])
+        self.csr = sparse.csr_matrix((np.concatenate([t_f, t_b]), (rows, cols)),
+                                     shape=(n, n))
+        self.csr_t = self.csr.T.tocsr()
+        self.build_s = time.perf_counter() - t0
+
+    def _edge_times(self, u, v):
+        """Forward and backward times of the straight links between nodes u and v, in the
+        mean of the currents at both ends (a ranking, never reported)."""
+        rp = self.rp
+        a, b = self.rep_xy[u], self.rep_xy[v]
+        d = b - a
+        L = np.hypot(d[:, 0], d[:, 1])
+        if rp._still:
+            t = L / rp.V
+            return t, t
+        e = np.zeros((L.size, 3))
+        e[:, :2] = np.divide(d, L[:, None], out=np.zeros_like(d), where=L[:, None] > 0)
+        c_node = rp._current.sample(self.rep_xy)
+        c = 0.5 * (c_node[u] + c_node[v])
+        s, _ = ground_speed(e, c, rp.V)  # unflyable: 0.1 V, a slow but open link
+        t_f = L / s
+        s, _ = ground_speed(-e, c, rp.V)
+        return t_f, L / s
+
+    # --- searches -----------------------------------------------------------------------
+    def _links(self, p, outgoing: bool):
+        """Coarse nodes linked to point p: (nodes, times), via the fine links."""
+        rp = self.rp
+        cells, t = rp._link(p, outgoing=outgoing)
+        if cells.size == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        nodes = self.lab[cells].astype(np.int64) - 1
+        a = rp._cell_xy(cells)
+        b = self.rep_xy[nodes]
+        t = t + np.hypot(*(b - a).T) / rp.V
+        order = np.lexsort((t, nodes))
+        nodes, t = nodes[order], t[order]
+        first = np.ones(nodes.size, dtype=bool)
+        first[1:] = nodes[1:] != nodes[:-1]
+        return nodes[first], t[first]
+
+    def search(self, p, forward: bool):
+        """Dijkstra from point p (forward) or to it (backward, on the reversed graph).
+
+        Returns (dist, pred) over the n nodes + the point (index n).
+        """
+        nodes, t = self._links(p, outgoing=forward)
+        g = self.csr if forward else self.csr_t
+        n = self.n
+        indptr = np.concatenate([g.indptr, [g.indptr[-1] + nodes.size]])
+        indices = np.concatenate([g.indices, nodes])
+        data = np.concatenate([g.data, t])
+        ext = sparse.csr_matrix((data, indices, indptr), shape=(n + 1, n + 1))
+        return dijkstra(ext, directed=True, indices=n, return_predecessors=True)
+
+    @staticmethod
+    def tree_path(pred, v, root):
+        """Nodes from v up the tree to (not including) root."""
+        out = []
+        while v != root and v >= 0:
+            out.append(int(v))
+            v = int(pred[v])
+        return out
+
+    def via_route(self, fwd, bwd, v, start_xy, goal_xy):
+        """The route through node v: forward tree to v, backward tree from v (xy)."""
+        n = self.n
+        up = self.tree_path(fwd[1], v, n)[::-1]
+        down = self.tree_path(bwd[1], v, n)[1:]
+        return np.vstack([start_xy[None], self.rep_xy[up + down], goal_xy[None]])
+
+    # --- corridor -----------------------------------------------------------------------
+    def blocks_of(self, routes) -> np.ndarray:
+        """(Hb, Wb) bool: the blocks the polylines (lists of (K, 2) xy) pass through."""
+        step = 0.5 * self.f * self.rp.res
+        mark = np.zeros((self.Hb, self.Wb), dtype=bool)
+        for xy in routes:
+            pts = densify(np.column_stack([xy, np.zeros(len(xy))]), step)[:, :2]
+            bi = np.clip((pts[:, 0] / self.rp.res).astype(np.int64) // self.f, 0, self.Hb - 1)
+            bj = np.clip((pts[:, 1] / self.rp.res).astype(np.int64) // self.f, 0, self.Wb - 1)
+            mark[bi, bj] = True
+        return mark
+
+    def widen(self, mark: np.ndarray, width_m: float) -> np.ndarray:
+        """Blocks within width_m of a marked block (Euclidean, on the block grid)."""
+        wb = width_m / (self.f * self.rp.res)
+        if not mark.any():
+            return mark
+        return ndimage.distance_transform_edt(~mark) <= wb
+
+    def cells_of_blocks(self, blocks: np.ndarray) -> np.ndarray:
+        """(H, W) bool: allowed cells inside the given blocks."""
+        f, H, W = self.f, self.rp.H, self.rp.W
+        full = np.repeat(np.repeat(blocks, f, axis=0), f, axis=1)[:H, :W]
+        return full & self.rp.mask
+
+    def plan_corridor(self, start, goals, direct):
+        """Coarse searches for every goal and the corridor the fine search will use.
+
+        The corridor is, per goal, the band of ``corridor_m`` around the best coarse route,
+        and the near-optimal region: every coarse node whose best route through it is at
+        most ``corridor_eps`` slower than the best (widened by one block), taken fastest
+        first up to ``corridor_budget`` times the band's cells. (The coarse times are
+        rough in narrow water; the region holds the routes that are close to the best at
+        the coarse level, the fine search decides among them.)
+
+        Returns a dict: "corridor" (callable widen factor -> (H, W) node mask),
+        "reachable" (per goal: the coarse graph joins it), "fwd" and "bwd" (the searches),
+        "stats".
+        """
+        rp = self.rp
+        fwd = self.search(start[:2], forward=True)
+        piece_cells = np.bincount(self.lab, minlength=self.n + 1)[1:]
+        routes, regions, reachable, bwds, region_nodes = [], [], [], [], []
+        for k, goal in enumerate(goals):
+            bwd = self.search(goal[:2], forward=False)
+            bwds.append(bwd)
+            T = fwd[0][:self.n] + bwd[0][:self.n]
+            ok = np.flatnonzero(np.isfinite(T))
+            # a goal right beside the start may be linked by both, without any node
+            reachable.append(bool(ok.size) or direct[k][1])
+            if not ok.size:
+                region_nodes.append(0)
+                continue
+            order = ok[np.argsort(T[ok], kind="stable")]
+            route = self.via_route(fwd, bwd, int(order[0]), start[:2], goal[:2])
+            routes.append(route)
+            band = self.widen(self.blocks_of([route]), rp.corridor_m)
+            budget = rp.corridor_budget * float(self.cells_of_blocks(band).sum())
+            within = T[order] <= (1.0 + rp.corridor_eps) * T[order[0]]
+            within &= np.cumsum(piece_cells[order]) <= budget
+            sel = order[:int(np.argmin(within)) if not within.all() else order.size]
+            region = np.zeros(self.Hb * self.Wb, dtype=bool)
+            region[self.node_block[sel]] = True
+            regions.append(region.reshape(self.Hb, self.Wb))
+            region_nodes.append(int(sel.size))
+        ends = [np.array([p[:2], p[:2]]) for p in [start] + list(goals)]
+        band_mark = self.blocks_of(routes + ends)
+        region_mark = np.zeros((self.Hb, self.Wb), dtype=bool)
+        for r in regions:
+            region_mark |= r
+        block_m = self.f * rp.res
+
+        def corridor(widen_factor: float) -> np.ndarray:
+            blocks = self.widen(band_mark, rp.corridor_m * widen_factor)
+            blocks |= self.widen(region_mark, block_m * widen_factor)
+            return self.cells_of_blocks(blocks)
+
+        return {"corridor": corridor, "reachable": reachable, "fwd": fwd, "bwd": bwds,
+                "stats": {"coarse_nodes": self.n, "coarse_edges": int(self.csr.nnz),
+                          "region_nodes": region_nodes}}
+
+
+def reference_path(world, start, goal, *, n_directions: int = 32,
+                   method: str = "multires") -> ReferenceResult:
     """Fastest route from ``start`` to ``goal`` by graph search in the current.
 
     Convenience for one pair; build a :class:`ReferencePlanner` once to plan several.
@@ -420,4 +1313,4 @@ def reference_path(world, start, goal, *, n_directions: int = 16) -> ReferenceRe
     Raises:
         UnreachableError: the goal cannot be reached (message names the goal).
     """
-    return ReferencePlanner(world, n_directions=n_directions).plan(start, goal)
+    return ReferencePlanner(world, n_directions=n_directions, method=method).plan(start, goal)
