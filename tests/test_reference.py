@@ -105,3 +105,120 @@ def test_start_closer_to_land_than_the_safety_distance_still_leaves():
     clr = w.grid.clearance_at(r.xyz[:, :2])
     assert clr.min() >= 5.0 - 1e-9  # never closer to land than where it started
     assert np.all(clr[r.xyz[:, 1] < 170.0] >= 20.0)
+
+
+# --- issue 10: coarse-to-fine search, distinct routes, the lattice optimum -------------
+def _island_world(current=None):
+    free = np.ones((100, 120), bool)
+    free[30:70, 40:80] = False  # an island: x in [300, 700] m, y in [400, 800] m
+    return _world(free, current)
+
+
+def test_island_in_the_middle_gives_both_sides_as_alternatives():
+    w = _island_world()
+    rp = ReferencePlanner(w)
+    start, goal = [480.0, 100.0, 10.0], [520.0, 1100.0, 10.0]
+    alts = rp.plan_alternatives(start, goal, k=4)
+    assert len(alts) >= 2
+    times = [a.time_s for a in alts]
+    assert times == sorted(times)
+    assert len({a.stats["route_key"] for a in alts}) == len(alts)
+    north = [a for a in alts if a.xyz[:, 0].max() > 700.0]
+    south = [a for a in alts if a.xyz[:, 0].min() < 300.0]
+    assert north and south  # the two sides of the island
+    for a in alts:
+        assert a.evaluation.max_violation["land"] == 0.0
+        assert np.allclose(a.xyz[0], start) and np.allclose(a.xyz[-1], goal)
+    # the main route is plan()'s, and the other side costs about the same here
+    assert min(times) == pytest.approx(rp.plan(start, goal).time_s, rel=0.01)
+    assert max(times) < 1.05 * min(times)
+
+
+def test_alternatives_in_open_water_are_just_the_route():
+    w = _world(np.ones((60, 60), bool))
+    alts = ReferencePlanner(w).plan_alternatives([100.0, 100.0, 10.0], [500.0, 450.0, 10.0])
+    assert len(alts) == 1
+
+
+def test_route_key_tells_the_sides_of_an_island_apart():
+    rp = ReferencePlanner(_island_world())
+    north = np.array([[480.0, 100.0], [750.0, 400.0], [750.0, 800.0], [520.0, 1100.0]])
+    south = north.copy()
+    south[1:3, 0] = 250.0
+    wiggly = north.copy()
+    wiggly[1, 0] = 800.0
+    assert rp.route_key(north) != rp.route_key(south)
+    assert rp.route_key(north) == rp.route_key(wiggly)
+
+
+def test_current_on_move_matches_the_field():
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(300.0, 280.0, 2500.0, 120.0)], grid)
+
+    w = _world(np.ones((60, 70), bool), vortex)
+    rp = ReferencePlanner(w)
+    I0, J0 = np.nonzero(np.ones((60, 70), bool))
+    for di, dj in [(1, 0), (0, 1), (2, -1), (3, 2), (5, 4)]:
+        ok = (I0 + di < 60) & (J0 + dj >= 0) & (J0 + dj < 70)  # edges inside the chart
+        I, J = I0[ok], J0[ok]
+        for f in (0.1, 0.5, 0.9, 1.0):
+            pts = np.stack([(I + 0.5 + f * di) * 10.0, (J + 0.5 + f * dj) * 10.0], axis=-1)
+            got = rp._current_on_move(I, J, di, dj, f)
+            assert np.allclose(got[:, :2], w.current.sample(pts), rtol=0, atol=1e-12)
+            assert np.all(got[:, 2] == 0.0)
+
+
+def test_clear_matches_checking_every_cut_point():
+    free = np.ones((60, 60), bool)
+    free[20:40, 25:35] = False
+    w = _world(free)
+    rp = ReferencePlanner(w)
+    rng = np.random.default_rng(3)
+    a = rng.uniform(5, 595, (400, 2))
+    b = rng.uniform(5, 595, (400, 2))
+    got = rp._clear(a, b, 10.0)
+    n = np.maximum(1, np.ceil(np.hypot(*(b - a).T) / rp.step - 1e-12).astype(int))
+    want = np.array([all(w.grid.clearance_at(a[i] + k / n[i] * (b[i] - a[i])) >= 10.0
+                         for k in range(n[i] + 1)) for i in range(len(a))])
+    assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("n_directions", [16, 32])
+def test_corridor_search_is_no_slower_than_the_whole_lattice(n_directions):
+    def vortices(grid):
+        return CurrentField.from_vortices([LambVortex(400.0, 500.0, 2500.0, 150.0),
+                                           LambVortex(900.0, 300.0, -2000.0, 200.0)], grid)
+
+    free = np.ones((120, 110), bool)
+    free[40:55, 20:70] = False
+    free[75:85, 45:100] = False
+    w = _world(free, vortices)
+    start, goal = [150.0, 150.0, 10.0], [1100.0, 950.0, 10.0]
+    fast = ReferencePlanner(w, n_directions=n_directions).plan(start, goal)
+    full = ReferencePlanner(w, n_directions=n_directions, method="lattice").plan(start, goal)
+    assert fast.evaluation.max_violation["land"] == 0.0
+    assert fast.time_s <= full.time_s * (1 + 1e-6)
+
+
+def test_planner_against_an_exact_lattice_optimum():
+    """tools/lattice_optimum.py (80 directions, whole chart) on a small chart with an
+    island and a vortex: the planner is within 0.5 % of it (it may be faster: its
+    corners leave the lattice)."""
+    from tools.lattice_optimum import lattice_optimum
+
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(500.0, 300.0, 2500.0, 150.0)], grid)
+
+    w = _island_world(vortex)
+    start, goal = [480.0, 100.0, 10.0], [560.0, 1100.0, 10.0]
+    opt = lattice_optimum(w, start, [goal], reach=5, log=lambda m: None)[0]
+    r = ReferencePlanner(w).plan(start, goal)
+    assert r.time_s <= 1.005 * opt["evaluated_time_s"]
+    assert opt["lattice_time_s"] == pytest.approx(opt["evaluated_time_s"], rel=1e-6)
+
+
+def test_lattice_optimum_is_close_to_zermelo_in_open_water():
+    from tools.lattice_optimum import open_water_check
+
+    rows = open_water_check(reach=5, size=40)
+    assert all(1.0 - 1e-9 <= r["ratio"] <= 1.0065 for r in rows)
