@@ -1,0 +1,173 @@
+"""The whole front door on the three bench charts of issue 10, each in a fresh process.
+
+For every chart in tests/data/scale/ (Portland Harbor 500 px / 3.9 km, Casco Bay 1000 px /
+9.3 km, Stockholm skerries 2000 px / 24 km, all 10 m/px) it runs::
+
+    python tools/plan_from_chart.py --scenario tests/data/scale/NAME.json --no-figures \\
+        --out DIR -q
+
+and reports: wall time and peak memory of that process (its own rusage, as
+``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss`` gives for one child), the stage times of
+path.json (``timings_s``), the plan's travel time T against the exact 80-direction
+lattice optimum stored beside the chart (NAME_lattice.json, tools/lattice_optimum.py),
+feasibility of the written path re-checked here every 2 m (land with the safety distance,
+obstacles, kinematic limits: ``engine.evaluate.evaluate_path``), whether the refinement's
+path was used, and the reference planner's own time, share of the wall time and T
+against the lattice optimum. Prints a markdown table.
+
+Usage::
+
+    python tools/bench_scale.py [--only NAME ...] [--json FILE] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+SCALE_DIR = os.path.join(ROOT, "tests", "data", "scale")
+CHARTS = ("portland_500", "casco_1000", "stockholm_2000")
+STAGES = ("grid", "world", "taichi_init", "reference", "de", "refine", "evaluate")
+
+
+def run_front_door(scenario: str, out_dir: str, timeout_s: float) -> dict:
+    """One front-door run in a fresh process: exit code, wall time, peak RSS, stderr."""
+    cmd = [sys.executable, os.path.join(ROOT, "tools", "plan_from_chart.py"),
+           "--scenario", scenario, "--no-figures", "--out", out_dir, "-q"]
+    env = dict(os.environ)
+    env.setdefault("TI_OFFLINE_CACHE_FILE_PATH", os.path.join(ROOT, ".taichi_cache"))
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err,
+                                env=env)
+        deadline = t0 + timeout_s
+        while True:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            if time.perf_counter() > deadline:
+                proc.kill()
+                pid, status, usage = os.wait4(proc.pid, 0)
+                break
+            time.sleep(0.05)
+        wall = time.perf_counter() - t0
+        err.seek(0)
+        stderr = err.read().decode(errors="replace").strip()
+    return {"cmd": " ".join(cmd), "exit": os.waitstatus_to_exitcode(status),
+            "wall_s": wall, "peak_mb": usage.ru_maxrss / 1024.0,
+            "stderr": stderr.splitlines()[-1] if stderr else ""}
+
+
+def check_2m(scenario: str, waypoints: list[dict]):
+    """Re-judge a written path every 2 m: (feasible, {constraint: largest excess})."""
+    from engine.evaluate import densify, evaluate_path
+    from engine.scenario import build_world, load_chart, load_scenario
+
+    sc = load_scenario(scenario)
+    world = build_world(sc, load_chart(sc))
+    xyz = np.array([[w["x"], w["y"], w["z"]] for w in waypoints], float)
+    ev = evaluate_path(world, densify(xyz, 2.0))
+    return bool(ev.feasible), {k: float(v) for k, v in ev.max_violation.items() if v > 0}
+
+
+def bench_one(name: str, timeout_s: float, keep: str | None) -> dict:
+    scenario = os.path.join(SCALE_DIR, name + ".json")
+    with open(os.path.join(SCALE_DIR, name + "_lattice.json")) as fh:
+        lattice = json.load(fh)
+    with open(scenario) as fh:
+        sc = json.load(fh)
+    straight_km = float(np.hypot(*np.subtract(sc["goal"][:2], sc["start"][:2]))) / 1000.0
+    out_dir = os.path.join(keep, name) if keep else tempfile.mkdtemp(prefix=f"bench_{name}_")
+    if keep:
+        os.makedirs(keep, exist_ok=True)
+    if os.path.exists(out_dir):
+        shutil.rmtree(out_dir)
+    row = {"chart": name, "straight_km": straight_km}
+    row.update(run_front_door(scenario, out_dir, timeout_s))
+    path_json = os.path.join(out_dir, "path.json")
+    if row["exit"] == 0 and os.path.exists(path_json):
+        with open(path_json) as fh:
+            doc = json.load(fh)
+        g = doc["goals"][0]
+        t_lat = float(lattice["goals"][0]["evaluated_time_s"])
+        row.update({
+            "timings_s": doc["timings_s"],
+            "T_s": float(g["travel_time_s"]),
+            "T_lattice_s": t_lat,
+            "T_ratio": float(g["travel_time_s"]) / t_lat,
+            "source": g["path_source"],
+            "refined": g["path_source"] == "refined",
+            "refine_status": (g.get("refine") or {}).get("status"),
+            "feasible_written": bool(g["feasible"]),
+            "reference_T_s": g["reference"]["travel_time_s"] if g["reference"] else None,
+        })
+        row["reference_ratio"] = (row["reference_T_s"] / t_lat
+                                  if row["reference_T_s"] else None)
+        row["feasible_2m"], row["violations_2m"] = check_2m(scenario, g["waypoints"])
+    if not keep:
+        shutil.rmtree(out_dir, ignore_errors=True)
+    return row
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| chart | straight | wall | peak mem | " + " | ".join(STAGES)
+            + " | T (s) | T / T_lat | feasible @ 2 m | refined | reference T / T_lat "
+              "| reference share |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        if "T_s" not in r:
+            lines.append(f"| {r['chart']} | {r['straight_km']:.1f} km | {r['wall_s']:.1f} s | "
+                         f"{r['peak_mb']:.0f} MB | exit {r['exit']}: {r['stderr']} |")
+            continue
+        t = r["timings_s"]
+        stages = " | ".join(f"{t[s]:.2f}" if s in t else "-" for s in STAGES)
+        feas = "yes" if r["feasible_2m"] else "NO: " + ", ".join(
+            f"{k} {v:.3g}" for k, v in r["violations_2m"].items())
+        ref_share = t.get("reference", 0.0) / r["wall_s"]
+        lines.append(
+            f"| {r['chart']} | {r['straight_km']:.1f} km | {r['wall_s']:.1f} s | "
+            f"{r['peak_mb']:.0f} MB | {stages} | {r['T_s']:.1f} | {r['T_ratio']:.4f} | {feas} | "
+            f"{'yes' if r['refined'] else 'no (' + str(r['refine_status']) + ')'} | "
+            f"{r['reference_ratio']:.4f} | {100 * ref_share:.0f} % |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--only", action="append", choices=CHARTS, help="one chart (repeatable)")
+    p.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    p.add_argument("--keep", default=None, metavar="DIR",
+                   help="keep each run's output folder under DIR")
+    p.add_argument("--timeout", type=float, default=900.0, help="per run, s (default 900)")
+    args = p.parse_args(argv)
+    rows = []
+    for name in args.only or CHARTS:
+        print(f"running {name} ...", file=sys.stderr, flush=True)
+        rows.append(bench_one(name, args.timeout, args.keep))
+    try:
+        load = open("/proc/loadavg").read().split()[:3]
+    except OSError:
+        load = ["?"]
+    print(markdown(rows))
+    print(f"\nload average {' '.join(load)}; stage times from path.json timings_s (s); "
+          f"T_lat: tools/lattice_optimum.py (80 directions, whole chart)")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
