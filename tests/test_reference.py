@@ -222,3 +222,33 @@ def test_lattice_optimum_is_close_to_zermelo_in_open_water():
 
     rows = open_water_check(reach=5, size=40)
     assert all(1.0 - 1e-9 <= r["ratio"] <= 1.0065 for r in rows)
+
+
+def test_a_corridor_that_misses_the_goal_widens_then_searches_the_chart():
+    free = np.ones((60, 60), bool)
+    free[10:60, 28:32] = False
+    w = _world(free)
+    start, goal = [50.0, 100.0, 10.0], [50.0, 500.0, 10.0]
+    want = ReferencePlanner(w).plan(start, goal)
+    rp = ReferencePlanner(w)
+    cg = rp._coarse_graph()
+    real = cg.plan_corridor
+
+    def starved(*args):
+        info = real(*args)
+        info["corridor"] = lambda widen: np.zeros_like(rp.mask)  # nothing to search
+        return info
+
+    cg.plan_corridor = starved
+    got = rp.plan(start, goal)
+    assert got.stats["region"] == "chart"
+    assert len(got.stats["fallbacks"]) == 2
+    assert got.time_s == pytest.approx(want.time_s, rel=1e-3)
+
+
+def test_unreachable_goal_is_named_with_several_goals():
+    free = np.ones((40, 40), bool)
+    free[:, 18:22] = False
+    rp = ReferencePlanner(_world(free))
+    with pytest.raises(UnreachableError, match=r"goal 2 \[200.0, 350.0, 10.0\]"):
+        rp.plan_many([200.0, 50.0, 10.0], [[300.0, 100.0, 10.0], [200.0, 350.0, 10.0]])

@@ -18,6 +18,14 @@ against the lattice optimum. Prints a markdown table.
 Usage::
 
     python tools/bench_scale.py [--only NAME ...] [--json FILE] [--keep DIR]
+    python tools/bench_scale.py --reference [--only NAME ...]
+
+``--reference`` times the reference planner alone instead (chart and world loaded first,
+then ``ReferencePlanner(world, ...).plan_many``), each variant in a fresh process: the
+default (coarse-to-fine, 32 directions) and the whole-chart lattice of 16 and 32
+directions (``method="lattice"``, the search of the planner before issue 10, with
+today's line-of-sight pass and polish); wall time, peak memory above the loaded world,
+and T against the lattice optimum.
 """
 
 from __future__ import annotations
@@ -144,14 +152,67 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+REFERENCE_VARIANTS = (("coarse-to-fine, 32 dir", {}),
+                      ("whole chart, 16 dir", {"method": "lattice", "n_directions": 16}),
+                      ("whole chart, 32 dir", {"method": "lattice", "n_directions": 32}))
+
+
+def _reference_child(scenario: str, kw: str) -> None:
+    """In a fresh process: load the world, time the reference planner, print JSON."""
+    import resource
+
+    from engine.reference import ReferencePlanner
+    from engine.scenario import build_world, load_chart, load_scenario
+
+    sc = load_scenario(scenario)
+    world = build_world(sc, load_chart(sc))
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    res = ReferencePlanner(world, **json.loads(kw)).plan_many(np.asarray(sc.start, float),
+                                                               sc.goals)
+    print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                      "T_s": res[0].time_s, "world_rss_mb": rss0 / 1024.0,
+                      "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+
+
+def bench_reference(names) -> str:
+    lines = ["| chart | planner | wall | CPU | peak mem (above world) | T (s) | T / T_lat |",
+             "|---|---|---|---|---|---|---|"]
+    for name in names:
+        scenario = os.path.join(SCALE_DIR, name + ".json")
+        with open(os.path.join(SCALE_DIR, name + "_lattice.json")) as fh:
+            t_lat = float(json.load(fh)["goals"][0]["evaluated_time_s"])
+        for label, kw in REFERENCE_VARIANTS:
+            print(f"running {name}: {label} ...", file=sys.stderr, flush=True)
+            out = subprocess.run([sys.executable, os.path.abspath(__file__), "--child",
+                                  scenario, json.dumps(kw)], cwd=ROOT, capture_output=True,
+                                 text=True, check=True).stdout
+            r = json.loads(out.strip().splitlines()[-1])
+            lines.append(f"| {name} | {label} | {r['wall_s']:.2f} s | {r['cpu_s']:.2f} s | "
+                         f"{r['rss_mb']:.0f} MB ({r['rss_mb'] - r['world_rss_mb']:.0f}) | "
+                         f"{r['T_s']:.2f} | {r['T_s'] / t_lat:.4f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--child":
+        _reference_child(argv[1], argv[2])
+        return 0
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", action="append", choices=CHARTS, help="one chart (repeatable)")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     p.add_argument("--keep", default=None, metavar="DIR",
                    help="keep each run's output folder under DIR")
     p.add_argument("--timeout", type=float, default=900.0, help="per run, s (default 900)")
+    p.add_argument("--reference", action="store_true",
+                   help="time the reference planner alone against whole-chart lattices")
     args = p.parse_args(argv)
+    if args.reference:
+        print(bench_reference(args.only or CHARTS))
+        print(f"\nload average {' '.join(open('/proc/loadavg').read().split()[:3])}")
+        return 0
     rows = []
     for name in args.only or CHARTS:
         print(f"running {name} ...", file=sys.stderr, flush=True)
