@@ -369,3 +369,98 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# --- appended for issue 11 (chart -> grid never gives land to the water) ---------------
+# Coasts the chart stage was never tuned on, and an "islets" variant of each that keeps
+# every GSHHG land pixel (an island of one pixel is still an island). The block sits after
+# the script entry point above, so run it as
+#     python -c "from tools.render_charts import main_held_out; main_held_out()"
+#     python -c "from tools.render_charts import main_held_out; main_held_out(['--only', 'glenan'])"
+# Files, in tests/data/charts/: NAME_truth.png, NAME_chart.png/.pgw, NAME_imagery.jpg/.jgw
+# as for the charts above (truth regularised: features narrower than 3 px merged), and
+# NAME_islets_truth.png + NAME_islets_chart.png/.pgw: the GSHHG raster with only the water
+# regularised (channels and ponds narrower than 3 px closed, the safe direction; every land
+# pixel kept, islets of 1-2 px included), as a binary mask and a printed chart.
+
+HELD_OUT_CHARTS = (
+    ChartSpec("glenan", 47.715, -3.995, 300, 300, 12.0, ("chart", "imagery"),
+              labels=("Archipel des Glenan", "Penfret", "Saint-Nicolas"),
+              character="archipelago of low islets and reefs, Brittany, France"),
+    ChartSpec("casco_bay", 43.665, -70.17, 320, 320, 20.0, ("chart", "imagery"),
+              labels=("CASCO BAY", "Peaks Island", "Portland"),
+              character="rocky bay with many islands, Maine, USA"),
+    ChartSpec("lofoten_reine", 67.93, 13.08, 320, 320, 20.0, ("chart", "imagery"),
+              labels=("Reinefjorden", "Moskenesoya", "Vestfjorden"),
+              character="fjord mouth among steep islands, Lofoten, Norway"),
+    ChartSpec("sibenik", 43.72, 15.86, 300, 340, 20.0, ("chart", "imagery"),
+              labels=("Sibenski kanal", "Zlarin", "Sibenik"),
+              character="narrow channel behind a chain of islands, Croatia"),
+    ChartSpec("sai_kung", 22.37, 114.33, 300, 300, 15.0, ("chart", "imagery"),
+              labels=("Port Shelter", "Sai Kung", "Kau Sai Chau"),
+              character="drowned coast: bays, peninsulas and islets, Hong Kong"),
+    ChartSpec("chiloe_ancud", -41.86, -73.83, 300, 300, 25.0, ("chart", "imagery"),
+              labels=("Golfo de Quetalmahue", "Ancud", "Canal de Chacao"),
+              character="gulf with a lagoon mouth, Chiloe, Chile"),
+    ChartSpec("kvarken", 63.30, 21.20, 300, 300, 35.0, ("chart", "imagery"),
+              labels=("Kvarken", "Replot", "Bjorkon"),
+              character="skerries of the Kvarken, islands of 1-2 px at 35 m/px, Finland"),
+)
+
+
+def regularize_water(water: np.ndarray, min_feature_px: int = 3) -> np.ndarray:
+    """Close the water features narrower than min_feature_px (open the water with a square,
+    outside the chart counting as land, then drop water components without a full square);
+    every land pixel stays land."""
+    from maps.chart import drop_narrow_components
+
+    k = np.ones((min_feature_px, min_feature_px), np.uint8)
+    w = cv2.erode(water.astype(np.uint8), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    w = cv2.dilate(w, k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool) & water
+    return drop_narrow_components(w, connectivity=4, min_feature_px=min_feature_px)
+
+
+def render_islets(spec: ChartSpec, seed: int, *, quiet=False) -> list[str]:
+    """The islets variant of a chart: NAME_islets_truth.png and NAME_islets_chart.png."""
+    georef = chart_georef(spec)
+    ll = pixel_latlon(spec, georef)
+    raw_water = ~gshhg_land(ll)
+    water = regularize_water(raw_water)
+    affine = fit_pixel_affine(ll)
+    os.makedirs(TEST_DIR, exist_ok=True)
+    base = os.path.join(TEST_DIR, f"{spec.name}_islets")
+    rng = np.random.default_rng([seed, *spec.name.encode(), *b"islets"])
+    rgb = draw_chart(water, rng, labels=spec.labels, meters_per_pixel=spec.meters_per_pixel)
+    cv2.imwrite(base + "_chart.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    with open(base + "_chart.pgw", "w") as fh:
+        fh.write(format_world_file(affine))
+    cv2.imwrite(base + "_truth.png", np.where(water, 255, 0).astype(np.uint8),
+                [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    if not quiet:
+        n_land, lab = cv2.connectedComponents((~water).astype(np.uint8), connectivity=8)
+        small = int((np.bincount(lab.ravel())[1:] < 9).sum())
+        print(f"{spec.name}_islets: {n_land - 1} land bodies ({small} under 9 px), "
+              f"{int((water != raw_water).sum())} water px closed")
+    return [base + "_chart.png", base + "_chart.pgw", base + "_truth.png"]
+
+
+def main_held_out(argv=None) -> int:
+    """Render HELD_OUT_CHARTS (both looks and the islets variant); --only NAME, --seed."""
+    p = argparse.ArgumentParser(description="render the held-out coasts of issue 11")
+    p.add_argument("--only", action="append", metavar="NAME")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-q", "--quiet", action="store_true")
+    args = p.parse_args(argv)
+    names = {s.name for s in HELD_OUT_CHARTS}
+    for n in args.only or ():
+        if n not in names:
+            print(f"error: unknown chart {n!r} (choose from {', '.join(sorted(names))})",
+                  file=sys.stderr)
+            return 2
+    for spec in HELD_OUT_CHARTS:
+        if args.only and spec.name not in args.only:
+            continue
+        render(spec, args.seed, quiet=args.quiet)
+        render_islets(spec, args.seed, quiet=args.quiet)
+    return 0
