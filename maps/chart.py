@@ -19,16 +19,19 @@ The steps, each a function that can be used and tested on its own:
    imagery with a bright shore line (surf, beach), :func:`refine_by_shore_ridge` then puts
    the shore on the water side of that line's crest, read from luma, which JPEG keeps
    sharp while it smears colour (4:2:0 subsampling, coarse quantisation); such an image
-   has no ink.
+   has no ink. :func:`bright_land` then gives back to the land the small islands and capes
+   whose colour JPEG erased but whose bright beach still shows in luma.
 4. :func:`find_ink` finds the "ink" clusters: not water, thin (they mostly vanish under a
    3 x 3 opening) and unlike every solid cluster: grid lines, soundings, labels, the
-   coastline stroke, halos. :func:`clean_mask` gives each ink pixel the class of the nearest
-   non-ink pixel (so a stroke drawn on the coastline splits down its middle and the boundary
-   stays where it was), opens land then water with a 3 x 3 square (parts narrower than
-   :data:`MIN_FEATURE_PX` flip; wider shapes keep their outline exactly), then flips every
-   land or water component that holds no full 3 x 3 block (specks, noise): islands and
-   channels 3 px wide or more survive. :func:`keep_clear_ponds` gives back the small,
-   clearly blue ponds that lost a core pixel to their soft edge.
+   coastline stroke, halos. :func:`clean_mask` decides the ink (:func:`fill_ink`): an
+   islet drawn on a chart is ink too (its outline; for 1-2 px all of it), so ink shielded
+   from the water on all sides stays land, and the rest takes the class of the nearest
+   non-ink pixel, land on a tie (a stroke on the coastline splits down its middle and the
+   boundary stays where it was). Then water narrower than :data:`MIN_FEATURE_PX` is
+   closed (a 3 x 3 opening of the water; water components holding no full 3 x 3 block
+   become land). Cleaning never removes land: an island of one pixel is still an island,
+   and closing a narrow channel is the safe error. :func:`keep_clear_ponds` gives back the
+   small, clearly blue ponds that lost a core pixel to their soft edge.
 5. :func:`load_grid` ties it together with the scale and georeference
    (:mod:`maps.georef`) into a :class:`maps.grid.OccupancyGrid` (which holds the distance to
    land, ``scipy.ndimage.distance_transform_edt``).
@@ -65,8 +68,9 @@ N_SAMPLE = 20000
 """Pixels sampled (seeded, with replacement) to fit k-means."""
 
 MIN_FEATURE_PX = 3
-"""Narrowest island or channel kept (pixels): a component survives iff it holds a full
-MIN_FEATURE_PX x MIN_FEATURE_PX block."""
+"""Narrowest channel or pond kept (pixels): water narrower than this is closed, and a water
+component survives iff it holds a full MIN_FEATURE_PX x MIN_FEATURE_PX block. Land of any
+size is kept."""
 
 INK_SURVIVAL = 0.5
 """A non-water cluster is ink when less than this fraction of its pixels survives a
@@ -578,20 +582,93 @@ def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.n
     return raw
 
 
-def fill_ink(water: np.ndarray, ink: np.ndarray) -> np.ndarray:
-    """Give every ink pixel the class (water or not) of the nearest non-ink pixel."""
+def _neighbour(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
+    """out[r, c] = a[r + dr, c + dc], `fill` where that lies outside the image."""
+    H, W = a.shape
+    out = np.full_like(a, fill)
+    out[max(-dr, 0):H - max(dr, 0), max(-dc, 0):W - max(dc, 0)] = \
+        a[max(dr, 0):H - max(-dr, 0), max(dc, 0):W - max(-dc, 0)]
+    return out
+
+
+_AXES4 = ((1, 0), (-1, 0), (0, 1), (0, -1))
+
+INK_LINE_PX = 2
+"""An ink pixel shielded from the water on all four sides is still given to the water when
+it lies on a straight ink line of one colour that runs at least this far on both sides of
+it with non-ink water beside the whole run (a grid line, or two crossing)."""
+
+
+def fill_ink(water: np.ndarray, ink: np.ndarray, labels: np.ndarray | None = None
+             ) -> np.ndarray:
+    """Decide every ink pixel, conservatively: ink is not land, but an islet drawn on a
+    chart *is* ink (its outline, and for an islet of 1-2 px all of it), so ink goes to the
+    water only where it cannot be one.
+
+    An ink pixel is land when it is *shielded*: each of its four neighbours is non-ink land,
+    ink of its own colour (``labels``, the cluster of every pixel; None: any ink counts as
+    one colour), ink of another colour that does not touch non-ink water, or outside the
+    image. A coastline stroke's land half, the outline of an island and the whole of an
+    islet drawn as a blob of stroke are shielded: the islet is kept. The one exception is a
+    pixel on a straight one-colour ink line running INK_LINE_PX or more on both sides of it
+    with non-ink water beside the whole run (grid lines and their crossings).
+    Every other ink pixel (on the water's face of a stroke, text, a grid line) takes the
+    class of the nearest non-ink pixel, land on a tie, so a stroke centred on the shore
+    splits down its middle and the shore does not move.
+    """
     water = np.asarray(water, dtype=bool)
     ink = np.asarray(ink, dtype=bool)
     if not ink.any() or ink.all():
         return water.copy()
-    # cv2 labels each zero pixel uniquely and gives every non-zero pixel its nearest one's
-    _, lab = cv2.distanceTransformWithLabels(ink.astype(np.uint8), cv2.DIST_L2, 5,
-                                             labelType=cv2.DIST_LABEL_PIXEL)
-    lut = np.zeros(int(lab.max()) + 1, dtype=bool)
-    keep = ~ink
-    lut[lab[keep]] = water[keep]
+    if labels is None:
+        lab = np.where(ink, 0, -1).astype(np.int32)
+    else:
+        lab = np.where(ink, np.asarray(labels), -1).astype(np.int32)
+    water_px = water & ~ink
+    land_px = ~water & ~ink
+    touch = np.zeros_like(ink)
+    for dr, dc in _AXES4:
+        touch |= _neighbour(water_px, dr, dc, False)
+    facing = ink & touch  # ink on the water's face
+    shielded = ink & ~touch
+    for dr, dc in _AXES4:
+        other = _neighbour(lab, dr, dc, -2) != lab
+        shielded &= ~(_neighbour(facing, dr, dc, False) & other)
+    for along in ((0, 1), (1, 0)):  # a straight line through the pixel, along columns/rows
+        run = np.ones_like(ink)
+        beside = np.ones_like(ink)
+        across = (along[1], along[0])
+        for k in range(1, INK_LINE_PX + 1):
+            for sgn in (1, -1):
+                dr, dc = sgn * k * along[0], sgn * k * along[1]
+                run &= _neighbour(lab, dr, dc, -2) == lab
+                for side in (1, -1):
+                    beside &= _neighbour(water_px, dr + side * across[0],
+                                         dc + side * across[1], False)
+        shielded &= ~(run & beside)
+    far = np.float32(1e9)
+    d_water = (cv2.distanceTransform((~water_px).astype(np.uint8), cv2.DIST_L2,
+                                     cv2.DIST_MASK_PRECISE) if water_px.any()
+               else np.full(water.shape, far, np.float32))
+    d_land = (cv2.distanceTransform((~land_px).astype(np.uint8), cv2.DIST_L2,
+                                    cv2.DIST_MASK_PRECISE) if land_px.any()
+              else np.full(water.shape, far, np.float32))
+    decided = ~shielded & (d_water < d_land)
+    # the outermost rows and columns (a neat line, a frame) hide what lies under them and
+    # have no outer neighbour to judge by: ink there is water only where the pixel just
+    # inside it is non-ink water
+    H, W = water.shape
+    if H > 2 and W > 2:
+        inside = np.zeros_like(water)
+        inside[1:-1, 1:-1] = water_px[1:-1, 1:-1]
+        inside[0, :], inside[-1, :] = inside[1, :], inside[-2, :]
+        inside[:, 0], inside[:, -1] = inside[:, 1], inside[:, -2]
+        edge = np.zeros_like(water)
+        edge[[0, -1], :] = True
+        edge[:, [0, -1]] = True
+        decided[edge] = inside[edge]
     out = water.copy()
-    out[ink] = lut[lab[ink]]
+    out[ink] = decided[ink]
     return out
 
 
@@ -610,26 +687,64 @@ def drop_narrow_components(mask: np.ndarray, *, connectivity: int,
     return keep[lab]
 
 
-def clean_mask(water, ink=None, *, min_feature_px: int = MIN_FEATURE_PX) -> np.ndarray:
-    """Clean a raw water mask: ink pixels take the class of their nearest non-ink pixel
-    (:func:`fill_ink`); land, then water, is opened with a min_feature_px square (parts
-    narrower than that flip); then land components (8-connected) and water components
-    (4-connected) that hold no full min_feature_px square are flipped."""
+def clean_mask(water, ink=None, *, min_feature_px: int = MIN_FEATURE_PX,
+               ink_labels=None) -> np.ndarray:
+    """Clean a raw water mask; it only ever turns water into land.
+
+    Ink pixels are decided by :func:`fill_ink` (``ink_labels``: the colour cluster of every
+    pixel). Then the water is opened with a min_feature_px square (water parts narrower
+    than that: channels, slivers, become land; the outline of wider water is kept exactly)
+    and water components (4-connected) holding no full min_feature_px square (specks,
+    ponds too small to hold the square) become land. Land is never removed: an island of
+    one pixel stays an island, and a channel too narrow to keep is closed (the safe error).
+    """
     water = np.asarray(water, dtype=bool)
     if ink is not None:
-        water = fill_ink(water, ink)
+        water = fill_ink(water, ink, ink_labels)
     if min_feature_px > 1:
-        # land parts narrower than min_feature_px (lines, spits, bumps) become water, then
-        # water parts that narrow become land: opening with a square keeps every union of
-        # squares, so features at least that wide keep their outline exactly
         k = np.ones((min_feature_px, min_feature_px), np.uint8)
-        land8 = cv2.morphologyEx((~water).astype(np.uint8), cv2.MORPH_OPEN, k,
-                                 borderType=cv2.BORDER_REPLICATE)
-        water = cv2.morphologyEx(1 - land8, cv2.MORPH_OPEN, k,
+        water = cv2.morphologyEx(water.astype(np.uint8), cv2.MORPH_OPEN, k,
                                  borderType=cv2.BORDER_REPLICATE).astype(bool)
-    land = drop_narrow_components(~water, connectivity=8, min_feature_px=min_feature_px)
-    water = ~land
     return drop_narrow_components(water, connectivity=4, min_feature_px=min_feature_px)
+
+
+BRIGHT_LAND_LEVEL = 0.8
+BRIGHT_LAND_MIN_PX = 2.0
+BRIGHT_LAND_GROW_PX = 1
+"""Imagery with a bright shore line: a water pixel BRIGHT_LAND_MIN_PX or more from land whose
+smoothed luma reaches BRIGHT_LAND_LEVEL of the way from the luma three pixels off the shore
+to the shore line's (:func:`shore_luma_profile`) is land (:func:`bright_land`)."""
+
+
+def bright_land(rgb, water: np.ndarray) -> np.ndarray:
+    """The water pixels of `water` that imagery's luma says are land, (H, W) bool.
+
+    Heavy JPEG keeps luma sharp and flattens colour over 16 x 16 px blocks, so a small
+    island or a narrow cape can lose its colour entirely and be read as water, while its
+    bright beach or surf still shows (measured on the test imagery: water three or more
+    pixels from land never comes near the shore line's brightness). A pixel of `water` at
+    least BRIGHT_LAND_MIN_PX from its land whose luma (smoothed by SHORE_LUMA_SIGMA_PX) is
+    at least BRIGHT_LAND_LEVEL of the way from the brighter of the median lumas three pixels
+    into water and into land up to the brighter of those one pixel either side of the shore
+    is land. Only for images with a bright shore line (:func:`refine_by_shore_ridge`).
+    """
+    water = np.asarray(water, dtype=bool)
+    if water.all() or not water.any():
+        return np.zeros_like(water)
+    Y = cv2.cvtColor(np.asarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    prof = shore_luma_profile(Y, water)
+    crest, base = max(prof[1], prof[-1]), max(prof[3], prof[-3])
+    if not (np.isfinite(crest) and np.isfinite(base)) or crest <= base:
+        return np.zeros_like(water)
+    level = base + BRIGHT_LAND_LEVEL * (crest - base)
+    Ys = cv2.GaussianBlur(Y, (0, 0), SHORE_LUMA_SIGMA_PX, borderType=cv2.BORDER_REPLICATE)
+    d = cv2.distanceTransform(water.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    out = water & (d >= BRIGHT_LAND_MIN_PX) & (Ys >= level)
+    if BRIGHT_LAND_GROW_PX > 0 and out.any():
+        n = 2 * int(BRIGHT_LAND_GROW_PX) + 1
+        k = cv2.getStructuringElement(cv2.MORPH_CROSS, (n, n))
+        out = cv2.dilate(out.astype(np.uint8), k).astype(bool) & water
+    return out
 
 
 POND_MIN_BLUENESS = 0.25
@@ -676,7 +791,8 @@ class ChartClassification:
 
     Attributes:
         free: (H, W) bool, the cleaned mask (True = water, allowed).
-        raw_water: (H, W) bool, water straight from the cluster colours, before cleaning.
+        raw_water: (H, W) bool, water from the cluster colours and the pixel-by-pixel
+            shore steps (imagery: the shore ridge, :func:`bright_land`), before cleaning.
         two_level: True when the image was read directly as black (forbidden) / white.
         clusters: the colour clusters (None for a two-level image).
         water_clusters, ink_clusters, mixed_clusters: (n_clusters,) bool (None for a
@@ -727,7 +843,9 @@ def classify_chart(rgb, *, n_clusters=None, water_color=None, water_pixel=None,
         # imagery: a bright shore line, no ink; a "thin" cluster there is the blend along
         # the shore, already decided pixel by pixel
         ink = np.zeros_like(ink)
-    free = clean_mask(raw, ink[clusters.labels] if ink.any() else None)
+        raw = raw & ~bright_land(rgb, raw)
+    free = clean_mask(raw, ink[clusters.labels] if ink.any() else None,
+                      ink_labels=clusters.labels)
     if levels is not None:
         free = keep_clear_ponds(raw, free, beta, 0.5 * (bw + bl), bw)
     return ChartClassification(free=free, raw_water=raw, two_level=False, clusters=clusters,
@@ -857,6 +975,15 @@ class MaskComparison:
         phantom: bodies of the mask on truth land only.
         max_boundary_shift_px: largest distance from a wrongly classified pixel to the
             truth's land/water boundary (0 when the masks agree).
+        n_truth_land_bodies: 8-connected land bodies (islands, the mainland) of the truth.
+        land_bodies_erased: truth land bodies with no land of the mask at all.
+        land_px_lost: truth land pixels the mask calls water.
+        inland_px_lost: of those, the pixels 2 px or more from the truth's water (distance
+            between pixel centres; the image edge is not water).
+        land_specks, land_speck_px: land components (8-connected) of the mask on truth
+            water only (ink kept as land, a bright patch read as land), and their pixels.
+        max_shore_shift_px: max_boundary_shift_px without the land specks: how far the
+            shore itself moved.
     """
 
     iou: float
@@ -867,6 +994,18 @@ class MaskComparison:
     merged: int
     phantom: int
     max_boundary_shift_px: float
+    n_truth_land_bodies: int = 0
+    land_bodies_erased: int = 0
+    land_px_lost: int = 0
+    inland_px_lost: int = 0
+    land_specks: int = 0
+    land_speck_px: int = 0
+    max_shore_shift_px: float = 0.0
+
+    @property
+    def land_kept(self) -> bool:
+        """No truth land body erased and no land pixel 2 px or more from water lost."""
+        return self.land_bodies_erased == 0 and self.inland_px_lost == 0
 
     @property
     def connectivity_preserved(self) -> bool:
@@ -875,7 +1014,8 @@ class MaskComparison:
 
 
 def compare_masks(truth, free) -> MaskComparison:
-    """IoU and water-body correspondence of `free` against `truth` ((H, W) bool each)."""
+    """IoU, water-body correspondence and land kept of `free` against `truth` ((H, W) bool
+    each, True = water)."""
     from scipy import ndimage
 
     truth = np.asarray(truth, dtype=bool)
@@ -891,15 +1031,36 @@ def compare_masks(truth, free) -> MaskComparison:
     ti, fj = pairs // nf, pairs % nf
     per_truth = np.bincount(ti, minlength=nt)[1:]
     per_free = np.bincount(fj, minlength=nf)[1:]
+    # land: every truth land body keeps land, every pixel 2+ px inland stays land
+    land, our_land = ~truth, ~free
+    nl, ll = cv2.connectedComponents(land.astype(np.uint8), connectivity=8)
+    kept = np.zeros(nl, dtype=bool)
+    kept[ll[land & our_land]] = True
+    lost_land = land & free
+    inland = ndimage.distance_transform_edt(land) >= 2.0 if lost_land.any() else land
+    ns, ls = cv2.connectedComponents(our_land.astype(np.uint8), connectivity=8)
+    on_land = np.zeros(ns, dtype=bool)
+    on_land[ls[our_land & land]] = True
+    speck = np.flatnonzero(~on_land[1:]) + 1
+    in_speck = np.isin(ls, speck) if speck.size else np.zeros_like(land)
     wrong = truth != free
+    shift, shore_shift = 0.0, 0.0
     if wrong.any():
         edge = truth ^ ndimage.binary_erosion(truth, border_value=1)  # truth water rim
         edge |= (~truth) ^ ndimage.binary_erosion(~truth, border_value=1)  # truth land rim
-        shift = float(ndimage.distance_transform_edt(~edge)[wrong].max()) if edge.any() \
-            else float("inf")
-    else:
-        shift = 0.0
+        if edge.any():
+            dist = ndimage.distance_transform_edt(~edge)
+            shift = float(dist[wrong].max())
+            shore = wrong & ~in_speck
+            shore_shift = float(dist[shore].max()) if shore.any() else 0.0
+        else:
+            shift = shore_shift = float("inf")
     return MaskComparison(iou=iou, n_truth_bodies=nt - 1, n_bodies=nf - 1,
                           lost=int((per_truth == 0).sum()), split=int((per_truth > 1).sum()),
                           merged=int((per_free > 1).sum()), phantom=int((per_free == 0).sum()),
-                          max_boundary_shift_px=shift)
+                          max_boundary_shift_px=shift, n_truth_land_bodies=nl - 1,
+                          land_bodies_erased=int((~kept[1:]).sum()),
+                          land_px_lost=int(lost_land.sum()),
+                          inland_px_lost=int((lost_land & inland).sum()),
+                          land_specks=int(speck.size), land_speck_px=int(in_speck.sum()),
+                          max_shore_shift_px=shore_shift)
