@@ -10,24 +10,230 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from maps.georef import Georef
 
 FAR_M = 1.0e7
 """Clearance held by a chart with no land at all (metres)."""
 
+# --- the clearance field -------------------------------------------------------------------
+# Bilinear interpolation of a distance field between cell centres over-reads it wherever the
+# field is convex: near every convex corner of the land (a cone; at the corner itself, the
+# centre of an interpolation cell, the mean of the four nodes is 0.30 px for a true 0), and a
+# little everywhere a corner is the nearest land. clearance_field() gives node values whose
+# interpolant is provably below the true distance; the numbers below bound how much the
+# interpolant of the exact distance can over-read inside one quarter of an interpolation cell
+# (a half-pixel square, side h = 0.5 px, between a cell centre, a pixel corner and two edge
+# midpoints), for a cone of apex c (a convex land corner: the only place the distance to a
+# union of squares is curved the wrong way). They are measured by tests/test_maps.py
+# (test_cone_overshoot_constants_bound_the_measured_overshoot) on a 1201 x 1201 sampling
+# plus its Lipschitz margin.
+
+CONE_APEX_PX = 0.148
+"""Apex of the cone at the quarter's own pixel-corner vertex z0: over-read <=
+CONE_APEX_PX * (1 - w_z0(p)) (w_z0 the bilinear weight of z0; 0.1464 px measured, the
+first-order limit at the apex is h (1 - 1/sqrt 2))."""
+
+CONE_NEAR_PX = (  # (|c - z0|^2 in px^2, over-read bound in px for every apex that far or farther)
+    (1, 0.0476), (2, 0.0312), (4, 0.0224), (5, 0.0192), (8, 0.0151), (9, 0.0148),
+    (10, 0.0138), (13, 0.0121), (16, 0.0114), (17, 0.0109), (18, 0.0106), (20, 0.0101),
+    (25, 0.0095), (26, 0.0092), (29, 0.0087), (32, 0.0084), (34, 0.0082), (36, 0.0082))
+"""Apex elsewhere, |c - z0| = r px: the largest measured over-read for any apex at least r
+from z0 (sampled 1201 x 1201 for r <= 6 px, + 0.0025 px, more than the sampling margin),
+and never below the far bound just beyond 6 px."""
+
+
+def cone_far_px(r_px):
+    """Over-read bound (px) for an apex r_px > 6 px from z0: (h^2 / 8)(sup f_xx + sup f_yy)
+    for the cone f at distance m = 2 r - sqrt 2 half-pixels, the angle spread over the
+    quarter adding at most 2.23 / m to sin^2 + cos^2 = 1."""
+    m = 2.0 * np.asarray(r_px, dtype=float) - np.sqrt(2.0)
+    return (1.0 + 2.23 / m) / (16.0 * m)
+
+
+_CONE_NEAR_R2 = np.array([q for q, _ in CONE_NEAR_PX], dtype=float)
+_CONE_NEAR_V = np.array([v for _, v in CONE_NEAR_PX], dtype=float)
+
+
+def _cone_overshoot_bound(r_px: np.ndarray) -> np.ndarray:
+    """Over-read bound (px) for the nearest convex corner other than z0 at r_px from z0."""
+    r = np.asarray(r_px, dtype=float)
+    k = np.searchsorted(_CONE_NEAR_R2, r * r - 1e-9, side="left")
+    near = _CONE_NEAR_V[np.minimum(k, len(_CONE_NEAR_V) - 1)]
+    return np.where(k < len(_CONE_NEAR_V), near, cone_far_px(np.maximum(r, 6.0)))
+
+
+def _distance_px(mask: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance (float64, grid steps) from every nonzero pixel of `mask` to
+    the nearest zero one (OpenCV's exact transform, see :func:`_exact_float64`)."""
+    d = cv2.distanceTransform(mask.astype(np.uint8, copy=False), cv2.DIST_L2,
+                              cv2.DIST_MASK_PRECISE)
+    return _exact_float64(d)
+
+
+def _exact_float64(d: np.ndarray) -> np.ndarray:
+    """A lattice distance from OpenCV (float32) in float64, exactly: the squared distance is
+    an integer, recovered by rounding below 4e6 (2000 steps; checked against SciPy's float64
+    transform); farther, the float32 value less 4e-7 of it (a bound of its rounding)."""
+    d = d.astype(np.float64)
+    n = np.rint(d * d)
+    return np.where(n < 4.0e6, np.sqrt(n), d * (1.0 - 4e-7))
+
+
+def _l1_envelope(v: np.ndarray) -> np.ndarray:
+    """The largest field below `v` whose axis neighbours differ by at most 1 (grid units):
+    min over nodes k of v_k + |i - i_k| + |j - j_k|, separable, by cumulative minima."""
+    out = v
+    for axis in (0, 1):
+        n = out.shape[axis]
+        idx = np.arange(n, dtype=float).reshape((-1, 1) if axis == 0 else (1, -1))
+        fwd = np.minimum.accumulate(out - idx, axis=axis)
+        fwd += idx
+        rev = np.flip(np.minimum.accumulate(np.flip(out + idx, axis), axis=axis), axis)
+        rev -= idx
+        out = np.minimum(out, np.minimum(fwd, rev, out=fwd))
+    return out
+
+
+def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
+    """:func:`clearance_field` in pixels (see there); needs both land and water."""
+    free = np.asarray(free, dtype=bool)
+    land = ~free
+    H, W = free.shape
+    s2 = np.sqrt(2.0)
+    # exact distance to the land squares on the half-pixel lattice: lattice point (I, J) is
+    # I/2 px down and J/2 px right of the NW corner; the nearest point of a union of pixel
+    # squares from a lattice point is itself a lattice point in a land square. Four
+    # sub-lattices: nodes (pixel centres, H x W), corners ((H+1) x (W+1)), points on the
+    # vertical pixel edges (H x (W+1), between horizontal neighbours) and on the horizontal
+    # ones ((H+1) x W, between vertical neighbours).
+    on_land = np.zeros((2 * H + 1, 2 * W + 1), np.uint8)
+    on_land[1::2, 1::2] = land
+    on_land = cv2.dilate(on_land, np.ones((3, 3), np.uint8))
+    np.subtract(1, on_land, out=on_land)
+    d2 = cv2.distanceTransform(on_land, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dn = 0.5 * _exact_float64(d2[1::2, 1::2])
+    dc = 0.5 * _exact_float64(d2[0::2, 0::2])
+    dv = 0.5 * _exact_float64(d2[1::2, 0::2])
+    dh = 0.5 * _exact_float64(d2[0::2, 1::2])
+    del d2, on_land
+    # convex corners of the land: pixel corners with exactly one land pixel among the four
+    # around them; the nearest one other than the corner itself
+    lp = np.pad(land, 1)
+    wp = np.pad(free, 1)
+    n_land = (lp[:-1, :-1].astype(np.int8) + lp[:-1, 1:] + lp[1:, :-1] + lp[1:, 1:])
+    n_water = (wp[:-1, :-1].astype(np.int8) + wp[:-1, 1:] + wp[1:, :-1] + wp[1:, 1:])
+    convex = (n_land == 1) & (n_water >= 1)
+    # a corner on the chart's edge is the nearest land of no point on the chart: the cone
+    # region beyond it lies outside
+    convex[[0, -1], :] = False
+    convex[:, [0, -1]] = False
+    s_far = np.zeros((H + 1, W + 1))
+    if convex.any():
+        r_other = _distance_px(~convex)
+        cp = np.pad(convex, 1)
+        ring1 = cp[:-2, 1:-1] | cp[2:, 1:-1] | cp[1:-1, :-2] | cp[1:-1, 2:]
+        ring2 = cp[:-2, :-2] | cp[:-2, 2:] | cp[2:, :-2] | cp[2:, 2:]
+        r_other[convex] = np.where(ring1, 1.0, np.where(ring2, s2, 2.0))[convex]
+        # a corner farther than d(z0) + sqrt 2 is no point's nearest land in the quarter
+        rel = r_other <= dc + s2 + 1e-3
+        s_far[rel] = _cone_overshoot_bound(r_other[rel])
+    # slack at every lattice point: the largest over-read bound of the water quarters around
+    # it (a quarter of pixel P at its corner z0 has the bound s_far(z0) at its four
+    # vertices; where z0 is a convex corner and the land pixel lies across z0 from P, also
+    # CONE_APEX_PX at its three other vertices)
+    sc = np.where(n_water > 0, s_far, 0.0)
+    m_v = np.maximum(s_far[:-1], s_far[1:])  # (H, W+1): the two ends of a vertical edge
+    m_h = np.maximum(s_far[:, :-1], s_far[:, 1:])  # (H+1, W): of a horizontal edge
+    sn = np.where(free, np.maximum(m_v[:, :-1], m_v[:, 1:]), 0.0)
+    wv = np.zeros((H, W + 1), bool)
+    wv[:, :-1] |= free
+    wv[:, 1:] |= free
+    sv = np.where(wv, m_v, 0.0)
+    wh = np.zeros((H + 1, W), bool)
+    wh[:-1] |= free
+    wh[1:] |= free
+    sh = np.where(wh, m_h, 0.0)
+    ci, cj = np.nonzero(convex)
+    for dr in (0, 1):
+        for dcol in (0, 1):
+            r, c = ci - dr, cj - dcol  # pixel (r, c) has the convex corner at (dr, dcol)
+            ok = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+            r, c = r[ok], c[ok]
+            ra, ca = r + 2 * dr - 1, c + 2 * dcol - 1  # the pixel across the corner
+            inside = (ra >= 0) & (ra < H) & (ca >= 0) & (ca < W)
+            keep = np.zeros(r.shape, bool)
+            keep[inside] = land[ra[inside], ca[inside]]
+            keep &= free[r, c]
+            r, c = r[keep], c[keep]
+            if r.size:
+                sn[r, c] = np.maximum(sn[r, c], CONE_APEX_PX)
+                sv[r, c + dcol] = np.maximum(sv[r, c + dcol], CONE_APEX_PX)
+                sh[r + dr, c] = np.maximum(sh[r + dr, c], CONE_APEX_PX)
+    tn, tc, tv, th = dn - sn, dc - sc, dv - sv, dh - sh  # the interpolant's ceilings
+    # the half-pixel band outside the outermost centres holds the edge value: a lattice point
+    # on the chart's edge bounds the interpolant at its projection (top/bottom, then sides)
+    for i in (0, -1):
+        np.minimum(tn[i], th[i], out=tn[i])
+        np.minimum(tv[i], tc[i], out=tv[i])
+    for j in (0, -1):
+        np.minimum(tn[:, j], tv[:, j], out=tn[:, j])
+        np.minimum(th[:, j], tc[:, j], out=th[:, j])
+    # nodes: the exact distance in water; on land minus the distance to the nearest water
+    # centre less half a pixel
+    v = np.where(free, dn, 0.5 - _distance_px(land))
+    # lower every node by the largest excess of the bounds it takes part in (itself, the
+    # edge points and corners between it and its neighbours): each mean then drops by at
+    # least its own excess
+    drop = np.maximum(v - tn, 0.0)
+    x = 0.5 * (v[:, :-1] + v[:, 1:]) - tv[:, 1:W]
+    np.maximum(drop[:, :-1], x, out=drop[:, :-1])
+    np.maximum(drop[:, 1:], x, out=drop[:, 1:])
+    x = 0.5 * (v[:-1] + v[1:]) - th[1:H]
+    np.maximum(drop[:-1], x, out=drop[:-1])
+    np.maximum(drop[1:], x, out=drop[1:])
+    x = 0.25 * (v[:-1, :-1] + v[:-1, 1:] + v[1:, :-1] + v[1:, 1:]) - tc[1:H, 1:W]
+    for view in (drop[:-1, :-1], drop[:-1, 1:], drop[1:, :-1], drop[1:, 1:]):
+        np.maximum(view, x, out=view)
+    v -= drop
+    # axis neighbours at most 1 px apart (lowering keeps every bound above)
+    return _l1_envelope(v)
+
 
 def clearance_field(free: np.ndarray, meters_per_pixel: float) -> np.ndarray:
-    """Signed distance to the land/water boundary in metres at every cell centre.
+    """Signed clearance in metres at every cell centre: positive in water, negative on land.
 
-    Positive in water, negative on land. A cell's value is its centre's distance to the
-    nearest cell centre of the other kind (``scipy.ndimage.distance_transform_edt``) less
-    half a pixel, so bilinear interpolation between a water cell (+res/2) and a land cell
-    (-res/2) crosses zero on the boundary between them. An all-water chart holds
-    :data:`FAR_M` everywhere (an all-land one ``-FAR_M``), finite so that interpolation and
-    the kernels never meet inf.
+    Contract, everywhere on the chart (x in [0, H res], y in [0, W res]) where the bilinear
+    interpolant of these values with cell centres as nodes is evaluated
+    (:meth:`OccupancyGrid.clearance_at`, ``clearance_north_up`` in the kernels and CasADi,
+    the edge value held in the half-pixel band outside the outermost centres):
+
+    * **a lower bound**: the interpolant never exceeds the exact Euclidean distance from the
+      point to the union of the land pixels taken as closed squares (on land that distance
+      is 0, so the interpolant is <= 0 there: no land point reads as water);
+    * **Lipschitz**: axis-neighbour values differ by at most ``res``, so the interpolant has
+      |d/dx|, |d/dy| <= 1 (|grad| <= sqrt 2) everywhere;
+    * **close**: in water a node is at most 0.5 px below its exact distance (it is lowered
+      only where the bound needs it: by 0.30-0.38 px at a node next to a convex land corner,
+      by the same along the straight run of nodes behind it, a few hundredths of a pixel
+      near other corners, not at all beside straight shores); between nodes the interpolant
+      of even the exact values can read up to 0.5 px low in a channel 2 px wide (0.71 px
+      between four diagonal islets), so no bilinear lower bound is closer there. On land the
+      nodes hold minus the distance from the centre to the nearest water centre, less half
+      a pixel (only ever lowered).
+
+    How: the exact distance to the land squares is computed on the half-pixel lattice
+    (centres, edge midpoints, pixel corners; one exact EDT). On each half-pixel square
+    between lattice points (a quarter of an interpolation cell) the interpolant of the
+    nodes is bilinear, and so is the interpolant of the lattice values; the latter
+    over-reads the exact distance only through the cone of a convex land corner, by at most
+    the bounds above (CONE_APEX_PX, CONE_NEAR_PX, cone_far_px). So it is enough that at
+    every lattice point the nodes' interpolant is below the exact distance less the bound
+    of the quarters around it: the nodes are lowered to satisfy that, then to the
+    Lipschitz envelope. An all-water chart holds :data:`FAR_M` everywhere (an all-land one
+    ``-FAR_M``), finite so that interpolation and the kernels never meet inf.
     """
     free = np.asarray(free, dtype=bool)
     res = float(meters_per_pixel)
@@ -35,9 +241,7 @@ def clearance_field(free: np.ndarray, meters_per_pixel: float) -> np.ndarray:
         return np.full(free.shape, FAR_M)
     if not free.any():
         return np.full(free.shape, -FAR_M)
-    to_land = ndimage.distance_transform_edt(free)  # 0 on land
-    to_water = ndimage.distance_transform_edt(~free)  # 0 in water
-    return np.where(free, (to_land - 0.5) * res, -(to_water - 0.5) * res)
+    return clearance_nodes_px(free) * res
 
 
 @dataclass(frozen=True, eq=False)

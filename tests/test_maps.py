@@ -9,13 +9,15 @@ import os
 import cv2
 import numpy as np
 import pytest
-from scipy import ndimage
 from PIL import Image, TiffImagePlugin
+from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from maps import chart
 from maps.chart import (clean_mask, compare_masks, fill_ink, load_chart, load_grid, read_image,
                         two_level_mask)
 from maps.errors import ChartError, InputError
+from maps import grid as grid_mod
 from maps.georef import (Georef, PixelAffine, format_world_file, read_chart_georeference,
                          read_geotiff_affine)
 from tools import plan_from_chart
@@ -207,6 +209,169 @@ def test_bundled_chart_is_the_papers_size_and_mostly_navigable():
     assert abs(lat - 49.03) < 0.05 and abs(lon + 58.1) < 0.06
     # clearance: positive in water, negative on land, in metres
     assert np.all(grid.clearance_m[grid.free] > 0) and np.all(grid.clearance_m[~grid.free] < 0)
+
+
+# --- the clearance field: a lower bound of the exact distance to the land squares ------
+def _exact_distance_to_land(free, res, xy):
+    """Exact Euclidean distance from points (x north, y east) to the union of the land
+    pixels as closed squares, computed independently of maps.grid: point-to-square distances
+    over every land pixel whose centre is within the nearest centre's distance + 0.21 px
+    (no other square can be nearer: d(p, S) >= |p - c_S| - res/sqrt 2, and the square of the
+    nearest centre c_0 has d <= |p - c_0| - res/2)."""
+    H, W = free.shape
+    rr, cc = np.nonzero(~free)
+    cen = np.stack([(H - rr - 0.5) * res, (cc + 0.5) * res], -1)
+    tree = cKDTree(cen)
+    k = min(32, len(cen))
+    while True:
+        dist, idx = tree.query(xy, k=k)
+        dist, idx = dist.reshape(len(xy), -1), idx.reshape(len(xy), -1)
+        if k == len(cen) or np.all(dist[:, -1] > dist[:, 0] + 0.25 * res):
+            break
+        k = min(4 * k, len(cen))
+    q = cen[idx]
+    dx = np.maximum(np.abs(xy[:, None, 0] - q[..., 0]) - 0.5 * res, 0.0)
+    dy = np.maximum(np.abs(xy[:, None, 1] - q[..., 1]) - 0.5 * res, 0.0)
+    return np.sqrt(dx * dx + dy * dy).min(axis=1)
+
+
+def _bilinear_nodes(grid, values, xy):
+    """Bilinear interpolation of (H, W) node values (row 0 north) with cell centres as nodes,
+    the edge value held outside: the same rule as OccupancyGrid.clearance_at, written out."""
+    H, W = grid.shape
+    res = grid.meters_per_pixel
+    fi = np.clip(xy[:, 0] / res - 0.5, 0, H - 1)  # continuous row index counted from south
+    fj = np.clip(xy[:, 1] / res - 0.5, 0, W - 1)
+    i0 = np.minimum(np.floor(fi).astype(int), max(H - 2, 0))
+    j0 = np.minimum(np.floor(fj).astype(int), max(W - 2, 0))
+    i1, j1 = np.minimum(i0 + 1, H - 1), np.minimum(j0 + 1, W - 1)
+    a, b = fi - i0, fj - j0
+    f = np.asarray(values)[::-1]
+    return ((1 - a) * (1 - b) * f[i0, j0] + (1 - a) * b * f[i0, j1] + a * (1 - b) * f[i1, j0]
+            + a * b * f[i1, j1])
+
+
+def _points_near_coast(grid, n, rng, band_px=4):
+    H, W = grid.shape
+    res = grid.meters_per_pixel
+    f = grid.free.astype(np.uint8)
+    k = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
+    near = cv2.dilate(f, k).astype(bool) & cv2.dilate(1 - f, k).astype(bool)
+    rr, cc = np.nonzero(near)
+    pick = rng.integers(0, len(rr), n)
+    near_xy = np.stack([(H - rr[pick] - rng.random(n)) * res, (cc[pick] + rng.random(n)) * res], -1)
+    anywhere = np.stack([rng.random(n // 4) * H * res, rng.random(n // 4) * W * res], -1)
+    edge = rng.random(n // 8) * 0.5 * res  # the half-pixel band outside the outermost centres
+    along = rng.random(n // 8)
+    band = np.concatenate([np.stack([edge, along * W * res], -1),
+                           np.stack([H * res - edge, along * W * res], -1),
+                           np.stack([along * H * res, edge], -1),
+                           np.stack([along * H * res, W * res - edge], -1)])
+    return np.concatenate([near_xy, anywhere, band])
+
+
+def _clearance_grids():
+    grids = []
+    for tp in sorted(glob.glob(os.path.join(CHARTS, "*_truth.png"))):
+        name = os.path.basename(tp)[: -len("_truth.png")]
+        grids.append(pytest.param(name, tp, id=f"{name}-truth"))
+    for path in (BUNDLED, os.path.join(CHARTS, "stockholm_imagery.jpg"),
+                 os.path.join(CHARTS, "kvarken_imagery.jpg")):
+        grids.append(pytest.param(os.path.basename(path), path, id=os.path.basename(path)))
+    return grids
+
+
+@pytest.mark.parametrize("name,path", _clearance_grids())
+def test_clearance_is_a_lower_bound_of_the_exact_distance_near_real_coasts(name, path):
+    """Random points near real coasts (and anywhere, and in the edge band): the interpolated
+    clearance never exceeds the exact distance to the land squares (so it is <= 0 on land),
+    every water node is within half a pixel of its exact distance, and between nodes the
+    field loses at most half a pixel beyond what plain bilinear interpolation of the node
+    distances itself loses (0.5 px in a channel 2 px wide; no bilinear lower bound does
+    better there)."""
+    grid = load_grid(path, meters_per_pixel=10.0 if path.endswith("_truth.png") else None)
+    res = grid.meters_per_pixel
+    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    xy = _points_near_coast(grid, 6000, rng)
+    exact = _exact_distance_to_land(grid.free, res, xy)
+    read = grid.clearance_at(xy)
+    assert np.all(read <= exact + 1e-9 * res), \
+        f"{name}: over-reads by up to {(read - exact).max() / res:.4f} px"
+    H, W = grid.shape
+    r, c = np.mgrid[:H, :W]
+    nodes_xy = grid.rc_to_xy(np.stack([r.ravel(), c.ravel()], -1))
+    exact_nodes = _exact_distance_to_land(grid.free, res, nodes_xy).reshape(H, W)
+    water = grid.free
+    assert np.all(exact_nodes[water] - grid.clearance_m[water] <= 0.5 * res), name
+    assert np.all(grid.clearance_m[water] > 0) and np.all(grid.clearance_m[~water] < 0)
+    # the plain interpolation of the signed node distances (exact in water; on land minus
+    # the distance to the nearest water centre less half a pixel) already reads low near
+    # ridges; the field may lose at most half a pixel more than that
+    depth = ndimage.distance_transform_edt(~water) * res - 0.5 * res
+    plain = _bilinear_nodes(grid, np.where(water, exact_nodes, -depth), xy)
+    inherent = np.maximum(exact - plain, 0.0)
+    on_water = grid.is_free(xy)
+    assert np.all((exact - read)[on_water] <= 0.5 * res + inherent[on_water] + 1e-9 * res), name
+
+
+def test_clearance_is_lipschitz_and_exact_beside_a_straight_shore():
+    free = np.ones((40, 30), bool)
+    free[:, :12] = False  # a straight shore: no convex corner, nothing to correct
+    grid = grid_mod.OccupancyGrid(free=free, meters_per_pixel=10.0)
+    assert np.array_equal(grid.clearance_m[:, 12:], np.tile((np.arange(18) + 0.5) * 10.0, (40, 1)))
+    for f in (free, _truth("kvarken_islets"), _truth("stockholm")):
+        g = grid_mod.OccupancyGrid(free=f, meters_per_pixel=7.0)
+        for axis in (0, 1):
+            assert np.abs(np.diff(g.clearance_m, axis=axis)).max() <= 7.0 * (1 + 1e-12)
+    # one convex corner: the interpolant at the corner itself (the exact nodes read 0.30 px
+    # there) is brought to <= 0, the nodes beside it lose 0.30 px, no more than needed
+    free = np.ones((12, 12), bool)
+    free[6:, :6] = False
+    g = grid_mod.OccupancyGrid(free=free, meters_per_pixel=1.0)
+    corner = np.array([6.0, 6.0])  # x = H - 6 rows, y = 6 cols: the corner of the land
+    assert g.clearance_at(corner) <= 0.0
+    assert 0.5 - g.clearance_m[5, 5] == pytest.approx(0.302, abs=0.005)  # beside the land
+    assert 0.5 - g.clearance_m[6, 6] == pytest.approx(0.302, abs=0.005)
+
+
+def _cone_overshoot(apex, n=401):
+    """Largest over-read of the bilinear interpolation of |p - apex| over the unit square
+    (apex in half-pixel units) and, for an apex at the origin, the largest ratio of it to
+    1 - w_origin(p); sampled n x n (the tests' margin covers the spacing)."""
+    t = np.linspace(0.0, 1.0, n)
+    T, S = np.meshgrid(t, t, indexing="ij")
+    f = lambda x, y: np.hypot(x - apex[0], y - apex[1])  # noqa: E731
+    over = ((1 - T) * (1 - S) * f(0, 0) + T * (1 - S) * f(1, 0) + (1 - T) * S * f(0, 1)
+            + T * S * f(1, 1)) - f(T, S)
+    w = (1 - T) * (1 - S)
+    ratio = np.where(w < 1 - 1e-12, over / np.maximum(1 - w, 1e-12), 0.0)
+    return over.max(), ratio.max()
+
+
+def test_cone_overshoot_constants_bound_the_measured_overshoot():
+    """The constants maps.grid builds its bound on: measured here (in pixels, quarter side
+    0.5 px) with the sampling margin: the over-read of B - f changes by at most
+    (sqrt 2 + 1) per unit, so the max over the square is within (sqrt 2 + 1) * spacing/sqrt 2
+    of the sampled one."""
+    n = 401
+    margin = (np.sqrt(2) + 1) * (1.0 / (n - 1)) / np.sqrt(2)  # half-pixel units
+    # apex at the quarter's corner: the ratio to 1 - w is largest at the apex itself, where
+    # to first order it is 1 - 1/sqrt 2 (along the diagonal); sampled, it stays below
+    _, ratio = _cone_overshoot((0.0, 0.0), n)
+    assert ratio <= 1 - 1 / np.sqrt(2)
+    assert 0.5 * (1 - 1 / np.sqrt(2)) + 0.001 <= grid_mod.CONE_APEX_PX
+    measured = {}
+    for a in range(-6, 7):
+        for b in range(-6, 7):
+            if (a, b) != (0, 0) and a * a + b * b <= 36:
+                over, _ = _cone_overshoot((2.0 * a, 2.0 * b), n)
+                measured[a * a + b * b] = max(measured.get(a * a + b * b, 0.0), 0.5 * (over + margin))
+    for q, v in measured.items():
+        assert grid_mod._cone_overshoot_bound(np.array([np.sqrt(q)]))[0] >= v, q
+    for r in (6.5, 7.0, 9.0, 15.0):  # the far bound (analytic) against the sampled over-read
+        worst = max(0.5 * _cone_overshoot((2.0 * r * np.cos(th), 2.0 * r * np.sin(th)), 401)[0]
+                    for th in np.linspace(0, 2 * np.pi, 24, endpoint=False))
+        assert grid_mod.cone_far_px(r) >= worst, r
 
 
 # --- georeference -------------------------------------------------------------------------
