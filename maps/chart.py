@@ -110,6 +110,69 @@ def _image_format(data: bytes) -> str | None:
     return None
 
 
+_DECODER_FAULTS = {
+    # libjpeg's warnings for damaged data (the image is then completed with grey or garbage);
+    # "N extraneous bytes before marker" (junk after a complete scan) is not among them
+    "JPEG": ("premature end", "corrupt jpeg data: bad", "huffman", "invalid",
+             "bogus", "unsupported marker", "inconsistent progression", "not enough"),
+    "PNG": ("libpng error", "crc error", "not enough image data", "too much image data",
+            "incorrect data check", "bad adaptive filter", "decompression error"),
+    "TIFF": ("error", "corrupt", "premature", "truncated"),
+}
+
+
+class _DecoderMessages:
+    """Capture what the codec libraries under OpenCV print to stderr (file descriptor 2)
+    while an image is decoded, so that none of it reaches the user's terminal and a
+    warning that means damaged data can be turned into an error. Decoding is serialised
+    (the descriptor is the process's); where fd 2 cannot be redirected nothing is captured.
+    """
+
+    import threading as _threading
+
+    _lock = _threading.Lock()
+
+    def __init__(self):
+        self.text = ""
+
+    def __enter__(self):
+        import sys
+        import tempfile
+
+        self._lock.acquire()
+        self._saved = None
+        try:
+            sys.stderr.flush()
+            self._tmp = tempfile.TemporaryFile()
+            self._saved = os.dup(2)
+            os.dup2(self._tmp.fileno(), 2)
+        except (OSError, ValueError, AttributeError):
+            self._saved = None
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            if self._saved is not None:
+                os.dup2(self._saved, 2)
+                os.close(self._saved)
+                self._tmp.seek(0)
+                self.text = self._tmp.read().decode("utf-8", "replace")
+            if getattr(self, "_tmp", None) is not None:
+                self._tmp.close()
+        finally:
+            self._lock.release()
+        return False
+
+    def fault(self, fmt: str) -> str | None:
+        """The first captured line that reports damaged `fmt` data, or None."""
+        keys = _DECODER_FAULTS.get(fmt, ())
+        for line in self.text.splitlines():
+            low = line.strip().lower()
+            if low and "extraneous bytes" not in low and any(k in low for k in keys):
+                return line.strip()
+        return None
+
+
 def read_image(path) -> np.ndarray:
     """Load a chart image: (H, W, 3) uint8 RGB.
 
@@ -141,13 +204,21 @@ def read_image(path) -> np.ndarray:
     log = cv2.utils.logging
     old_level = log.getLogLevel()
     log.setLogLevel(log.LOG_LEVEL_ERROR)  # GeoTIFF tags make libtiff warn
+    said = _DecoderMessages()
     try:
-        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        with said:
+            img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:
         raise ChartError(f"chart image {path}: cannot decode the {fmt} data "
                          f"({str(exc).strip().splitlines()[-1]})") from None
     finally:
         log.setLogLevel(old_level)
+    # a decoder that half-succeeds (libjpeg fills a truncated or damaged scan with grey and
+    # only warns) is an error too: its own words name the fault
+    fault = said.fault(fmt)
+    if fault is not None:
+        raise ChartError(f"chart image {path}: corrupt or truncated {fmt} data "
+                         f"(the decoder says: {fault})")
     if img is None or img.size == 0:
         raise ChartError(f"chart image {path}: cannot decode the {fmt} data (corrupt file?)")
     if img.dtype == np.uint16:

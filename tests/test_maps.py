@@ -647,6 +647,18 @@ def _bad_inputs(tmp_path):
     trunc = tmp_path / "trunc.png"
     trunc.write_bytes(good[: len(good) // 2])
     cases["truncated PNG"] = [str(trunc)]
+    jpeg = open(os.path.join(CHARTS, "stockholm_imagery.jpg"), "rb").read()
+    half = tmp_path / "half.jpg"  # cut in the middle of the scan, end marker still there
+    half.write_bytes(jpeg[: len(jpeg) // 2] + b"\xff\xd9")
+    cases["truncated JPEG with its end marker"] = [str(half)]
+    damaged = bytearray(jpeg)
+    damaged[len(damaged) // 2] ^= 0xFF
+    dmg = tmp_path / "damaged.jpg"
+    dmg.write_bytes(bytes(damaged))
+    cases["damaged JPEG"] = [str(dmg)]
+    png_end = tmp_path / "cut.png"  # truncated PNG with an IEND chunk appended
+    png_end.write_bytes(good[: len(good) // 2] + good[-12:])
+    cases["truncated PNG with IEND"] = [str(png_end)]
     land = tmp_path / "land.png"
     _write_rgb(land, np.full((50, 50, 3), (240, 228, 180), np.uint8))
     cases["all-land image"] = [str(land)]
@@ -661,8 +673,9 @@ def _bad_inputs(tmp_path):
 
 
 @pytest.mark.parametrize("case", ["missing file", "text file named .png", "truncated PNG",
-                                  "all-land image", "all-water image", "1x1 image",
-                                  "negative scale"])
+                                  "truncated JPEG with its end marker", "damaged JPEG",
+                                  "truncated PNG with IEND", "all-land image",
+                                  "all-water image", "1x1 image", "negative scale"])
 def test_cli_bad_input_is_one_line_exit_2_nothing_written(case, tmp_path, capfd):
     argv = _bad_inputs(tmp_path)[case]
     out = tmp_path / "out"
@@ -674,6 +687,27 @@ def test_cli_bad_input_is_one_line_exit_2_nothing_written(case, tmp_path, capfd)
     assert len(lines) == 1 and lines[0].startswith("error: "), captured.err
     assert captured.out == ""
     assert not out.exists() and set(os.listdir(tmp_path)) == before  # nothing written
+
+
+def test_a_decoder_that_half_succeeds_is_an_error_and_prints_nothing(tmp_path, capfd):
+    """libjpeg decodes a scan cut short (or damaged) with only a warning, filling the rest
+    with grey that would read as land; that is an error naming the file, and neither libjpeg
+    nor libpng prints its own line."""
+    jpeg = open(os.path.join(CHARTS, "stockholm_imagery.jpg"), "rb").read()
+    p = tmp_path / "half.jpg"
+    p.write_bytes(jpeg[: len(jpeg) // 2] + b"\xff\xd9")
+    with pytest.raises(ChartError, match=r"half\.jpg.*corrupt or truncated JPEG"):
+        read_image(p)
+    png = cv2.imencode(".png", cv2.imread(BUNDLED))[1].tobytes()
+    bad = bytearray(png)
+    bad[len(bad) // 2] ^= 0xFF
+    q = tmp_path / "crc.png"
+    q.write_bytes(bytes(bad))
+    with pytest.raises(ChartError, match="crc.png"):
+        read_image(q)
+    assert read_image(os.path.join(CHARTS, "stockholm_imagery.jpg")).shape == (400, 400, 3)
+    captured = capfd.readouterr()
+    assert captured.err == "" and captured.out == ""
 
 
 def test_errors_are_input_errors_naming_the_file(tmp_path):
