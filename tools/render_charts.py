@@ -405,6 +405,16 @@ HELD_OUT_CHARTS = (
     ChartSpec("kvarken", 63.30, 21.20, 300, 300, 35.0, ("chart", "imagery"),
               labels=("Kvarken", "Replot", "Bjorkon"),
               character="skerries of the Kvarken, islands of 1-2 px at 35 m/px, Finland"),
+    # rendered only after the chart stage was frozen, and passed as they came
+    ChartSpec("oban_kerrera", 56.40, -5.50, 300, 300, 15.0, ("chart", "imagery"),
+              labels=("Sound of Kerrera", "Oban", "Firth of Lorn"),
+              character="sound between an island and the mainland, Scotland"),
+    ChartSpec("brest_goulet", 48.35, -4.55, 300, 320, 20.0, ("chart", "imagery"),
+              labels=("Goulet de Brest", "Rade de Brest", "Camaret"),
+              character="narrow strait into a roadstead, Brittany, France"),
+    ChartSpec("helgeland", 66.02, 12.45, 300, 300, 30.0, ("chart", "imagery"),
+              labels=("Helgeland", "Vega", "Vestfjorden"),
+              character="skerry coast at 30 m/px, Norway"),
 )
 
 
