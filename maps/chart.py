@@ -665,9 +665,10 @@ def _neighbour(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
 _AXES4 = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 INK_LINE_PX = 2
-"""An ink pixel shielded from the water on all four sides is still given to the water when
-it lies on a straight ink line of one colour that runs at least this far on both sides of
-it with non-ink water beside the whole run (a grid line, or two crossing)."""
+"""An ink pixel shielded from the water on all four sides is still given to the water when a
+straight ink line of its colour leaves it into the water for at least this many pixels with
+non-ink water beside the whole run, and no tip of ink flanks it (a grid line, two crossing,
+a grid line meeting the coastline stroke)."""
 
 
 def fill_ink(water: np.ndarray, ink: np.ndarray, labels: np.ndarray | None = None
@@ -681,8 +682,9 @@ def fill_ink(water: np.ndarray, ink: np.ndarray, labels: np.ndarray | None = Non
     one colour), ink of another colour that does not touch non-ink water, or outside the
     image. A coastline stroke's land half, the outline of an island and the whole of an
     islet drawn as a blob of stroke are shielded: the islet is kept. The one exception is a
-    pixel on a straight one-colour ink line running INK_LINE_PX or more on both sides of it
-    with non-ink water beside the whole run (grid lines and their crossings).
+    pixel from which a straight one-colour ink line runs INK_LINE_PX or more into the water
+    with non-ink water beside the whole run, not flanked by a tip of ink (an arm of an
+    islet's blob): grid lines, their crossings and where they meet the coastline stroke.
     Every other ink pixel (on the water's face of a stroke, text, a grid line) takes the
     class of the nearest non-ink pixel, land on a tie, so a stroke centred on the shore
     splits down its middle and the shore does not move.
@@ -705,18 +707,22 @@ def fill_ink(water: np.ndarray, ink: np.ndarray, labels: np.ndarray | None = Non
     for dr, dc in _AXES4:
         other = _neighbour(lab, dr, dc, -2) != lab
         shielded &= ~(_neighbour(facing, dr, dc, False) & other)
-    for along in ((0, 1), (1, 0)):  # a straight line through the pixel, along columns/rows
+    # the exception: a one-colour 1-px line leaving the pixel into the water (ink of its
+    # colour INK_LINE_PX along one direction with non-ink water beside it all the way), the
+    # pixel not flanked by a tip of ink (an islet drawn as a blob of stroke has its arms end
+    # one pixel out: such a flank is ink with non-ink water beyond it)
+    for dr0, dc0 in _AXES4:
         run = np.ones_like(ink)
-        beside = np.ones_like(ink)
-        across = (along[1], along[0])
         for k in range(1, INK_LINE_PX + 1):
-            for sgn in (1, -1):
-                dr, dc = sgn * k * along[0], sgn * k * along[1]
-                run &= _neighbour(lab, dr, dc, -2) == lab
-                for side in (1, -1):
-                    beside &= _neighbour(water_px, dr + side * across[0],
-                                         dc + side * across[1], False)
-        shielded &= ~(run & beside)
+            run &= _neighbour(lab, k * dr0, k * dc0, -2) == lab
+            for side in (1, -1):
+                run &= _neighbour(water_px, k * dr0 + side * dc0, k * dc0 + side * dr0, False)
+        for side in (1, -1):
+            ar, ac = side * dc0, side * dr0  # the flank across the line
+            flank_ink = _neighbour(ink, ar, ac, False)
+            tip = flank_ink & _neighbour(water_px, 2 * ar, 2 * ac, False)
+            run &= ~tip
+        shielded &= ~run
     far = np.float32(1e9)
     d_water = (cv2.distanceTransform((~water_px).astype(np.uint8), cv2.DIST_L2,
                                      cv2.DIST_MASK_PRECISE) if water_px.any()

@@ -548,11 +548,17 @@ def test_ink_on_the_shore_splits_down_the_middle():
     expected[[0, -1], 10] = False
     expected[5, -1] = False
     assert np.array_equal(out, expected)
-    # one colour for all ink: the crossing pixel is shielded by ink on four sides (an
-    # islet could look like that), so it stays land too
-    one = fill_ink(water, ink)
-    expected[5, 10] = False
-    assert np.array_equal(one, expected)
+    # one colour for all ink: the crossing pixel is shielded by ink on four sides, but the
+    # grid line leaves it into the water and no tip of ink flanks it: not an islet, water
+    assert np.array_equal(fill_ink(water, ink), expected)
+    # an islet drawn on that grid line (its blob's arms end one pixel out) stays land
+    islet = water.copy()
+    islet[12, 14] = False
+    ink2 = ink.copy()
+    ink2[12, :] = True  # a second grid line through the islet, then the islet's blob
+    ink2[11:14, 14] = ink2[12, 13:16] = True
+    out = fill_ink(islet, ink2)
+    assert not out[12, 14]
 
 
 def test_an_islet_drawn_in_ink_is_land_a_grid_crossing_is_not():
