@@ -73,13 +73,21 @@ def _distance_px(mask: np.ndarray) -> np.ndarray:
     return _exact_float64(d)
 
 
-def _exact_float64(d: np.ndarray) -> np.ndarray:
-    """A lattice distance from OpenCV (float32) in float64, exactly: the squared distance is
-    an integer, recovered by rounding below 4e6 (2000 steps; checked against SciPy's float64
-    transform); farther, the float32 value less 4e-7 of it (a bound of its rounding)."""
-    d = d.astype(np.float64)
-    n = np.rint(d * d)
-    return np.where(n < 4.0e6, np.sqrt(n), d * (1.0 - 4e-7))
+def _exact_float64(d: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """A lattice distance from OpenCV (float32) in float64 (times `scale`), exactly: the
+    squared distance is an integer, recovered by rounding below 4e6 (2000 steps; checked
+    against SciPy's float64 transform); farther, the float32 value less 4e-7 of it (a bound
+    of its rounding)."""
+    out = d.astype(np.float64)
+    np.multiply(out, out, out=out)
+    np.rint(out, out=out)
+    far = out >= 4.0e6
+    np.sqrt(out, out=out)
+    if far.any():
+        out[far] = d[far] * (1.0 - 4e-7)
+    if scale != 1.0:
+        out *= scale
+    return out
 
 
 def _l1_envelope(v: np.ndarray) -> np.ndarray:
@@ -114,11 +122,16 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
     on_land = cv2.dilate(on_land, np.ones((3, 3), np.uint8))
     np.subtract(1, on_land, out=on_land)
     d2 = cv2.distanceTransform(on_land, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    dn = 0.5 * _exact_float64(d2[1::2, 1::2])
-    dc = 0.5 * _exact_float64(d2[0::2, 0::2])
-    dv = 0.5 * _exact_float64(d2[1::2, 0::2])
-    dh = 0.5 * _exact_float64(d2[0::2, 1::2])
-    del d2, on_land
+    del on_land
+    dn = _exact_float64(d2[1::2, 1::2], 0.5)
+    dc = _exact_float64(d2[0::2, 0::2], 0.5)
+    dv = _exact_float64(d2[1::2, 0::2], 0.5)
+    dh = _exact_float64(d2[0::2, 1::2], 0.5)
+    del d2
+    # nodes: the exact distance in water; on land minus the distance to the nearest water
+    # centre less half a pixel
+    v = 0.5 - _distance_px(land)
+    np.copyto(v, dn, where=free)
     # convex corners of the land: pixel corners with exactly one land pixel among the four
     # around them; the nearest one other than the corner itself
     lp = np.pad(land, 1)
@@ -145,17 +158,21 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
     # vertices; where z0 is a convex corner and the land pixel lies across z0 from P, also
     # CONE_APEX_PX at its three other vertices)
     sc = np.where(n_water > 0, s_far, 0.0)
-    m_v = np.maximum(s_far[:-1], s_far[1:])  # (H, W+1): the two ends of a vertical edge
-    m_h = np.maximum(s_far[:, :-1], s_far[:, 1:])  # (H+1, W): of a horizontal edge
-    sn = np.where(free, np.maximum(m_v[:, :-1], m_v[:, 1:]), 0.0)
-    wv = np.zeros((H, W + 1), bool)
-    wv[:, :-1] |= free
-    wv[:, 1:] |= free
-    sv = np.where(wv, m_v, 0.0)
-    wh = np.zeros((H + 1, W), bool)
-    wh[:-1] |= free
-    wh[1:] |= free
-    sh = np.where(wh, m_h, 0.0)
+    m = np.maximum(s_far[:-1], s_far[1:])  # (H, W+1): the two ends of a vertical edge
+    sn = np.maximum(m[:, :-1], m[:, 1:])
+    sn[land] = 0.0
+    water_beside = np.zeros((H, W + 1), bool)
+    water_beside[:, :-1] |= free
+    water_beside[:, 1:] |= free
+    m[~water_beside] = 0.0
+    sv = m
+    m = np.maximum(s_far[:, :-1], s_far[:, 1:])  # (H+1, W): of a horizontal edge
+    water_beside = np.zeros((H + 1, W), bool)
+    water_beside[:-1] |= free
+    water_beside[1:] |= free
+    m[~water_beside] = 0.0
+    sh = m
+    del m, water_beside, s_far
     ci, cj = np.nonzero(convex)
     for dr in (0, 1):
         for dcol in (0, 1):
@@ -172,7 +189,12 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
                 sn[r, c] = np.maximum(sn[r, c], CONE_APEX_PX)
                 sv[r, c + dcol] = np.maximum(sv[r, c + dcol], CONE_APEX_PX)
                 sh[r + dr, c] = np.maximum(sh[r + dr, c], CONE_APEX_PX)
-    tn, tc, tv, th = dn - sn, dc - sc, dv - sv, dh - sh  # the interpolant's ceilings
+    dn -= sn  # now the interpolant's ceilings at the lattice points
+    dc -= sc
+    dv -= sv
+    dh -= sh
+    tn, tc, tv, th = dn, dc, dv, dh
+    del sn, sc, sv, sh
     # the half-pixel band outside the outermost centres holds the edge value: a lattice point
     # on the chart's edge bounds the interpolant at its projection (top/bottom, then sides)
     for i in (0, -1):
@@ -181,9 +203,6 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
     for j in (0, -1):
         np.minimum(tn[:, j], tv[:, j], out=tn[:, j])
         np.minimum(th[:, j], tc[:, j], out=th[:, j])
-    # nodes: the exact distance in water; on land minus the distance to the nearest water
-    # centre less half a pixel
-    v = np.where(free, dn, 0.5 - _distance_px(land))
     # lower every node by the largest excess of the bounds it takes part in (itself, the
     # edge points and corners between it and its neighbours): each mean then drops by at
     # least its own excess
