@@ -123,10 +123,10 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
     np.subtract(1, on_land, out=on_land)
     d2 = cv2.distanceTransform(on_land, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     del on_land
-    dn = _exact_float64(d2[1::2, 1::2], 0.5)
-    dc = _exact_float64(d2[0::2, 0::2], 0.5)
-    dv = _exact_float64(d2[1::2, 0::2], 0.5)
-    dh = _exact_float64(d2[0::2, 1::2], 0.5)
+    dn = _exact_float64(d2[1::2, 1::2], 0.5)  # the nodes' values: exact
+    # the other points only bound the interpolant: float32 less a bound of its rounding
+    dc, dv, dh = (np.multiply(d2[a::2, b::2], 0.5 * (1.0 - 4e-7), dtype=np.float64)
+                  for a, b in ((0, 0), (1, 0), (0, 1)))
     del d2
     # nodes: the exact distance in water; on land minus the distance to the nearest water
     # centre less half a pixel
@@ -143,16 +143,19 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
     # region beyond it lies outside
     convex[[0, -1], :] = False
     convex[:, [0, -1]] = False
-    s_far = np.zeros((H + 1, W + 1))
-    if convex.any():
+    if not convex.any():
+        s_far = np.zeros((H + 1, W + 1))
+    else:
         r_other = _distance_px(~convex)
         cp = np.pad(convex, 1)
         ring1 = cp[:-2, 1:-1] | cp[2:, 1:-1] | cp[1:-1, :-2] | cp[1:-1, 2:]
         ring2 = cp[:-2, :-2] | cp[:-2, 2:] | cp[2:, :-2] | cp[2:, 2:]
         r_other[convex] = np.where(ring1, 1.0, np.where(ring2, s2, 2.0))[convex]
         # a corner farther than d(z0) + sqrt 2 is no point's nearest land in the quarter
-        rel = r_other <= dc + s2 + 1e-3
-        s_far[rel] = _cone_overshoot_bound(r_other[rel])
+        s_far = cone_far_px(np.maximum(r_other, 6.0))
+        near = r_other <= 6.0 + 1e-9
+        s_far[near] = _cone_overshoot_bound(r_other[near])
+        s_far[r_other > dc + s2 + 1e-3] = 0.0
     # slack at every lattice point: the largest over-read bound of the water quarters around
     # it (a quarter of pixel P at its corner z0 has the bound s_far(z0) at its four
     # vertices; where z0 is a convex corner and the land pixel lies across z0 from P, also
