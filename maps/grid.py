@@ -123,10 +123,8 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
     np.subtract(1, on_land, out=on_land)
     d2 = cv2.distanceTransform(on_land, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     del on_land
-    dn = _exact_float64(d2[1::2, 1::2], 0.5)  # the nodes' values: exact
-    # the other points only bound the interpolant: float32 less a bound of its rounding
-    dc, dv, dh = (np.multiply(d2[a::2, b::2], 0.5 * (1.0 - 4e-7), dtype=np.float64)
-                  for a, b in ((0, 0), (1, 0), (0, 1)))
+    dn, dc, dv, dh = (_exact_float64(d2[a::2, b::2], 0.5)
+                      for a, b in ((1, 1), (0, 0), (1, 0), (0, 1)))
     del d2
     # nodes: the exact distance in water; on land minus the distance to the nearest water
     # centre less half a pixel
