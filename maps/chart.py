@@ -1022,7 +1022,7 @@ def load_chart(path, meters_per_pixel=None, *, n_clusters=None, water_color=None
         elif cls.clusters is not None and cls.clusters.n_clusters == 1:
             why = "the image is a single colour"
         else:
-            why = "no land cluster survives cleaning"
+            why = "no pixel reads as land, only water and ink (text, lines)"
         raise ChartError(f"chart image {path}: no land found ({why}); a chart must show "
                          f"a coastline")
     grid = OccupancyGrid(free=cls.free, meters_per_pixel=res,
