@@ -123,8 +123,8 @@ _DECODER_FAULTS = {
 
 class _DecoderMessages:
     """Capture what the codec libraries under OpenCV print to stderr (file descriptor 2)
-    while an image is decoded, so that none of it reaches the user's terminal and a
-    warning that means damaged data can be turned into an error. Decoding is serialised
+    while an image is decoded, so that a warning that means damaged data can be turned
+    into an error (harmless warnings are passed on to stderr afterwards). Decoding is serialised
     (the descriptor is the process's); where fd 2 cannot be redirected nothing is captured.
     """
 
@@ -219,6 +219,13 @@ def read_image(path) -> np.ndarray:
     if fault is not None:
         raise ChartError(f"chart image {path}: corrupt or truncated {fmt} data "
                          f"(the decoder says: {fault})")
+    if said.text:
+        # a harmless warning (e.g. libpng on a bad ICC profile) goes on to whoever owns the
+        # process's stderr: the command line keeps it off the terminal unless -v
+        try:
+            os.write(2, said.text.encode("utf-8", "replace"))
+        except OSError:
+            pass
     if img is None or img.size == 0:
         raise ChartError(f"chart image {path}: cannot decode the {fmt} data (corrupt file?)")
     if img.dtype == np.uint16:
