@@ -16,9 +16,11 @@ lists written out (for the output file), so a run can be repeated without the ge
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +32,8 @@ from engine.safety import check_endpoints
 from engine.world import PenaltyWeights, PlannerSettings, Vehicle, World
 from maps.errors import InputError
 
+log = logging.getLogger(__name__)
+
 
 class ScenarioError(InputError):
     """A scenario file or dict that cannot be used; the message names the field."""
@@ -37,12 +41,6 @@ class ScenarioError(InputError):
 
 # --- defaults -------------------------------------------------------------------------
 DEFAULT_METERS_PER_PIXEL = 10.0
-RANDOM_CURRENT_DEFAULTS = {"count": 4, "seed": 0, "max_speed": 1.0,
-                           "radius_fraction": [0.05, 0.2]}
-RANDOM_OBSTACLE_DEFAULTS = {"count": [3, 8], "seed": 0, "moving_fraction": 0.5,
-                            "radius": [20.0, 60.0], "sigma": 10.0, "speed": [0.0, 0.5],
-                            "growth": None, "drifts_with_current": True,
-                            "spread_fraction": 0.15}
 VEHICLE_KEYS = {
     # scenario key -> (Vehicle field, factor to library units)
     "speed": ("speed_mps", 1.0),
@@ -55,8 +53,11 @@ VEHICLE_KEYS = {
     "depth_max": ("depth_max_m", 1.0),
     "safety_distance": ("safety_distance_m", 1.0),
 }
+CLOSED_LOOP_KEYS = ("uncertainty", "sensor", "replan", "simulation")
+"""Top-level sections read by the closed-loop tools (sim.config, tools/campaign.py,
+docs/closed_loop.md); the planner keeps them as given and otherwise ignores them."""
 TOP_KEYS = ("chart", "start", "goal", "goals", "vehicle", "current", "obstacles", "planner",
-            "weights", "name", "description")
+            "weights", "name", "description", "positions_latlon", *CLOSED_LOOP_KEYS)
 
 # --- the resource budget and physical bounds (docs/scenario.md, "Limits") -----------------
 LIMITS = {
@@ -95,6 +96,210 @@ MAX_SCENARIO_BYTES = 50_000_000
 """A scenario file larger than this is refused before it is read."""
 
 
+# --- what each key may hold: the validator's tables -------------------------------------
+@dataclass(frozen=True)
+class Spec:
+    """How the validator checks one scenario key.
+
+    :func:`parse_scenario` checks every key through these tables, and
+    ``tools/scenario_schema.py`` writes the same tables out as docs/scenario.schema.json,
+    so the schema and the validator cannot disagree on a key, a type, a range or a default.
+
+    Attributes:
+        kind: "number", "integer", "boolean", "string", "choice", "vector" (n numbers),
+            "integers" (n integers), "speed" ([north, east] m/s within the speed limit),
+            "range" (a number or [min, max]).
+        doc: one line for the schema's description.
+        default: the value used when the key is absent (None: none, or see ``doc``).
+        required: the key must be given.
+        lo, hi: bounds (inclusive); positive: > 0; nonneg: >= 0.
+        unit: shown in range errors ("m/s").
+        n: length of a vector.
+        choices: the allowed values of a choice.
+        integer: a range of integers.
+        nullable: null is accepted (and means the default).
+        form: how a list's shape is named in errors ("[row, col]").
+    """
+
+    kind: str
+    doc: str = ""
+    default: object = None
+    required: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    positive: bool = False
+    nonneg: bool = False
+    unit: str = ""
+    n: int = 0
+    choices: tuple = ()
+    integer: bool = False
+    nullable: bool = False
+    form: str = ""
+
+
+def _defaults(specs: dict) -> dict:
+    return {k: (list(s.default) if isinstance(s.default, tuple) else s.default)
+            for k, s in specs.items()}
+
+
+_V = LIMITS["speed_mps"]
+_R_MAX = LIMITS["obstacle_radius_m"]
+_VEH = Vehicle()
+_PL = PlannerSettings()
+
+CHART_SPEC = {
+    "image": Spec("string", "chart image (PNG, JPEG or TIFF), relative to the scenario file",
+                  required=True),
+    "meters_per_pixel": Spec("number", "scale, m per pixel (null: from the georeference, "
+                                       "else 10)", positive=True,
+                             lo=LIMITS["meters_per_pixel"][0], hi=LIMITS["meters_per_pixel"][1],
+                             unit="m", nullable=True),
+    "n_clusters": Spec("integer", "colour clusters of the water/land k-means (null: "
+                                  "automatic)", lo=2, hi=32, nullable=True),
+    "water_color": Spec("vector", "[r, g, b] of the water (null: automatic)", n=3, lo=0.0,
+                        hi=255.0, nullable=True, form="[r, g, b] (0-255)"),
+    "water_pixel": Spec("integers", "[row, col] of a pixel known to be water (null: "
+                                    "automatic)", n=2, lo=0, nullable=True, form="[row, col]"),
+    "seed": Spec("integer", "seed of the k-means pixel sample", default=0, lo=0,
+                 hi=LIMITS["seed"]),
+}
+
+VEHICLE_SPEC = {
+    "speed": Spec("number", "water-referenced speed V, m/s", positive=True, hi=_V, unit="m/s"),
+    "surge_min": Spec("number", "lowest surge u, m/s", lo=-_V, hi=_V, unit="m/s"),
+    "surge_max": Spec("number", "highest surge u, m/s (default: = speed)", lo=0.0, hi=_V,
+                      unit="m/s"),
+    "sway_max": Spec("number", "largest abs(sway v), m/s", lo=0.0, hi=_V, unit="m/s"),
+    "pitch_max_deg": Spec("number", "largest abs(pitch), deg", lo=0.0,
+                          hi=LIMITS["pitch_max_deg"], unit="deg"),
+    "yaw_rate_max_deg_s": Spec("number", "largest abs(yaw rate), deg/s", positive=True,
+                               hi=LIMITS["yaw_rate_max_deg_s"], unit="deg/s"),
+    "depth_min": Spec("number", "shallowest depth, m", lo=0.0, hi=LIMITS["depth_m"], unit="m"),
+    "depth_max": Spec("number", "deepest depth, m", lo=0.0, hi=LIMITS["depth_m"], unit="m"),
+    "safety_distance": Spec("number", "clearance kept from land, m",
+                            lo=LIMITS["safety_distance_m"][0],
+                            hi=LIMITS["safety_distance_m"][1], unit="m"),
+}
+for _k, (_attr, _factor) in VEHICLE_KEYS.items():  # defaults: the library's, in file units
+    VEHICLE_SPEC[_k] = replace(VEHICLE_SPEC[_k], default=getattr(_VEH, _attr) / _factor)
+
+PLANNER_SPEC = {
+    "population": Spec("integer", "nPop", lo=4, hi=LIMITS["population"]),
+    "iterations": Spec("integer", "Iter_max", lo=1, hi=LIMITS["iterations"]),
+    "control_points": Spec("integer", "free B-spline control points between start and goal",
+                           lo=1, hi=LIMITS["control_points"]),
+    "F": Spec("range", "DE scale factor range [min, max] (Eq. 7); a number fixes it",
+              lo=0.0, hi=2.0),
+    "CR": Spec("number", "crossover rate (Eq. 9)", lo=0.0, hi=1.0),
+    "seed": Spec("integer", "the search's seed", lo=0, hi=LIMITS["seed"]),
+    "spline_order": Spec("integer", "B-spline order K (4 = cubic)", lo=2, hi=6),
+    "static_radius_mode": Spec("choice", "'fixed' (radius + k sigma) or 'redraw' "
+                                         "(N(0, sigma) per generation)",
+                               choices=("fixed", "redraw")),
+    "seed_from_reference": Spec("boolean", "start one DE member from the reference route"),
+    "time_stride": Spec("integer", "the search times each path on chords of this many "
+                                   "sample steps", lo=1, hi=64),
+}
+for _k in list(PLANNER_SPEC):
+    PLANNER_SPEC[_k] = replace(PLANNER_SPEC[_k], default=getattr(_PL, _k))
+
+WEIGHTS_SPEC = {f.name: Spec("number", f"penalty weight eps of Eq. 12 for {f.name}",
+                             default=f.default, nonneg=True, hi=LIMITS["weight"])
+                for f in fields(PenaltyWeights)}
+
+CURRENT_RANDOM_SPEC = {
+    "count": Spec("integer", "number of vortices", default=4, lo=0, hi=LIMITS["vortices"]),
+    "seed": Spec("integer", "their generator's seed", default=0, lo=0, hi=LIMITS["seed"]),
+    "max_speed": Spec("number", "the field's largest speed over the chart, m/s", default=1.0,
+                      nonneg=True, hi=_V, unit="m/s"),
+    "radius_fraction": Spec("range", "[min, max] core radius as a fraction of the chart's "
+                                     "smaller side (> 0)", default=(0.05, 0.2), positive=True,
+                            hi=10.0),
+}
+
+VORTEX_SPEC = {
+    "x": Spec("number", "centre, m north of the chart's SW corner", required=True),
+    "y": Spec("number", "centre, m east of the chart's SW corner", required=True),
+    "strength": Spec("number", "circulation G, m^2/s (> 0: counter-clockwise)", required=True,
+                     lo=-LIMITS["vortex_strength_m2_s"], hi=LIMITS["vortex_strength_m2_s"],
+                     unit="m^2/s"),
+    "radius": Spec("number", "core radius d, m", required=True, positive=True,
+                   lo=LIMITS["vortex_radius_m"][0], hi=LIMITS["vortex_radius_m"][1], unit="m"),
+}
+
+OBSTACLES_SPEC = {
+    "k_sigma": Spec("number", "a static obstacle's collision radius is radius + k_sigma sigma",
+                    default=DEFAULT_K_SIGMA, nonneg=True, hi=LIMITS["k_sigma"]),
+    "dt_s": Spec("number", "time step of the obstacle table, s", default=DEFAULT_DT_S,
+                 positive=True, lo=LIMITS["obstacle_dt_s"][0], hi=LIMITS["obstacle_dt_s"][1],
+                 unit="s"),
+    "horizon_s": Spec("number", "the table's length, s (null: 4 (x_max + y_max) / V)",
+                      positive=True, hi=LIMITS["horizon_s"], unit="s", nullable=True),
+    "growth_per_current": Spec("number", "default growth of a moving obstacle's radius per "
+                                         "m/s of local current",
+                               default=DEFAULT_GROWTH_PER_CURRENT, nonneg=True,
+                               hi=LIMITS["growth_per_current"]),
+}
+
+STATIC_SPEC = {
+    "type": Spec("choice", "a fixed obstacle", default="static", choices=("static",)),
+    "x": Spec("number", "centre, m north", required=True),
+    "y": Spec("number", "centre, m east", required=True),
+    "radius": Spec("number", "nominal radius, m", required=True, nonneg=True, hi=_R_MAX,
+                   unit="m"),
+    "sigma": Spec("number", "standard deviation of the radius, m", default=0.0, nonneg=True,
+                  hi=_R_MAX, unit="m"),
+}
+
+MOVING_SPEC = {
+    "type": Spec("choice", "an obstacle that moves", required=True, choices=("moving",)),
+    "x": Spec("number", "centre at t = 0, m north", required=True),
+    "y": Spec("number", "centre at t = 0, m east", required=True),
+    "radius": Spec("number", "radius at t = 0, m", required=True, nonneg=True, hi=_R_MAX,
+                   unit="m"),
+    "velocity": Spec("speed", "own velocity [v_north, v_east], m/s (chart frame)",
+                     default=(0.0, 0.0)),
+    "growth": Spec("number", "radius growth, m/s (null: growth_per_current x the local "
+                             "current)", nonneg=True, hi=_V, unit="m/s", nullable=True),
+    "drifts_with_current": Spec("boolean", "the current carries it", default=True),
+}
+
+RANDOM_OBSTACLE_SPEC = {
+    "count": Spec("range", "n, or [min, max] drawn uniformly", default=(3, 8), integer=True,
+                  hi=LIMITS["obstacles"]),
+    "seed": Spec("integer", "their generator's seed", default=0, lo=0, hi=LIMITS["seed"]),
+    "moving_fraction": Spec("number", "probability that an obstacle moves", default=0.5,
+                            lo=0.0, hi=1.0),
+    "radius": Spec("range", "radius, m: a number or [min, max]", default=(20.0, 60.0),
+                   hi=_R_MAX),
+    "sigma": Spec("number", "sigma of static radii, m", default=10.0, nonneg=True, hi=_R_MAX,
+                  unit="m"),
+    "speed": Spec("range", "own speed of moving ones, m/s: a number or [min, max]",
+                  default=(0.0, 0.5), hi=_V),
+    "growth": Spec("number", "growth of moving ones, m/s (null: from the current)",
+                   nonneg=True, hi=_V, unit="m/s", nullable=True),
+    "drifts_with_current": Spec("boolean", "moving ones drift", default=True),
+    "spread_fraction": Spec("number", "sideways standard deviation, as a fraction of the "
+                                      "start-goal distance", default=0.15, nonneg=True,
+                            hi=10.0),
+}
+
+LATLON_SPEC = {
+    "lat": Spec("number", "WGS-84 latitude, degrees north", required=True, lo=-90.0, hi=90.0,
+                unit="deg"),
+    "lon": Spec("number", "WGS-84 longitude, degrees east", required=True, lo=-180.0,
+                hi=180.0, unit="deg"),
+}
+"""A position given as latitude/longitude instead of x, y (needs a georeferenced chart)."""
+
+POSITION_SPEC = {**LATLON_SPEC,
+                 "depth": Spec("number", "depth, m (positive down)", required=True)}
+"""A start or goal given as {"lat", "lon", "depth"} instead of [x, y, z]."""
+
+RANDOM_CURRENT_DEFAULTS = _defaults(CURRENT_RANDOM_SPEC)
+RANDOM_OBSTACLE_DEFAULTS = _defaults(RANDOM_OBSTACLE_SPEC)
+
+
 # --- the parsed scenario --------------------------------------------------------------
 @dataclass(frozen=True)
 class ChartSpec:
@@ -108,6 +313,38 @@ class ChartSpec:
     seed: int = 0
 
 
+@dataclass(frozen=True)
+class GeoPoint:
+    """A position the scenario gives as WGS-84 latitude/longitude: it is put on the chart
+    (NED metres) by :func:`resolve_positions` once the chart is loaded.
+
+    Attributes:
+        lat, lon: degrees.
+        field: the field it came from ("start", "goals[1]", "obstacles.items[0]",
+            "current.vortices[2]"), for messages.
+        depth: the depth of a start or goal (m), else None.
+        make: for an obstacle or a vortex, ``make(x, y)`` builds it at its NED centre;
+            None for a start or goal, which becomes (x, y, depth).
+    """
+
+    lat: float
+    lon: float
+    field: str
+    depth: float | None = None
+    make: object = None
+
+    def at(self, x: float, y: float):
+        return (float(x), float(y), float(self.depth)) if self.make is None \
+            else self.make(float(x), float(y))
+
+    def given(self) -> dict:
+        """What the scenario said: {"lat", "lon"} (and "depth")."""
+        out = {"lat": self.lat, "lon": self.lon}
+        if self.depth is not None:
+            out["depth"] = self.depth
+        return out
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """One planning problem, validated (see docs/scenario.md).
@@ -115,19 +352,28 @@ class Scenario:
     Attributes:
         source: the file name used in error messages ("<dict>" for a parsed dict).
         chart: the chart section, or None (then :func:`build_world` needs a grid).
-        start: (x, y, z) NED metres.
-        goals: one or more (x, y, z) destinations.
+        start: (x, y, z) NED metres, or a :class:`GeoPoint` until
+            :func:`resolve_positions` has put it on the chart.
+        goals: one or more (x, y, z) destinations (or GeoPoints).
         vehicle, weights, planner: library objects (radians, m/s).
         vortices: explicit Lamb vortices (may be empty).
         current_uniform: (u_north, v_east) m/s of a uniform current, or None.
         current_random: settings of random vortices, or None.
-        static, moving: explicit obstacles.
+        static, moving: explicit obstacles (or GeoPoints, until resolved).
         obstacles_random: settings of random obstacles, or None.
         k_sigma, obstacle_dt_s, horizon_s, growth_per_current: obstacle-table settings
             (horizon_s None: 4 (x_max + y_max) / V).
         name: free text.
         cli: field -> command-line option for the fields the command line set (e.g.
             {"start": "--start"}): error messages name the option, not the file.
+        latlon: the positions given as lat/lon and already put on the chart:
+            ("start",), ("goals", i), ("static", k), ("moving", k), ("vortices", k) ->
+            {"lat", "lon"[, "depth"]} (written beside the NED values by
+            :meth:`ResolvedScenario.to_dict`).
+        positions_latlon: the "positions_latlon" section of a scenario written by an
+            earlier run (informational: the NED values are what is used).
+        closed_loop: the closed-loop sections ("uncertainty", "sensor", "replan",
+            "simulation") as given; read by sim.config, ignored by the planner.
     """
 
     source: str
@@ -149,6 +395,15 @@ class Scenario:
     growth_per_current: float = DEFAULT_GROWTH_PER_CURRENT
     name: str = ""
     cli: dict = field(default_factory=dict)
+    latlon: dict = field(default_factory=dict)
+    positions_latlon: dict = field(default_factory=dict)
+    closed_loop: dict = field(default_factory=dict)
+
+    @property
+    def pending_latlon(self) -> bool:
+        """Some position is still a lat/lon :class:`GeoPoint` (see :func:`resolve_positions`)."""
+        return any(isinstance(p, GeoPoint) for p in (self.start, *self.goals, *self.static,
+                                                      *self.moving, *self.vortices))
 
     def where(self, name: str) -> str:
         """How messages name a field: its command-line option if the command line set it,
@@ -190,6 +445,9 @@ class ResolvedScenario:
                 out["chart"]["water_color"] = list(ch.water_color)
             if ch.water_pixel is not None:
                 out["chart"]["water_pixel"] = list(ch.water_pixel)
+        if sc.pending_latlon:
+            raise ValueError("resolve_positions(scenario, grid) first: some positions are "
+                             "still latitude/longitude")
         out["start"] = list(sc.start)
         out["goals"] = [list(g) for g in sc.goals]
         out["vehicle"] = veh
@@ -209,6 +467,16 @@ class ResolvedScenario:
         pl["F"] = list(pl["F"])
         out["planner"] = pl
         out["weights"] = {f.name: getattr(sc.weights, f.name) for f in fields(sc.weights)}
+        given = dict(sc.positions_latlon)
+        n_static = len(self.static)
+        for key, ll in sc.latlon.items():
+            name = {"start": "start", "goals": "goals[{}]", "static": "obstacles.items[{}]",
+                    "moving": "obstacles.items[{}]", "vortices": "current.vortices[{}]"}[key[0]]
+            index = key[1] + (n_static if key[0] == "moving" else 0) if len(key) > 1 else 0
+            given[name.format(index)] = dict(ll)
+        if given:
+            out["positions_latlon"] = given
+        out.update({k: v for k, v in sc.closed_loop.items()})
         return out
 
 
@@ -224,8 +492,10 @@ class _Checker:
     def fail(self, msg: str):
         head = msg.split(" ", 1)[0]
         key = re.sub(r"\[\d+\]", "", head)
-        if key in self.labels:
-            raise ScenarioError(f"{self.labels[key]}{msg[len(head):]}")
+        parts = key.split(".")
+        for n in range(len(parts), 0, -1):  # "start.lat" is named by the option for "start"
+            if ".".join(parts[:n]) in self.labels:
+                raise ScenarioError(f"{self.labels['.'.join(parts[:n])]}{msg[len(head):]}")
         raise ScenarioError(f"{self.source}: {msg}")
 
     @staticmethod
@@ -281,13 +551,66 @@ class _Checker:
             self.fail(f"{name}.{unknown[0]} is not a known key (known: {', '.join(known)})")
         return value
 
-    def vector(self, value, name, n, *, bound: float | None = None) -> tuple:
-        """n finite numbers; ``bound``: each at most that in size."""
+    def vector(self, value, name, n, *, bound: float | None = None, lo=None, hi=None,
+               form: str = "") -> tuple:
+        """n finite numbers; ``bound``: each at most that in size; ``lo``/``hi``: each in
+        that range; ``form``: how the list is named in errors ("[r, g, b]")."""
         if not isinstance(value, (list, tuple)) or len(value) != n:
-            self.fail(f"{name} must be a list of {n} numbers, got {self._show(value)}")
-        lo = None if bound is None else -bound
-        return tuple(self.number(v, f"{name}[{i}]", lo=lo, hi=bound)
+            self.fail(f"{name} must be {form or f'a list of {n} numbers'}, "
+                      f"got {self._show(value)}")
+        if bound is not None:
+            lo, hi = -bound, bound
+        return tuple(self.number(v, f"{name}[{i}]", lo=lo, hi=hi)
                      for i, v in enumerate(value))
+
+    def check(self, spec: "Spec", value, name):
+        """``value`` checked as ``spec`` says (one key of the validator's tables)."""
+        if value is None and spec.nullable:
+            return None
+        kind = spec.kind
+        if kind == "number":
+            return self.number(value, name, positive=spec.positive, nonneg=spec.nonneg,
+                               lo=spec.lo, hi=spec.hi, unit=spec.unit)
+        if kind == "integer":
+            return self.integer(value, name, lo=spec.lo, hi=spec.hi)
+        if kind == "boolean":
+            return self.boolean(value, name)
+        if kind == "string":
+            if not isinstance(value, str) or not value:
+                self.fail(f"{name} must be a non-empty string, got {self._show(value)}")
+            return value
+        if kind == "choice":
+            if not isinstance(value, str) or value not in spec.choices:
+                self.fail(f"{name} must be {' or '.join(json.dumps(c) for c in spec.choices)}"
+                          f", got {self._show(value)}")
+            return value
+        if kind == "vector":
+            return self.vector(value, name, spec.n, lo=spec.lo, hi=spec.hi, form=spec.form)
+        if kind == "integers":
+            if not isinstance(value, (list, tuple)) or len(value) != spec.n:
+                self.fail(f"{name} must be {spec.form or f'a list of {spec.n} integers'}, "
+                          f"got {self._show(value)}")
+            return tuple(self.integer(v, f"{name}[{i}]", lo=spec.lo, hi=spec.hi)
+                         for i, v in enumerate(value))
+        if kind == "speed":
+            return self.speed(value, name)
+        if kind == "range":
+            lo, hi = self.range_pair(value, name, integer=spec.integer, hi=spec.hi)
+            if spec.positive and lo <= 0:
+                self.fail(f"{name} must be > 0, got {lo:g}")
+            return (lo, hi)
+        raise ValueError(f"unknown spec kind {kind!r}")  # pragma: no cover - a table bug
+
+    def section(self, value, name, specs: dict, *, extra=()) -> dict:
+        """An object whose keys are ``specs`` (and ``extra``, left to the caller): every
+        required key present, every given key checked. Returns {key: checked value} for
+        the given keys of ``specs``."""
+        self.table(value, name, (*specs, *extra))
+        for key, spec in specs.items():
+            if spec.required and key not in value:
+                self.fail(f"{name}.{key} is missing")
+        return {key: self.check(specs[key], v, f"{name}.{key}") for key, v in value.items()
+                if key in specs}
 
     def speed(self, value, name) -> tuple:
         """A velocity [north, east] (m/s) no faster than the speed limit."""
@@ -374,6 +697,11 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
     ``cli``: field -> command-line option for the fields the command line set
     ("chart.image", "chart.meters_per_pixel", "start", "goals", "planner.seed"); their
     errors then name the option instead of the file.
+
+    Positions given as latitude/longitude (``{"lat", "lon", "depth"}`` for the start and
+    goals, ``"lat"``/``"lon"`` instead of ``"x"``/``"y"`` for obstacles and vortices) stay
+    :class:`GeoPoint` objects here: the chart is not loaded yet. :func:`resolve_scenario`
+    and :func:`build_world` put them on the chart (:func:`resolve_positions`).
     """
     cli = dict(cli or {})
     ck = _Checker(source, cli)
@@ -382,55 +710,33 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
 
     chart = None
     if "chart" in data:
-        ch = ck.table(data["chart"], "chart", ("image", "meters_per_pixel", "n_clusters",
-                                               "water_color", "water_pixel", "seed"))
-        if "image" not in ch:
+        if isinstance(data["chart"], dict) and "image" not in data["chart"]:
             ck.fail("chart.image is missing (path of the chart image, relative to the "
                     "scenario file)")
-        if not isinstance(ch["image"], str) or not ch["image"]:
-            ck.fail(f"chart.image must be a file path, got {ck._show(ch['image'])}")
+        ch = ck.section(data["chart"], "chart", CHART_SPEC)
         image = Path(ch["image"])
         if not image.is_absolute():
             image = base_dir / image
-        lo, hi = LIMITS["meters_per_pixel"]
-        water_pixel = None
-        if ch.get("water_pixel") is not None:
-            wp = ch["water_pixel"]
-            if not isinstance(wp, (list, tuple)) or len(wp) != 2:
-                ck.fail(f"chart.water_pixel must be [row, col], got {ck._show(wp)}")
-            water_pixel = tuple(ck.integer(v, f"chart.water_pixel[{i}]", lo=0)
-                                for i, v in enumerate(wp))
-        water_color = None
-        if ch.get("water_color") is not None:
-            wc = ch["water_color"]
-            if not isinstance(wc, (list, tuple)) or len(wc) != 3:
-                ck.fail(f"chart.water_color must be [r, g, b] (0-255), got {ck._show(wc)}")
-            water_color = tuple(ck.number(v, f"chart.water_color[{i}]", lo=0.0, hi=255.0)
-                                for i, v in enumerate(wc))
-        chart = ChartSpec(
-            image=image,
-            meters_per_pixel=(None if ch.get("meters_per_pixel") is None else ck.number(
-                ch["meters_per_pixel"], "chart.meters_per_pixel", positive=True, lo=lo, hi=hi,
-                unit="m")),
-            n_clusters=(None if ch.get("n_clusters") is None
-                        else ck.integer(ch["n_clusters"], "chart.n_clusters", lo=2, hi=32)),
-            water_color=water_color, water_pixel=water_pixel,
-            seed=ck.integer(ch.get("seed", 0), "chart.seed", lo=0, hi=LIMITS["seed"]))
+        chart = ChartSpec(image=image, meters_per_pixel=ch.get("meters_per_pixel"),
+                          n_clusters=ch.get("n_clusters"), water_color=ch.get("water_color"),
+                          water_pixel=ch.get("water_pixel"),
+                          seed=ch.get("seed", CHART_SPEC["seed"].default))
 
     if "start" not in data:
-        ck.fail("start is missing (a list [x, y, z] in NED metres)")
-    start = ck.vector(data["start"], "start", 3)
+        ck.fail("start is missing (a list [x, y, z] in NED metres, or {\"lat\", \"lon\", "
+                "\"depth\"})")
+    start = _parse_position(ck, data["start"], "start")
     if "goal" in data and "goals" in data:
         ck.fail("give either goal or goals, not both")
     if "goal" in data:
-        goals = (ck.vector(data["goal"], "goal", 3),)
+        goals = (_parse_position(ck, data["goal"], "goal"),)
     elif "goals" in data:
         gl = data["goals"]
         if not isinstance(gl, list) or not gl:
             ck.fail(f"goals must be a non-empty list of [x, y, z], got {ck._show(gl)}")
         if len(gl) > LIMITS["goals"]:
             ck.fail(f"goals: {len(gl)} goals, at most {LIMITS['goals']} (limit)")
-        goals = tuple(ck.vector(g, f"goals[{i}]", 3) for i, g in enumerate(gl))
+        goals = tuple(_parse_position(ck, g, f"goals[{i}]") for i, g in enumerate(gl))
     else:
         ck.fail("goal is missing (a list [x, y, z] in NED metres, or goals: a list of them)")
 
@@ -442,40 +748,74 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
     name = data.get("name", "")
     if not isinstance(name, str):
         ck.fail(f"name must be a string, got {ck._show(name)}")
-    _check_search_work(ck, planner, vehicle, start, goals)
+    given = _parse_positions_latlon(ck, data.get("positions_latlon", {}))
+    closed = {}
+    for key in CLOSED_LOOP_KEYS:
+        if key in data:
+            value = data[key]
+            if not (isinstance(value, dict) or (key == "replan" and isinstance(value, bool))):
+                ck.fail(f"{key} must be an object {{...}}"
+                        + (" (or true/false)" if key == "replan" else "")
+                        + f", got {ck._show(value)} (docs/closed_loop.md)")
+            closed[key] = value
+    if not any(isinstance(p, GeoPoint) for p in (start, *goals)):
+        _check_search_work(ck, planner, vehicle, start, goals)  # else once they are placed
     return Scenario(source=source, chart=chart, start=start, goals=goals, vehicle=vehicle,
                     weights=weights, planner=planner, vortices=vortices,
                     current_uniform=uniform, current_random=rand_cur, name=name, cli=cli,
-                    **obs)
+                    positions_latlon=given, closed_loop=closed, **obs)
 
 
-# vehicle key -> (lo, hi) in the scenario's units; None: no bound that side
-_VEHICLE_BOUNDS = {
-    "speed": (None, LIMITS["speed_mps"]),
-    "surge_min": (-LIMITS["speed_mps"], LIMITS["speed_mps"]),
-    "surge_max": (0.0, LIMITS["speed_mps"]),
-    "sway_max": (0.0, LIMITS["speed_mps"]),
-    "pitch_max_deg": (0.0, LIMITS["pitch_max_deg"]),
-    "yaw_rate_max_deg_s": (None, LIMITS["yaw_rate_max_deg_s"]),
-    "depth_min": (0.0, LIMITS["depth_m"]),
-    "depth_max": (0.0, LIMITS["depth_m"]),
-    "safety_distance": LIMITS["safety_distance_m"],
-}
-_VEHICLE_UNITS = {"speed": "m/s", "surge_min": "m/s", "surge_max": "m/s", "sway_max": "m/s",
-                  "pitch_max_deg": "deg", "yaw_rate_max_deg_s": "deg/s", "depth_min": "m",
-                  "depth_max": "m", "safety_distance": "m"}
+def _parse_position(ck: _Checker, value, name):
+    """A start or goal: [x, y, z] (NED metres) or {"lat", "lon", "depth"} (a GeoPoint)."""
+    if isinstance(value, dict):
+        p = ck.section(value, name, POSITION_SPEC)
+        return GeoPoint(p["lat"], p["lon"], name, depth=p["depth"])
+    if not isinstance(value, (list, tuple)):
+        ck.fail(f"{name} must be a list of 3 numbers [x, y, z] or {{\"lat\", \"lon\", "
+                f"\"depth\"}}, got {ck._show(value)}")
+    return ck.vector(value, name, 3)
+
+
+def _centre(ck: _Checker, item: dict, name: str):
+    """(x, y) of an obstacle or vortex, or (lat, lon) when it is placed by latitude and
+    longitude: (values, is_latlon)."""
+    latlon = "lat" in item or "lon" in item
+    if latlon and ("x" in item or "y" in item):
+        ck.fail(f"{name}: give x, y (NED metres) or lat, lon (degrees), not both")
+    keys = ("lat", "lon") if latlon else ("x", "y")
+    for key in keys:
+        if key not in item:
+            ck.fail(f"{name}.{key} is missing")
+    if latlon:
+        return (ck.check(LATLON_SPEC["lat"], item["lat"], f"{name}.lat"),
+                ck.check(LATLON_SPEC["lon"], item["lon"], f"{name}.lon")), True
+    return (ck.number(item["x"], f"{name}.x"), ck.number(item["y"], f"{name}.y")), False
+
+
+def _place(ck: _Checker, item: dict, name: str, specs: dict, make):
+    """Check an obstacle or vortex against its table (x, y or lat, lon), then build it with
+    ``make(x, y, **the other keys)``, or a GeoPoint that builds it once placed."""
+    rest = {k: v for k, v in specs.items() if k not in ("x", "y")}
+    ck.table(item, name, (*specs, *LATLON_SPEC))
+    (a, b), latlon = _centre(ck, item, name)
+    kw = ck.section({k: v for k, v in item.items() if k in rest}, name, rest)
+    for key, spec in rest.items():
+        kw.setdefault(key, spec.default)
+    kw.pop("type", None)
+    if latlon:
+        return GeoPoint(a, b, name, make=partial(make, **kw))
+    return make(a, b, **kw)
+
+
+# vehicle key -> (lo, hi) in the scenario's units (kept for callers; VEHICLE_SPEC rules)
+_VEHICLE_BOUNDS = {k: (s.lo, s.hi) for k, s in VEHICLE_SPEC.items()}
+_VEHICLE_UNITS = {k: s.unit for k, s in VEHICLE_SPEC.items()}
 
 
 def _parse_vehicle(ck: _Checker, v) -> Vehicle:
-    ck.table(v, "vehicle", tuple(VEHICLE_KEYS))
-    kw = {}
-    for key, (attr, factor) in VEHICLE_KEYS.items():
-        if key in v:
-            lo, hi = _VEHICLE_BOUNDS[key]
-            positive = key in ("speed", "yaw_rate_max_deg_s")
-            val = ck.number(v[key], f"vehicle.{key}", positive=positive, lo=lo, hi=hi,
-                            unit=_VEHICLE_UNITS[key])
-            kw[attr] = val * factor
+    given = ck.section(v, "vehicle", VEHICLE_SPEC)
+    kw = {VEHICLE_KEYS[key][0]: val * VEHICLE_KEYS[key][1] for key, val in given.items()}
     if "surge_max" not in v and "speed" in v:
         kw["surge_max_mps"] = kw["speed_mps"]  # the default limit follows the speed
     veh = Vehicle(**kw)
@@ -489,52 +829,41 @@ def _parse_vehicle(ck: _Checker, v) -> Vehicle:
 
 
 def _parse_weights(ck: _Checker, w) -> PenaltyWeights:
-    names = tuple(f.name for f in fields(PenaltyWeights))
-    ck.table(w, "weights", names)
-    return PenaltyWeights(**{k: ck.number(val, f"weights.{k}", nonneg=True,
-                                          hi=LIMITS["weight"])
-                             for k, val in w.items()})
+    return PenaltyWeights(**ck.section(w, "weights", WEIGHTS_SPEC))
+
+
+def planner_spec() -> dict:
+    """PLANNER_SPEC, plus any PlannerSettings field added later (checked by its default's
+    type)."""
+    specs = dict(PLANNER_SPEC)
+    for f in fields(PlannerSettings):
+        if f.name not in specs:
+            default = getattr(PlannerSettings(), f.name)
+            kind = ("boolean" if isinstance(default, bool) else
+                    "integer" if isinstance(default, int) else
+                    "number" if isinstance(default, float) else None)
+            specs[f.name] = Spec(kind or "any", f"planner setting {f.name}", default=default)
+    return specs
 
 
 def _parse_planner(ck: _Checker, p) -> PlannerSettings:
-    names = tuple(f.name for f in fields(PlannerSettings))
-    ck.table(p, "planner", names)
+    specs = planner_spec()
+    ck.table(p, "planner", tuple(specs))
     kw = {}
     for key, val in p.items():
-        name = f"planner.{key}"
-        if key == "population":
-            kw[key] = ck.integer(val, name, lo=4, hi=LIMITS["population"])
-        elif key == "iterations":
-            kw[key] = ck.integer(val, name, lo=1, hi=LIMITS["iterations"])
-        elif key == "control_points":
-            kw[key] = ck.integer(val, name, lo=1, hi=LIMITS["control_points"])
-        elif key == "time_stride":
-            kw[key] = ck.integer(val, name, lo=1, hi=64)
-        elif key == "spline_order":
-            kw[key] = ck.integer(val, name, lo=2, hi=6)
-        elif key == "seed":
-            kw[key] = ck.integer(val, name, lo=0, hi=LIMITS["seed"])
-        elif key == "CR":
-            kw[key] = ck.number(val, name, lo=0.0, hi=1.0)
-        elif key == "F":
+        name, spec = f"planner.{key}", specs[key]
+        if key == "F":
             if isinstance(val, (int, float)) and not isinstance(val, bool):
                 val = [val, val]
             lo, hi = ck.range_pair(val, name)
-            if hi > 2.0:
-                ck.fail(f"{name} must lie in [0, 2], got {ck._show(list(val))}")
+            if hi > spec.hi:
+                ck.fail(f"{name} must lie in [{spec.lo:g}, {spec.hi:g}], got "
+                        f"{ck._show(list(val))}")
             kw[key] = (lo, hi)
-        elif key == "static_radius_mode":
-            if val not in ("fixed", "redraw"):
-                ck.fail(f"{name} must be \"fixed\" or \"redraw\", got {ck._show(val)}")
+        elif spec.kind == "any":
             kw[key] = val
-        elif isinstance(getattr(PlannerSettings(), key), bool):
-            kw[key] = ck.boolean(val, name)
-        else:  # a setting added to PlannerSettings later: keep its type
-            default = getattr(PlannerSettings(), key)
-            if isinstance(default, (int, float)):
-                kw[key] = type(default)(ck.number(val, name))
-            else:
-                kw[key] = val
+        else:
+            kw[key] = ck.check(spec, val, name)
     return PlannerSettings(**kw)
 
 
@@ -566,8 +895,6 @@ def _parse_current(ck: _Checker, c):
     if len(given) > 1:
         ck.fail(f"current: give one of vortices, random or uniform, not {' and '.join(given)}")
     vortices, uniform, rand = (), None, None
-    r_lo, r_hi = LIMITS["vortex_radius_m"]
-    g_max = LIMITS["vortex_strength_m2_s"]
     if "vortices" in c:
         vl = c["vortices"]
         if not isinstance(vl, list):
@@ -576,36 +903,14 @@ def _parse_current(ck: _Checker, c):
         if len(vl) > LIMITS["vortices"]:
             ck.fail(f"current.vortices: {len(vl)} vortices, at most {LIMITS['vortices']} "
                     f"(limit)")
-        out = []
-        for i, v in enumerate(vl):
-            nm = f"current.vortices[{i}]"
-            ck.table(v, nm, ("x", "y", "strength", "radius"))
-            for key in ("x", "y", "strength", "radius"):
-                if key not in v:
-                    ck.fail(f"{nm}.{key} is missing")
-            out.append(LambVortex(ck.number(v["x"], f"{nm}.x"), ck.number(v["y"], f"{nm}.y"),
-                                  ck.number(v["strength"], f"{nm}.strength", lo=-g_max,
-                                            hi=g_max, unit="m^2/s"),
-                                  ck.number(v["radius"], f"{nm}.radius", positive=True,
-                                            lo=r_lo, hi=r_hi, unit="m")))
-        vortices = tuple(out)
+        vortices = tuple(_place(ck, v, f"current.vortices[{i}]", VORTEX_SPEC, LambVortex)
+                         for i, v in enumerate(vl))
     elif "uniform" in c:
         uniform = ck.speed(c["uniform"], "current.uniform")
     elif "random" in c:
-        r = ck.table(c["random"], "current.random", tuple(RANDOM_CURRENT_DEFAULTS))
-        rand = dict(RANDOM_CURRENT_DEFAULTS)
-        rand.update(r)
-        rand["count"] = ck.integer(rand["count"], "current.random.count", lo=0,
-                                   hi=LIMITS["vortices"])
-        rand["seed"] = ck.integer(rand["seed"], "current.random.seed", lo=0,
-                                  hi=LIMITS["seed"])
-        rand["max_speed"] = ck.number(rand["max_speed"], "current.random.max_speed",
-                                      nonneg=True, hi=LIMITS["speed_mps"], unit="m/s")
-        lo, hi = ck.range_pair(rand["radius_fraction"], "current.random.radius_fraction",
-                               hi=10.0)
-        if lo <= 0:
-            ck.fail(f"current.random.radius_fraction must be > 0, got {lo:g}")
-        rand["radius_fraction"] = [lo, hi]
+        rand = RANDOM_CURRENT_DEFAULTS | ck.section(c["random"], "current.random",
+                                                    CURRENT_RANDOM_SPEC)
+        rand["radius_fraction"] = list(rand["radius_fraction"])
     return vortices, uniform, rand
 
 
@@ -614,23 +919,14 @@ def _parse_obstacles(ck: _Checker, o) -> dict:
     items = []
     rand = None
     if isinstance(o, dict):
-        ck.table(o, "obstacles", ("items", "random", "k_sigma", "dt_s", "horizon_s",
-                                  "growth_per_current", "generated_from"))
+        given = ck.section(o, "obstacles", OBSTACLES_SPEC,
+                           extra=("items", "random", "generated_from"))
         items = o.get("items", [])
-        if "k_sigma" in o:
-            settings["k_sigma"] = ck.number(o["k_sigma"], "obstacles.k_sigma", nonneg=True,
-                                            hi=LIMITS["k_sigma"])
-        if "dt_s" in o:
-            lo, hi = LIMITS["obstacle_dt_s"]
-            settings["obstacle_dt_s"] = ck.number(o["dt_s"], "obstacles.dt_s", positive=True,
-                                                  lo=lo, hi=hi, unit="s")
-        if o.get("horizon_s") is not None:
-            settings["horizon_s"] = ck.number(o["horizon_s"], "obstacles.horizon_s",
-                                              positive=True, hi=LIMITS["horizon_s"], unit="s")
-        if "growth_per_current" in o:
-            settings["growth_per_current"] = ck.number(
-                o["growth_per_current"], "obstacles.growth_per_current", nonneg=True,
-                hi=LIMITS["growth_per_current"])
+        for key, attr in (("k_sigma", "k_sigma"), ("dt_s", "obstacle_dt_s"),
+                          ("horizon_s", "horizon_s"),
+                          ("growth_per_current", "growth_per_current")):
+            if given.get(key) is not None:
+                settings[attr] = given[key]
         if "random" in o:
             rand = _parse_random_obstacles(ck, o["random"])
         prefix = "obstacles.items"
@@ -644,8 +940,6 @@ def _parse_obstacles(ck: _Checker, o) -> dict:
         ck.fail(f"obstacles.items must be a list, got {ck._show(items)}")
     if len(items) > LIMITS["obstacles"]:
         ck.fail(f"{prefix}: {len(items)} obstacles, at most {LIMITS['obstacles']} (limit)")
-    r_max = LIMITS["obstacle_radius_m"]
-    v_max = LIMITS["speed_mps"]
     static, moving = [], []
     for i, ob in enumerate(items):
         nm = f"{prefix}[{i}]"
@@ -653,29 +947,11 @@ def _parse_obstacles(ck: _Checker, o) -> dict:
             ck.fail(f"{nm} must be an object {{type, x, y, radius, ...}}, got {ck._show(ob)}")
         kind = ob.get("type", "static")
         if kind == "static":
-            ck.table(ob, nm, ("type", "x", "y", "radius", "sigma"))
+            static.append(_place(ck, ob, nm, STATIC_SPEC, StaticObstacle))
         elif kind == "moving":
-            ck.table(ob, nm, ("type", "x", "y", "radius", "velocity", "growth",
-                              "drifts_with_current"))
+            moving.append(_place(ck, ob, nm, MOVING_SPEC, MovingObstacle))
         else:
             ck.fail(f"{nm}.type must be \"static\" or \"moving\", got {ck._show(kind)}")
-        for key in ("x", "y", "radius"):
-            if key not in ob:
-                ck.fail(f"{nm}.{key} is missing")
-        x = ck.number(ob["x"], f"{nm}.x")
-        y = ck.number(ob["y"], f"{nm}.y")
-        radius = ck.number(ob["radius"], f"{nm}.radius", nonneg=True, hi=r_max, unit="m")
-        if kind == "static":
-            static.append(StaticObstacle(x, y, radius, ck.number(
-                ob.get("sigma", 0.0), f"{nm}.sigma", nonneg=True, hi=r_max, unit="m")))
-        else:
-            growth = ob.get("growth")
-            moving.append(MovingObstacle(
-                x, y, radius, ck.speed(ob.get("velocity", [0.0, 0.0]), f"{nm}.velocity"),
-                None if growth is None else ck.number(growth, f"{nm}.growth", nonneg=True,
-                                                      hi=v_max, unit="m/s"),
-                ck.boolean(ob.get("drifts_with_current", True),
-                           f"{nm}.drifts_with_current")))
     n_random = 0 if rand is None else rand["count"][1]
     if len(items) + n_random > LIMITS["obstacles"]:
         ck.fail(f"obstacles: {len(items)} items + up to {n_random} random, more than "
@@ -685,27 +961,23 @@ def _parse_obstacles(ck: _Checker, o) -> dict:
 
 
 def _parse_random_obstacles(ck: _Checker, r) -> dict:
-    nm = "obstacles.random"
-    ck.table(r, nm, tuple(RANDOM_OBSTACLE_DEFAULTS))
-    out = dict(RANDOM_OBSTACLE_DEFAULTS)
-    out.update(r)
-    r_max = LIMITS["obstacle_radius_m"]
-    v_max = LIMITS["speed_mps"]
-    out["count"] = list(ck.range_pair(out["count"], f"{nm}.count", integer=True,
-                                      hi=LIMITS["obstacles"]))
-    out["seed"] = ck.integer(out["seed"], f"{nm}.seed", lo=0, hi=LIMITS["seed"])
-    out["moving_fraction"] = ck.number(out["moving_fraction"], f"{nm}.moving_fraction",
-                                       lo=0.0, hi=1.0)
-    out["radius"] = list(ck.range_pair(out["radius"], f"{nm}.radius", hi=r_max))
-    out["sigma"] = ck.number(out["sigma"], f"{nm}.sigma", nonneg=True, hi=r_max, unit="m")
-    out["speed"] = list(ck.range_pair(out["speed"], f"{nm}.speed", hi=v_max))
-    if out["growth"] is not None:
-        out["growth"] = ck.number(out["growth"], f"{nm}.growth", nonneg=True, hi=v_max,
-                                  unit="m/s")
-    out["drifts_with_current"] = ck.boolean(out["drifts_with_current"],
-                                            f"{nm}.drifts_with_current")
-    out["spread_fraction"] = ck.number(out["spread_fraction"], f"{nm}.spread_fraction",
-                                       nonneg=True, hi=10.0)
+    out = RANDOM_OBSTACLE_DEFAULTS | ck.section(r, "obstacles.random", RANDOM_OBSTACLE_SPEC)
+    for key in ("count", "radius", "speed"):
+        out[key] = list(out[key])
+    return out
+
+
+def _parse_positions_latlon(ck: _Checker, given) -> dict:
+    """The informational "positions_latlon" section an earlier run wrote: field ->
+    {"lat", "lon"[, "depth"]}."""
+    if not isinstance(given, dict):
+        ck.fail(f"positions_latlon must be an object {{field: {{lat, lon}}}}, got "
+                f"{ck._show(given)}")
+    out = {}
+    for key, ll in given.items():
+        name = f"positions_latlon.{key}"
+        specs = {**LATLON_SPEC, "depth": replace(POSITION_SPEC["depth"], required=False)}
+        out[str(key)] = ck.section(ll, name, specs)
     return out
 
 
@@ -774,13 +1046,88 @@ def _random_obstacles(spec: dict, sc: Scenario, grid) -> tuple:
     return tuple(static), tuple(moving)
 
 
+# --- positions given as latitude/longitude ----------------------------------------------
+def chart_latlon_box(grid) -> tuple[float, float, float, float]:
+    """(lat_min, lat_max, lon_min, lon_max) in degrees of a georeferenced chart's outline
+    (its edges sampled, so a projected chart's curved meridians are included)."""
+    xm, ym = grid.extent_m
+    s = np.linspace(0.0, 1.0, 65)
+    zero, one = np.zeros_like(s), np.ones_like(s)
+    edge = np.concatenate([np.stack([s * xm, zero], -1), np.stack([s * xm, one * ym], -1),
+                           np.stack([zero, s * ym], -1), np.stack([one * xm, s * ym], -1)])
+    ll = np.asarray(grid.xy_to_latlon(edge), float)
+    return (float(ll[:, 0].min()), float(ll[:, 0].max()), float(ll[:, 1].min()),
+            float(ll[:, 1].max()))
+
+
+def latlon_to_chart(grid, lat: float, lon: float, what: str) -> tuple[float, float]:
+    """WGS-84 (lat, lon) -> NED (x, y) on the chart, or a one-line ScenarioError naming
+    ``what`` when the chart has no georeference or the position is off the chart (the
+    message gives the chart's lat/lon box)."""
+    if getattr(grid, "georef", None) is None:
+        raise ScenarioError(f"{what} is given as latitude/longitude, but the chart is not "
+                            f"georeferenced (no world file, .prj or GeoTIFF tags give its "
+                            f"latitude/longitude): give the position in NED metres from "
+                            f"the chart's SW corner instead")
+    try:
+        xy = np.asarray(grid.latlon_to_xy(np.array([lat, lon], float)), float)
+    except Exception:  # noqa: BLE001 - pyproj refuses a point far outside its projection
+        xy = np.array([np.nan, np.nan])
+    if not (np.all(np.isfinite(xy)) and bool(grid.contains(xy))):
+        la0, la1, lo0, lo1 = chart_latlon_box(grid)
+        raise ScenarioError(f"{what} (lat {lat:.6f}, lon {lon:.6f}) is off the chart, which "
+                            f"covers lat {la0:.6f} to {la1:.6f}, lon {lo0:.6f} to {lo1:.6f}")
+    return float(xy[0]), float(xy[1])
+
+
+def resolve_positions(scenario: Scenario, grid) -> Scenario:
+    """The scenario with every latitude/longitude position put on the chart: NED metres
+    through the chart's own georeference (``grid.latlon_to_xy``: its affine, its CRS,
+    pyproj), the lat/lon given kept in ``Scenario.latlon``. The scenario itself when it has
+    none. Idempotent.
+
+    Raises:
+        ScenarioError: a lat/lon position on a chart without georeference, or off the
+            chart (the message names the field, or the option, and the chart's lat/lon
+            box); the search work beyond the limit once the goals' distances are known.
+    """
+    if not scenario.pending_latlon:
+        return scenario
+    start_label, goal_labels = endpoint_labels(scenario)
+    latlon = dict(scenario.latlon)
+
+    def place(p, key, label):
+        if not isinstance(p, GeoPoint):
+            return p
+        x, y = latlon_to_chart(grid, p.lat, p.lon, label)
+        latlon[key] = p.given()
+        log.debug("%s: lat %.9f, lon %.9f -> x %.3f m, y %.3f m", label, p.lat, p.lon, x, y)
+        return p.at(x, y)
+
+    start = place(scenario.start, ("start",), start_label)
+    goals = tuple(place(g, ("goals", i), goal_labels[i]) for i, g in enumerate(scenario.goals))
+    parts = {}
+    for attr in ("static", "moving", "vortices"):
+        parts[attr] = tuple(
+            place(p, (attr, k), scenario.where(p.field) if isinstance(p, GeoPoint) else "")
+            for k, p in enumerate(getattr(scenario, attr)))
+    _check_search_work(_Checker(scenario.source, scenario.cli), scenario.planner,
+                       scenario.vehicle, start, goals)
+    return replace(scenario, start=start, goals=goals, latlon=latlon, **parts)
+
+
 def resolve_scenario(scenario: Scenario, grid) -> ResolvedScenario:
     """Draw the scenario's random vortices and obstacles (from their own seeds).
 
+    Positions given as latitude/longitude are put on the chart first
+    (:func:`resolve_positions`): the result's ``scenario`` is in NED metres throughout.
+
     Raises:
-        ScenarioError: the chart or the vortices are beyond :data:`LIMITS`.
+        ScenarioError: the chart or the vortices are beyond :data:`LIMITS`; a lat/lon
+            position off the chart or on a chart without georeference.
     """
     check_grid_budget(scenario, grid)
+    scenario = resolve_positions(scenario, grid)
     vortices = scenario.vortices
     if scenario.current_random is not None:
         vortices = _random_vortices(scenario.current_random, grid)
@@ -934,9 +1281,10 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
     """The :class:`World` of a scenario.
 
     Args:
-        scenario: a parsed scenario.
+        scenario: a parsed scenario (lat/lon positions are put on the chart here).
         grid: an ``OccupancyGrid`` to use instead of loading ``scenario.chart``.
-        resolved: the scenario's drawn random content (default: drawn here).
+        resolved: the scenario's drawn random content (default: drawn here); its
+            ``scenario`` (positions in NED) is the one used.
 
     Raises:
         ScenarioError: start or a goal off the chart, on land, inside the safety distance
@@ -951,6 +1299,7 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
     if grid is None:
         grid = load_chart(scenario)
     check_grid_budget(scenario, grid)
+    scenario = resolved.scenario if resolved is not None else resolve_positions(scenario, grid)
     labels = endpoint_labels(scenario)
     # the chart, land and depth now (cheap); the obstacles once their table exists
     check_endpoints(SimpleNamespace(grid=grid, vehicle=scenario.vehicle, obstacles=None),
@@ -989,10 +1338,19 @@ def endpoint_labels(scenario: Scenario) -> tuple:
     n = len(scenario.goals)
     start = scenario.where("start")
     goal_field = "goals" if "goals" in scenario.cli else ("goal" if n == 1 else "goals")
-    if goal_field in scenario.cli:
+    if any(f"goals[{i}]" in scenario.cli for i in range(n)):  # --goal and --goal-latlon
+        goals = [f"{scenario.cli.get(f'goals[{i}]', scenario.cli.get('goals'))} (goal {i + 1})"
+                 for i in range(n)]
+    elif goal_field in scenario.cli:
         opt = scenario.cli[goal_field]
         goals = [opt if n == 1 else f"{opt} {i + 1}" for i in range(n)]
     else:
         goals = [f"{scenario.source}: " + ("goal" if n == 1 else f"goal {i + 1}")
                  for i in range(n)]
-    return start, goals
+
+    def given(label, key):  # a position given as lat/lon is named by it too
+        ll = scenario.latlon.get(key)
+        return label if ll is None else f"{label} (lat {ll['lat']:.6f}, lon {ll['lon']:.6f})"
+
+    return (given(start, ("start",)),
+            [given(g, ("goals", i)) for i, g in enumerate(goals)])

@@ -77,6 +77,7 @@ class Mission:
         grid = load_chart(self.scenario)
         timings["chart"] = time.perf_counter() - t0
         resolved = resolve_scenario(self.scenario, grid)
+        self.scenario = resolved.scenario  # lat/lon positions placed on the chart (NED)
         self.world = build_world(self.scenario, grid, resolved=resolved)
         self.resolved = resolved
         self.static, self.moving = resolved.static, resolved.moving

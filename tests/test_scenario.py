@@ -101,7 +101,8 @@ def test_toml_with_random_content_is_reproducible_and_resolves():
     (_base(vehicle={"speed": "fast"}), 'vehicle.speed must be a number, got "fast"'),
     (_base(vehicle={"sped": 3}), "vehicle.sped is not a known key"),
     (_base(start=[1, 2]), r"start must be a list of 3 numbers, got \[1, 2\]"),
-    (_base(goal="here"), 'goal must be a list of 3 numbers, got "here"'),
+    (_base(goal="here"), 'goal must be a list of 3 numbers \\[x, y, z\\] or {"lat", "lon", '
+                         '"depth"}, got "here"'),
     (_base(obstacles=[{"type": "static", "x": 1, "y": 2, "radius": -5}]),
      "obstacles\\[0\\].radius must be a non-negative number, got -5"),
     (_base(obstacles=[{"type": "static", "x": 1, "radius": 5}]), r"obstacles\[0\].y is missing"),

@@ -101,6 +101,7 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
 
     t0 = time.perf_counter()
     resolved = resolve_scenario(scenario, grid)
+    scenario = resolved.scenario  # positions given as lat/lon, now in NED on the chart
     world = build_world(scenario, grid, resolved=resolved)
     timings["world"] = time.perf_counter() - t0
 
