@@ -26,6 +26,14 @@ FRAME = {
 }
 
 
+def frame_crs(georef) -> dict:
+    """How a chart's NED frame maps to lat/lon, for path.json's chart section: the
+    chart's CRS ({"crs": name, "conversion": one line}); None for a plain tangent plane."""
+    crs = getattr(georef, "crs", None)
+    return {"crs": None if crs is None else crs.name,
+            "conversion": getattr(georef, "description", None)}
+
+
 def waypoints_from_evaluation(ev) -> list[dict]:
     """Timed waypoints from a PathEvaluation of a path sampled <= 10 m apart.
 

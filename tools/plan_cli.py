@@ -16,6 +16,7 @@ import copy
 import errno
 import hashlib
 import json
+import logging
 import os
 import re
 import shutil
@@ -31,6 +32,8 @@ import numpy as np
 from engine import safety
 from maps.errors import InputError
 from tools import outputs
+
+log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENARIO = ROOT / "tools" / "default_scenario.json"
@@ -51,9 +54,43 @@ def parse_point(text: str, what: str) -> list[float]:
     return vals
 
 
+def parse_latlon_point(text: str, what: str) -> dict:
+    """'lat,lon,depth' -> {"lat", "lon", "depth"} (degrees, metres), or an InputError
+    naming the option."""
+    example = "(e.g. 49.04,-58.13,10)"
+    if not str(text).strip():
+        raise InputError(f"{what} is empty: give LAT,LON,DEPTH in degrees and metres {example}")
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"{what} must be LAT,LON,DEPTH in degrees and metres {example}, "
+                         f"got {text!r}") from None
+    if len(vals) != 3 or not all(np.isfinite(vals)):
+        raise InputError(f"{what} must be three finite numbers LAT,LON,DEPTH {example}, "
+                         f"got {text!r}")
+    lat, lon, depth = vals
+    if not -90.0 <= lat <= 90.0:
+        raise InputError(f"{what}: latitude {lat:g} is outside [-90, 90] (LAT,LON,DEPTH "
+                         f"{example})")
+    if not -180.0 <= lon <= 180.0:
+        raise InputError(f"{what}: longitude {lon:g} is outside [-180, 180] (LAT,LON,DEPTH "
+                         f"{example})")
+    return {"lat": lat, "lon": lon, "depth": depth}
+
+
 CLI_FIELDS = {"chart.image": "IMAGE", "chart.meters_per_pixel": "--meters-per-pixel",
               "start": "--start", "goals": "--goal", "planner.seed": "--seed"}
 """Scenario fields the command line may set -> the option named in their errors."""
+
+
+def _goal_options(args) -> list[tuple[str, str]]:
+    """The goals given on the command line, in order: [(option, text)]."""
+    order = getattr(args, "goal_order", None)
+    if order:
+        return [("--goal" if dest == "goal" else "--goal-latlon", text) for dest, text in order]
+    return ([("--goal", g) for g in (getattr(args, "goal", None) or [])]
+            + [("--goal-latlon", g) for g in (getattr(args, "goal_latlon", None) or [])])
 
 
 def apply_overrides(data: dict, args) -> dict:
@@ -79,12 +116,18 @@ def apply_overrides(data: dict, args) -> dict:
         if not isinstance(chart, dict):
             raise InputError("scenario field 'chart' must be an object")
         chart["meters_per_pixel"] = args.meters_per_pixel
-    if getattr(args, "start", None) is not None:
-        data["start"] = parse_point(args.start, "--start")
-    if getattr(args, "goal", None) is not None:
-        goals = [parse_point(g, "--goal") for g in args.goal]
+    start, start_ll = getattr(args, "start", None), getattr(args, "start_latlon", None)
+    if start is not None and start_ll is not None:
+        raise InputError("give --start or --start-latlon, not both")
+    if start is not None:
+        data["start"] = parse_point(start, "--start")
+    elif start_ll is not None:
+        data["start"] = parse_latlon_point(start_ll, "--start-latlon")
+    goals = _goal_options(args)
+    if goals:
         data.pop("goal", None)
-        data["goals"] = goals
+        data["goals"] = [parse_point(t, opt) if opt == "--goal" else
+                         parse_latlon_point(t, opt) for opt, t in goals]
     if getattr(args, "seed", None) is not None:
         planner = data.setdefault("planner", {})
         if not isinstance(planner, dict):
@@ -99,7 +142,17 @@ def data_cli(args) -> dict:
              "chart.meters_per_pixel": getattr(args, "meters_per_pixel", None),
              "start": getattr(args, "start", None), "goals": getattr(args, "goal", None),
              "planner.seed": getattr(args, "seed", None)}
-    return {k: CLI_FIELDS[k] for k, v in given.items() if v is not None}
+    out = {k: CLI_FIELDS[k] for k, v in given.items() if v is not None}
+    if getattr(args, "start_latlon", None) is not None:
+        out["start"] = "--start-latlon"
+    goals = _goal_options(args)
+    kinds = sorted({opt for opt, _ in goals})
+    if len(kinds) == 1:
+        out["goals"] = kinds[0]
+    elif kinds:  # both: each goal named by its own option
+        out["goals"] = "--goal/--goal-latlon"
+        out.update({f"goals[{i}]": opt for i, (opt, _) in enumerate(goals)})
+    return out
 
 
 def mission_document(mission, scenario_dict, out_files, *, checks=None, exports=None,
@@ -168,7 +221,8 @@ def mission_document(mission, scenario_dict, out_files, *, checks=None, exports=
             "meters_per_pixel": grid.meters_per_pixel,
             "georeference": None if grid.georef is None else {
                 "lat0_deg": grid.georef.lat0_deg, "lon0_deg": grid.georef.lon0_deg,
-                "origin": "chart south-west corner", "source": grid.georef.source},
+                "origin": "chart south-west corner", "source": grid.georef.source,
+                **outputs.frame_crs(grid.georef)},
         },
         "scenario": scenario_dict,
         "backend": mission.backend,
@@ -460,58 +514,189 @@ def _check_export(world, xyz, what: str, goal: int) -> None:
                                        f"the check: {chk.worst.describe()}", chk.worst)
 
 
+# --- which exports --------------------------------------------------------------------------
+EXPORT_FORMATS = ("moos", "ros", "kml", "gpx", "geojson", "qgc")
+"""The formats --export chooses from (path.json and path.csv are always written)."""
+NEEDS_LATLON = frozenset({"moos", "kml", "gpx", "geojson", "qgc"})
+"""Formats that need latitude/longitude: only a georeferenced chart allows them."""
+EXPORT_FILES = {
+    "moos": "mission.moos + mission.bhv (mission_goalN.moos/.bhv)",
+    "ros": "path_ros.yaml (path_ros_goalN.yaml)",
+    "kml": "path.kml", "gpx": "path.gpx", "geojson": "path.geojson",
+    "qgc": "mission.plan (mission_goalN.plan)",
+}
+
+
+def parse_exports(text, option: str = "--export"):
+    """The --export value -> the formats asked for (a tuple in :data:`EXPORT_FORMATS`
+    order), None for "all" (every format the chart allows), () for "none"."""
+    if text is None:
+        return None
+    names = [t.strip().lower() for t in str(text).split(",") if t.strip()]
+    if not names:
+        raise InputError(f"{option} is empty: give a comma list of "
+                         f"{', '.join(EXPORT_FORMATS)}, or all, or none")
+    bad = [n for n in names if n not in (*EXPORT_FORMATS, "all", "none")]
+    if bad:
+        raise InputError(f"{option}: unknown format {bad[0]!r} (choose from "
+                         f"{', '.join(EXPORT_FORMATS)}, all, none)")
+    if "all" in names or "none" in names:
+        if len(set(names)) > 1:
+            raise InputError(f"{option}: {'all' if 'all' in names else 'none'} goes alone, "
+                             f"got {text!r}")
+        return None if "all" in names else ()
+    return tuple(f for f in EXPORT_FORMATS if f in names)
+
+
+def choose_exports(requested, georeferenced: bool, *, option: str = "--export",
+                   chart: str = "the chart") -> tuple[tuple, dict]:
+    """(formats to write, {format left out: why}). ``requested`` None: every format the
+    chart allows (without a georeference: ros only, in the chart frame). A format named
+    explicitly that the chart cannot take is an InputError."""
+    if requested is None:
+        chosen = tuple(f for f in EXPORT_FORMATS if georeferenced or f not in NEEDS_LATLON)
+        skipped = {f: f"{chart} is not georeferenced" for f in EXPORT_FORMATS
+                   if f not in chosen}
+        return chosen, skipped
+    bad = [f for f in requested if f in NEEDS_LATLON and not georeferenced]
+    if bad:
+        raise InputError(f"{option} {','.join(bad)}: {'these need' if len(bad) > 1 else 'it needs'} "
+                         f"latitude/longitude, and {chart} is not georeferenced (no world "
+                         f"file, .prj or GeoTIFF tags); ros works without (in the chart frame)")
+    return tuple(requested), {f: "not asked for" for f in EXPORT_FORMATS if f not in requested}
+
+
+def chart_georeferenced(scenario) -> bool | None:
+    """Whether the scenario's chart has a georeference, read from its world file or
+    GeoTIFF tags without decoding the image (None when that cannot be told yet: the chart
+    loader then reports the problem)."""
+    from engine.scenario import chart_image_size
+    from maps.georef import read_chart_georeference
+
+    if scenario.chart is None or not Path(scenario.chart.image).is_file():
+        return None
+    hw = chart_image_size(scenario.chart.image)
+    if hw is None:
+        return None
+    try:
+        geo = read_chart_georeference(str(scenario.chart.image), hw)
+    except Exception:  # noqa: BLE001 - a bad world file: load_chart says what is wrong
+        return None
+    return geo is not None and geo.georef is not None
+
+
+def _goal_name(stem: str, index: int, ext: str) -> str:
+    return f"{stem}{ext}" if index == 1 else f"{stem}_goal{index}{ext}"
+
+
 def write_mission(mission, scenario_dict, out_dir, *, figures=True, checks=None,
-                  allow_infeasible: bool = False) -> list[str]:
+                  allow_infeasible: bool = False, formats=None, departure=None) -> list[str]:
     """Write every output into a staging folder, then move it into out_dir.
 
     ``checks``: the final checks (default: :func:`final_checks`). A goal that fails its
-    final check gets no vehicle-loadable file (no mission*.plan, not in path.csv or
-    path.geojson); unless ``allow_infeasible`` no file is written at all and
-    ``engine.safety.NoFeasiblePathError`` is raised. Each export is re-checked as its
-    reader gets it back; a mission.plan's waypoints come from
-    ``engine.safety.checked_waypoints``. Returns the file names written.
+    final check gets no vehicle-loadable file (no mission*.plan, .moos/.bhv, path_ros*,
+    KML/GPX route, nor a place in path.csv or path.geojson); unless ``allow_infeasible``
+    no file is written at all and ``engine.safety.NoFeasiblePathError`` is raised.
+    ``formats``: the exports to write (names of :data:`EXPORT_FORMATS`; None: every one
+    the chart allows); ``departure``: ISO 8601 UTC time of departure for the timed
+    exports (GPX, KML, ROS stamps), or None. The path exports (CSV, GeoJSON) are re-checked
+    as their readers get them back; every waypoint export (QGC, MOOS, ROS, KML, GPX) comes
+    from ``engine.safety.checked_waypoints`` with that export's own round trip. Returns
+    the file names written.
     """
+    from tools.exports import Route
+    from tools.exports.gpx import gpx_roundtrip, gpx_text
+    from tools.exports.kml import kml_roundtrip, kml_text
+    from tools.exports.moos import moos_files, moos_roundtrip
+    from tools.exports.ros import ros_path_yaml, ros_roundtrip
+
     if checks is None:
         checks = final_checks(mission)
     err = infeasible_error(mission, checks)
     if err is not None and not allow_infeasible:
         raise err
+    world = mission.world
+    grid = world.grid
+    chart = getattr(getattr(mission.scenario, "chart", None), "image", None)
+    formats, skipped = choose_exports(
+        None if formats is None else tuple(formats), grid.georef is not None,
+        chart="the chart" if chart is None else f"the chart {Path(chart).name}")
     out_dir = Path(out_dir).resolve()
     with staged(out_dir) as tmp:
-        world = mission.world
-        grid = world.grid
         ok = [g for g in mission.goals if checks[g.index].feasible]
         files = ["path.json"]
         exports: dict = {g.index: {} for g in mission.goals}
+        checked: dict = {}
+
+        def put(name: str, text: str) -> None:
+            (tmp / name).write_text(text, encoding="utf-8")
+            files.append(name)
+            log.info("%s written", name)
+
+        def waypoints(g, name: str, key: str, roundtrip):
+            """The checked waypoints of goal g as the reader of export ``name`` gets them
+            (one computation per goal and round trip), recorded in path.json."""
+            if (g.index, key) not in checked:
+                try:
+                    checked[(g.index, key)] = safety.checked_waypoints(
+                        world, g.xyz, g.t, roundtrip=roundtrip)
+                except safety.UnsafeExportError as exc:
+                    raise safety.UnsafeExportError(f"{name} for goal {g.index}: {exc}",
+                                                   exc.violation) from None
+            cw = checked[(g.index, key)]
+            exports[g.index][name] = {**cw.summary(), "t": [round(float(v), 3) for v in cw.t],
+                                      "index": [int(i) for i in cw.index]}
+            log.debug("%s, goal %d: %d checked waypoints (%d rounds)", name, g.index,
+                      len(cw.xyz), cw.rounds)
+            return cw
+
         if ok:
             rows = []
             for g in ok:
                 _check_export(world, outputs.metre_roundtrip(g.xyz), "path.csv", g.index)
                 for w in outputs.waypoints_from_evaluation(g.evaluation):
                     rows.append({"goal": g.index, **w})
-            (tmp / "path.csv").write_text(outputs.waypoints_csv(rows))
-            files.append("path.csv")
-        if ok and grid.georef is not None:
+            put("path.csv", outputs.waypoints_csv(rows))
+        if ok and "geojson" in formats:
             roundtrip = outputs.latlon_roundtrip(grid)
             for g in ok:
                 _check_export(world, roundtrip(g.xyz), "path.geojson", g.index)
             gj = outputs.path_geojson(
                 [{"index": g.index, "xyz": g.xyz, "travel_time_s": g.travel_time_s,
                   "length_m": g.length_m} for g in ok], grid)
-            (tmp / "path.geojson").write_text(json.dumps(gj))
-            files.append("path.geojson")
+            put("path.geojson", json.dumps(gj))
+        V = world.vehicle.speed_mps
+        if "qgc" in formats:
+            roundtrip = outputs.latlon_roundtrip(grid)
             for g in ok:
-                name = "mission.plan" if g.index == 1 else f"mission_goal{g.index}.plan"
-                try:
-                    cw = safety.checked_waypoints(world, g.xyz, g.t, roundtrip=roundtrip)
-                except safety.UnsafeExportError as exc:
-                    raise safety.UnsafeExportError(f"{name} for goal {g.index}: {exc}",
-                                                   exc.violation) from None
-                plan = outputs.mission_plan(cw.xyz, grid, world.vehicle.speed_mps)
-                (tmp / name).write_text(json.dumps(plan, indent=1))
-                files.append(name)
-                exports[g.index][name] = {**cw.summary(),
-                                          "t": [round(float(v), 3) for v in cw.t]}
+                name = _goal_name("mission", g.index, ".plan")
+                cw = waypoints(g, name, "qgc", roundtrip)
+                put(name, json.dumps(outputs.mission_plan(cw.xyz, grid, V), indent=1))
+        if "moos" in formats:
+            roundtrip = moos_roundtrip(grid)
+            sd = world.vehicle.safety_distance_m
+            for g in ok:
+                bhv = _goal_name("mission", g.index, ".bhv")
+                cw = waypoints(g, bhv, "moos", roundtrip)
+                texts = moos_files(Route(cw.xyz, cw.t, f"goal {g.index}"), grid, speed_mps=V,
+                                   bhv_name=bhv, capture_radius_m=min(5.0, sd),
+                                   slip_radius_m=min(10.0, sd), departure=departure)
+                for name in sorted(texts, key=lambda n: not n.endswith(".moos")):
+                    put(name, texts[name])
+        if "ros" in formats:
+            roundtrip = ros_roundtrip(grid)
+            for g in ok:
+                name = _goal_name("path_ros", g.index, ".yaml")
+                cw = waypoints(g, name, "ros", roundtrip)
+                put(name, ros_path_yaml(Route(cw.xyz, cw.t, f"goal {g.index}"), grid,
+                                        departure=departure))
+        for fmt, name, trip, write in (("kml", "path.kml", kml_roundtrip, kml_text),
+                                       ("gpx", "path.gpx", gpx_roundtrip, gpx_text)):
+            if fmt in formats and ok:
+                roundtrip = trip(grid)
+                routes = [Route(cw.xyz, cw.t, f"goal {g.index}") for g in ok
+                          for cw in [waypoints(g, name, "latlon9", roundtrip)]]
+                put(name, write(routes, grid, departure=departure))
         if figures:
             t0 = time.perf_counter()
             from tools.figures import write_figures
@@ -521,6 +706,7 @@ def write_mission(mission, scenario_dict, out_dir, *, figures=True, checks=None,
         man = manifest(tmp, files, "path.json")
         doc = mission_document(mission, scenario_dict, files, checks=checks, exports=exports,
                                manifest=man)
+        doc["export_formats"] = {"written": list(formats), "left_out": skipped}
         (tmp / "path.json").write_text(json.dumps(doc, indent=1))
         publish(tmp, out_dir, files, "path.json")
     return files

@@ -1,28 +1,33 @@
-"""Plan an AUV path on a chart image (command line).
+"""Plan an AUV path on a chart image (command line; installed as ``auv-plan``).
 
 Planning mode (the default)::
 
-    python tools/plan_from_chart.py [IMAGE] [--scenario FILE] [--start x,y,z]
-        [--goal x,y,z ...] [--meters-per-pixel M] [--seed N] [--out DIR]
-        [--arch auto|cpu|cuda|vulkan] [--no-refine] [--no-figures] [-v|-q]
+    auv-plan [IMAGE] [--scenario FILE] [--start x,y,z | --start-latlon LAT,LON,DEPTH]
+        [--goal x,y,z ...] [--goal-latlon LAT,LON,DEPTH ...] [--meters-per-pixel M]
+        [--seed N] [--out DIR] [--export moos,ros,kml,gpx,geojson,qgc|all|none]
+        [--arch auto|cpu|cuda|vulkan] [--no-refine] [--no-figures] [-v|-q] [--version]
 
 With no arguments it plans on the bundled Benoit's Cove chart with the bundled default
 scenario (tools/default_scenario.json) and writes to ./plan_output. Command-line values
-override the scenario file's. It writes DIR/path.json, DIR/path.csv, the figures, and for
-a georeferenced chart DIR/path.geojson and DIR/mission.plan (QGroundControl, ArduSub).
+override the scenario file's. It writes DIR/path.json, DIR/path.csv, the figures, and the
+exports --export names (default: every one the chart allows: on a georeferenced chart
+QGroundControl mission.plan, MOOS-IvP mission.moos/.bhv, ROS path_ros.yaml, path.kml,
+path.gpx, path.geojson; without a georeference path_ros.yaml only, in the chart frame).
 
 Grid-only mode (issue 2)::
 
-    python tools/plan_from_chart.py IMAGE --grid-only --out DIR [--meters-per-pixel M]
+    auv-plan IMAGE --grid-only --out DIR [--meters-per-pixel M]
         [--seed N] [--n-clusters K] [--water-color '#rrggbb' | --water-pixel ROW,COL] [-q]
 
-writes DIR/occupancy.png (same size as the image: 255 allowed water, 0 forbidden) and
-DIR/grid.json (meters_per_pixel, shape, georeference if any, water fraction, seed, ...).
+writes DIR/occupancy.png (same size as the image: 255 allowed water, 0 forbidden), with
+its world file (occupancy.pgw, .prj) on a georeferenced chart, and DIR/grid.json
+(meters_per_pixel, shape, georeference if any, water fraction, seed, ...).
 
 Files are written into a staging folder and moved into place, so nothing is written when
 anything fails (or SIGINT/SIGTERM arrives); only files this run writes are replaced, and a
 manifest of them goes into path.json (grid.json). Every error is one line ``error: ...`` on
-stderr (library warnings are kept off the terminal; -v shows them), with exit status
+stderr (library warnings are kept off the terminal; -v shows them, and the library's
+``logging`` debug messages), with exit status
 
     0  success             2  bad input (file, field, option, limit)
     3  no feasible path, or an export that cannot be made safe (nothing written; with
@@ -37,6 +42,7 @@ import argparse
 import contextlib
 import io
 import json
+import logging
 import os
 import signal
 import sys
@@ -67,9 +73,47 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see --help)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _OrderedGoal(argparse.Action):
+    """--goal and --goal-latlon append to their own lists and to one ordered list
+    (``goal_order``: [(dest, text)]), so mixed goals keep the order they were given in."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, [*(getattr(namespace, self.dest, None) or []), values])
+        namespace.goal_order = [*(getattr(namespace, "goal_order", None) or []),
+                                (self.dest, values)]
+
+
+DIST_NAME = "auv-de-planner"
+PROG_NAMES = ("auv-plan", "plan_from_chart.py")
+
+
+def package_version() -> str:
+    """The installed package's version (importlib.metadata), else pyproject.toml's."""
+    import importlib.metadata as md
+
+    try:
+        return md.version(DIST_NAME)
+    except md.PackageNotFoundError:
+        pass
+    try:
+        import tomllib
+
+        with open(os.path.join(ROOT, "pyproject.toml"), "rb") as fh:
+            return str(tomllib.load(fh)["project"]["version"]) + " (not installed)"
+    except (OSError, KeyError, ValueError):
+        return "unknown"
+
+
+def prog_name(argv0: str | None = None) -> str:
+    """The name the program was invoked by: auv-plan (the console script) or
+    plan_from_chart.py; anything else (python -c, a test runner) is called auv-plan."""
+    name = os.path.basename(sys.argv[0] if argv0 is None else argv0)
+    return name if name in PROG_NAMES else PROG_NAMES[0]
+
+
+def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p = _Parser(
-        prog="plan_from_chart.py",
+        prog=prog_name() if prog is None else prog,
         description="Plan a safe, fast 3-D AUV path on a chart image, in ocean currents and "
                     "among moving hazards (Differential Evolution + CasADi/Ipopt).")
     p.add_argument("image", nargs="?", default=None,
@@ -79,10 +123,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, metavar="FILE",
                    help="scenario file (JSON or TOML; see README). Default: the bundled "
                         "tools/default_scenario.json")
+    p.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     p.add_argument("--start", default=None, metavar="x,y,z",
                    help="start, NED metres from the chart's SW corner (x north, y east, z depth)")
-    p.add_argument("--goal", action="append", default=None, metavar="x,y,z",
+    p.add_argument("--start-latlon", default=None, metavar="LAT,LON,DEPTH",
+                   help="start as WGS-84 latitude, longitude (degrees) and depth (m); needs a "
+                        "georeferenced chart")
+    p.add_argument("--goal", action=_OrderedGoal, default=None, metavar="x,y,z",
                    help="a destination (repeat for several from the same start)")
+    p.add_argument("--goal-latlon", action=_OrderedGoal, default=None,
+                   metavar="LAT,LON,DEPTH",
+                   help="a destination as latitude, longitude, depth (repeatable; mixes with "
+                        "--goal in the order given)")
+    p.set_defaults(goal_order=None)
     p.add_argument("--grid-only", action="store_true",
                    help="only turn the chart into an occupancy grid (occupancy.png, grid.json)")
     p.add_argument("--out", default=None, metavar="DIR",
@@ -98,11 +151,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-refine", action="store_true",
                    help="skip the CasADi/Ipopt refinement; DE's best path is the result")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
+    p.add_argument("--export", default=None, metavar="LIST",
+                   help="exports to write, a comma list of moos (mission.moos + .bhv), ros "
+                        "(path_ros.yaml), kml, gpx, geojson, qgc (mission.plan); or all, or "
+                        "none. Default: all that the chart allows (without a georeference: "
+                        "ros only). path.json and path.csv are always written")
     p.add_argument("--allow-infeasible", action="store_true",
                    help="when a goal's path fails the final check, still write path.json "
                         "(\"feasible\": false, where it fails) and the figures for diagnosis; "
                         "never a mission file for it (exit status 3 all the same)")
-    p.add_argument("-v", "--verbose", action="store_true", help="say more as it goes")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="say more as it goes (progress, debug log, library warnings)")
     p.add_argument("--n-clusters", type=int, default=None, metavar="K",
                    help="k-means clusters (default: chosen automatically)")
     g = p.add_mutually_exclusive_group()
@@ -216,7 +275,9 @@ def run_grid_only(args) -> int:
 
     planning = [opt for opt, given in (
         ("--scenario", args.scenario is not None), ("--start", args.start is not None),
-        ("--goal", args.goal is not None), ("--arch", args.arch is not None),
+        ("--start-latlon", args.start_latlon is not None),
+        ("--goal", args.goal is not None), ("--goal-latlon", args.goal_latlon is not None),
+        ("--export", args.export is not None), ("--arch", args.arch is not None),
         ("--no-refine", args.no_refine), ("--no-figures", args.no_figures),
         ("--allow-infeasible", args.allow_infeasible)) if given]
     if planning:
@@ -264,13 +325,25 @@ def run_plan(args) -> int:
         raise InputError("--scenario is empty: give a scenario file")
     scenario_path = args.scenario if args.scenario is not None else plan_cli.DEFAULT_SCENARIO
     data, base_dir = read_scenario_file(scenario_path)
+    requested = plan_cli.parse_exports(args.export)
     data = plan_cli.apply_overrides(data, args)
-    if args.scenario is None and args.image is not None and (args.start is None
-                                                             or args.goal is None):
-        raise InputError("a chart other than the bundled one needs --start and --goal "
-                         "(or a --scenario that gives them)")
+    if args.scenario is None and args.image is not None and (
+            (args.start is None and args.start_latlon is None)
+            or (args.goal is None and args.goal_latlon is None)):
+        raise InputError("a chart other than the bundled one needs --start (or "
+                         "--start-latlon) and --goal (or --goal-latlon), or a --scenario "
+                         "that gives them")
     scenario = parse_scenario(data, base_dir, source=os.path.basename(str(scenario_path)),
                               cli=plan_cli.data_cli(args))
+    if scenario.closed_loop:  # the campaign tool's sections: checked here, not used
+        from sim.config import parse_closed_loop
+
+        parse_closed_loop(scenario.closed_loop, scenario.source)
+    if requested:  # formats named explicitly: can this chart take them? (before any work)
+        georeferenced = plan_cli.chart_georeferenced(scenario)
+        if georeferenced is False:
+            plan_cli.choose_exports(requested, False,
+                                    chart=f"the chart {scenario.chart.image.name}")
     # a bad --out fails now, not after the planning
     out_dir = plan_cli.check_out_dir(args.out if args.out is not None else plan_cli.DEFAULT_OUT)
 
@@ -291,7 +364,7 @@ def run_plan(args) -> int:
         raise infeasible
     files = plan_cli.write_mission(mission, mission.resolved, out_dir,
                                    figures=not args.no_figures, checks=checks,
-                                   allow_infeasible=args.allow_infeasible)
+                                   allow_infeasible=args.allow_infeasible, formats=requested)
     if not args.quiet:
         for line in plan_cli.summary_lines(mission):
             print(line)
@@ -375,6 +448,61 @@ def _one_line(text) -> str:
     return " ".join(str(text).split())
 
 
+# --- logging: the library logs through logging.getLogger(__name__); the CLI shows it ------
+OUR_PACKAGES = ("maps", "engine", "refine", "ocean", "sim", "tools", "__main__")
+
+
+class _StderrHandler(logging.Handler):
+    """Writes to whatever sys.stderr is when a record arrives (the CLI swaps the stream
+    while it runs, see :func:`_captured_fds`)."""
+
+    def emit(self, record):
+        try:
+            sys.stderr.write(self.format(record) + "\n")
+            sys.stderr.flush()
+        except Exception:  # noqa: BLE001 - logging's own convention
+            self.handleError(record)
+
+
+class _LineFormatter(logging.Formatter):
+    """``warning: message`` (and ``debug: engine.scenario: message`` with -v)."""
+
+    def __init__(self, verbose: bool):
+        super().__init__()
+        self.verbose = verbose
+
+    def format(self, record):
+        text = _one_line(record.getMessage())
+        if self.verbose:
+            return f"{record.levelname.lower()}: {record.name}: {text}"
+        return f"{record.levelname.lower()}: {text}"
+
+
+@contextlib.contextmanager
+def logging_configured(*, verbose: bool, quiet: bool):
+    """For one run: our packages' log records on stderr -- WARNING and above by default,
+    everything with -v (other libraries' warnings too), nothing with -q. Undone after."""
+    root = logging.getLogger()
+    ours = [logging.getLogger(n) for n in OUR_PACKAGES]
+    saved = [(lg, lg.level) for lg in ours]
+    if quiet:
+        handler = logging.NullHandler()
+    else:
+        handler = _StderrHandler(logging.DEBUG if verbose else logging.WARNING)
+        handler.setFormatter(_LineFormatter(verbose))
+        if not verbose:  # other libraries' records stay off the terminal (as their warnings)
+            handler.addFilter(lambda r: r.name.split(".")[0] in OUR_PACKAGES)
+    for lg in ours:
+        lg.setLevel(logging.DEBUG if verbose else logging.WARNING)
+    root.addHandler(handler)
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        for lg, level in saved:
+            lg.setLevel(level)
+
+
 def main(argv=None) -> int:
     from engine.safety import UnsafePathError
     from tools.plan_cli import Terminated, signals_handled
@@ -387,7 +515,10 @@ def main(argv=None) -> int:
             try:
                 args = build_parser().parse_args(argv)
                 verbose = args.verbose
-                code = run_grid_only(args) if args.grid_only else run_plan(args)
+                if args.verbose and args.quiet:
+                    raise UsageError("give -v or -q, not both")
+                with logging_configured(verbose=args.verbose, quiet=args.quiet):
+                    code = run_grid_only(args) if args.grid_only else run_plan(args)
             except InputError as exc:
                 code, message = EXIT_INPUT, str(exc)
             except UnsafePathError as exc:

@@ -98,6 +98,23 @@ def route_latlon(route: Route, georef) -> np.ndarray:
     return ll
 
 
+def latlon_roundtrip(grid_or_georef, decimals: int, depth_decimals: int = 3):
+    """``f(xyz (K, 3)) -> (K, 3)``: the NED positions a reader of a file holding WGS-84
+    lat/lon at ``decimals`` decimals and depth at ``depth_decimals`` gets back, through the
+    chart's georeference (what ``engine.safety.checked_waypoints`` judges for such a file)."""
+    georef = georef_of(grid_or_georef)
+    if georef is None:
+        raise ExportError("the chart is not georeferenced (no world file or GeoTIFF tags), "
+                          "so the waypoints have no latitude/longitude")
+
+    def roundtrip(xyz):
+        xyz = np.asarray(xyz, dtype=float)
+        ll = np.round(np.asarray(georef.xy_to_latlon(xyz[:, :2]), float), decimals)
+        return np.column_stack([georef.latlon_to_xy(ll), np.round(xyz[:, 2], depth_decimals)])
+
+    return roundtrip
+
+
 def georef_of(grid_or_georef):
     """Accept an OccupancyGrid or its georef (anything with xy_to_latlon), or None."""
     return getattr(grid_or_georef, "georef", grid_or_georef)

@@ -10,11 +10,18 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-from tools.exports.common import as_routes, departure_utc, fmt, georef_of, iso_utc, route_latlon
+from tools.exports.common import (as_routes, departure_utc, fmt, georef_of, iso_utc,
+                                  latlon_roundtrip, route_latlon)
 
 GPX_NS = "http://www.topografix.com/GPX/1/1"
 XSI_NS = "http://www.w3.org/2001/XMLSchema-instance"
 LATLON_DECIMALS = 9
+
+
+def gpx_roundtrip(grid_or_georef):
+    """``f(xyz (K, 3)) -> (K, 3)``: what a reader of path.gpx gets back in the chart frame
+    (lat/lon at 9 decimals, ele = -depth at 3), for ``checked_waypoints``."""
+    return latlon_roundtrip(grid_or_georef, LATLON_DECIMALS, 3)
 
 
 def _sub(parent, tag, text=None, **attrs):

@@ -16,13 +16,19 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 
 from tools.exports.common import (ExportError, as_routes, departure_utc, fmt, georef_of,
-                                  iso_utc, route_latlon)
+                                  iso_utc, latlon_roundtrip, route_latlon)
 
 KML_NS = "http://www.opengis.net/kml/2.2"
 LATLON_DECIMALS = 9
 ALTITUDE_MODES = ("absolute", "clampToGround")
 LINE_COLOURS = ["ff2827d6", "ffb4771f", "ff2ca02c", "ffbd6794", "ff0e7fff", "ff4b568c"]
 """KML colours (aabbggrr) matching the figures' path colours."""
+
+
+def kml_roundtrip(grid_or_georef):
+    """``f(xyz (K, 3)) -> (K, 3)``: what a reader of path.kml gets back in the chart frame
+    (lat/lon at 9 decimals, altitude = -depth at 3), for ``checked_waypoints``."""
+    return latlon_roundtrip(grid_or_georef, LATLON_DECIMALS, 3)
 
 
 def _sub(parent, tag, text=None):

@@ -86,6 +86,25 @@ def moos_points(route: Route, grid_or_georef, origin=None) -> tuple[np.ndarray, 
     return local.from_latlon(ll), local
 
 
+def moos_roundtrip(grid_or_georef, origin=None):
+    """``f(xyz (K, 3)) -> (K, 3)``: what a reader of the .bhv gets back in the chart frame
+    (the points in MOOS local coordinates at POINT_DECIMALS, depths at 3 decimals, back
+    through MOOS's UTM and the chart's georeference), for ``checked_waypoints``."""
+    georef = georef_of(grid_or_georef)
+    route_latlon(Route(np.zeros((2, 3)), np.zeros(2)), georef)  # ExportError without one
+    if origin is None:
+        origin = (georef.lat0_deg, georef.lon0_deg)
+    local = MoosLocal(float(origin[0]), float(origin[1]))
+
+    def roundtrip(xyz):
+        xyz = np.asarray(xyz, dtype=float)
+        pts = np.round(local.from_latlon(georef.xy_to_latlon(xyz[:, :2])), POINT_DECIMALS)
+        return np.column_stack([georef.latlon_to_xy(local.to_latlon(pts)),
+                                np.round(xyz[:, 2], 3)])
+
+    return roundtrip
+
+
 def _domain_max(value: float, step: float) -> float:
     return float(step * np.ceil(max(value, step) / step))
 

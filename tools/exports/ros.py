@@ -43,6 +43,25 @@ def enu_positions(route: Route, grid_or_georef):
     return np.stack([ne[:, 1], ne[:, 0], z_up], axis=-1), plane
 
 
+def ros_roundtrip(grid_or_georef):
+    """``f(xyz (K, 3)) -> (K, 3)``: what a reader of path_ros.yaml gets back in the chart
+    frame (ENU positions at POSITION_DECIMALS, back through the tangent plane and the
+    chart's georeference; the chart frame itself without one), for ``checked_waypoints``."""
+    georef = georef_of(grid_or_georef)
+    d = POSITION_DECIMALS
+    if georef is None:
+        return lambda xyz: np.round(np.asarray(xyz, dtype=float), d)
+    plane = Georef(georef.lat0_deg, georef.lon0_deg)
+
+    def roundtrip(xyz):
+        xyz = np.asarray(xyz, dtype=float)
+        ne = np.round(plane.latlon_to_xy(georef.xy_to_latlon(xyz[:, :2])), d)
+        return np.column_stack([georef.latlon_to_xy(plane.xy_to_latlon(ne)),
+                                -np.round(-xyz[:, 2], d)])
+
+    return roundtrip
+
+
 def leg_quaternions(enu: np.ndarray) -> np.ndarray:
     """(K, 4) quaternions (x, y, z, w) turning body x (forward) onto each waypoint's outgoing
     leg (ZYX: yaw about up, then pitch about the body's left axis; roll 0)."""
