@@ -60,9 +60,11 @@ def planned(tmp_path_factory, taichi_arch):
 def test_writes_every_file(planned):
     names = {p.name for p in planned.iterdir()}
     expected = {"path.json", "path.csv", "path.geojson", "mission.plan", "mission_goal2.plan",
-                "fig2_current.png", "fig3_scenario.png", "fig4_3d.png",
+                "mission.moos", "mission.bhv", "mission_goal2.moos", "mission_goal2.bhv",
+                "path_ros.yaml", "path_ros_goal2.yaml", "path.kml", "path.gpx",
+                "fig1_chart.png", "fig2_current.png", "fig3_scenario.png", "fig4_3d.png",
                 "fig5_convergence.png", "fig6_kinematics.png"}
-    assert expected <= names
+    assert names == expected
     for name in names:
         if name.endswith(".png"):
             img = cv2.imread(str(planned / name))
@@ -548,6 +550,14 @@ def test_allow_infeasible_writes_the_diagnosis_and_no_mission(tmp_path, taichi_a
     assert csv_goals == {"2"}
     gj = json.loads((out / "path.geojson").read_text())
     assert {f["properties"]["goal"] for f in gj["features"]} == {2}
+    # nor in any other export: goal 2's files only, and goal 2 alone in the KML and GPX
+    assert {"mission.moos", "mission.bhv", "path_ros.yaml"}.isdisjoint(names)
+    assert {"mission_goal2.moos", "mission_goal2.bhv", "path_ros_goal2.yaml"} <= names
+    assert set(g2["exports"]) == {"mission_goal2.plan", "mission_goal2.bhv",
+                                  "path_ros_goal2.yaml", "path.kml", "path.gpx"}
+    for name in ("path.kml", "path.gpx"):
+        text = (out / name).read_text()
+        assert "goal 2" in text and "goal 1" not in text
 
 
 # --- what is exported is checked again (the default run) --------------------------------------
@@ -866,3 +876,61 @@ def test_warnings_and_c_level_output_are_captured(tmp_path, capfd, monkeypatch):
     assert code == 2
     assert got.err.strip().splitlines() == ["error: scenario.json: start is missing"]
     assert got.out == ""
+
+
+# --- --version, the program's name, logging, the closed-loop sections -------------------------
+def test_version_and_the_program_name(capsys, monkeypatch):
+    import importlib.metadata as md
+
+    code, out, err = run(["--version"], capsys)
+    assert code == 0 and err == ""
+    assert out.strip() == f"auv-plan {md.version('auv-de-planner')}"
+    for argv0, prog in (("/usr/local/bin/auv-plan", "auv-plan"),
+                        ("tools/plan_from_chart.py", "plan_from_chart.py"),
+                        ("-c", "auv-plan")):
+        monkeypatch.setattr(sys, "argv", [argv0])
+        code, out, _ = run(["--help"], capsys)
+        assert code == 0 and out.startswith(f"usage: {prog} ")
+    # the script itself, in a fresh process
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "plan_from_chart.py"),
+                           "--version"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.startswith("plan_from_chart.py 0."), done
+
+
+def test_logging_debug_with_v_nothing_with_q(tmp_path, taichi_arch, capsys):
+    import logging
+
+    scen = write_scenario(tmp_path, goals=[[2245.0, 1605.0, 15.0]])
+    base = ["--scenario", scen, "--no-figures", "--no-refine", "--export", "qgc"]
+    code, _, err = run([*base, "--out", tmp_path / "v", "-v"], capsys)
+    assert code == 0, err
+    assert "debug: tools.plan_cli: mission.plan, goal 1: " in err
+    assert "info: tools.plan_cli: mission.plan written" in err
+    code, out, err = run([*base, "--out", tmp_path / "q", "-q"], capsys)
+    assert code == 0 and out == "" and err == ""
+    code, out, err = run([*base, "--out", tmp_path / "d"], capsys)
+    assert code == 0 and "debug:" not in err and "info:" not in err
+    # the configuration is undone after a run
+    assert logging.getLogger("tools").level == logging.NOTSET
+    assert not any(type(h).__name__ == "_StderrHandler" for h in logging.getLogger().handlers)
+    code, _, err = run([*base, "--out", tmp_path / "x", "-v", "-q"], capsys)
+    assert code == 2 and "give -v or -q, not both" in err
+
+
+def test_a_closed_loop_scenario_plans_and_keeps_its_sections(tmp_path, taichi_arch, capsys):
+    src = ROOT / "tests" / "data" / "scenarios" / "closed_loop_small.json"
+    out = tmp_path / "out"
+    code, _, err = run(["--scenario", src, "--out", out, "--no-figures", "--no-refine", "-q"],
+                       capsys)
+    assert code == 0, err
+    sc = json.loads((out / "path.json").read_text())["scenario"]
+    data = json.loads(src.read_text())
+    for key in ("uncertainty", "sensor", "replan"):
+        assert sc[key] == data[key]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**data, "chart": {"image": str(CHART)},
+                               "sensor": {"range_m": -3}}))
+    code, _, err = run(["--scenario", bad, "--out", tmp_path / "o2"], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert "error: bad.json: sensor.range_m must be a non-negative number, got -3" in err
+    assert not (tmp_path / "o2").exists()
