@@ -472,7 +472,7 @@ def judge_route(world, waypoints, *, step_m: float | None = None,
 
 # --- start and goals ------------------------------------------------------------------------
 def _fmt(p) -> str:
-    return str([float(v) for v in p])
+    return str([round(float(v), 3) for v in p])  # mm: a position placed from lat/lon is long
 
 
 def check_endpoints(world, start, goals, *, labels=None, error=InputError):
