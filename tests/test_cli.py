@@ -599,6 +599,56 @@ def test_default_run_every_exported_mission_is_clear(default_run):
         assert plan["mission"]["items"][0]["command"] == 178
 
 
+def test_default_run_every_export_read_back_is_clear(default_run):
+    """Each waypoint export of the default run (MOOS, ROS, KML, GPX), read back by its own
+    reader into the chart frame, judged as flown: clear, within the limits, every thinned
+    leg keeping the margin, and equal to the checked waypoints path.json records."""
+    import gpxpy
+    import yaml
+
+    from engine import safety
+    from engine.scenario import build_world, parse_scenario
+    from maps.chart import load_grid
+    from maps.georef import Georef
+    from test_exports import kml_lines_and_points, moos_waypoints, parse_moos, ros_origin
+    from tools.exports.moos import MoosLocal
+
+    doc = json.loads((default_run / "path.json").read_text())
+    grid = load_grid(CHART)
+    world = build_world(parse_scenario(doc["scenario"]), grid)
+    gpx = gpxpy.parse((default_run / "path.gpx").read_text())
+    kml = kml_lines_and_points((default_run / "path.kml").read_text())
+    for k, g in enumerate(doc["goals"]):
+        sfx = "" if g["index"] == 1 else f"_goal{g['index']}"
+        parsed = parse_moos({f"mission{sfx}.moos": (default_run / f"mission{sfx}.moos").read_text(),
+                             f"mission{sfx}.bhv": (default_run / f"mission{sfx}.bhv").read_text()})
+        depth = [float(dict(kv)["depth"]) for kind, kv in parsed["behaviours"]
+                 if kind == "BHV_ConstantDepth"]
+        moos_ll = MoosLocal(parsed["lat0"], parsed["lon0"]).to_latlon(moos_waypoints(parsed))
+        ros_text = (default_run / f"path_ros{sfx}.yaml").read_text()
+        enu = np.array([[p["pose"]["position"][c] for c in "xyz"]
+                        for p in yaml.safe_load(ros_text)["poses"]])
+        ros_ll = Georef(*ros_origin(ros_text)).xy_to_latlon(enu[:, [1, 0]])
+        read = {
+            f"mission{sfx}.bhv": (moos_ll, np.array(depth)),
+            f"path_ros{sfx}.yaml": (ros_ll, -enu[:, 2]),
+            "path.gpx": (np.array([[p.latitude, p.longitude] for p in gpx.routes[k].points]),
+                         -np.array([p.elevation for p in gpx.routes[k].points])),
+            "path.kml": (kml[k][1][:, [1, 0]], -kml[k][1][:, 2]),
+        }
+        planned = np.array([[w["x"], w["y"], w["z"]] for w in g["waypoints"]])
+        full = safety.judge_route(world, planned)
+        need = min(1.0, full.min_obstacle_gap_m, full.min_land_gap_m) - 0.011
+        for name, (ll, z) in read.items():
+            wp = np.column_stack([grid.latlon_to_xy(ll), z])
+            exp = g["exports"][name]
+            assert len(wp) == exp["waypoints"] >= 2, name
+            assert np.abs(wp - planned[exp["index"]]).max() < 2e-3, name  # the checked ones
+            chk = safety.judge_route(world, wp, step_m=0.5)
+            assert chk.feasible, (name, [v.describe() for v in chk.violations])
+            assert chk.min_obstacle_gap_m >= need and chk.min_land_gap_m >= need, name
+
+
 def test_default_run_manifest_matches_the_files(default_run):
     import hashlib
 
