@@ -951,32 +951,40 @@ def test_logging_debug_with_v_nothing_with_q(tmp_path, taichi_arch, capsys):
     import logging
 
     scen = write_scenario(tmp_path, goals=[[2245.0, 1605.0, 15.0]])
-    base = ["--scenario", scen, "--no-figures", "--no-refine", "--export", "qgc"]
-    code, _, err = run([*base, "--out", tmp_path / "v", "-v"], capsys)
+    code, _, err = run(["--scenario", scen, "--no-figures", "--no-refine", "--export", "qgc",
+                        "--out", tmp_path / "v", "-v"], capsys)
     assert code == 0, err
     assert "debug: tools.plan_cli: mission.plan, goal 1: " in err
     assert "info: tools.plan_cli: mission.plan written" in err
-    code, out, err = run([*base, "--out", tmp_path / "q", "-q"], capsys)
+    # the same messages, by level, in grid-only runs (no plan needed)
+    grid = [CHART, "--grid-only"]
+    code, out, err = run([*grid, "--out", tmp_path / "gv", "-v"], capsys)
+    assert code == 0 and "info: tools.plan_from_chart: occupancy.png written" in err
+    code, out, err = run([*grid, "--out", tmp_path / "gq", "-q"], capsys)
     assert code == 0 and out == "" and err == ""
-    code, out, err = run([*base, "--out", tmp_path / "d"], capsys)
-    assert code == 0 and "debug:" not in err and "info:" not in err
+    code, out, err = run([*grid, "--out", tmp_path / "gd"], capsys)
+    assert code == 0 and err == "" and "->" in out
     # the configuration is undone after a run
     assert logging.getLogger("tools").level == logging.NOTSET
     assert not any(type(h).__name__ == "_StderrHandler" for h in logging.getLogger().handlers)
-    code, _, err = run([*base, "--out", tmp_path / "x", "-v", "-q"], capsys)
+    code, _, err = run([*grid, "--out", tmp_path / "x", "-v", "-q"], capsys)
     assert code == 2 and "give -v or -q, not both" in err
 
 
-def test_a_closed_loop_scenario_plans_and_keeps_its_sections(tmp_path, taichi_arch, capsys):
+def test_a_closed_loop_scenario_is_accepted_and_keeps_its_sections(tmp_path, capsys):
+    """The planning command takes a campaign's scenario: its closed-loop sections checked,
+    then carried into the resolved scenario (path.json) unchanged."""
+    from engine.scenario import load_scenario, resolve_scenario
+    from maps.chart import load_grid
+
     src = ROOT / "tests" / "data" / "scenarios" / "closed_loop_small.json"
-    out = tmp_path / "out"
-    code, _, err = run(["--scenario", src, "--out", out, "--no-figures", "--no-refine", "-q"],
-                       capsys)
-    assert code == 0, err
-    sc = json.loads((out / "path.json").read_text())["scenario"]
+    sc = resolve_scenario(load_scenario(src), load_grid(CHART)).to_dict()
     data = json.loads(src.read_text())
     for key in ("uncertainty", "sensor", "replan"):
         assert sc[key] == data[key]
+    # the command line gets past the scenario (to the --out check, before any planning)
+    code, _, err = run(["--scenario", src, "--out", tmp_path / "no" / "such"], capsys)
+    assert code == 2 and "its parent folder does not exist" in err, err
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**data, "chart": {"image": str(CHART)},
                                "sensor": {"range_m": -3}}))

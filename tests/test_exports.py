@@ -357,3 +357,45 @@ def test_bad_routes_departures_and_charts_are_clear_errors():
         moos_files(route, grid, speed_mps=0.0)
     with pytest.raises(ExportError, match="altitude mode"):
         kml_text(route, grid, altitude_mode="relativeToGround")
+
+
+# --- the round trips checked_waypoints judges are what the readers get back -------------------
+def test_each_exports_roundtrip_is_what_its_reader_gets_back(chart):
+    """``*_roundtrip(grid)(xyz)`` (what engine.safety.checked_waypoints judges for a file)
+    equals the file read back by its reader and converted to the chart frame."""
+    from tools.exports.gpx import gpx_roundtrip
+    from tools.exports.kml import kml_roundtrip
+    from tools.exports.moos import moos_roundtrip
+    from tools.exports.ros import ros_roundtrip
+
+    ll_in, depth = _latlon_in(chart, n=15, seed=11)
+    route = _route_from_latlon(chart, ll_in, depth + 0.12345678)
+    parsed = parse_moos(moos_files(route, chart, speed_mps=2.0))
+    moos_depth = [float(dict(kv)["depth"]) for kind, kv in parsed["behaviours"]
+                  if kind == "BHV_ConstantDepth"]
+    moos_ll = MoosLocal(parsed["lat0"], parsed["lon0"]).to_latlon(moos_waypoints(parsed))
+    text = ros_path_yaml(route, chart)
+    enu = np.array([[p["pose"]["position"][k] for k in "xyz"]
+                    for p in yaml.safe_load(text)["poses"]])
+    ros_ll = Georef(*ros_origin(text)).xy_to_latlon(enu[:, [1, 0]])
+    g = gpxpy.parse(gpx_text(route, chart))
+    gpx_ll = np.array([[p.latitude, p.longitude] for p in g.routes[0].points])
+    gpx_z = -np.array([p.elevation for p in g.routes[0].points])
+    (_, line, _), = kml_lines_and_points(kml_text(route, chart))
+    read = {"moos": (moos_roundtrip, moos_ll, np.array(moos_depth)),
+            "ros": (ros_roundtrip, ros_ll, -enu[:, 2]),
+            "gpx": (gpx_roundtrip, gpx_ll, gpx_z),
+            "kml": (kml_roundtrip, line[:, [1, 0]], -line[:, 2])}
+    for name, (trip, ll, z) in read.items():
+        back = np.column_stack([chart.latlon_to_xy(ll), z])
+        assert np.abs(trip(chart)(route.xyz) - back).max() < 1e-6, name
+        assert np.abs(back - route.xyz).max() < 1e-3, name  # and the rounding is sub-mm
+    # no georeference: ROS in the chart frame; the lat/lon formats refuse
+    bare = OccupancyGrid(chart.free, chart.meters_per_pixel)
+    enu = np.array([[p["pose"]["position"][k] for k in "xyz"]
+                    for p in yaml.safe_load(ros_path_yaml(route, bare))["poses"]])
+    assert np.abs(ros_roundtrip(bare)(route.xyz) - np.column_stack(
+        [enu[:, 1], enu[:, 0], -enu[:, 2]])).max() < 1e-9
+    for trip in (moos_roundtrip, kml_roundtrip, gpx_roundtrip):
+        with pytest.raises(ExportError, match="not georeferenced"):
+            trip(bare)

@@ -10,6 +10,8 @@ and WGS-84 geodesic distances (pyproj.Geod).
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import gpxpy
@@ -191,12 +193,17 @@ def _front_door(tmp_path, image, grid, extra=()):
             "--start-latlon", f"{start[0]!r},{start[1]!r},10",
             "--goal-latlon", f"{g1[0]!r},{g1[1]!r},20", "--goal", "2245,1605,15",
             *extra]
-    code = plan_from_chart.main([str(a) for a in argv])
+    # the command as a user runs it, in a fresh process (each plan holds Taichi fields, and a
+    # process has room for about 500 field trees: the test session's is kept for the rest)
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "plan_from_chart.py"),
+                           *[str(a) for a in argv]], capture_output=True, text=True,
+                          timeout=600)
+    assert done.stderr == "", done.stderr
     ends = [(start, 10.0), (g1, 20.0), (g2, 15.0)]
-    return code, out, ends
+    return done.returncode, out, ends
 
 
-def test_front_door_latlon_in_every_export_out_to_a_millimetre(chart, tmp_path, taichi_arch):
+def test_front_door_latlon_in_every_export_out_to_a_millimetre(chart, tmp_path):
     image, grid, oracle, crs = chart
     code, out, ((start, z0), *goals) = _front_door(tmp_path, image, grid,
                                                    ["--export", "all"])
@@ -370,17 +377,27 @@ def test_bad_latlon_and_export_options(tmp_path, capsys, extra, needle):
 
 
 def test_export_none_and_a_chosen_few(tmp_path, taichi_arch):
-    scen = tmp_path / "s.json"
-    scen.write_text(json.dumps({"chart": {"image": str(BUNDLED)}, "start": [2095.0, 305.0, 10.0],
-                                "goal": [2245.0, 1605.0, 15.0], "planner": SMALL}))
-    base = ["--scenario", str(scen), "--no-figures", "--no-refine", "-q"]
-    assert plan_from_chart.main([*base, "--out", str(tmp_path / "a"), "--export", "none"]) == 0
+    """One plan, written with --export none, a chosen few, then another few into the same
+    folder (one plan for all: every plan in a process holds Taichi fields)."""
+    from tools.mission import plan_mission
+    from tools.plan_cli import parse_exports, write_mission
+
+    assert parse_exports("GPX, moos") == ("moos", "gpx") and parse_exports("none") == ()
+    assert parse_exports("all") is None and parse_exports(None) is None
+    sc = parse_scenario({"chart": {"image": str(BUNDLED)}, "start": [2095.0, 305.0, 10.0],
+                         "goal": [2245.0, 1605.0, 15.0], "planner": SMALL})
+    mission = plan_mission(sc, refine=False)
+
+    def write(folder, formats):
+        return write_mission(mission, mission.resolved, tmp_path / folder, figures=False,
+                             formats=formats)
+
+    assert write("a", ()) == ["path.json", "path.csv"]
     assert {p.name for p in (tmp_path / "a").iterdir()} == {"path.json", "path.csv"}
-    assert plan_from_chart.main([*base, "--out", str(tmp_path / "b"), "--export",
-                                 "GPX, moos"]) == 0
+    write("b", parse_exports("GPX, moos"))
     assert {p.name for p in (tmp_path / "b").iterdir()} == {
         "path.json", "path.csv", "path.gpx", "mission.moos", "mission.bhv"}
     # a later run into the same folder removes the earlier run's exports it does not write
-    assert plan_from_chart.main([*base, "--out", str(tmp_path / "b"), "--export", "ros"]) == 0
+    write("b", ["ros"])
     assert {p.name for p in (tmp_path / "b").iterdir()} == {"path.json", "path.csv",
                                                             "path_ros.yaml"}

@@ -4,7 +4,10 @@ scenario), and writes what it says."""
 from __future__ import annotations
 
 import json
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -17,7 +20,7 @@ def _snippet() -> str:
     return code
 
 
-def test_the_python_api_snippet_runs(tmp_path, monkeypatch, taichi_arch, capsys):
+def test_the_python_api_snippet_runs(tmp_path):
     code = _snippet()
     assert len(code.strip().splitlines()) <= 12  # "in about ten lines"
     # the default scenario, with its chart path made absolute and a smaller search
@@ -26,9 +29,12 @@ def test_the_python_api_snippet_runs(tmp_path, monkeypatch, taichi_arch, capsys)
     data["planner"].update(population=24, iterations=15)
     (tmp_path / "tools").mkdir()
     (tmp_path / "tools" / "default_scenario.json").write_text(json.dumps(data))
-    monkeypatch.chdir(tmp_path)
-    exec(compile(code, "README.md (Python API)", "exec"), {"__name__": "readme"})
-    printed = capsys.readouterr().out.splitlines()
+    # as a user would: a fresh Python in a folder of their own, the package importable
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    printed = done.stdout.splitlines()
     assert [line.split(":")[0] for line in printed[:2]] == ["goal 1", "goal 2"]
     out = tmp_path / "plan_output"
     names = {p.name for p in out.iterdir()}

@@ -59,6 +59,8 @@ import numpy as np  # noqa: E402
 
 from maps.errors import InputError  # noqa: E402
 
+log = logging.getLogger("tools.plan_from_chart")  # not "__main__" when run as a script
+
 GRID_FILES = ("occupancy.png", "grid.json")
 
 EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
@@ -254,6 +256,8 @@ def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
             json.dump(info, fh, indent=2)
             fh.write("\n")
         publish(tmp, out_dir, names, "grid.json")
+    for n in names:
+        log.info("%s written", n)
     paths = [os.path.join(out_dir, n) for n in names]
     if not quiet:
         g = loaded.grid

@@ -13,7 +13,12 @@ and an optional departure time (UTC) in, text out; nothing is written to disk he
 - :mod:`tools.exports.gpx`: ``path.gpx`` (GPX 1.1 route and track, times from the departure).
 
 The waypoints are taken as given: the caller passes the sequence it has checked against the
-world model (the exports do not thin or re-check them).
+world model (the exports do not thin or re-check them). Each module also has a
+``*_roundtrip(grid)`` (``moos_roundtrip``, ``ros_roundtrip``, ``kml_roundtrip``,
+``gpx_roundtrip``): ``f(xyz (K, 3)) -> (K, 3)``, the chart-frame positions a reader of that
+file gets back (its rounding and coordinate conversions), which is what
+``engine.safety.checked_waypoints(..., roundtrip=...)`` judges. The front door
+(``tools.plan_cli.write_mission``) wires them together.
 """
 
 from tools.exports.common import ExportError, Route

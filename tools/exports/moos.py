@@ -24,6 +24,13 @@ from tools.exports.common import ExportError, Route, fmt, georef_of, route_latlo
 
 POINT_DECIMALS = 4
 """Decimals of the local coordinates (0.1 mm)."""
+ORIGIN_DECIMALS = 9
+"""Decimals of LatOrigin/LongOrigin. The points are computed about the origin as written,
+which is the one the vehicle's MOOS community will read."""
+
+
+def _written_origin(origin) -> tuple[float, float]:
+    return round(float(origin[0]), ORIGIN_DECIMALS), round(float(origin[1]), ORIGIN_DECIMALS)
 
 
 def moos_utm_zone(lat_deg: float, lon_deg: float) -> int:
@@ -82,7 +89,7 @@ def moos_points(route: Route, grid_or_georef, origin=None) -> tuple[np.ndarray, 
     ll = route_latlon(route, georef)
     if origin is None:
         origin = (georef.lat0_deg, georef.lon0_deg)
-    local = MoosLocal(float(origin[0]), float(origin[1]))
+    local = MoosLocal(*_written_origin(origin))
     return local.from_latlon(ll), local
 
 
@@ -94,7 +101,7 @@ def moos_roundtrip(grid_or_georef, origin=None):
     route_latlon(Route(np.zeros((2, 3)), np.zeros(2)), georef)  # ExportError without one
     if origin is None:
         origin = (georef.lat0_deg, georef.lon0_deg)
-    local = MoosLocal(float(origin[0]), float(origin[1]))
+    local = MoosLocal(*_written_origin(origin))
 
     def roundtrip(xyz):
         xyz = np.asarray(xyz, dtype=float)
@@ -198,8 +205,8 @@ def moos_files(route: Route, grid_or_georef, *, speed_mps: float, origin=None,
         f"Community    = {community}",
         "MOOSTimeWarp = 1",
         "",
-        f"LatOrigin  = {local.lat0_deg:.9f}",
-        f"LongOrigin = {local.lon0_deg:.9f}",
+        f"LatOrigin  = {local.lat0_deg:.{ORIGIN_DECIMALS}f}",
+        f"LongOrigin = {local.lon0_deg:.{ORIGIN_DECIMALS}f}",
         "",
         "ProcessConfig = pHelmIvP",
         "{",

@@ -31,6 +31,15 @@ POSITION_DECIMALS = 4
 """Decimals of positions (0.1 mm)."""
 
 
+ORIGIN_DECIMALS = 9
+"""Decimals of the origin in the header comment; positions are about the origin as written."""
+
+
+def _plane(georef) -> Georef:
+    return Georef(round(georef.lat0_deg, ORIGIN_DECIMALS), round(georef.lon0_deg, ORIGIN_DECIMALS),
+                  source="ENU tangent plane at the SW corner")
+
+
 def enu_positions(route: Route, grid_or_georef):
     """(K, 3) ENU positions [east, north, up] and the tangent plane used (a Georef at the
     chart's SW corner, or None for an ungeoreferenced chart: the chart frame)."""
@@ -38,7 +47,7 @@ def enu_positions(route: Route, grid_or_georef):
     z_up = -route.xyz[:, 2]
     if georef is None:
         return np.stack([route.xyz[:, 1], route.xyz[:, 0], z_up], axis=-1), None
-    plane = Georef(georef.lat0_deg, georef.lon0_deg, source="ENU tangent plane at the SW corner")
+    plane = _plane(georef)
     ne = plane.latlon_to_xy(route_latlon(route, georef))
     return np.stack([ne[:, 1], ne[:, 0], z_up], axis=-1), plane
 
@@ -51,7 +60,7 @@ def ros_roundtrip(grid_or_georef):
     d = POSITION_DECIMALS
     if georef is None:
         return lambda xyz: np.round(np.asarray(xyz, dtype=float), d)
-    plane = Georef(georef.lat0_deg, georef.lon0_deg)
+    plane = _plane(georef)
 
     def roundtrip(xyz):
         xyz = np.asarray(xyz, dtype=float)
@@ -100,7 +109,8 @@ def ros_path_yaml(route: Route, grid_or_georef, *, departure=None, frame_id: str
              "# frame: ENU (REP 103), x east, y north, z up = -depth (m); yaw counter-clockwise "
              "from east"]
     if plane is not None:
-        lines.append(f"# origin: lat={plane.lat0_deg:.9f}, lon={plane.lon0_deg:.9f}, h=0 (WGS 84), "
+        lines.append(f"# origin: lat={plane.lat0_deg:.{ORIGIN_DECIMALS}f}, "
+                     f"lon={plane.lon0_deg:.{ORIGIN_DECIMALS}f}, h=0 (WGS 84), "
                      f"local east-north-up tangent plane at the chart's south-west corner")
     else:
         lines.append("# origin: the chart's south-west corner; the chart has no georeference, "
