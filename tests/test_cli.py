@@ -60,9 +60,11 @@ def planned(tmp_path_factory, taichi_arch):
 def test_writes_every_file(planned):
     names = {p.name for p in planned.iterdir()}
     expected = {"path.json", "path.csv", "path.geojson", "mission.plan", "mission_goal2.plan",
-                "fig2_current.png", "fig3_scenario.png", "fig4_3d.png",
+                "mission.moos", "mission.bhv", "mission_goal2.moos", "mission_goal2.bhv",
+                "path_ros.yaml", "path_ros_goal2.yaml", "path.kml", "path.gpx",
+                "fig1_chart.png", "fig2_current.png", "fig3_scenario.png", "fig4_3d.png",
                 "fig5_convergence.png", "fig6_kinematics.png"}
-    assert expected <= names
+    assert names == expected
     for name in names:
         if name.endswith(".png"):
             img = cv2.imread(str(planned / name))
@@ -548,6 +550,14 @@ def test_allow_infeasible_writes_the_diagnosis_and_no_mission(tmp_path, taichi_a
     assert csv_goals == {"2"}
     gj = json.loads((out / "path.geojson").read_text())
     assert {f["properties"]["goal"] for f in gj["features"]} == {2}
+    # nor in any other export: goal 2's files only, and goal 2 alone in the KML and GPX
+    assert {"mission.moos", "mission.bhv", "path_ros.yaml"}.isdisjoint(names)
+    assert {"mission_goal2.moos", "mission_goal2.bhv", "path_ros_goal2.yaml"} <= names
+    assert set(g2["exports"]) == {"mission_goal2.plan", "mission_goal2.bhv",
+                                  "path_ros_goal2.yaml", "path.kml", "path.gpx"}
+    for name in ("path.kml", "path.gpx"):
+        text = (out / name).read_text()
+        assert "goal 2" in text and "goal 1" not in text
 
 
 # --- what is exported is checked again (the default run) --------------------------------------
@@ -587,6 +597,56 @@ def test_default_run_every_exported_mission_is_clear(default_run):
         assert np.isclose(wp[0], planned[0], atol=1e-3).all()
         assert np.isclose(wp[-1], planned[-1], atol=1e-3).all()
         assert plan["mission"]["items"][0]["command"] == 178
+
+
+def test_default_run_every_export_read_back_is_clear(default_run):
+    """Each waypoint export of the default run (MOOS, ROS, KML, GPX), read back by its own
+    reader into the chart frame, judged as flown: clear, within the limits, every thinned
+    leg keeping the margin, and equal to the checked waypoints path.json records."""
+    import gpxpy
+    import yaml
+
+    from engine import safety
+    from engine.scenario import build_world, parse_scenario
+    from maps.chart import load_grid
+    from maps.georef import Georef
+    from test_exports import kml_lines_and_points, moos_waypoints, parse_moos, ros_origin
+    from tools.exports.moos import MoosLocal
+
+    doc = json.loads((default_run / "path.json").read_text())
+    grid = load_grid(CHART)
+    world = build_world(parse_scenario(doc["scenario"]), grid)
+    gpx = gpxpy.parse((default_run / "path.gpx").read_text())
+    kml = kml_lines_and_points((default_run / "path.kml").read_text())
+    for k, g in enumerate(doc["goals"]):
+        sfx = "" if g["index"] == 1 else f"_goal{g['index']}"
+        parsed = parse_moos({f"mission{sfx}.moos": (default_run / f"mission{sfx}.moos").read_text(),
+                             f"mission{sfx}.bhv": (default_run / f"mission{sfx}.bhv").read_text()})
+        depth = [float(dict(kv)["depth"]) for kind, kv in parsed["behaviours"]
+                 if kind == "BHV_ConstantDepth"]
+        moos_ll = MoosLocal(parsed["lat0"], parsed["lon0"]).to_latlon(moos_waypoints(parsed))
+        ros_text = (default_run / f"path_ros{sfx}.yaml").read_text()
+        enu = np.array([[p["pose"]["position"][c] for c in "xyz"]
+                        for p in yaml.safe_load(ros_text)["poses"]])
+        ros_ll = Georef(*ros_origin(ros_text)).xy_to_latlon(enu[:, [1, 0]])
+        read = {
+            f"mission{sfx}.bhv": (moos_ll, np.array(depth)),
+            f"path_ros{sfx}.yaml": (ros_ll, -enu[:, 2]),
+            "path.gpx": (np.array([[p.latitude, p.longitude] for p in gpx.routes[k].points]),
+                         -np.array([p.elevation for p in gpx.routes[k].points])),
+            "path.kml": (kml[k][1][:, [1, 0]], -kml[k][1][:, 2]),
+        }
+        planned = np.array([[w["x"], w["y"], w["z"]] for w in g["waypoints"]])
+        full = safety.judge_route(world, planned)
+        need = min(1.0, full.min_obstacle_gap_m, full.min_land_gap_m) - 0.011
+        for name, (ll, z) in read.items():
+            wp = np.column_stack([grid.latlon_to_xy(ll), z])
+            exp = g["exports"][name]
+            assert len(wp) == exp["waypoints"] >= 2, name
+            assert np.abs(wp - planned[exp["index"]]).max() < 2e-3, name  # the checked ones
+            chk = safety.judge_route(world, wp, step_m=0.5)
+            assert chk.feasible, (name, [v.describe() for v in chk.violations])
+            assert chk.min_obstacle_gap_m >= need and chk.min_land_gap_m >= need, name
 
 
 def test_default_run_manifest_matches_the_files(default_run):
@@ -866,3 +926,69 @@ def test_warnings_and_c_level_output_are_captured(tmp_path, capfd, monkeypatch):
     assert code == 2
     assert got.err.strip().splitlines() == ["error: scenario.json: start is missing"]
     assert got.out == ""
+
+
+# --- --version, the program's name, logging, the closed-loop sections -------------------------
+def test_version_and_the_program_name(capsys, monkeypatch):
+    import importlib.metadata as md
+
+    code, out, err = run(["--version"], capsys)
+    assert code == 0 and err == ""
+    assert out.strip() == f"auv-plan {md.version('auv-de-planner')}"
+    for argv0, prog in (("/usr/local/bin/auv-plan", "auv-plan"),
+                        ("tools/plan_from_chart.py", "plan_from_chart.py"),
+                        ("-c", "auv-plan")):
+        monkeypatch.setattr(sys, "argv", [argv0])
+        code, out, _ = run(["--help"], capsys)
+        assert code == 0 and out.startswith(f"usage: {prog} ")
+    # the script itself, in a fresh process
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "plan_from_chart.py"),
+                           "--version"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.startswith("plan_from_chart.py 0."), done
+
+
+def test_logging_debug_with_v_nothing_with_q(tmp_path, taichi_arch, capsys):
+    import logging
+
+    scen = write_scenario(tmp_path, goals=[[2245.0, 1605.0, 15.0]])
+    code, _, err = run(["--scenario", scen, "--no-figures", "--no-refine", "--export", "qgc",
+                        "--out", tmp_path / "v", "-v"], capsys)
+    assert code == 0, err
+    assert "debug: tools.plan_cli: mission.plan, goal 1: " in err
+    assert "info: tools.plan_cli: mission.plan written" in err
+    # the same messages, by level, in grid-only runs (no plan needed)
+    grid = [CHART, "--grid-only"]
+    code, out, err = run([*grid, "--out", tmp_path / "gv", "-v"], capsys)
+    assert code == 0 and "info: tools.plan_from_chart: occupancy.png written" in err
+    code, out, err = run([*grid, "--out", tmp_path / "gq", "-q"], capsys)
+    assert code == 0 and out == "" and err == ""
+    code, out, err = run([*grid, "--out", tmp_path / "gd"], capsys)
+    assert code == 0 and err == "" and "->" in out
+    # the configuration is undone after a run
+    assert logging.getLogger("tools").level == logging.NOTSET
+    assert not any(type(h).__name__ == "_StderrHandler" for h in logging.getLogger().handlers)
+    code, _, err = run([*grid, "--out", tmp_path / "x", "-v", "-q"], capsys)
+    assert code == 2 and "give -v or -q, not both" in err
+
+
+def test_a_closed_loop_scenario_is_accepted_and_keeps_its_sections(tmp_path, capsys):
+    """The planning command takes a campaign's scenario: its closed-loop sections checked,
+    then carried into the resolved scenario (path.json) unchanged."""
+    from engine.scenario import load_scenario, resolve_scenario
+    from maps.chart import load_grid
+
+    src = ROOT / "tests" / "data" / "scenarios" / "closed_loop_small.json"
+    sc = resolve_scenario(load_scenario(src), load_grid(CHART)).to_dict()
+    data = json.loads(src.read_text())
+    for key in ("uncertainty", "sensor", "replan"):
+        assert sc[key] == data[key]
+    # the command line gets past the scenario (to the --out check, before any planning)
+    code, _, err = run(["--scenario", src, "--out", tmp_path / "no" / "such"], capsys)
+    assert code == 2 and "its parent folder does not exist" in err, err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**data, "chart": {"image": str(CHART)},
+                               "sensor": {"range_m": -3}}))
+    code, _, err = run(["--scenario", bad, "--out", tmp_path / "o2"], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert "error: bad.json: sensor.range_m must be a non-negative number, got -3" in err
+    assert not (tmp_path / "o2").exists()

@@ -24,6 +24,13 @@ from tools.exports.common import ExportError, Route, fmt, georef_of, route_latlo
 
 POINT_DECIMALS = 4
 """Decimals of the local coordinates (0.1 mm)."""
+ORIGIN_DECIMALS = 9
+"""Decimals of LatOrigin/LongOrigin. The points are computed about the origin as written,
+which is the one the vehicle's MOOS community will read."""
+
+
+def _written_origin(origin) -> tuple[float, float]:
+    return round(float(origin[0]), ORIGIN_DECIMALS), round(float(origin[1]), ORIGIN_DECIMALS)
 
 
 def moos_utm_zone(lat_deg: float, lon_deg: float) -> int:
@@ -82,8 +89,27 @@ def moos_points(route: Route, grid_or_georef, origin=None) -> tuple[np.ndarray, 
     ll = route_latlon(route, georef)
     if origin is None:
         origin = (georef.lat0_deg, georef.lon0_deg)
-    local = MoosLocal(float(origin[0]), float(origin[1]))
+    local = MoosLocal(*_written_origin(origin))
     return local.from_latlon(ll), local
+
+
+def moos_roundtrip(grid_or_georef, origin=None):
+    """``f(xyz (K, 3)) -> (K, 3)``: what a reader of the .bhv gets back in the chart frame
+    (the points in MOOS local coordinates at POINT_DECIMALS, depths at 3 decimals, back
+    through MOOS's UTM and the chart's georeference), for ``checked_waypoints``."""
+    georef = georef_of(grid_or_georef)
+    route_latlon(Route(np.zeros((2, 3)), np.zeros(2)), georef)  # ExportError without one
+    if origin is None:
+        origin = (georef.lat0_deg, georef.lon0_deg)
+    local = MoosLocal(*_written_origin(origin))
+
+    def roundtrip(xyz):
+        xyz = np.asarray(xyz, dtype=float)
+        pts = np.round(local.from_latlon(georef.xy_to_latlon(xyz[:, :2])), POINT_DECIMALS)
+        return np.column_stack([georef.latlon_to_xy(local.to_latlon(pts)),
+                                np.round(xyz[:, 2], 3)])
+
+    return roundtrip
 
 
 def _domain_max(value: float, step: float) -> float:
@@ -179,8 +205,8 @@ def moos_files(route: Route, grid_or_georef, *, speed_mps: float, origin=None,
         f"Community    = {community}",
         "MOOSTimeWarp = 1",
         "",
-        f"LatOrigin  = {local.lat0_deg:.9f}",
-        f"LongOrigin = {local.lon0_deg:.9f}",
+        f"LatOrigin  = {local.lat0_deg:.{ORIGIN_DECIMALS}f}",
+        f"LongOrigin = {local.lon0_deg:.{ORIGIN_DECIMALS}f}",
         "",
         "ProcessConfig = pHelmIvP",
         "{",
