@@ -250,17 +250,29 @@ class CurrentField:
         """Largest speed at any node (m/s); bilinear interpolation never exceeds it."""
         return float(self.speed.max())
 
-    def sample(self, xy) -> np.ndarray:
-        """Bilinear, clamped current at points ``xy`` (..., 2) -> (..., 2) (u_north, v_east).
+    def sample(self, xy, z=None, t=None) -> np.ndarray:
+        """The current at points ``xy`` (..., 2) at depths ``z`` and times ``t`` ->
+        (..., 2) (u_north, v_east) in m/s: bilinear in (x, y), clamped at the outermost
+        nodes.
+
+        This is the one lookup every NumPy caller uses (the kernel's ``current_at`` and
+        the refinement's interpolant mirror it). ``z`` (depth, m) and ``t`` (s from
+        departure), broadcastable to ``xy``'s leading shape, are where and when the
+        current is wanted; this field is steady and the same at every depth, so it does
+        not read them (None is fine).
 
         Index arithmetic (mirrored by the kernels): fi = clip((x - x0)/dx, 0, nx - 1),
         i0 = min(floor(fi), max(nx - 2, 0)), i1 = min(i0 + 1, nx - 1), ti = fi - i0; the
         same along y.
         """
         xy = np.asarray(xy, dtype=float)
+        return self._bilinear(xy[..., 0], xy[..., 1])
+
+    def _bilinear(self, x, y) -> np.ndarray:
+        """Bilinear, clamped values of both components at x, y (same shape): (..., 2)."""
         nx, ny = self.shape
-        fi = np.clip((xy[..., 0] - self.x0) / self.dx, 0.0, nx - 1.0)
-        fj = np.clip((xy[..., 1] - self.y0) / self.dy, 0.0, ny - 1.0)
+        fi = np.clip((x - self.x0) / self.dx, 0.0, nx - 1.0)
+        fj = np.clip((y - self.y0) / self.dy, 0.0, ny - 1.0)
         i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
         j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
         i1 = np.minimum(i0 + 1, nx - 1)
@@ -270,34 +282,15 @@ class CurrentField:
         w01 = (1 - ti) * tj
         w10 = ti * (1 - tj)
         w11 = ti * tj
-        out = np.empty(xy.shape[:-1] + (2,))
+        out = np.empty(np.broadcast_shapes(np.shape(fi), np.shape(fj)) + (2,))
         for k, f in enumerate((self.u_north, self.v_east)):
             out[..., k] = (w00 * f[i0, j0] + w01 * f[i0, j1] + w10 * f[i1, j0]
                            + w11 * f[i1, j1])
         return out
 
     def sample_tensor(self, xs, ys) -> np.ndarray:
-        """:meth:`sample` at every (xs[a], ys[b]): (len(xs), len(ys), 2), same numbers.
-
-        The index arithmetic is separable, so a whole grid of points costs a few array
-        operations (used by the reference planner for its edges).
-        """
+        """:meth:`sample` at every (xs[a], ys[b]): (len(xs), len(ys), 2), same numbers
+        (used by the reference planner for its edges)."""
         xs = np.asarray(xs, dtype=float).reshape(-1)
         ys = np.asarray(ys, dtype=float).reshape(-1)
-        nx, ny = self.shape
-        fi = np.clip((xs - self.x0) / self.dx, 0.0, nx - 1.0)
-        fj = np.clip((ys - self.y0) / self.dy, 0.0, ny - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
-        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
-        i1 = np.minimum(i0 + 1, nx - 1)
-        j1 = np.minimum(j0 + 1, ny - 1)
-        ti, tj = (fi - i0)[:, None], (fj - j0)[None, :]
-        w00 = (1 - ti) * (1 - tj)
-        w01 = (1 - ti) * tj
-        w10 = ti * (1 - tj)
-        w11 = ti * tj
-        out = np.empty((xs.size, ys.size, 2))
-        for k, f in enumerate((self.u_north, self.v_east)):
-            out[..., k] = (w00 * f[np.ix_(i0, j0)] + w01 * f[np.ix_(i0, j1)]
-                           + w10 * f[np.ix_(i1, j0)] + w11 * f[np.ix_(i1, j1)])
-        return out
+        return self._bilinear(xs[:, None], ys[None, :])

@@ -310,16 +310,29 @@ class DifferentialEvolution:
 
 def minimize_de(func: Callable, bounds, *, population: int = 100, iterations: int = 200,
                 F=(0.2, 0.8), CR: float = 0.2, rng: np.random.Generator | int | None = 0,
-                init=None, callback: Callable | None = None) -> DEResult:
+                init=None, callback: Callable | None = None, use_bound: bool = False,
+                draw: Callable | None = None) -> DEResult:
     """Minimise a batched objective with the paper's DE.
 
     Args:
-        func: ``func(X (P, D)) -> cost (P,)`` or ``(cost (P,), penalty (P,))``.
+        func: ``func(X (P, D), **kw) -> cost (P,)`` or ``(cost (P,), penalty (P,))``.
         bounds: (D, 2). population, iterations, F, CR: the paper's parameters.
         rng: a numpy Generator, or an int seed for one.
-        init: optional (m, D) members of the initial population.
+        init: optional (m, D) members placed first in the initial population (warm
+            starts: seeds, a previous plan's control points).
         callback: ``callback(generation, best_cost, best_penalty)`` after every generation
             (generation 0 is the initial population); returning True stops the run.
+        use_bound: call ``func(trials, bound=parent_costs)``: the objective may stop a
+            trial once its cost is sure to exceed its parent's and return any cost above
+            it (Eq. 10 decides the same; e.g. ``engine.fitness.TaichiFitness``).
+        draw: ``draw(rng) -> kw`` for an objective that changes every generation (e.g.
+            uncertain radii redrawn): called after each ask; the generation is scored with
+            ``func(X, **kw)``, and from the first generation on the parents are re-scored
+            under the same ``kw`` in one call with the trials, so that Eq. 10 compares
+            like with like.
+
+    Raises:
+        InputError: bad bounds, parameters or ``init``.
     """
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(rng)
@@ -328,8 +341,8 @@ def minimize_de(func: Callable, bounds, *, population: int = 100, iterations: in
     de = DifferentialEvolution(bounds, DEParams(population, float(F[0]), float(F[1]), CR),
                                rng, init=init)
 
-    def _eval(X):
-        out = func(X)
+    def _eval(X, **kw):
+        out = func(X, **kw)
         if isinstance(out, tuple):
             return out[0], out[1]
         return out, None
@@ -337,7 +350,18 @@ def minimize_de(func: Callable, bounds, *, population: int = 100, iterations: in
     message = None
     while True:
         X = de.ask()
-        de.tell(*_eval(X))
+        kw = {} if draw is None else dict(draw(rng))
+        if de.cost is None:  # the initial population
+            de.tell(*_eval(X, **kw))
+        elif draw is not None:  # parents and trials under the same draw, in one call
+            P = X.shape[0]
+            c, p = _eval(np.vstack([de.X, X]), **kw)
+            de.tell(c[P:], None if p is None else p[P:], parent_cost=c[:P],
+                    parent_penalty=None if p is None else p[:P])
+        elif use_bound:
+            de.tell(*_eval(X, bound=de.cost))
+        else:
+            de.tell(*_eval(X))
         _, c, p = de.best
         if callback is not None and callback(de.nit, c, p):
             message = f"stopped by callback after {de.nit} generations"

@@ -1,9 +1,15 @@
 """The path evaluator: docs/model.md to the letter. This NumPy code is the specification.
 
-:func:`evaluate_path` takes any 3-D polyline and returns its travel time in the current
-(Eq. 11, exact crabbing kinematics), the attitude and body velocities of every segment
-(Eq. 2-5), the excess over every constraint of Eq. 12 separately, and the cost. The
-search's Taichi kernel, the refinement's checks and the reports agree with it.
+:func:`evaluate_paths` judges a batch of 3-D polylines at once: travel time in the
+current (Eq. 11, exact crabbing kinematics), attitude and body velocities of every
+segment (Eq. 2-5), the excess over every constraint of :data:`engine.constraints.
+CONSTRAINTS` separately, the penalty and the cost (Eq. 12). It is also the NumPy fitness
+of the search (``engine.fitness.numpy_population_cost``) and the twin the Taichi kernel
+(``engine.kernel``) is tested against. :func:`evaluate_path` is a batch of one, and the
+refinement, the final check and the reports use it.
+
+Frame and units: NED metres (x north, y east, z depth down, origin at the chart's SW
+corner), seconds, radians, m/s.
 """
 
 from __future__ import annotations
@@ -12,11 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.kinematics import (body_velocities, ground_speed, track_angles,
-                               track_directions, wrap_angle)
+from engine import constraints as C
+from engine.kinematics import body_velocities_cs, ground_speed, track_angles, wrap_angle
 
-CONSTRAINTS = ("depth", "surge", "sway", "pitch", "yaw_rate", "land", "obstacle", "current")
-"""Names of the constraints of Eq. 12, the keys of ``excess`` and ``max_violation``."""
+CONSTRAINTS = C.NAMES
+"""Names of the constraints of Eq. 12 (the table's rows), the keys of ``excess`` and
+``max_violation``."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,24 +39,24 @@ class PathEvaluation:
         xyz: (N, 3) the vertices (NED metres).
         t: (N,) time at each vertex (s), t[0] = 0.
         dt: (N-1,) segment times (s).
-        length_m: 3-D length of the polyline.
+        length_m: 3-D length of the timed polyline (m).
         time_s: travel time T = t[-1] (Eq. 11).
         ground_speed_mps: (N-1,) ground speed s along each segment (0.1 V where unflyable).
         psi, theta: (N-1,) heading and pitch of each segment (rad).
         u, v, w: (N-1,) surge, sway, heave (m/s), water-referenced, body frame.
         yaw_rate: (N-2,) heading rate at the interior vertices (rad/s).
         flyable: (N-1,) bool, False where the current cannot be overcome.
-        excess: name -> per-sample non-negative excess: depth, land, obstacle (N,)
-            (obstacle: the largest over all obstacles at that vertex), surge, sway,
-            pitch, current (N-1,), yaw_rate (N-2,).
-        obstacle_excess: (N, n_obs) excess of every obstacle at every vertex.
+        excess: name -> non-negative excess per place the constraint is judged (the
+            table's ``where``): depth, land, obstacle (N,) (obstacle: the intrusions into
+            every obstacle at that vertex, summed), surge, sway, pitch, current (N-1,),
+            yaw_rate (N-2,).
+        obstacle_excess: (N, n_obs) intrusion into every obstacle at every vertex (m).
         max_violation: name -> largest excess (0.0 if none).
-        obstacle_max_violation: (n_obs,) largest excess per obstacle.
+        obstacle_max_violation: (n_obs,) largest intrusion per obstacle.
         n_hits: number of vertices with land or obstacle excess > 0.
-        penalty: sum_k eps_k sum_samples excess_k + eps_hit n_hits (obstacle excesses
-            summed over every obstacle).
+        penalty: sum_k eps_k sum excess_k + eps_hit n_hits.
         cost: time_s + penalty (Eq. 12).
-        feasible: every max_violation is 0.
+        feasible: no hard constraint is violated (every hard max_violation is 0).
         stride: m, the samples per timed segment (1: every vertex is timed).
     """
 
@@ -76,42 +83,90 @@ class PathEvaluation:
     feasible: bool
     stride: int = 1
 
-    def summary(self) -> dict:
-        """Plain numbers for a report (JSON-ready)."""
-        return {"time_s": self.time_s, "length_m": self.length_m, "cost": self.cost,
-                "penalty": self.penalty, "feasible": self.feasible, "n_hits": self.n_hits,
-                "max_violation": dict(self.max_violation)}
+
+@dataclass(frozen=True, eq=False)
+class PathBatch:
+    """P paths of N vertices judged at once: :class:`PathEvaluation`'s arrays with a
+    leading axis P (``length_m``, ``time_s``, ``n_hits``, ``penalty``, ``cost``: (P,)).
+    :meth:`member` gives one path's :class:`PathEvaluation`."""
+
+    xyz: np.ndarray
+    t: np.ndarray
+    dt: np.ndarray
+    length_m: np.ndarray
+    time_s: np.ndarray
+    ground_speed_mps: np.ndarray
+    psi: np.ndarray
+    theta: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    yaw_rate: np.ndarray
+    flyable: np.ndarray
+    excess: dict
+    obstacle_excess: np.ndarray
+    n_hits: np.ndarray
+    penalty: np.ndarray
+    cost: np.ndarray
+    stride: int = 1
+
+    def member(self, i: int) -> PathEvaluation:
+        """Path ``i`` of the batch as a :class:`PathEvaluation`."""
+        excess = {name: a[i] for name, a in self.excess.items()}
+        max_violation = {name: float(a.max()) if a.size else 0.0 for name, a in excess.items()}
+        obs = self.obstacle_excess[i]
+        return PathEvaluation(
+            xyz=self.xyz[i], t=self.t[i], dt=self.dt[i], length_m=float(self.length_m[i]),
+            time_s=float(self.time_s[i]), ground_speed_mps=self.ground_speed_mps[i],
+            psi=self.psi[i], theta=self.theta[i], u=self.u[i], v=self.v[i], w=self.w[i],
+            yaw_rate=self.yaw_rate[i], flyable=self.flyable[i], excess=excess,
+            obstacle_excess=obs, max_violation=max_violation,
+            obstacle_max_violation=obs.max(axis=0) if obs.shape[0] else np.zeros(obs.shape[1]),
+            n_hits=int(self.n_hits[i]), penalty=float(self.penalty[i]),
+            cost=float(self.cost[i]),
+            feasible=all(max_violation[name] == 0.0 for name in C.HARD), stride=self.stride)
 
 
 def _check_xyz(xyz) -> np.ndarray:
+    """(P, N, 3) float array of finite vertices (an (N, 3) path is a batch of one)."""
     xyz = np.asarray(xyz, dtype=float)
-    if xyz.ndim != 2 or xyz.shape[1] != 3 or xyz.shape[0] < 2:
-        raise ValueError(f"path must be an (N >= 2, 3) array of x, y, z, got shape {xyz.shape}")
+    if xyz.ndim == 2:
+        xyz = xyz[None]
+    if xyz.ndim != 3 or xyz.shape[2] != 3 or xyz.shape[1] < 2:
+        raise ValueError(f"path must be an (N >= 2, 3) array of x, y, z (or a (P, N, 3) "
+                         f"batch), got shape {xyz.shape}")
     if not np.isfinite(xyz).all():
-        bad = np.argwhere(~np.isfinite(xyz))[0][0]
-        raise ValueError(f"path vertex {bad} is not finite: {xyz[bad].tolist()}")
+        p, k, _ = np.argwhere(~np.isfinite(xyz))[0]
+        raise ValueError(f"path vertex {k} is not finite: {xyz[p, k].tolist()}")
     return xyz
 
 
-def segment_kinematics(xyz, current, V):
-    """Per-segment kinematics of a polyline (docs/model.md, "Path, kinematics and time").
+def segment_kinematics(xyz, current, V) -> dict:
+    """Per-segment kinematics of polylines ``xyz`` (..., n, 3) (docs/model.md, "Path,
+    kinematics and time"); segment arrays have shape (..., n - 1).
 
-    Returns a dict with L (N-1,), e (N-1, 3), c (N-1, 2) (current at the midpoints),
-    s, flyable, dt, psi, theta, u, v, w. A zero-length segment takes its direction from
-    the kept heading (and theta = 0) and has dt = 0.
+    Returns a dict with L, e (..., 3), c (..., 2) (current at the midpoints), s, flyable,
+    dt, psi, theta, u, v, w. A zero-length segment takes its direction from the kept
+    heading (and theta = 0) and has dt = 0. The current is looked up at each segment's
+    midpoint (x, y, z); the field is steady, so no time is needed (``CurrentField.sample``).
     """
     xyz = np.asarray(xyz, dtype=float)
-    d = np.diff(xyz, axis=0)
-    L = np.linalg.norm(d, axis=1)
+    d = np.diff(xyz, axis=-2)
+    L = np.sqrt(np.sum(d * d, axis=-1))
     psi, theta = track_angles(d)
-    pos = L > 0
-    e = np.where(pos[:, None], d / np.where(pos, L, 1.0)[:, None],
-                 track_directions(psi, theta))
-    mid = 0.5 * (xyz[:-1, :2] + xyz[1:, :2])
-    c = current.sample(mid) if current is not None else np.zeros_like(mid)
+    cp, sp, ct, st = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta)
+    pos = (L > 0)[..., None]
+    if pos.all():
+        e = d / L[..., None]
+    else:  # the track frame's axis (kinematics.track_directions)
+        e = np.where(pos, d / np.where(pos, L[..., None], 1.0),
+                     np.stack([cp * ct, sp * ct, -st], axis=-1))
+    mid = 0.5 * (xyz[..., 1:, :] + xyz[..., :-1, :])
+    c = (current.sample(mid[..., :2], z=mid[..., 2]) if current is not None
+         else np.zeros(mid.shape[:-1] + (2,)))
     s, flyable = ground_speed(e, c, V)
     dt = L / s
-    u, v, w = body_velocities(psi, theta, s, e, c)
+    u, v, w = body_velocities_cs(cp, sp, ct, st, s, e, c)
     # where flyable |(u, v, w)| = V exactly, so u <= V: keep rounding from exceeding it
     u = np.where(flyable, np.minimum(u, V), u)
     return {"L": L, "e": e, "c": c, "s": s, "flyable": flyable, "dt": dt, "psi": psi,
@@ -119,19 +174,21 @@ def segment_kinematics(xyz, current, V):
 
 
 def yaw_rates(psi, dt) -> np.ndarray:
-    """Yaw rate at interior vertices: wrap(psi_k - psi_{k-1}) / (0.5 (dt_{k-1} + dt_k));
-    0 where that denominator is 0 (two zero-length segments)."""
+    """Yaw rate at interior vertices along the last axis: wrap(psi_k - psi_{k-1}) /
+    (0.5 (dt_{k-1} + dt_k)); 0 where that denominator is 0 (two zero-length segments).
+    psi, dt: (..., n) -> (..., n - 1)."""
     psi = np.asarray(psi, dtype=float)
     dt = np.asarray(dt, dtype=float)
-    if psi.size < 2:
-        return np.zeros(0)
-    dpsi = wrap_angle(np.diff(psi))
-    den = 0.5 * (dt[:-1] + dt[1:])
+    if psi.shape[-1] < 2:
+        return np.zeros(psi.shape[:-1] + (0,))
+    dpsi = wrap_angle(np.diff(psi, axis=-1))
+    den = 0.5 * (dt[..., :-1] + dt[..., 1:])
     return np.divide(dpsi, den, out=np.zeros_like(dpsi), where=den > 0)
 
 
 def check_stride(n_samples: int, stride) -> int:
-    """``stride`` as an int, checked: >= 1 and dividing ``n_samples - 1``."""
+    """``stride`` as an int, checked: >= 1 and dividing ``n_samples - 1``; ValueError
+    otherwise."""
     m = int(stride)
     if m != stride or m < 1 or (int(n_samples) - 1) % m:
         raise ValueError(f"stride must be an integer >= 1 dividing the number of segments "
@@ -158,72 +215,93 @@ def sample_times(t_vertices, dt, stride: int) -> np.ndarray:
                           axis=-1)
 
 
-def evaluate_path(world, xyz, *, stride: int = 1) -> PathEvaluation:
-    """Judge the polyline ``xyz`` (N, 3) in ``world`` (engine.world.World).
+def obstacle_intrusions(obstacles, xyz, t, static_radii=None) -> np.ndarray:
+    """How deep each vertex lies inside each obstacle at its time of passage:
+    max(0, R_j(t) - |p - o_j(t)|), xyz (..., N, 3), t (..., N) -> (..., N, n_obs) (m).
 
-    The polyline is taken as given (vertices are the samples of every vertex-wise
-    constraint); sample it densely (see :func:`densify`) with spacing at most the safety
+    ``static_radii`` (n_obs,): a collision radius per obstacle replacing the table's for
+    the whole horizon (the search's redrawn uncertain radii), NaN where the table applies.
+    """
+    n_obs = 0 if obstacles is None else obstacles.n_obs
+    if not n_obs:
+        return np.zeros(np.shape(t) + (0,))
+    oc, orad = obstacles.at(t)  # (..., N, n_obs, 2), (..., N, n_obs)
+    if static_radii is not None:
+        sr = np.asarray(static_radii, dtype=float).reshape(n_obs)
+        orad = np.where(np.isfinite(sr), np.maximum(sr, 0.0), orad)
+    dist = np.hypot(xyz[..., :, None, 0] - oc[..., 0], xyz[..., :, None, 1] - oc[..., 1])
+    return np.maximum(0.0, orad - dist)
+
+
+def evaluate_paths(world, xyz, *, stride: int = 1, static_radii=None) -> PathBatch:
+    """Judge the polylines ``xyz`` (P, N, 3) (or one (N, 3)) in ``world``
+    (engine.world.World): a :class:`PathBatch`.
+
+    The polylines are taken as given (vertices are the samples of every vertex-wise
+    constraint); sample them densely (see :func:`densify`) with spacing at most the safety
     distance so that land checks at the vertices cannot miss a corner.
 
-    ``stride`` m (default 1; must divide N - 1): time the path on the chords between
+    ``stride`` m (default 1; must divide N - 1): time the paths on the chords between
     every m-th sample (0, m, 2m, ..., N - 1: the timed vertices) and judge depth, land
     and obstacles at every sample, each passed at the time interpolated along its chord
-    (:func:`sample_times`); docs/model.md, "Timed vertices". The search scores paths so
-    (``PlannerSettings.time_stride``); the final check uses m = 1.
+    (:func:`sample_times`), and the yaw rate at every interior sample on the
+    sample-to-sample headings, each segment taking 1/m of its chord's time (docs/model.md,
+    "Timed chords"). The search scores paths so (``PlannerSettings.time_stride``); the
+    final check uses m = 1. ``static_radii``: see :func:`obstacle_intrusions`.
+
+    Raises ValueError for a malformed or non-finite path or a stride that does not divide
+    N - 1.
     """
     xyz = _check_xyz(xyz)
-    stride = check_stride(xyz.shape[0], stride)
-    veh = world.vehicle
+    stride = check_stride(xyz.shape[1], stride)
+    veh, wts = world.vehicle, world.weights
     V = float(veh.speed_mps)
-    k = segment_kinematics(xyz[::stride], world.current, V)
+    k = segment_kinematics(xyz[:, ::stride], world.current, V)
     dt = k["dt"]
-    t = sample_times(np.concatenate([[0.0], np.cumsum(dt)]), dt, stride)
+    t = sample_times(np.concatenate([np.zeros((xyz.shape[0], 1)), np.cumsum(dt, axis=1)],
+                                    axis=1), dt, stride)
     # the yaw rate at every sample, on the sample-to-sample headings, each segment taking
     # 1/m of its chord's time: a turn between timed vertices is still seen
-    psi_s = k["psi"] if stride == 1 else track_angles(np.diff(xyz, axis=0))[0]
-    psi_dot = yaw_rates(psi_s, np.repeat(dt / stride, stride))
+    psi_s = k["psi"] if stride == 1 else track_angles(np.diff(xyz, axis=1))[0]
+    psi_dot = yaw_rates(psi_s, np.repeat(dt / stride, stride, axis=1))
+    intrusion = obstacle_intrusions(world.obstacles, xyz, t, static_radii)
 
-    z = xyz[:, 2]
-    excess = {
-        "depth": np.maximum(0.0, veh.depth_min_m - z) + np.maximum(0.0, z - veh.depth_max_m),
-        "surge": np.maximum(0.0, k["u"] - veh.surge_max_mps)
-        + np.maximum(0.0, veh.surge_min_mps - k["u"]),
-        "sway": np.maximum(0.0, np.abs(k["v"]) - veh.sway_max_mps),
-        "pitch": np.maximum(0.0, np.abs(k["theta"]) - veh.pitch_max_rad),
-        "yaw_rate": np.maximum(0.0, np.abs(psi_dot) - veh.yaw_rate_max_rad_s),
-        "land": np.maximum(0.0, veh.safety_distance_m - world.grid.clearance_at(xyz[:, :2])),
+    # the quantity each row of the constraint table bounds, where the row judges it (a
+    # row without one here is a KeyError naming it)
+    quantity = {
+        "depth": xyz[..., 2],
+        "surge": k["u"],
+        "sway": np.abs(k["v"]),
+        "pitch": np.abs(k["theta"]),
+        "yaw_rate": np.abs(psi_dot),
+        "land": world.grid.clearance_at(xyz[..., :2]),
+        "obstacle": intrusion.sum(axis=-1),
         "current": np.where(k["flyable"], 0.0, k["L"]),
     }
-    obs = world.obstacles
-    n_obs = 0 if obs is None else obs.n_obs
-    if n_obs:
-        oc, orad = obs.at(t)  # (N, n_obs, 2), (N, n_obs)
-        dist = np.hypot(xyz[:, None, 0] - oc[..., 0], xyz[:, None, 1] - oc[..., 1])
-        obstacle_excess = np.maximum(0.0, orad - dist)
-    else:
-        obstacle_excess = np.zeros((xyz.shape[0], 0))
-    excess["obstacle"] = (obstacle_excess.max(axis=1) if n_obs
-                          else np.zeros(xyz.shape[0]))
-    excess = {name: excess[name] for name in CONSTRAINTS}
-    max_violation = {name: float(a.max()) if a.size else 0.0 for name, a in excess.items()}
-    obstacle_max = (obstacle_excess.max(axis=0) if obstacle_excess.shape[0]
-                    else np.zeros(n_obs))
-
-    wts = world.weights
-    hits = (excess["land"] > 0) | (excess["obstacle"] > 0)
-    n_hits = int(hits.sum())
-    penalty = sum(getattr(wts, name) * float(excess[name].sum())
-                  for name in CONSTRAINTS if name != "obstacle")
-    penalty += wts.obstacle * float(obstacle_excess.sum()) + wts.hit * n_hits
-    time_s = float(t[-1])
-    return PathEvaluation(
-        xyz=xyz, t=t, dt=dt, length_m=float(k["L"].sum()), time_s=time_s,
+    excess = {c.name: c.excess(quantity[c.name], veh) for c in C.CONSTRAINTS}
+    hits = np.zeros(xyz.shape[:2], dtype=bool)
+    for c in C.CONSTRAINTS:
+        if c.hit:
+            hits |= excess[c.name] > 0
+    n_hits = hits.sum(axis=1)
+    penalty = sum(wts.of(c.name) * excess[c.name].sum(axis=1) for c in C.CONSTRAINTS)
+    penalty = penalty + wts.hit * n_hits
+    time_s = t[:, -1]
+    return PathBatch(
+        xyz=xyz, t=t, dt=dt, length_m=k["L"].sum(axis=1), time_s=time_s,
         ground_speed_mps=k["s"], psi=k["psi"], theta=k["theta"], u=k["u"], v=k["v"],
         w=k["w"], yaw_rate=psi_dot, flyable=k["flyable"], excess=excess,
-        obstacle_excess=obstacle_excess, max_violation=max_violation,
-        obstacle_max_violation=obstacle_max, n_hits=n_hits, penalty=float(penalty),
-        cost=time_s + float(penalty),
-        feasible=all(v == 0.0 for v in max_violation.values()), stride=stride)
+        obstacle_excess=intrusion, n_hits=n_hits, penalty=penalty, cost=time_s + penalty,
+        stride=stride)
+
+
+def evaluate_path(world, xyz, *, stride: int = 1, static_radii=None) -> PathEvaluation:
+    """Judge the polyline ``xyz`` (N, 3) in ``world``: :func:`evaluate_paths` for a batch
+    of one, as a :class:`PathEvaluation`."""
+    xyz = np.asarray(xyz, dtype=float)
+    if xyz.ndim != 2:
+        raise ValueError(f"path must be an (N >= 2, 3) array of x, y, z, got shape {xyz.shape}")
+    return evaluate_paths(world, xyz, stride=stride, static_radii=static_radii).member(0)
 
 
 def densify(xyz, max_step_m: float) -> np.ndarray:

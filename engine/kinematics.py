@@ -51,22 +51,25 @@ def ground_speed(e, c, V) -> tuple[np.ndarray, np.ndarray]:
 
 
 def track_angles(d, psi_prev: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Heading and pitch of segments with displacement ``d`` (n, 3).
+    """Heading and pitch of segments with displacement ``d`` (..., n, 3) -> (..., n) each.
 
     psi = atan2(dy, dx); theta = atan2(-dz, hypot(dx, dy)) (positive nose up, i.e.
-    rising). A segment with no horizontal extent keeps the previous segment's psi
-    (``psi_prev`` for the first).
+    rising). A segment with no horizontal extent keeps the previous segment's psi along
+    the last-but-one axis (``psi_prev`` for the first). A (3,) displacement is one segment.
     """
-    d = np.asarray(d, dtype=float).reshape(-1, 3)
-    horiz = np.hypot(d[:, 0], d[:, 1])
-    psi = np.arctan2(d[:, 1], d[:, 0])
-    theta = np.arctan2(-d[:, 2], horiz)
+    d = np.asarray(d, dtype=float)
+    if d.ndim == 1:
+        d = d.reshape(1, 3)
+    horiz = np.hypot(d[..., 0], d[..., 1])
+    psi = np.arctan2(d[..., 1], d[..., 0])
+    theta = np.arctan2(-d[..., 2], horiz)
     has = horiz > 0.0
     if not has.all():
         # carry the last defined heading forward (psi_prev before the first one)
-        idx = np.where(has, np.arange(len(psi)), -1)
-        idx = np.maximum.accumulate(idx)
-        psi = np.where(idx >= 0, psi[np.maximum(idx, 0)], psi_prev)
+        idx = np.where(has, np.arange(psi.shape[-1]), -1)
+        idx = np.maximum.accumulate(idx, axis=-1)
+        kept = np.take_along_axis(psi, np.maximum(idx, 0), axis=-1)
+        psi = np.where(idx >= 0, kept, psi_prev)
     return psi, theta
 
 
@@ -93,14 +96,26 @@ def body_velocities(psi, theta, s, e, c) -> tuple[np.ndarray, np.ndarray, np.nda
     """Surge, sway, heave (u, v, w) in m/s: R(psi, theta)^T (s e - c) (docs/model.md).
 
     Args:
-        psi, theta: (n,) heading and pitch in radians (the track frame).
-        s: (n,) ground speed; e: (n, 3) unit track direction; c: (n, 2|3) current.
+        psi, theta: (...) heading and pitch in radians (the track frame).
+        s: (...) ground speed; e: (..., 3) unit track direction; c: (..., 2|3) current.
+
+    The rows of R^T (:func:`rotation_nb`) written out: the same numbers as the matrix
+    product, without building the (..., 3, 3) matrices.
     """
+    return body_velocities_cs(np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta),
+                              s, e, c)
+
+
+def body_velocities_cs(cp, sp, ct, st, s, e, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`body_velocities` from cos/sin of psi (cp, sp) and of theta (ct, st)."""
     c = _as3(c)
-    water = np.asarray(s, dtype=float)[..., None] * np.asarray(e, dtype=float) - c
-    R = rotation_nb(psi, theta)
-    body = np.einsum("...ji,...j->...i", R, water)
-    return body[..., 0], body[..., 1], body[..., 2]
+    s = np.asarray(s, dtype=float)
+    e = np.asarray(e, dtype=float)
+    wx, wy, wz = s * e[..., 0] - c[..., 0], s * e[..., 1] - c[..., 1], s * e[..., 2] - c[..., 2]
+    u = cp * ct * wx + sp * ct * wy - st * wz
+    v = -sp * wx + cp * wy
+    w = cp * st * wx + sp * st * wy + ct * wz
+    return u, v, w
 
 
 def wrap_angle(a) -> np.ndarray:

@@ -1,57 +1,32 @@
-"""The DE path planner: B-spline genomes, batched fitness, the paper's DE (Section 3).
+"""The DE path planner: a B-spline from ``start`` to ``goal`` searched with the paper's DE.
 
-:func:`plan_path` searches the free control points of a clamped B-spline from ``start`` to
-``goal`` with :class:`engine.de.DifferentialEvolution`, scoring every generation in one
-call of the population fitness (:class:`engine.fitness.TaichiFitness` unless another is
-given), then judges the best path densified to 2 m with ``engine.evaluate``.
+:func:`plan_path` runs the search in stages: check the end points and settings; seed the
+initial population (routes fitted with :func:`engine.bspline.fit_free_ctrl`, control
+points raised where a route winds, each member repaired by :func:`repair_seed`); build
+the population fitness (:func:`make_fitness`: the Taichi kernel of ``engine.kernel``, no
+compile); run :func:`engine.de.minimize_de`; judge the best path densified to
+:data:`DENSE_STEP_M` with ``engine.evaluate.evaluate_path`` in the true world.
 
-Recommended use: seed from the reference planner (``PlannerSettings.seed_from_reference``,
-default True). The reference route (engine.reference, a graph search in the current) is
-fitted by least squares (:func:`engine.bspline.fit_free_ctrl`) with as many free control
-points as it needs to follow the route (``auto_control_points``), repaired by a short
-deterministic compass search (:func:`repair_seed`) and placed as one member of the
-otherwise uniform initial population; the DE itself is unchanged (the paper's operators,
-F, CR, population and iterations). On the 7 coastline scenarios of tools/quality_table
-(5 seeds each) the seeded plan's median time is within 0.0-1.8 % of the reference and
-every best path is collision-free at 2 m; the paper's unseeded start (set the option to
-False) is within 3 % on 3 of 7 (0.2-11.6 % slower), collision-free on all 35 runs.
+Contracts:
 
-Genome and bounds: the free control points flattened ``[x1, y1, z1, ...]``, x in
-[0, chart height], y in [0, chart width] (metres), z in [depth_min, depth_max].
+* genome: the free control points flattened ``[x1, y1, z1, ...]`` (NED metres), x in
+  [0, chart height], y in [0, chart width], z in [depth_min, depth_max]
+  (:func:`search_bounds`);
+* samples: parameter-uniform, :func:`search_n_samples` -- the safety distance apart along
+  a path :func:`sample_detour` times the start-goal distance, rounded up so that the
+  timed-chord stride divides the steps;
+* search world: the fitness scores paths in :func:`search_world`, the world with the
+  safety distance and every obstacle radius grown by :func:`search_margin_m` (the
+  sample spacing / sqrt 2, so that a path clear at its samples is clear between them);
+  ``PlanResult.evaluation`` judges the best path in the true world;
+* static radius modes (``settings.static_radius_mode``): "fixed" judges static obstacles
+  by radius + k sigma; "redraw" draws nominal + N(0, sigma) each generation and scores
+  parents and trials under the same draw (docs/model.md);
+* reproducibility: the search's only randomness is ``numpy.random.default_rng(
+  settings.seed)``; the same settings give the same path.
 
-Samples: parameter-uniform, :func:`default_n_samples` -- the safety distance apart along a
-path :func:`sample_detour` times the start-goal distance: 1.0 when seeded from the
-reference route (:data:`SAMPLE_DETOUR_SEEDED`), 1.5 unseeded (:data:`SAMPLE_DETOUR`).
-
-Timed chords (``settings.time_stride`` m, default 4): the search times each path on the
-chords between every m-th sample and judges depth, land and obstacles at every sample,
-each passed at the time interpolated along its chord (``engine.evaluate.evaluate_path``
-with ``stride``; docs/model.md, "Timed chords"): the kinematics, a third of a sample's cost
-at m = 1, is paid once a chord, while land and obstacles keep the samples' density
-(measured in tools/bench_kernels; the quality of tools/quality_table kept). The final
-check times every 2 m step.
-
-Search margin: the search scores paths in :func:`search_world`, the world with the safety
-distance and every obstacle radius grown by the nominal sample spacing / sqrt(2)
-(:func:`search_margin_m`, 0.71 safety distances; docs/model.md: clearance falls by at most
-sqrt(2) m per metre), so that a path clear at its samples is clear along its chords;
-``PlanResult.evaluation`` judges the best path in the true world, densified to 2 m.
-(``PlanResult.de`` costs are the search world's.) Parameter-uniform samples are unevenly
-spaced where the control points are (a first free point far from the start stretches the
-first span), which is why the unseeded count assumes a 1.5x detour: with 1.0, 2 of 5
-unseeded runs on bedford let a moving obstacle slip between two samples 60-100 m apart.
-A seeded search ends near the route whose fit spreads the control points along it, and
-1.0 (a third fewer samples, so a third less fitness time) kept all 35 seeded runs of
-tools/quality_table collision-free and within 3 % of the reference.
-
-Control points: ``settings.control_points`` free points (the paper's 5); when seeding from
-the reference route, :func:`plan_path` raises the count where the route winds
-(``auto_control_points``, :func:`control_points_for_route`).
-
-Static radius modes (``settings.static_radius_mode``): "fixed" judges static obstacles by
-radius + k sigma; "redraw" draws nominal + N(0, sigma) for every static obstacle each
-generation from the search's Generator and scores parents and trials together under that
-draw (one launch of 2P members), so that the greedy selection compares like with like.
+Design notes and measurements (sample density, margins, seeding) are in docs/model.md and
+docs/performance.md.
 """
 
 from __future__ import annotations
@@ -64,7 +39,7 @@ import numpy as np
 
 from engine.bspline import (clamped_basis, control_polygon, effective_order, fit_free_ctrl,
                             n_samples_for, spline_samples)
-from engine.de import DEParams, DEResult, DifferentialEvolution
+from engine.de import DEResult, minimize_de
 from engine.fitness import TaichiFitness, draw_static_radii
 from maps.errors import InputError
 
@@ -73,15 +48,17 @@ DENSE_STEP_M = 2.0
 
 SAMPLE_DETOUR = 1.5
 """Samples per path, unseeded search: the safety distance apart along a path
-``SAMPLE_DETOUR`` times the start-goal distance (:func:`engine.bspline.n_samples_for`);
-see the module notes."""
+``SAMPLE_DETOUR`` times the start-goal distance (:func:`engine.bspline.n_samples_for`).
+An unseeded search's parameter-uniform samples spread unevenly where its first members
+wander; 1.0 let moving obstacles slip between samples (docs/model.md)."""
 
 SAMPLE_DETOUR_SEEDED = 1.0
-"""The same, for a search seeded from the reference route (see the module notes)."""
+"""The same, for a search seeded from a route (its fit spreads the control points along
+the route)."""
 
 ROUTE_TOLERANCE = 2.0
-"""``auto_control_points``: the seed's spline fit must follow the reference route within
-this many safety distances (:func:`control_points_for_route`)."""
+"""``auto_control_points``: the seed's spline fit must follow its route within this many
+safety distances (:func:`control_points_for_route`)."""
 
 LIPSCHITZ = float(np.sqrt(2.0))
 """Bound on how fast clearance falls along a path, m per m (docs/model.md: the bilinear
@@ -96,14 +73,15 @@ class PlanResult:
         ctrl: (n_ctrl, 3) control polygon, start and goal included.
         xyz: (n_samples, 3) the spline samples the search scored.
         dense_xyz: (M, 3) the spline sampled at <= 2 m (what ``evaluation`` judges).
-        evaluation: ``engine.evaluate.PathEvaluation`` of ``dense_xyz``.
-        de: the search's :class:`engine.de.DEResult` (per-generation history included).
-        timings_s: wall-clock seconds: "setup" (basis, fitness build, seeding), "search", "check",
-            "total".
+        evaluation: ``engine.evaluate.PathEvaluation`` of ``dense_xyz`` in the true world.
+        de: the search's :class:`engine.de.DEResult` (per-generation history included;
+            its costs are the search world's).
+        timings_s: wall-clock seconds: "setup" (seeding, fitness, seed repair),
+            "search", "check", "total".
         n_samples: samples per path during the search.
         seed: the seed of the search's Generator.
         margin_m: the search margin (m) the fitness used (0 for a plain fitness).
-        stride: samples per timed chord during the search (``PlannerSettings.time_stride``).
+        stride: samples per timed chord during the search.
     """
 
     ctrl: np.ndarray
@@ -147,6 +125,18 @@ def _ensure_taichi():
         init_taichi("cpu")
     except RuntimeError:  # already initialised on another backend: use that one
         pass
+
+
+def check_settings(settings) -> None:
+    """InputError naming the setting where ``settings`` (PlannerSettings) cannot be
+    searched with."""
+    mode = settings.static_radius_mode
+    if mode not in ("fixed", "redraw"):
+        raise InputError(f"planner static_radius_mode must be 'fixed' or 'redraw', got {mode!r}")
+    if int(settings.control_points) < 1:
+        raise InputError(f"planner control_points must be >= 1, got {settings.control_points}")
+    if int(settings.time_stride) < 1:
+        raise InputError(f"planner time_stride must be >= 1, got {settings.time_stride}")
 
 
 def search_margin_m(start, goal, n_samples: int, detour: float = SAMPLE_DETOUR) -> float:
@@ -207,8 +197,8 @@ def search_world(world, margin_m: float, sway_margin: float = 0.0):
     return replace(world, vehicle=veh, obstacles=obs)
 
 
-def default_n_samples(world, start, goal, detour: float = SAMPLE_DETOUR,
-                      stride: int = 1) -> int:
+def search_n_samples(world, start, goal, detour: float = SAMPLE_DETOUR,
+                     stride: int = 1) -> int:
     """Samples per path during the search: the safety distance apart along a path
     ``detour`` times the start-goal distance (at least 32), rounded up so that
     ``stride`` divides the number of steps (:func:`aligned_samples`)."""
@@ -235,7 +225,7 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
     world/start/goal/settings to pay the compile once).
 
     It scores paths in :func:`search_world` (margin default :func:`search_margin_m`);
-    ``fitness.world`` is that world. ``n_samples`` defaults to :func:`default_n_samples`
+    ``fitness.world`` is that world. ``n_samples`` defaults to :func:`search_n_samples`
     (``detour``, default :func:`sample_detour`, sets both). ``sway_margin``: also lower the sway limit by
     :func:`sway_margin_mps` (off by default: measured on naeroyfjord, 1.92 m/s current,
     it makes the seeded plans feasible at the 2 m check in 5 of 5 seeds instead of 0,
@@ -250,7 +240,7 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
     if detour is None:
         detour = sample_detour(settings)
     if n_samples is None:
-        n_samples = default_n_samples(world, start, goal, detour, stride)
+        n_samples = search_n_samples(world, start, goal, detour, stride)
     elif (int(n_samples) - 1) % stride:
         raise InputError(f"n_samples - 1 = {int(n_samples) - 1} must be a multiple of "
                          f"planner time_stride {stride} (try {aligned_samples(n_samples, stride)})")
@@ -277,15 +267,6 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
             return xyz
         n = int(np.ceil(n * gap / step_m * 1.05)) + 1
     return xyz
-
-
-def seed_from_reference(world, start, goal, settings) -> np.ndarray:
-    """Free control points fitted to the reference planner's route: (n_free, 3)."""
-    from engine.reference import reference_path
-
-    ref = reference_path(world, start, goal)
-    return fit_free_ctrl(ref.xyz, start, goal, int(settings.control_points),
-                         settings.spline_order)
 
 
 def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
@@ -360,138 +341,122 @@ def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
 
 
 def plan_path(world, start, goal, settings, *, init=None, fitness=None,
-              callback: Callable | None = None, n_samples: int | None = None,
-              auto_control_points: bool = True) -> PlanResult:
-    """Plan a path from ``start`` to ``goal`` (xyz, NED metres) with the paper's DE.
+              callback: Callable | None = None) -> PlanResult:
+    """Plan a path from ``start`` to ``goal`` ((3,) NED metres, in water) with the paper's
+    DE in ``world`` (engine.world.World) under ``settings`` (engine.world.
+    PlannerSettings).
 
     Args:
-        world: engine.world.World.
-        start, goal: (3,) points on the chart, in water.
-        settings: engine.world.PlannerSettings (population, iterations, control points, F,
-            CR, seed, spline order, static radius mode, seeding from the reference).
-        init: optional (n_free, 3) guess for the free control points (e.g.
-            :func:`engine.bspline.fit_free_ctrl` of the reference route), or any other
-            (M, 3) polyline (M != n_free, e.g. ``ReferenceResult.xyz``), which is fitted
-            with :func:`engine.bspline.fit_free_ctrl`; used only when
-            ``settings.seed_from_reference``: repaired by :func:`repair_seed` (a short
-            deterministic compass search on the same fitness), it becomes one member of
-            the initial population. With that setting and no ``init`` the reference
-            planner is run here.
-        fitness: optional population fitness ``f(X (P, D), static_radii=None) ->
-            (cost, penalty)``; default a :class:`TaichiFitness` built here (see
-            :func:`make_fitness`). A ``TaichiFitness`` given must match ``n_samples``.
+        init: seeds for the initial population, used when ``settings.seed_from_reference``:
+            an (M, 3) route (e.g. ``ReferenceResult.xyz``), fitted by least squares; an
+            (n_free, 3) control-point guess; or a list of such (several distinct routes,
+            one member each). Each is repaired by :func:`repair_seed` and placed first in
+            the population. None with that setting: the reference planner's route.
+        fitness: a population fitness to reuse (:func:`make_fitness`), ``f(X (P, D),
+            static_radii=None) -> (cost, penalty)``; its ``S`` (samples) is used and, when
+            present, its ``world``, ``margin_m`` and ``stride``. Default: built here.
         callback: ``callback(generation, best_cost, best_penalty)`` after the initial
             population (generation 0) and every generation; returning True stops.
-        n_samples: samples per path during the search (default
-            :func:`default_n_samples`).
-        auto_control_points: when seeding from a route (the reference planner's, or an
-            ``init`` polyline) and no ``fitness`` is given, raise ``control_points`` to
-            :func:`control_points_for_route` (the fewest, from ``settings.control_points``
-            up, whose fit follows the route within :data:`ROUTE_TOLERANCE` safety
-            distances): a winding channel gets more. Never lowers it; off with False or
-            a given ``fitness`` (whose control points must match the settings).
-            ``PlanResult.ctrl`` shows the count used.
+
+    With ``settings.auto_control_points`` and no ``fitness``, a route seed raises the
+    control points to :func:`control_points_for_route` (never lowers them).
 
     Returns:
         :class:`PlanResult`; the same settings (seed included) give the same path.
-    """
-    from engine.evaluate import evaluate_path
 
+    Raises:
+        InputError: an end point off the chart or on land, a bad setting, a malformed
+            seed, or a given fitness whose control points do not match.
+    """
     t_start = time.perf_counter()
     start = _check_point(world.grid, world.vehicle, "start", start)
     goal = _check_point(world.grid, world.vehicle, "goal", goal)
-    mode = settings.static_radius_mode
-    if mode not in ("fixed", "redraw"):
-        raise InputError(f"planner static_radius_mode must be 'fixed' or 'redraw', got {mode!r}")
-    n_free = int(settings.control_points)
-    if n_free < 1:
-        raise InputError(f"planner control_points must be >= 1, got {settings.control_points}")
-    guess = route = None
-    if settings.seed_from_reference:
-        if init is None:
-            from engine.reference import reference_path
-
-            route = reference_path(world, start, goal).xyz
-        else:
-            guess = np.asarray(init, dtype=float)
-            if guess.ndim != 2 or guess.shape[1] != 3 or not np.all(np.isfinite(guess)):
-                raise InputError(f"init must be ({n_free}, 3) control points or an (M, 3) "
-                                 f"polyline of finite numbers, got shape {guess.shape}")
-            if guess.shape[0] != n_free:  # a route (e.g. the reference's): fit the spline
-                route, guess = guess, None
-        if route is not None and auto_control_points and fitness is None:
-            n_free = control_points_for_route(
-                route, start, goal, n_free, order=settings.spline_order,
-                tol_m=ROUTE_TOLERANCE * world.vehicle.safety_distance_m)
-            settings = replace(settings, control_points=n_free)
-        if route is not None:
-            guess = fit_free_ctrl(route, start, goal, n_free, settings.spline_order)
-    n_ctrl = n_free + 2
-    order = effective_order(n_ctrl, settings.spline_order)
+    check_settings(settings)
+    seeds = _seed_shapes(world, start, goal, settings, init)
     if fitness is None:
-        fitness = make_fitness(world, start, goal, settings, n_samples)
-    if isinstance(fitness, TaichiFitness):
-        if fitness.K != n_ctrl or (n_samples is not None and fitness.S != n_samples):
-            raise InputError(f"the given TaichiFitness has {fitness.K} control points and "
-                             f"{fitness.S} samples; settings need {n_ctrl}"
-                             + (f" and {n_samples}" if n_samples else ""))
-        n_samples = fitness.S
-    elif n_samples is None:
-        n_samples = default_n_samples(world, start, goal, sample_detour(settings),
-                                      int(settings.time_stride))
-    rng = np.random.default_rng(settings.seed)
-    members = None
-    if guess is not None:
-        bounds = search_bounds(world, n_free)
-        x, _, _ = repair_seed(fitness, guess.reshape(-1), bounds,
-                              4.0 * max(world.vehicle.safety_distance_m, 1.0))
-        members = x.reshape(1, -1)
-    de = DifferentialEvolution(
-        search_bounds(world, n_free),
-        DEParams(int(settings.population), float(settings.F[0]), float(settings.F[1]),
-                 float(settings.CR)), rng, init=members)
-    # obstacles as the fitness sees them (radius redraws include the search margin)
-    tracks = getattr(fitness, "world", world).obstacles
-    redraw = mode == "redraw" and tracks.n_obs > 0 and bool(np.any(tracks.is_static))
-    bounded = isinstance(fitness, TaichiFitness)  # stops trials that lose early
+        routes = [s for s in seeds if s.shape[0] != settings.control_points]
+        if routes and settings.auto_control_points:
+            settings = replace(settings, control_points=max(
+                control_points_for_route(r, start, goal, int(settings.control_points),
+                                         order=settings.spline_order,
+                                         tol_m=ROUTE_TOLERANCE * world.vehicle.safety_distance_m)
+                for r in routes))
+        fitness = make_fitness(world, start, goal, settings)
+    n_free = int(settings.control_points)
+    if isinstance(fitness, TaichiFitness) and fitness.K != n_free + 2:
+        raise InputError(f"the given TaichiFitness has {fitness.K - 2} free control points; "
+                         f"settings need {n_free}")
+    bounds = search_bounds(world, n_free)
+    members = _repaired_members(fitness, seeds, start, goal, settings, bounds,
+                                world.vehicle.safety_distance_m)
     t_setup = time.perf_counter()
 
-    stopped = None
-    while True:
-        X = de.ask()
-        if not redraw:
-            if bounded and de.cost is not None:
-                # a trial stops once it is sure to lose to its parent (Eq. 10 decided
-                # exactly; the same path as the full evaluation, in less time)
-                de.tell(*fitness(X, bound=de.cost))
-            else:
-                de.tell(*fitness(X))
-        else:
-            radii = draw_static_radii(tracks, rng)  # nominal + N(0, sigma), this generation
-            if de.cost is None:
-                de.tell(*fitness(X, static_radii=radii))
-            else:
-                P = X.shape[0]
-                c, p = fitness(np.vstack([de.X, X]), static_radii=radii)
-                de.tell(c[P:], p[P:], parent_cost=c[:P], parent_penalty=p[:P])
-        _, best_c, best_p = de.best
-        if callback is not None and callback(de.nit, best_c, best_p):
-            stopped = f"stopped by callback after {de.nit} generations"
-            break
-        if de.done(int(settings.iterations)):
-            break
-    result = de.result(stopped)
+    result = _search(fitness, bounds, settings, members, callback,
+                     getattr(fitness, "world", world).obstacles)
     t_search = time.perf_counter()
 
+    n_ctrl = n_free + 2
+    order = effective_order(n_ctrl, settings.spline_order)
+    n_samples = int(getattr(fitness, "S", None) or search_n_samples(
+        world, start, goal, sample_detour(settings), int(settings.time_stride)))
     ctrl = control_polygon(start, goal, result.x)
     xyz = spline_samples(clamped_basis(n_ctrl, n_samples, order), ctrl)
     dense = dense_samples(ctrl, order)
+    from engine.evaluate import evaluate_path
+
     evaluation = evaluate_path(world, dense)
     t_end = time.perf_counter()
     return PlanResult(
         ctrl=ctrl, xyz=xyz, dense_xyz=dense, evaluation=evaluation, de=result,
         timings_s={"setup": t_setup - t_start, "search": t_search - t_setup,
                    "check": t_end - t_search, "total": t_end - t_start},
-        n_samples=int(n_samples), seed=int(settings.seed),
+        n_samples=n_samples, seed=int(settings.seed),
         margin_m=float(getattr(fitness, "margin_m", 0.0)),
         stride=int(getattr(fitness, "stride", settings.time_stride)))
+
+
+def _seed_shapes(world, start, goal, settings, init) -> list:
+    """The seeds to start from, as (M, 3) arrays (routes or control-point guesses); []
+    when the search is not seeded."""
+    if not settings.seed_from_reference:
+        return []
+    if init is None:
+        from engine.reference import reference_path
+
+        return [reference_path(world, start, goal).xyz]
+    seeds = list(init) if isinstance(init, (list, tuple)) else [init]
+    out = []
+    for s in seeds:
+        a = np.asarray(s, dtype=float)
+        if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or not np.all(np.isfinite(a)):
+            raise InputError(f"init must be ({settings.control_points}, 3) control points or "
+                             f"an (M, 3) route of finite numbers, got shape {a.shape}")
+        out.append(a)
+    return out
+
+
+def _repaired_members(fitness, seeds, start, goal, settings, bounds, d_safe) -> np.ndarray | None:
+    """One genome per seed: a route fitted (:func:`engine.bspline.fit_free_ctrl`), a
+    control-point guess taken as is, then each repaired by :func:`repair_seed`."""
+    n_free = int(settings.control_points)
+    members = []
+    for s in seeds:
+        guess = s if s.shape[0] == n_free else fit_free_ctrl(s, start, goal, n_free,
+                                                             settings.spline_order)
+        x, _, _ = repair_seed(fitness, guess.reshape(-1), bounds, 4.0 * max(d_safe, 1.0))
+        members.append(x)
+    return np.array(members) if members else None
+
+
+def _search(fitness, bounds, settings, members, callback, tracks) -> DEResult:
+    """The paper's DE on ``fitness`` (:func:`engine.de.minimize_de`): a TaichiFitness gets
+    the parents' costs as bounds (a trial stops once it is sure to lose, Eq. 10 decided
+    exactly); "redraw" mode draws the static radii each generation."""
+    redraw = (settings.static_radius_mode == "redraw" and tracks.n_obs > 0
+              and bool(np.any(tracks.is_static)))
+    draw = (lambda rng: {"static_radii": draw_static_radii(tracks, rng)}) if redraw else None
+    return minimize_de(fitness, bounds, population=int(settings.population),
+                       iterations=int(settings.iterations), F=settings.F, CR=settings.CR,
+                       rng=np.random.default_rng(settings.seed), init=members,
+                       callback=callback, use_bound=isinstance(fitness, TaichiFitness),
+                       draw=draw)

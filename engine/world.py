@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from engine.constraints import PenaltyWeights  # noqa: F401 - re-exported: the weights live with the world
 from maps.grid import OccupancyGrid
 
 
@@ -28,21 +29,6 @@ class Vehicle:
     depth_min_m: float = 1.0  # z >= this
     depth_max_m: float = 100.0  # z <= this
     safety_distance_m: float = 10.0  # clearance from land >= this
-
-
-@dataclass(frozen=True)
-class PenaltyWeights:
-    """Weights eps_k of Eq. 12, per unit of each constraint's excess (docs/model.md)."""
-
-    depth: float = 10.0  # per m
-    surge: float = 100.0  # per m/s
-    sway: float = 100.0  # per m/s
-    pitch: float = 100.0  # per rad
-    yaw_rate: float = 100.0  # per rad/s
-    land: float = 10.0  # per m
-    obstacle: float = 10.0  # per m
-    current: float = 10.0  # per m of unflyable path
-    hit: float = 10.0  # per vertex on land or in an obstacle
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,3 +64,4 @@ class PlannerSettings:
     static_radius_mode: str = "fixed"  # "fixed": radius + k sigma; "redraw": N(0, sigma) each generation
     seed_from_reference: bool = True  # start one DE member from the reference planner's path (the paper: False)
     time_stride: int = 4  # the search times each path on chords of this many sample steps (1: every sample)
+    auto_control_points: bool = True  # a route seed raises control_points where the route winds

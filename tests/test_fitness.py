@@ -4,8 +4,9 @@ import pytest
 from engine.bspline import clamped_basis
 from engine.current import CurrentField, LambVortex
 from engine.evaluate import evaluate_path
-from engine.fitness import (TaichiFitness, draw_static_radii, numpy_batch_cost,
-                            numpy_population_cost, path_samples)
+from engine.evaluate import evaluate_paths
+from engine.fitness import (TaichiFitness, draw_static_radii, numpy_population_cost,
+                            path_samples)
 from engine.obstacles import MovingObstacle, StaticObstacle, build_tracks
 from engine.world import World
 from maps.grid import OccupancyGrid
@@ -50,26 +51,31 @@ def world():
 
 
 @pytest.mark.parametrize("stride", [1, 3])
-def test_twin_matches_evaluator(world, stride):
+def test_batch_is_the_evaluator_per_path(world, stride):
+    """evaluate_paths on a batch gives each path's evaluate_path numbers exactly."""
     rng = np.random.default_rng(0)
     X = _population(rng, 25)
     B = clamped_basis(7, 151)
     xyz = path_samples(X, START, GOAL, B)
-    twin = numpy_batch_cost(world, xyz, stride=stride)
+    batch = evaluate_paths(world, xyz, stride=stride)
     for i in range(X.shape[0]):
         ev = evaluate_path(world, xyz[i], stride=stride)
-        assert twin["cost"][i] == pytest.approx(ev.cost, rel=1e-10)
-        assert twin["penalty"][i] == pytest.approx(ev.penalty, rel=1e-10, abs=1e-9)
-        assert twin["time_s"][i] == pytest.approx(ev.time_s, rel=1e-12)
-        assert twin["n_hits"][i] == ev.n_hits
+        assert batch.cost[i] == ev.cost and batch.penalty[i] == ev.penalty
+        assert batch.time_s[i] == ev.time_s and batch.n_hits[i] == ev.n_hits
+        member = batch.member(i)
+        assert member.max_violation == ev.max_violation and member.feasible == ev.feasible
 
 
-@pytest.mark.parametrize("stride,lanes", [(1, 4), (4, 4), (3, 1), (2, 3)])
-def test_kernel_matches_evaluator(world, taichi_arch, stride, lanes):
+@pytest.mark.parametrize("n_ctrl,stride", [(7, 1), (7, 4), (7, 3), (12, 2), (5, 4)])
+def test_kernel_matches_evaluator(world, taichi_arch, n_ctrl, stride):
     rng = np.random.default_rng(1)
     X = _population(rng, 60)
-    B = clamped_basis(7, 181)
-    fit = TaichiFitness(world, START, GOAL, B, stride=stride, lanes=lanes)
+    if n_ctrl != 7:  # a different control-point count: the same compiled kernel
+        X = np.concatenate([rng.uniform(0, 960, (60, n_ctrl - 2, 1)),
+                            rng.uniform(0, 1200, (60, n_ctrl - 2, 1)),
+                            rng.uniform(-5, 110, (60, n_ctrl - 2, 1))], axis=2).reshape(60, -1)
+    B = clamped_basis(n_ctrl, 181)
+    fit = TaichiFitness(world, START, GOAL, B, stride=stride)
     out = fit.evaluate(X)
     xyz = path_samples(X, START, GOAL, B)
     evs = [evaluate_path(world, p, stride=stride) for p in xyz]
@@ -77,12 +83,13 @@ def test_kernel_matches_evaluator(world, taichi_arch, stride, lanes):
     pens = np.array([e.penalty for e in evs])
     np.testing.assert_allclose(out["cost"], costs, rtol=1e-5)
     np.testing.assert_allclose(out["penalty"], pens, rtol=1e-5, atol=1e-6)
-    # and the vectorised twin to rounding
-    twin = numpy_batch_cost(world, xyz, stride=stride)
-    np.testing.assert_allclose(out["cost"], twin["cost"], rtol=1e-10)
-    np.testing.assert_array_equal(out["n_hits"], twin["n_hits"])
-    # the straight member over water has (almost) only its time
-    assert out["penalty"][8] < 0.01 * out["cost"][8]
+    # and the batched evaluator to rounding
+    twin = evaluate_paths(world, xyz, stride=stride)
+    np.testing.assert_allclose(out["cost"], twin.cost, rtol=1e-10)
+    np.testing.assert_allclose(out["time_s"], twin.time_s, rtol=1e-12)
+    np.testing.assert_array_equal(out["n_hits"], twin.n_hits)
+    if n_ctrl == 7:  # the straight member over water has (almost) only its time
+        assert out["penalty"][8] < 0.01 * out["cost"][8]
     assert fit.n_launches == 1
 
 
@@ -135,9 +142,9 @@ def test_auto_parallel_picks_by_population_size(world, taichi_arch, monkeypatch)
     fit = TaichiFitness(world, START, GOAL, B)
     assert fit.parallel is None and not fit.runs_parallel(30) and fit.runs_parallel(40)
     small = fit.evaluate(X[:30])
-    assert set(fit._kernels) == {False}
+    assert fit._slots[30]["spread"] == 1
     big = fit.evaluate(X)
-    assert set(fit._kernels) == {False, True}
+    assert fit._slots[60]["spread"] > 1
     ref = TaichiFitness(world, START, GOAL, B, parallel=False).evaluate(X)
     np.testing.assert_allclose(small["cost"], ref["cost"][:30], rtol=1e-12)
     np.testing.assert_allclose(big["cost"], ref["cost"], rtol=1e-12)
@@ -166,7 +173,7 @@ def test_fast_launch_matches_plain_kernel_call(world, taichi_arch):
         np.testing.assert_array_equal(p_fast, b["penalty"])
         kept.append((a["cost"], b["cost"].copy()))
     assert all(np.array_equal(x, y) for x, y in kept)  # not overwritten by later calls
-    assert any(slot[5] for slot in fit._slots.values())  # the direct launch was used
+    assert any(slot["launch"] for slot in fit._slots.values())  # the direct launch was used
 
 
 def test_kernel_vertical_and_degenerate_segments(world, taichi_arch):
@@ -187,8 +194,10 @@ def test_kernel_vertical_and_degenerate_segments(world, taichi_arch):
         assert out["n_hits"][i] == ev.n_hits
 
 
-def test_sparse_basis_is_exact_and_kernel_paths_agree(world, taichi_arch):
-    from engine.fitness import sparse_basis
+def test_banded_basis_is_exact_for_every_order(world, taichi_arch):
+    """The kernel's basis rows hold every nonzero of the basis (orders 2-6, fewer control
+    points than the order too), and the kernel agrees with the evaluator on each."""
+    from engine.fitness import kernel_basis, sparse_basis
 
     for n_ctrl, n_s in ((7, 90), (12, 150), (4, 33)):
         B = clamped_basis(n_ctrl, n_s)
@@ -197,16 +206,23 @@ def test_sparse_basis_is_exact_and_kernel_paths_agree(world, taichi_arch):
         dense = np.zeros_like(B)
         np.put_along_axis(dense, first[:, None] + np.arange(w.shape[1]), w, axis=1)
         np.testing.assert_array_equal(dense, B)  # the band holds every nonzero
-    # the banded kernel (4 weights per sample) gives the dense one's numbers
-    X = _population(np.random.default_rng(7), 30)
-    B = clamped_basis(7, 120)
-    a = TaichiFitness(world, START, GOAL, B, sparse=True)
-    b = TaichiFitness(world, START, GOAL, B, sparse=False)
-    assert a.sparse and a.band == 4 and not b.sparse
-    assert TaichiFitness(world, START, GOAL, clamped_basis(10, 60)).sparse  # auto: >= 8
-    ra, rb = a.evaluate(X), b.evaluate(X)
-    np.testing.assert_allclose(ra["cost"], rb["cost"], rtol=1e-12)
-    np.testing.assert_array_equal(ra["n_hits"], rb["n_hits"])
+    rng = np.random.default_rng(7)
+    for n_ctrl, order in ((7, 2), (7, 3), (9, 5), (9, 6), (3, 4), (5, 4)):
+        B = clamped_basis(n_ctrl, 97, order)
+        first, rows, band = kernel_basis(B)
+        dense = np.zeros_like(B)
+        for k in range(rows.shape[1]):
+            ok = first + k < n_ctrl
+            dense[np.arange(97)[ok], (first + k)[ok]] += rows[ok, k]
+        np.testing.assert_array_equal(dense, B)
+        X = np.concatenate([rng.uniform(0, 960, (20, n_ctrl - 2, 1)),
+                            rng.uniform(0, 1200, (20, n_ctrl - 2, 1)),
+                            rng.uniform(0, 110, (20, n_ctrl - 2, 1))], axis=2).reshape(20, -1)
+        out = TaichiFitness(world, START, GOAL, B, stride=4).evaluate(X)
+        xyz = path_samples(X.reshape(20, n_ctrl - 2, 3), START, GOAL, B)
+        twin = evaluate_paths(world, xyz, stride=4)
+        np.testing.assert_allclose(out["cost"], twin.cost, rtol=1e-10)
+        np.testing.assert_array_equal(out["n_hits"], twin.n_hits)
 
 
 def test_skipped_lookups_match_on_a_steep_clearance_field(taichi_arch):
@@ -228,10 +244,10 @@ def test_skipped_lookups_match_on_a_steep_clearance_field(taichi_arch):
     X = _population(np.random.default_rng(9), 30)
     B = clamped_basis(7, 150)
     out = TaichiFitness(ws, START, GOAL, B).evaluate(X)
-    twin = numpy_batch_cost(ws, path_samples(X, START, GOAL, B))
-    np.testing.assert_allclose(out["cost"], twin["cost"], rtol=1e-10)
-    np.testing.assert_array_equal(out["n_hits"], twin["n_hits"])
-    assert np.any(twin["n_hits"] > 0)
+    twin = evaluate_paths(ws, path_samples(X, START, GOAL, B))
+    np.testing.assert_allclose(out["cost"], twin.cost, rtol=1e-10)
+    np.testing.assert_array_equal(out["n_hits"], twin.n_hits)
+    assert np.any(twin.n_hits > 0)
 
 
 def test_stride_times_the_chords_and_checks_every_sample(world):
@@ -352,5 +368,45 @@ def test_stride_still_sees_a_hairpin_inside_a_chord(world, taichi_arch):
     assert evs[0].excess["yaw_rate"].max() > 0
     out = TaichiFitness(world, START, GOAL, B, stride=4).evaluate(X)
     np.testing.assert_allclose(out["cost"], [e.cost for e in evs], rtol=1e-5)
-    twin = numpy_batch_cost(world, paths, stride=4)
-    np.testing.assert_allclose(twin["cost"], [e.cost for e in evs], rtol=1e-9)
+    twin = evaluate_paths(world, paths, stride=4)
+    np.testing.assert_allclose(twin.cost, [e.cost for e in evs], rtol=1e-9)
+
+
+def test_one_compiled_kernel_serves_every_size_and_world(world, taichi_arch):
+    """Other sample counts, control-point counts, strides, goals, obstacle sets and charts
+    use the kernel already compiled: no second compile in the process."""
+    from dataclasses import replace as dc_replace
+
+    from engine.kernel import population_cost_kernel
+    from engine.obstacles import ObstacleTracks
+
+    kernel = population_cost_kernel()
+    X7 = _population(np.random.default_rng(1), 12)
+    TaichiFitness(world, START, GOAL, clamped_basis(7, 121), stride=4)(X7)
+    compiled = set(kernel._primal.compiled_kernels)
+    other = _world(current=False)
+    small = OccupancyGrid(np.ones((40, 50), bool), 25.0)
+    worlds = (world, dc_replace(world, obstacles=ObstacleTracks.empty()), other,
+              World(small, CurrentField.uniform(0.3, -0.2, small), ObstacleTracks.empty()))
+    for w in worlds:
+        for n_ctrl, S, m in ((7, 61, 4), (9, 301, 3), (5, 41, 1)):
+            X = np.random.default_rng(S).uniform(0, 900, (12, 3 * (n_ctrl - 2)))
+            TaichiFitness(w, START, GOAL - 10.0, clamped_basis(n_ctrl, S), stride=m)(X)
+    assert set(kernel._primal.compiled_kernels) == compiled
+
+
+def test_device_arrays_and_new_ends_give_the_same_numbers(world, taichi_arch):
+    """The world in Taichi ndarrays (as on a GPU) gives the NumPy-pointer numbers; moving
+    the end points of a built fitness equals building one for them."""
+    X = _population(np.random.default_rng(4), 30)
+    B = clamped_basis(7, 121)
+    a = TaichiFitness(world, START, GOAL, B, stride=4).evaluate(X)
+    b = TaichiFitness(world, START, GOAL, B, stride=4, device_arrays=True).evaluate(X)
+    for k in ("cost", "penalty", "time_s", "n_hits"):
+        np.testing.assert_array_equal(a[k], b[k])
+    goal2 = np.array([700.0, 1000.0, 30.0])
+    moved = TaichiFitness(world, START, GOAL, B, stride=4)
+    moved(X)
+    moved.set_ends(START, goal2)
+    fresh = TaichiFitness(world, START, goal2, B, stride=4)
+    np.testing.assert_array_equal(moved(X)[0], fresh(X)[0])

@@ -147,7 +147,7 @@ def test_auto_control_points_in_plan_path(world, taichi_arch):
                       [520.0, 700.0, 10.0], [700.0, 650.0, 10.0], [850.0, 1100.0, 15.0], GOAL])
     s = replace(SMALL, control_points=3, seed_from_reference=True, iterations=2, population=12)
     auto = plan_path(world, START, GOAL, s, init=route)
-    fixed = plan_path(world, START, GOAL, s, init=route, auto_control_points=False)
+    fixed = plan_path(world, START, GOAL, replace(s, auto_control_points=False), init=route)
     assert fixed.ctrl.shape == (5, 3)
     assert auto.ctrl.shape[0] > 5
 
@@ -173,17 +173,17 @@ def test_sway_margin_is_opt_in_and_bounded(world, taichi_arch):
 
 
 def test_sample_count_follows_seeding(world, taichi_arch):
-    from engine.planner import (SAMPLE_DETOUR, SAMPLE_DETOUR_SEEDED, default_n_samples,
-                                sample_detour, search_margin_m)
+    from engine.planner import (SAMPLE_DETOUR, SAMPLE_DETOUR_SEEDED, sample_detour,
+                                search_margin_m, search_n_samples)
 
     seeded, paper = replace(SMALL, seed_from_reference=True), SMALL
     assert sample_detour(seeded) == SAMPLE_DETOUR_SEEDED < SAMPLE_DETOUR == sample_detour(paper)
     m = seeded.time_stride
-    n_s = default_n_samples(world, START, GOAL, sample_detour(seeded), m)
-    n_p = default_n_samples(world, START, GOAL, sample_detour(paper), m)
+    n_s = search_n_samples(world, START, GOAL, sample_detour(seeded), m)
+    n_p = search_n_samples(world, START, GOAL, sample_detour(paper), m)
     assert n_s < n_p
     assert (n_s - 1) % m == 0 and (n_p - 1) % m == 0  # whole timed chords
-    assert n_s - m < default_n_samples(world, START, GOAL, sample_detour(seeded)) <= n_s
+    assert n_s - m < search_n_samples(world, START, GOAL, sample_detour(seeded)) <= n_s
     # spacing along a path detour x the distance stays at the safety distance
     d = np.linalg.norm(GOAL - START)
     assert SAMPLE_DETOUR * d / (n_p - 1) <= world.vehicle.safety_distance_m
@@ -201,8 +201,9 @@ def test_early_stop_gives_the_same_search(world, fitness):
         return fitness(X, static_radii)
 
     full.world, full.margin_m, full.stride = fitness.world, fitness.margin_m, fitness.stride
+    full.S = fitness.S
     a = plan_path(world, START, GOAL, SMALL, fitness=fitness)
-    b = plan_path(world, START, GOAL, SMALL, n_samples=fitness.S, fitness=full)
+    b = plan_path(world, START, GOAL, SMALL, fitness=full)
     np.testing.assert_array_equal(a.ctrl, b.ctrl)
     np.testing.assert_array_equal(a.de.history_best_cost, b.de.history_best_cost)
     np.testing.assert_array_equal(a.de.history_median_cost, b.de.history_median_cost)

@@ -1,0 +1,500 @@
+"""The search's population-cost kernel: docs/model.md for a whole DE generation in one
+Taichi launch, compiled once per process.
+
+Every size is a run-time value: samples S, control points K, timed-chord stride m,
+obstacle count and table length, chart and current-field shapes, population P. They
+arrive as array shapes and in the integer parameter vector ``ip``; the world's numbers
+(vehicle limits, penalty weights, field origins and spacings) in the float parameter
+vector ``fp``. The kernel therefore compiles once per process (and loads from Taichi's
+offline cache in later processes): a new goal, route length, control-point count, world
+or start/goal costs no compile. :class:`engine.fitness.TaichiFitness` fills the arrays.
+
+The kernel reads top to bottom in stages, each a small ``@ti.func``:
+
+* :func:`current_at` -- the current at (x, y, z, t): the one current lookup of the kernel;
+* :func:`spline_at` -- a sample of a member's B-spline (banded basis);
+* :func:`chord` -- the kinematics of a timed chord: ground speed, time, body velocities,
+  and its segment penalties (current, surge, sway, pitch);
+* :func:`turn` -- the yaw rate at a sample between its two sample-to-sample segments;
+* :func:`sample_check` -- depth, land and obstacles at a sample at its time of passage;
+* :func:`chord_is_clear` -- whether a bound proves a chord's inner samples clear, so that
+  their checks can be skipped with the numbers unchanged;
+* :func:`member_cost` -- one member: the stages along its path, with an early stop once
+  its cost is sure to exceed its bound.
+
+Penalties apply the rows of :data:`engine.constraints.CONSTRAINTS` through
+:func:`excess` (the row's limits and weight from ``fp``); :data:`IMPLEMENTS` lists the
+rows this kernel computes and is checked against the table.
+
+Exactness of the shortcuts (each keeps the numbers of the full evaluation):
+
+* trigonometry only where an excess is possible: the pitch atan2 only where |dz| >
+  tan(pitch limit) x horizontal length, the yaw atan2 only where the cosine of the turn
+  is below a bound of cos(limit x mean dt);
+* lookups skipped under Lipschitz bounds: the clearance is looked up only where the last
+  looked-up value minus kx |dx| + ky |dy| since could reach the safety distance; a moving
+  obstacle's table only where the gap to its edge at the last lookup, less the distance
+  moved and (top speed + growth) x the time elapsed, could reach 0; a whole chord's inner
+  samples only where its reach (:func:`engine.fitness.chord_reach_weights`) keeps depth,
+  land and every obstacle clear;
+* early stop: every term is >= 0, so once a member's cost so far is above its bound (the
+  parent's cost in DE) it is sure to lose Eq. 10's comparison; it stops with a partial
+  cost still above the bound (``out[p, 4] = 0``).
+
+Floats are f64 (a position 10 km from the origin has millimetre resolution in f32).
+"""
+
+
+from engine import constraints as C
+
+
+class _Layout:
+    """Named slots of a parameter vector: ``layout.NAME`` is its index."""
+
+    def __init__(self, *names: str):
+        self.names = names
+        for i, name in enumerate(names):
+            setattr(self, name, i)
+        self.size = len(names)
+
+
+FP = _Layout("V", "SLOW_V", "CLR_X0", "INV_RES", "KX", "KY", "KMAX", "LAND_SKIP",
+             "CUR_X0", "CUR_Y0", "INV_CDX", "INV_CDY", "INV_ODT", "OBS_SPEED", "TAN_PITCH",
+             "W_HIT", "LIMITS")
+"""Float parameters; from ``LIMITS`` on, (lower, upper, weight) of every table row."""
+
+IP = _Layout("S", "K", "M", "N_CHORDS", "BAND", "H", "W", "NX", "NY", "N_OBS", "N_STATIC",
+             "N_T")
+"""Integer parameters: samples, control points, samples per timed chord, chords, chart
+rows/cols, current nodes along x/y, obstacles (the static ones first in the table),
+obstacle table times."""
+
+N_FP = FP.LIMITS + 3 * len(C.CONSTRAINTS)
+
+BAND_MAX = 6
+"""Widest basis band the kernel takes: B-spline orders up to 6 (docs/scenario.md)."""
+
+NO_LIMIT = 1.0e300
+"""Stands for an absent limit (+-) and for "no bound" on a member's cost; finite, so that
+no infinity meets the kernel's fast-math arithmetic."""
+
+IMPLEMENTS = ("depth", "surge", "sway", "pitch", "yaw_rate", "land", "obstacle", "current")
+C.check_covers("engine.kernel", IMPLEMENTS)
+
+DEPTH, SURGE, SWAY, PITCH, YAW, LAND, OBST, CURRENT = (C.INDEX[n] for n in IMPLEMENTS)
+
+
+def _check_shortcut_shapes() -> None:
+    """The shortcuts read the limits as the table gives them: land a lower bound only,
+    pitch, yaw rate, sway, obstacle and current an upper bound only."""
+    for name in ("land",):
+        row = C.by_name(name)
+        assert row.lower is not None and row.upper is None, name
+    for name in ("pitch", "yaw_rate", "sway", "obstacle", "current"):
+        row = C.by_name(name)
+        assert row.lower is None and row.upper is not None, name
+
+
+_check_shortcut_shapes()
+
+_KERNEL: dict = {}
+
+
+def population_cost_kernel():
+    """The compiled-once kernel (built on first use; Taichi must be initialised with f64
+    as the default float, ``engine.backend.init_taichi``).
+
+    ``kernel(ctrl, rover, bound, out, spread, fp, ip, basis, first, reach, rfirst, clr,
+    cur, otab, legs, serial)``:
+
+    * ctrl (P, K, 3): every member's control polygon, start and goal included;
+    * rover (n_obs,): a radius per obstacle replacing its table's (< 0: the table's);
+    * bound (P,): stop a member once its cost is sure to exceed this (NO_LIMIT: never);
+    * out (P, 5): cost, penalty, travel time, hit count, complete (1) or stopped (0);
+    * spread: member p runs at iteration p x spread of a parallel loop of P x spread;
+    * fp (N_FP,), ip (IP.size,): see :data:`FP`, :data:`IP`;
+    * basis (S, BAND_MAX), first (S,): the banded B-spline basis, sample s = sum_k
+      basis[s, k] ctrl[first[s] + k] (rows zero-padded; see
+      :func:`engine.fitness.path_parameters`);
+    * reach (n_chords, wr), rfirst (n_chords,): the banded chord-reach weights;
+    * clr (H, W): the clearance field, row i ascending north (node x = (i + 0.5) res);
+    * cur (nx, ny, 2): the current's nodes (u_north, v_east);
+    * otab (n_obs, n_t, 3): obstacle x, y, R at t_k = k dt, the static (constant) rows
+      first (``ip[IP.N_STATIC]`` of them);
+    * legs (P, K): scratch (each member's control-polygon legs |dx| + |dy|);
+    * serial (compile-time): run the member loop on the calling thread. The only
+      argument compiled in: a process compiles the kernel at most twice (serial for
+      DE-sized populations, parallel for large ones and on a GPU).
+    """
+    k = _KERNEL.get("cost")
+    if k is None:
+        k = _KERNEL["cost"] = _build()
+    return k
+
+
+def _build():
+    import taichi as ti
+
+    f64, i32 = ti.f64, ti.i32
+    nd1 = ti.types.ndarray(dtype=f64, ndim=1)
+    nd2 = ti.types.ndarray(dtype=f64, ndim=2)
+    nd3 = ti.types.ndarray(dtype=f64, ndim=3)
+    ni1 = ti.types.ndarray(dtype=i32, ndim=1)
+    tmpl = ti.template()
+
+    # --- the constraint table's limits and weights ---------------------------------------
+    @ti.func
+    def limit_lo(fp: tmpl, k: tmpl):
+        return fp[FP.LIMITS + 3 * k]
+
+    @ti.func
+    def limit_hi(fp: tmpl, k: tmpl):
+        return fp[FP.LIMITS + 3 * k + 1]
+
+    @ti.func
+    def over(fp: tmpl, k: tmpl, q):
+        """Row k's excess of quantity q: max(0, lower - q) + max(0, q - upper)."""
+        return ti.max(0.0, limit_lo(fp, k) - q) + ti.max(0.0, q - limit_hi(fp, k))
+
+    @ti.func
+    def weight(fp: tmpl, k: tmpl):
+        return fp[FP.LIMITS + 3 * k + 2]
+
+    @ti.func
+    def excess(fp: tmpl, k: tmpl, q):
+        """Row k's penalty term for quantity q: weight x excess."""
+        return weight(fp, k) * over(fp, k, q)
+
+    # --- lookups ---------------------------------------------------------------------------
+    @ti.func
+    def cell(x, x0, inv_dx, n):
+        """Clamped linear-interpolation index along one axis of n nodes at x0 + i dx:
+        (i0, i1, weight of i1); f >= 0, so the integer cast is the floor."""
+        f = ti.min(ti.max((x - x0) * inv_dx, 0.0), n - 1.0)
+        i0 = ti.min(ti.cast(f, i32), ti.max(n - 2, 0))
+        return i0, ti.min(i0 + 1, n - 1), f - i0
+
+    @ti.func
+    def clearance_at(clr: tmpl, fp: tmpl, ip: tmpl, x, y):
+        """Bilinear clearance at (x, y), nodes at the cell centres (OccupancyGrid's)."""
+        i0, i1, a = cell(x, fp[FP.CLR_X0], fp[FP.INV_RES], ip[IP.H])
+        j0, j1, b = cell(y, fp[FP.CLR_X0], fp[FP.INV_RES], ip[IP.W])
+        return ((1 - a) * (1 - b) * clr[i0, j0] + (1 - a) * b * clr[i0, j1]
+                + a * (1 - b) * clr[i1, j0] + a * b * clr[i1, j1])
+
+    @ti.func
+    def current_at(cur: tmpl, fp: tmpl, ip: tmpl, x, y, z, t):
+        """The current (u_north, v_east) at (x, y), depth z, time t, as
+        CurrentField.sample: bilinear in x, y, clamped; the field is steady and the same
+        at every depth, so z and t are not read."""
+        i0, i1, a = cell(x, fp[FP.CUR_X0], fp[FP.INV_CDX], ip[IP.NX])
+        j0, j1, b = cell(y, fp[FP.CUR_Y0], fp[FP.INV_CDY], ip[IP.NY])
+        cn = ((1 - a) * (1 - b) * cur[i0, j0, 0] + (1 - a) * b * cur[i0, j1, 0]
+              + a * (1 - b) * cur[i1, j0, 0] + a * b * cur[i1, j1, 0])
+        ce = ((1 - a) * (1 - b) * cur[i0, j0, 1] + (1 - a) * b * cur[i0, j1, 1]
+              + a * (1 - b) * cur[i1, j0, 1] + a * b * cur[i1, j1, 1])
+        return cn, ce
+
+    window = ti.types.matrix(4, 3, f64)  # four consecutive control points (x, y, z)
+    rows = ti.types.ndarray(dtype=ti.types.vector(BAND_MAX, f64), ndim=1)
+
+    @ti.func
+    def window_at(ctrl: tmpl, p, j):
+        """Member p's control points j .. j + 3 (rows), or zeros past the polygon's end."""
+        w = window(0.0)
+        for r in ti.static(range(4)):
+            if j + r < ctrl.shape[1]:
+                for d in ti.static(range(3)):
+                    w[r, d] = ctrl[p, j + r, d]
+        return w
+
+    @ti.func
+    def spline_at(ctrl: tmpl, basis: tmpl, first: tmpl, band, p, s, wj, w):
+        """Sample s of member p's spline: sum_k basis[s][k] ctrl[p, first[s] + k] (Eq. 4).
+
+        (wj, w): a cursor, the window of control points wj .. wj + 3 last used. Where the
+        band is at most 4 wide (cubic and lower orders) the window is moved forward to
+        first[s] and read from registers, so one cursor must be asked for samples in
+        increasing order; wider bands read the control points from memory.
+        Returns (x, y, z, wj, w)."""
+        x, y, z = 0.0, 0.0, 0.0
+        b = basis[s]  # the row's weights, zero-padded to BAND_MAX
+        j = first[s]
+        if band <= 4:
+            while wj < j:
+                for r in ti.static(range(3)):
+                    for d in ti.static(range(3)):
+                        w[r, d] = w[r + 1, d]
+                wj += 1
+                for d in ti.static(range(3)):
+                    w[3, d] = ctrl[p, wj + 3, d]
+            for k in ti.static(range(4)):
+                x += b[k] * w[k, 0]
+                y += b[k] * w[k, 1]
+                z += b[k] * w[k, 2]
+        else:
+            for k in ti.static(range(BAND_MAX)):
+                if k < band:
+                    x += b[k] * ctrl[p, j + k, 0]
+                    y += b[k] * ctrl[p, j + k, 1]
+                    z += b[k] * ctrl[p, j + k, 2]
+        return x, y, z, wj, w
+
+    @ti.func
+    def obstacle_gap(otab: tmpl, fp: tmpl, ip: tmpl, j, x, y, t, r_over):
+        """|p - o_j(t)| - R_j(t) for obstacle j of the table (R replaced by r_over when
+        >= 0)."""
+        k0, k1, w = cell(t, 0.0, fp[FP.INV_ODT], ip[IP.N_T])
+        ox = (1.0 - w) * otab[j, k0, 0] + w * otab[j, k1, 0]
+        oy = (1.0 - w) * otab[j, k0, 1] + w * otab[j, k1, 1]
+        r = (1.0 - w) * otab[j, k0, 2] + w * otab[j, k1, 2]
+        if r_over >= 0.0:
+            r = r_over
+        return ti.sqrt((x - ox) * (x - ox) + (y - oy) * (y - oy)) - r
+
+    @ti.func
+    def obstacles_at(otab: tmpl, fp: tmpl, ip: tmpl, rover: tmpl, j0, j1, x, y, t):
+        """Obstacles j0 .. j1 - 1 at (x, y) at time t: (smallest gap |p - o_j| - R_j,
+        summed intrusion max(0, -gap))."""
+        least = NO_LIMIT
+        intrusion = 0.0
+        for j in range(j0, j1):
+            gap = obstacle_gap(otab, fp, ip, j, x, y, t, rover[j])
+            least = ti.min(least, gap)
+            if gap < 0.0:
+                intrusion -= gap
+        return least, intrusion
+
+    # --- stages ----------------------------------------------------------------------------
+    @ti.func
+    def chord(cur: tmpl, fp: tmpl, ip: tmpl, x, y, z, xe, ye, ze, t, ch, sh):
+        """The timed chord from (x, y, z) to (xe, ye, ze), entered at time t with heading
+        (ch, sh) = (cos, sin) psi: (duration, new heading (cos, sin), penalty of the
+        segment rows: current, surge, sway, pitch).
+
+        Exact ground speed s = c.e + sqrt(V^2 - |c x e|^2) in the current at the chord's
+        midpoint, the unflyable rule, and the body velocities without trigonometry: the
+        surge is e . (s e - c) (the track axis is e, vertical and zero-length chords
+        included), the sway -sin(psi) w_x + cos(psi) w_y."""
+        V = fp[FP.V]
+        dx, dy, dz = xe - x, ye - y, ze - z
+        hh = dx * dx + dy * dy
+        horiz = ti.sqrt(hh)
+        Ls = ti.sqrt(hh + dz * dz)
+        pos = Ls > 0.0  # zero length: the kept heading
+        inv_L = 1.0 / ti.select(pos, Ls, 1.0)
+        ex = ti.select(pos, dx * inv_L, ch)
+        ey = ti.select(pos, dy * inv_L, sh)
+        ez = ti.select(pos, dz * inv_L, 0.0)
+        cn, ce = current_at(cur, fp, ip, 0.5 * (xe + x), 0.5 * (ye + y), 0.5 * (ze + z), t)
+        cdot = cn * ex + ce * ey
+        disc = V * V - (cn * cn + ce * ce - cdot * cdot)
+        sg = cdot + ti.sqrt(ti.max(disc, 0.0))
+        fly = (disc >= 0.0) & (sg > 0.0)
+        sg = ti.select(fly, sg, fp[FP.SLOW_V])
+        acc = excess(fp, CURRENT, ti.select(fly, 0.0, Ls))
+        dtn = Ls / sg
+        hpos = horiz > 0.0  # track frame: the heading carried over a vertical chord
+        inv_h = 1.0 / ti.select(hpos, horiz, 1.0)
+        chn = ti.select(hpos, dx * inv_h, ch)
+        shn = ti.select(hpos, dy * inv_h, sh)
+        wx, wy, wz = sg * ex - cn, sg * ey - ce, sg * ez
+        u = ex * wx + ey * wy + ez * wz
+        u = ti.select(fly, ti.min(u, V), u)  # |(u, v, w)| = V: no rounding above it
+        v = -shn * wx + chn * wy
+        acc += excess(fp, SURGE, u)
+        acc += excess(fp, SWAY, ti.abs(v))
+        if ti.abs(dz) > fp[FP.TAN_PITCH] * horiz:  # |theta| over the limit is possible
+            acc += excess(fp, PITCH, ti.abs(ti.atan2(-dz, horiz)))
+        return dtn, chn, shn, acc
+
+    @ti.func
+    def turn(fp: tmpl, c0, s0, c1, s1, mdt):
+        """Yaw-rate penalty between unit headings (c0, s0) and (c1, s1) over mean time
+        mdt: wrap(dpsi) / mdt; atan2 skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24
+        >= cos(q), q = rate limit x mdt (then |dpsi| <= q)."""
+        rmax = limit_hi(fp, YAW)
+        q2 = (rmax * mdt) * (rmax * mdt)
+        dot = c0 * c1 + s0 * s1
+        acc = 0.0
+        if mdt > 0.0 and dot < 1.0 - 0.5 * q2 + q2 * q2 / 24.0:
+            dpsi = ti.atan2(c0 * s1 - s0 * c1, dot)
+            acc = excess(fp, YAW, ti.abs(dpsi / mdt))
+        return acc
+
+    @ti.func
+    def sample_check(clr: tmpl, otab: tmpl, fp: tmpl, ip: tmpl, rover: tmpl, x, y, z, t,
+                     inside, clb, sgap, mgap):
+        """Depth, land and obstacle penalties of one sample (x, y, z) passed at time t.
+
+        Lookups are skipped where a bound proves there is no excess (the numbers do not
+        change): the depth where ``inside`` (every control point within the depth
+        limits, so the whole spline is), and the clearance, the static obstacles and the
+        moving ones where their lower bounds carried from the last lookup (already
+        lowered by what the path moved since) ``clb``, ``sgap``, ``mgap`` stay above the
+        limit. Returns (penalty, hit 0/1, clb, sgap, mgap)."""
+        acc = 0.0
+        if not inside:
+            acc = excess(fp, DEPTH, z)
+        hit = 0
+        if clb <= fp[FP.LAND_SKIP]:
+            c_here = clearance_at(clr, fp, ip, x, y)
+            clb = c_here
+            land = over(fp, LAND, c_here)
+            if land > 0.0:
+                acc += weight(fp, LAND) * land
+                hit = 1
+        osum = 0.0  # intrusion into every obstacle, summed
+        if sgap <= 1e-6:  # the static obstacles (table rows 0 .. n_static - 1)
+            sgap, intr = obstacles_at(otab, fp, ip, rover, 0, ip[IP.N_STATIC], x, y, t)
+            osum += intr
+        if mgap <= 1e-6:  # the moving ones
+            mgap, intr = obstacles_at(otab, fp, ip, rover, ip[IP.N_STATIC], ip[IP.N_OBS],
+                                      x, y, t)
+            osum += intr
+        if osum > 0.0:
+            acc += excess(fp, OBST, osum)
+            hit = 1
+        return acc, hit, clb, sgap, mgap
+
+    @ti.func
+    def chord_is_clear(clr: tmpl, otab: tmpl, fp: tmpl, ip: tmpl, rover: tmpl, reach_w: tmpl,
+                       rfirst: tmpl, legs: tmpl, p, c, x, y, t, dtn, inside, clb, sgap, mgap):
+        """Whether every sample of chord c (first vertex (x, y), the last sample checked,
+        at time t; duration dtn) is proven clear of depth, land and obstacle excess: each
+        lies within reach = sum_i reach_w[c, i] legs[p, i] of the vertex (|dx| + |dy|). A
+        bound too low to decide is refreshed by a lookup at the vertex.
+        Returns (clear 0/1, clb, sgap, mgap)."""
+        reach = 0.0
+        i0 = rfirst[c]
+        for i in range(reach_w.shape[1]):
+            reach += reach_w[c, i] * legs[p, i0 + i]
+        reach = reach * (1.0 + 1e-9) + 1e-9
+        if clb - fp[FP.KMAX] * reach <= fp[FP.LAND_SKIP]:
+            clb = clearance_at(clr, fp, ip, x, y)
+        if sgap - reach <= 1e-6:
+            sgap, _ = obstacles_at(otab, fp, ip, rover, 0, ip[IP.N_STATIC], x, y, t)
+        moving_room = reach + fp[FP.OBS_SPEED] * dtn
+        if mgap - moving_room <= 1e-6:
+            mgap, _ = obstacles_at(otab, fp, ip, rover, ip[IP.N_STATIC], ip[IP.N_OBS], x, y, t)
+        clear = 0
+        if (inside and clb - fp[FP.KMAX] * reach > fp[FP.LAND_SKIP] and sgap - reach > 1e-6
+                and mgap - moving_room > 1e-6):
+            clear = 1
+        return clear, clb, sgap, mgap
+
+    @ti.func
+    def member_cost(ctrl: tmpl, rover: tmpl, bound: tmpl, fp: tmpl, ip: tmpl, basis: tmpl,
+                    first: tmpl, reach_w: tmpl, rfirst: tmpl, clr: tmpl, cur: tmpl,
+                    otab: tmpl, legs: tmpl, p):
+        """Member p's (time, penalty, hits, complete): its chords in order, then each
+        chord's samples, at their times of passage."""
+        K, m, n_chords = ip[IP.K], ip[IP.M], ip[IP.N_CHORDS]
+        inv_m = 1.0 / m
+        thr = bound[p] * (1.0 + 1e-9) + 1e-9  # stop once the cost so far is above this
+        # |dx| + |dy| of each control-polygon leg; whether every control point lies in
+        # the depth limits (then the whole spline does: the convex hull)
+        inside = 1
+        for k in range(K):
+            if k + 1 < K:
+                legs[p, k] = (ti.abs(ctrl[p, k + 1, 0] - ctrl[p, k, 0])
+                              + ti.abs(ctrl[p, k + 1, 1] - ctrl[p, k, 1]))
+            if ctrl[p, k, 2] < limit_lo(fp, DEPTH) or ctrl[p, k, 2] > limit_hi(fp, DEPTH):
+                inside = 0
+        tot = 0.0  # penalty
+        nh = 0  # samples with land or obstacle excess
+        # lower bounds, at the last checked sample, on the clearance and on the gaps to
+        # the static and to the moving obstacles (none yet)
+        clb, sgap, mgap = -NO_LIMIT, -NO_LIMIT, -NO_LIMIT
+        t = 0.0  # time of passage of the chord's first vertex
+        xf, yf, tf = 0.0, 0.0, 0.0  # the last checked sample and its time
+        ch, sh = 1.0, 0.0  # heading of the last chord (psi = 0 before the first)
+        # the yaw rate is judged at every sample on the sample-to-sample headings: the
+        # last sample, its segment's heading and duration (its chord's dt / m)
+        px, py = 0.0, 0.0
+        pch, psh, pdt = 1.0, 0.0, 0.0
+        have_prev = 0
+        # two cursors over the spline: the chords' vertices, and the samples between
+        vj, vw = first[0], window_at(ctrl, p, first[0])
+        sj, sw = vj, vw
+        band = ip[IP.BAND]
+        xv, yv, zv, vj, vw = spline_at(ctrl, basis, first, band, p, 0, vj, vw)
+        complete = 1
+        for c in range(n_chords):
+            x, y, z = xv, yv, zv
+            xe, ye, ze, vj, vw = spline_at(ctrl, basis, first, band, p, (c + 1) * m, vj,
+                                            vw)
+            dtn, ch, sh, acc = chord(cur, fp, ip, x, y, z, xe, ye, ze, t, ch, sh)
+            tot += acc
+            # the chord's samples (sample 0 too, on the first), passed at t + dtn j / m;
+            # the inner ones' checks are skipped where a bound proves them clear
+            j_check = 0 if c == 0 else 1
+            if m > 1 and c > 0:
+                clear, clb, sgap, mgap = chord_is_clear(clr, otab, fp, ip, rover, reach_w,
+                                                        rfirst, legs, p, c, x, y, t, dtn,
+                                                        inside, clb, sgap, mgap)
+                if clear:
+                    j_check = m
+            dts = dtn * inv_m  # each sample-to-sample segment's share of the chord's time
+            for j in range(0 if c == 0 else 1, m + 1):
+                xs, ys, zs = xe, ye, ze
+                ts = t + dtn
+                if j < m:
+                    xs, ys, zs, sj, sw = spline_at(ctrl, basis, first, band, p, c * m + j,
+                                                        sj, sw)
+                    ts = t + dtn * (j * inv_m)
+                if c > 0 or j > 0:
+                    # the previous sample's turn, between its segment and this one
+                    sdx, sdy = xs - px, ys - py
+                    shh = sdx * sdx + sdy * sdy
+                    spos = shh > 0.0  # no horizontal extent: the kept heading
+                    inv_s = 1.0 / ti.sqrt(ti.select(spos, shh, 1.0))
+                    scn = ti.select(spos, sdx * inv_s, pch)
+                    ssn = ti.select(spos, sdy * inv_s, psh)
+                    if have_prev:
+                        tot += turn(fp, pch, psh, scn, ssn, 0.5 * (pdt + dts))
+                    pch, psh, pdt = scn, ssn, dts
+                    have_prev = 1
+                px, py = xs, ys
+                if j >= j_check:
+                    # the bounds fall by what the path moved since the last checked
+                    # sample: clearance by kx |dx| + ky |dy|, a gap by |dx| + |dy|, a
+                    # moving obstacle's also by (its speed + growth) x the time
+                    adx, ady = ti.abs(xs - xf), ti.abs(ys - yf)
+                    a2, h2, clb, sgap, mgap = sample_check(
+                        clr, otab, fp, ip, rover, xs, ys, zs, ts, inside,
+                        clb - (fp[FP.KX] * adx + fp[FP.KY] * ady), sgap - (adx + ady),
+                        mgap - (adx + ady) - fp[FP.OBS_SPEED] * (ts - tf))
+                    tot += a2
+                    nh += h2
+                    xf, yf, tf = xs, ys, ts
+            t += dtn
+            xv, yv, zv = xe, ye, ze
+            # every term is >= 0: once the cost so far is above the bound it stays so
+            if t + (tot + fp[FP.W_HIT] * nh) > thr and c + 1 < n_chords:
+                complete = 0
+                break
+        tot += fp[FP.W_HIT] * nh
+        return t, tot, nh, complete
+
+    @ti.kernel
+    def population_cost(ctrl: nd3, rover: nd1, bound: nd1, out: nd2, spread: i32, fp: nd1,
+                        ip: ni1, basis: rows, first: ni1, reach_w: nd2, rfirst: ni1, clr: nd2,
+                        cur: nd3, otab: nd3, legs: nd2, serial: ti.template()):
+        # member p at iteration p * spread of a loop of P * spread (Taichi's CPU backend
+        # hands each thread >= 512 iterations: spread > 1 puts a small population on
+        # several threads)
+        P = ctrl.shape[0]
+        ti.loop_config(serialize=serial)
+        for q in range(P * spread):
+            if q % spread == 0:
+                p = q // spread
+                t, tot, nh, complete = member_cost(ctrl, rover, bound, fp, ip, basis, first,
+                                                   reach_w, rfirst, clr, cur, otab, legs, p)
+                out[p, 0] = t + tot
+                out[p, 1] = tot
+                out[p, 2] = t
+                out[p, 3] = nh
+                out[p, 4] = complete
+
+    return population_cost
