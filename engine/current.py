@@ -189,9 +189,10 @@ class CurrentField:
     @staticmethod
     def _chart_nodes(grid):
         """Node layout at the chart's cell centres: (x0, y0, dx, dy, nx, ny)."""
-        res = grid.meters_per_pixel
-        H, W = grid.shape
-        return 0.5 * res, 0.5 * res, res, res, H, W
+        from engine.frame import cell_centre_axes
+
+        a = cell_centre_axes(grid)
+        return a.x0, a.y0, a.dx, a.dy, a.nx, a.ny
 
     @classmethod
     def from_vortices(cls, vortices, grid, *, method: str = "numpy") -> "CurrentField":

@@ -113,9 +113,12 @@ def world_parameters(world) -> dict:
     (dict). Shapes are padded to one obstacle where there is none."""
     from engine import kernel as K
 
+    from engine.frame import cell_centre_axes
+
     grid, cur, obs = world.grid, world.current, world.obstacles
     veh, wts = world.vehicle, world.weights
-    res = float(grid.meters_per_pixel)
+    nodes = cell_centre_axes(grid)
+    res = nodes.dx  # square cells: dx = dy
     clr = np.ascontiguousarray(grid.clearance_north_up, dtype=np.float64)
     # Lipschitz constants of the bilinear clearance along x and y (the largest
     # neighbour difference per metre; 1 for a distance field), with a hair of slack
@@ -127,7 +130,7 @@ def world_parameters(world) -> dict:
     V = float(veh.speed_mps)
     fp[K.FP.V] = V
     fp[K.FP.SLOW_V] = float(UNFLYABLE_SPEED_FRACTION) * V
-    fp[K.FP.CLR_X0] = 0.5 * res
+    fp[K.FP.CLR_X0] = nodes.x0  # = nodes.y0: the cell centres
     fp[K.FP.INV_RES] = 1.0 / res  # x * (1/dx) for x / dx: a last-bit difference
     fp[K.FP.KX], fp[K.FP.KY], fp[K.FP.KMAX] = kx, ky, max(kx, ky)
     fp[K.FP.LAND_SKIP] = d_safe + 1e-6 * (1.0 + abs(d_safe))  # a hair above: rounding

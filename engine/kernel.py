@@ -142,28 +142,18 @@ def _build():
     ni1 = ti.types.ndarray(dtype=i32, ndim=1)
     tmpl = ti.template()
 
-    # --- the constraint table's limits and weights ---------------------------------------
-    @ti.func
-    def limit_lo(fp: tmpl, k: tmpl):
-        return fp[FP.LIMITS + 3 * k]
-
-    @ti.func
-    def limit_hi(fp: tmpl, k: tmpl):
-        return fp[FP.LIMITS + 3 * k + 1]
-
+    # --- the constraint table's limits and weights -------------------------------------
     @ti.func
     def over(fp: tmpl, k: tmpl, q):
         """Row k's excess of quantity q: max(0, lower - q) + max(0, q - upper)."""
-        return ti.max(0.0, limit_lo(fp, k) - q) + ti.max(0.0, q - limit_hi(fp, k))
-
-    @ti.func
-    def weight(fp: tmpl, k: tmpl):
-        return fp[FP.LIMITS + 3 * k + 2]
+        return (ti.max(0.0, fp[FP.LIMITS + 3 * k] - q)
+                + ti.max(0.0, q - fp[FP.LIMITS + 3 * k + 1]))
 
     @ti.func
     def excess(fp: tmpl, k: tmpl, q):
         """Row k's penalty term for quantity q: weight x excess."""
-        return weight(fp, k) * over(fp, k, q)
+        return fp[FP.LIMITS + 3 * k + 2] * (ti.max(0.0, fp[FP.LIMITS + 3 * k] - q)
+                                            + ti.max(0.0, q - fp[FP.LIMITS + 3 * k + 1]))
 
     # --- lookups ---------------------------------------------------------------------------
     @ti.func
@@ -195,50 +185,39 @@ def _build():
               + a * (1 - b) * cur[i1, j0, 1] + a * b * cur[i1, j1, 1])
         return cn, ce
 
-    window = ti.types.matrix(4, 3, f64)  # four consecutive control points (x, y, z)
+    vec3 = ti.types.vector(3, f64)
     rows = ti.types.ndarray(dtype=ti.types.vector(BAND_MAX, f64), ndim=1)
 
     @ti.func
-    def window_at(ctrl: tmpl, p, j):
-        """Member p's control points j .. j + 3 (rows), or zeros past the polygon's end."""
-        w = window(0.0)
-        for r in ti.static(range(4)):
-            if j + r < ctrl.shape[1]:
-                for d in ti.static(range(3)):
-                    w[r, d] = ctrl[p, j + r, d]
-        return w
+    def point(ctrl: tmpl, p, k):
+        """Member p's control point k, or zeros past the polygon's end."""
+        v = vec3(0.0)
+        if k < ctrl.shape[1]:
+            v = vec3(ctrl[p, k, 0], ctrl[p, k, 1], ctrl[p, k, 2])
+        return v
 
     @ti.func
-    def spline_at(ctrl: tmpl, basis: tmpl, first: tmpl, band, p, s, wj, w):
+    def spline_at(ctrl: tmpl, basis: tmpl, first: tmpl, band, p, s, wj, w0, w1, w2, w3):
         """Sample s of member p's spline: sum_k basis[s][k] ctrl[p, first[s] + k] (Eq. 4).
 
-        (wj, w): a cursor, the window of control points wj .. wj + 3 last used. Where the
-        band is at most 4 wide (cubic and lower orders) the window is moved forward to
-        first[s] and read from registers, so one cursor must be asked for samples in
+        (wj, w0..w3): a cursor, the window of control points wj .. wj + 3 last used. Where
+        the band is at most 4 wide (cubic and lower orders) the window is moved forward
+        to first[s] and read from registers, so one cursor must be asked for samples in
         increasing order; wider bands read the control points from memory.
-        Returns (x, y, z, wj, w)."""
-        x, y, z = 0.0, 0.0, 0.0
+        Returns (sample (x, y, z), wj, w0, w1, w2, w3)."""
         b = basis[s]  # the row's weights, zero-padded to BAND_MAX
         j = first[s]
+        pos = vec3(0.0)
         if band <= 4:
-            while wj < j:
-                for r in ti.static(range(3)):
-                    for d in ti.static(range(3)):
-                        w[r, d] = w[r + 1, d]
+            while wj < j:  # (first[s] <= K - 4 here: the window stays in the polygon)
+                w0, w1, w2 = w1, w2, w3
                 wj += 1
-                for d in ti.static(range(3)):
-                    w[3, d] = ctrl[p, wj + 3, d]
-            for k in ti.static(range(4)):
-                x += b[k] * w[k, 0]
-                y += b[k] * w[k, 1]
-                z += b[k] * w[k, 2]
+                w3 = vec3(ctrl[p, wj + 3, 0], ctrl[p, wj + 3, 1], ctrl[p, wj + 3, 2])
+            pos = b[0] * w0 + b[1] * w1 + b[2] * w2 + b[3] * w3
         else:
-            for k in ti.static(range(BAND_MAX)):
-                if k < band:
-                    x += b[k] * ctrl[p, j + k, 0]
-                    y += b[k] * ctrl[p, j + k, 1]
-                    z += b[k] * ctrl[p, j + k, 2]
-        return x, y, z, wj, w
+            for k in range(band):
+                pos += b[k] * point(ctrl, p, j + k)
+        return pos, wj, w0, w1, w2, w3
 
     @ti.func
     def obstacle_gap(otab: tmpl, fp: tmpl, ip: tmpl, j, x, y, t, r_over):
@@ -253,17 +232,23 @@ def _build():
         return ti.sqrt((x - ox) * (x - ox) + (y - oy) * (y - oy)) - r
 
     @ti.func
-    def obstacles_at(otab: tmpl, fp: tmpl, ip: tmpl, rover: tmpl, j0, j1, x, y, t):
-        """Obstacles j0 .. j1 - 1 at (x, y) at time t: (smallest gap |p - o_j| - R_j,
-        summed intrusion max(0, -gap))."""
-        least = NO_LIMIT
+    def obstacles_at(otab: tmpl, fp: tmpl, ip: tmpl, rover: tmpl, x, y, t, static, moving,
+                     sgap, mgap):
+        """The static obstacles (table rows 0 .. n_static - 1) if ``static``, the moving
+        ones if ``moving``, at (x, y) at time t: (smallest gap |p - o_j| - R_j of each
+        class looked up (the bound passed in otherwise), summed intrusion max(0, -gap))."""
+        n_static = ip[IP.N_STATIC]
+        s_least, m_least = NO_LIMIT, NO_LIMIT
         intrusion = 0.0
-        for j in range(j0, j1):
+        for j in range(ti.select(static, 0, n_static), ti.select(moving, ip[IP.N_OBS], n_static)):
             gap = obstacle_gap(otab, fp, ip, j, x, y, t, rover[j])
-            least = ti.min(least, gap)
+            if j < n_static:
+                s_least = ti.min(s_least, gap)
+            else:
+                m_least = ti.min(m_least, gap)
             if gap < 0.0:
                 intrusion -= gap
-        return least, intrusion
+        return ti.select(static, s_least, sgap), ti.select(moving, m_least, mgap), intrusion
 
     # --- stages ----------------------------------------------------------------------------
     @ti.func
@@ -313,7 +298,7 @@ def _build():
         """Yaw-rate penalty between unit headings (c0, s0) and (c1, s1) over mean time
         mdt: wrap(dpsi) / mdt; atan2 skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24
         >= cos(q), q = rate limit x mdt (then |dpsi| <= q)."""
-        rmax = limit_hi(fp, YAW)
+        rmax = fp[FP.LIMITS + 3 * YAW + 1]
         q2 = (rmax * mdt) * (rmax * mdt)
         dot = c0 * c1 + s0 * s1
         acc = 0.0
@@ -342,16 +327,13 @@ def _build():
             clb = c_here
             land = over(fp, LAND, c_here)
             if land > 0.0:
-                acc += weight(fp, LAND) * land
+                acc += fp[FP.LIMITS + 3 * LAND + 2] * land
                 hit = 1
         osum = 0.0  # intrusion into every obstacle, summed
-        if sgap <= 1e-6:  # the static obstacles (table rows 0 .. n_static - 1)
-            sgap, intr = obstacles_at(otab, fp, ip, rover, 0, ip[IP.N_STATIC], x, y, t)
-            osum += intr
-        if mgap <= 1e-6:  # the moving ones
-            mgap, intr = obstacles_at(otab, fp, ip, rover, ip[IP.N_STATIC], ip[IP.N_OBS],
-                                      x, y, t)
-            osum += intr
+        look_static, look_moving = sgap <= 1e-6, mgap <= 1e-6
+        if look_static or look_moving:
+            sgap, mgap, osum = obstacles_at(otab, fp, ip, rover, x, y, t, look_static,
+                                            look_moving, sgap, mgap)
         if osum > 0.0:
             acc += excess(fp, OBST, osum)
             hit = 1
@@ -372,11 +354,11 @@ def _build():
         reach = reach * (1.0 + 1e-9) + 1e-9
         if clb - fp[FP.KMAX] * reach <= fp[FP.LAND_SKIP]:
             clb = clearance_at(clr, fp, ip, x, y)
-        if sgap - reach <= 1e-6:
-            sgap, _ = obstacles_at(otab, fp, ip, rover, 0, ip[IP.N_STATIC], x, y, t)
         moving_room = reach + fp[FP.OBS_SPEED] * dtn
-        if mgap - moving_room <= 1e-6:
-            mgap, _ = obstacles_at(otab, fp, ip, rover, ip[IP.N_STATIC], ip[IP.N_OBS], x, y, t)
+        look_static, look_moving = sgap - reach <= 1e-6, mgap - moving_room <= 1e-6
+        if look_static or look_moving:
+            sgap, mgap, _ = obstacles_at(otab, fp, ip, rover, x, y, t, look_static,
+                                         look_moving, sgap, mgap)
         clear = 0
         if (inside and clb - fp[FP.KMAX] * reach > fp[FP.LAND_SKIP] and sgap - reach > 1e-6
                 and mgap - moving_room > 1e-6):
@@ -399,7 +381,8 @@ def _build():
             if k + 1 < K:
                 legs[p, k] = (ti.abs(ctrl[p, k + 1, 0] - ctrl[p, k, 0])
                               + ti.abs(ctrl[p, k + 1, 1] - ctrl[p, k, 1]))
-            if ctrl[p, k, 2] < limit_lo(fp, DEPTH) or ctrl[p, k, 2] > limit_hi(fp, DEPTH):
+            if (ctrl[p, k, 2] < fp[FP.LIMITS + 3 * DEPTH]
+                    or ctrl[p, k, 2] > fp[FP.LIMITS + 3 * DEPTH + 1]):
                 inside = 0
         tot = 0.0  # penalty
         nh = 0  # samples with land or obstacle excess
@@ -415,15 +398,19 @@ def _build():
         pch, psh, pdt = 1.0, 0.0, 0.0
         have_prev = 0
         # two cursors over the spline: the chords' vertices, and the samples between
-        vj, vw = first[0], window_at(ctrl, p, first[0])
-        sj, sw = vj, vw
         band = ip[IP.BAND]
-        xv, yv, zv, vj, vw = spline_at(ctrl, basis, first, band, p, 0, vj, vw)
+        vj = first[0]
+        v0, v1, v2, v3 = (point(ctrl, p, vj), point(ctrl, p, vj + 1), point(ctrl, p, vj + 2),
+                          point(ctrl, p, vj + 3))
+        sj, s0, s1, s2, s3 = vj, v0, v1, v2, v3
+        # sample 0 is the start (the clamped spline begins on its first control point)
+        xv, yv, zv = ctrl[p, 0, 0], ctrl[p, 0, 1], ctrl[p, 0, 2]
         complete = 1
         for c in range(n_chords):
             x, y, z = xv, yv, zv
-            xe, ye, ze, vj, vw = spline_at(ctrl, basis, first, band, p, (c + 1) * m, vj,
-                                            vw)
+            ve, vj, v0, v1, v2, v3 = spline_at(ctrl, basis, first, band, p, (c + 1) * m, vj,
+                                               v0, v1, v2, v3)
+            xe, ye, ze = ve[0], ve[1], ve[2]
             dtn, ch, sh, acc = chord(cur, fp, ip, x, y, z, xe, ye, ze, t, ch, sh)
             tot += acc
             # the chord's samples (sample 0 too, on the first), passed at t + dtn j / m;
@@ -440,8 +427,9 @@ def _build():
                 xs, ys, zs = xe, ye, ze
                 ts = t + dtn
                 if j < m:
-                    xs, ys, zs, sj, sw = spline_at(ctrl, basis, first, band, p, c * m + j,
-                                                        sj, sw)
+                    vs, sj, s0, s1, s2, s3 = spline_at(ctrl, basis, first, band, p, c * m + j,
+                                                       sj, s0, s1, s2, s3)
+                    xs, ys, zs = vs[0], vs[1], vs[2]
                     ts = t + dtn * (j * inv_m)
                 if c > 0 or j > 0:
                     # the previous sample's turn, between its segment and this one

@@ -54,18 +54,27 @@ def grid_interpolant(name: str, x0: float, dx: float, y0: float, dy: float,
 
 
 def current_function(field) -> ca.Function:
-    """``c(xy (2,)) -> (u_north, v_east) (2,)`` from an ``engine.current.CurrentField``."""
+    """``c(xy (2,), z, t) -> (u_north, v_east) (2,)`` (m/s) from an
+    ``engine.current.CurrentField``: its ``sample(xy, z, t)`` as a CasADi function, the
+    refinement's one current lookup. The field is steady and the same at every depth, so
+    z (m) and t (s) do not enter the value."""
     fu = grid_interpolant("u_north", field.x0, field.dx, field.y0, field.dy, field.u_north)
     fv = grid_interpolant("v_east", field.x0, field.dx, field.y0, field.dy, field.v_east)
     xy = ca.SX.sym("xy", 2)
-    return ca.Function("current", [xy], [ca.vertcat(fu(xy), fv(xy))], ["xy"], ["c"])
+    z = ca.SX.sym("z")
+    t = ca.SX.sym("t")
+    return ca.Function("current", [xy, z, t], [ca.vertcat(fu(xy), fv(xy))],
+                       ["xy", "z", "t"], ["c"])
 
 
 def clearance_function(grid) -> ca.Function:
-    """``clearance(xy (2,)) -> m`` from a ``maps.grid.OccupancyGrid`` (cell centres as nodes,
-    rows ascending north: ``clearance_north_up``)."""
-    res = grid.meters_per_pixel
-    return grid_interpolant("clearance", 0.5 * res, res, 0.5 * res, res,
+    """``clearance(xy (2,)) -> m`` from a ``maps.grid.OccupancyGrid``: its cell centres as
+    nodes (``engine.frame.cell_centre_axes``), rows ascending north
+    (``clearance_north_up``)."""
+    from engine.frame import cell_centre_axes
+
+    a = cell_centre_axes(grid)
+    return grid_interpolant("clearance", a.x0, a.dx, a.y0, a.dy,
                             np.asarray(grid.clearance_north_up))
 
 

@@ -1,4 +1,4 @@
-"""CasADi/Ipopt refinement of DE's best path under hard constraints (issue 5).
+"""CasADi/Ipopt refinement of DE's best path under hard constraints.
 
 DE's penalties make violations unlikely, not impossible. This module takes DE's control
 polygon and solves a nonlinear program over the B-spline control points (more of them than
@@ -71,6 +71,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from engine import constraints as C
 from engine.bspline import basis_at, clamped_basis, effective_order
 from maps.errors import InputError
 from refine.interpolants import clearance_function, current_function, obstacle_functions
@@ -82,9 +83,9 @@ rad, on the fine sampling) is at most this."""
 TIME_TOL_REL = 1.0e-9
 """The refined path counts as "no slower" if T_after <= T_before (1 + this)."""
 
-HARD_CONSTRAINTS = ("depth", "surge", "sway", "pitch", "yaw_rate", "land", "obstacle",
-                    "current")
-"""The evaluator's constraint names (docs/model.md) that a refined path must not violate."""
+HARD_CONSTRAINTS = C.HARD
+"""The constraint table's hard rows (engine.constraints): a refined path must not violate
+any of them."""
 
 _IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -182,9 +183,10 @@ def default_n_ctrl(n_ctrl_de: int, order: int = 4) -> int:
     return 2 * (n_ctrl_de - k + 1) + k - 1
 
 
-def default_n_samples(length_m: float, spacing_m: float, *, n_min: int = 24,
+def program_n_samples(length_m: float, spacing_m: float, *, n_min: int = 24,
                       n_max: int = 160) -> int:
-    """Program samples for a path of ``length_m``: about one per ``spacing_m``, clipped."""
+    """The program's samples for a path of ``length_m`` (m): about one per ``spacing_m``
+    (m), clipped to [n_min, n_max]."""
     n = int(math.ceil(length_m / max(spacing_m, 1e-6))) + 1
     return int(min(max(n, n_min), n_max))
 
@@ -279,6 +281,158 @@ def _blockwise_hessian(x, p, f, blocks) -> ca.Function:
                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
 
+@dataclass
+class _Path:
+    """A path the program works on: its parameters u along the spline, and on the fine
+    sampling its samples and the evaluator's judgement."""
+
+    u: np.ndarray
+    u_fine: np.ndarray
+    xyz: np.ndarray
+    evaluation: object
+    violations: dict
+    time_s: float
+
+    @property
+    def feasible(self) -> bool:
+        return _worst(self.violations)[1] <= FEASIBILITY_TOL
+
+
+@dataclass
+class _Guess:
+    """The program's starting point for one path: parameters of the initial guess and the
+    variables' start and bounds."""
+
+    start: np.ndarray
+    goal: np.ndarray
+    offset: np.ndarray  # (n_free, 3) the refitted free control points
+    B: np.ndarray  # basis at the samples' parameters
+    Xref: np.ndarray  # (S, 3) the initial guess's samples
+    T0: float  # its travel time (s): the time scale
+    ds: float  # its mean sample spacing (m)
+    x0: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+
+
+@dataclass
+class _Rounds:
+    """What the tightening rounds carry: the limit fractions and margins in force, the
+    paths seen so far (for choosing rows), Ipopt's multipliers and the tally."""
+
+    frac: np.ndarray  # fractions of the pitch, yaw-rate and sway limits used
+    land_min: float  # clearance required where a land row is on (m)
+    obs_margin: float  # extra distance to obstacles where a row is on (m)
+    paths: list
+    times: list
+    x0: np.ndarray
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    rounds: int = 0
+    status: str = "not_run"
+    n_on: tuple = (0, 0)
+    log: list = field(default_factory=list)
+    ctrl: np.ndarray | None = None  # the last round's refined path
+    xyz: np.ndarray | None = None
+    evaluation: object = None
+
+
+@dataclass
+class _Program:
+    """The built nonlinear program: its solver, row bounds and names, parameter layout."""
+
+    solver: object
+    lbg: np.ndarray
+    ubg: np.ndarray
+    names: tuple
+    param_shapes: list
+    ctrl_fn: object  # (x, p) -> the control polygon
+    n_x: int
+
+
+class _Sym:
+    """The program's symbolic path, shared by the constraint rows (:data:`ROWS`)."""
+
+
+def _rows_depth(r, sym, add):
+    """Depth: bounds on the control points' z (the convex hull keeps every sample in),
+    set in :meth:`Refiner._bounds`; no rows."""
+
+
+def _rows_surge(r, sym, add):
+    """Surge u = sqrt(V^2 - |c x e|^2) in [u_min, u_max]; the lower bound also keeps the
+    current flyable (u^2 > 0). Each only where the current is strong enough to bind."""
+    V, veh, c_max = sym.V, r.world.vehicle, sym.c_max
+    u_floor = max(float(veh.surge_min_mps), r.margins.flyable_fraction * V)
+    if c_max >= V or math.sqrt(max(V * V - c_max * c_max, 0.0)) <= u_floor:
+        add((sym.u2 - u_floor ** 2) / (V * V), 0.0, np.inf, "surge_min")
+    if veh.surge_max_mps < V and c_max > 0:
+        add((sym.u2 - float(veh.surge_max_mps) ** 2) / (V * V), -np.inf, 0.0, "surge_max")
+
+
+def _rows_sway(r, sym, add):
+    """|v| = |c_n dy - c_e dx| / h <= f v_max; only if |v| <= max |c| can exceed it."""
+    veh = r.world.vehicle
+    if sym.c_max > r.margins.limit_fraction * veh.sway_max_mps:
+        vmax = sym.p_frac[2] * veh.sway_max_mps
+        add(((sym.cn * sym.dy - sym.ce * sym.dx) ** 2 - vmax ** 2 * sym.h2)
+            / (sym.L2 * sym.V * sym.V), -np.inf, 0.0, "sway")
+
+
+def _rows_pitch(r, sym, add):
+    """|dz| <= tan(f theta_max) h per segment, squared and divided by L^2."""
+    tan2 = ca.tan(sym.p_frac[0] * r.world.vehicle.pitch_max_rad) ** 2
+    add((sym.dz ** 2 - tan2 * sym.h2) / sym.L2, -np.inf, 0.0, "pitch")
+
+
+def _rows_yaw_rate(r, sym, add):
+    """|wrap(dpsi) / tau_k| <= f psi_dot_max at interior samples, tau_k the mean of the two
+    segments' times (the evaluator's yaw rate)."""
+    dx, dy, dt = sym.dx, sym.dy, sym.dt
+    cross = dx[:-1] * dy[1:] - dy[:-1] * dx[1:]
+    dot = dx[:-1] * dx[1:] + dy[:-1] * dy[1:]
+    r_max = sym.p_frac[1] * r.world.vehicle.yaw_rate_max_rad_s
+    add(ca.atan2(cross, dot) / (r_max * 0.5 * (dt[:-1] + dt[1:])), -1.0, 1.0, "yaw_rate")
+
+
+def _rows_land(r, sym, add):
+    """clearance(X_k) >= d_safe + margin where switched on (off: the constant 1)."""
+    clr = clearance_function(r.world.grid).map(r.n_samples)(sym.X[:, :2].T).T
+    add(sym.p_lon * (clr - sym.p_land) / r.scale_m + (1 - sym.p_lon), 0.0, np.inf, "land")
+
+
+def _rows_obstacle(r, sym, add):
+    """|X_k - centre_j(t_k)| >= R_j(t_k) + margin at the time of passage, j chosen per row
+    (the nearest obstacles), each row switched on where it can bind."""
+    if not r.n_layers:
+        return
+    fo = obstacle_functions(r.world.obstacles).map(r.n_samples)
+    X = sym.X
+    for layer in range(r.n_layers):
+        xyr = fo(sym.p_oj[:, layer].T, sym.t.T).T  # (S, 3)
+        rr = xyr[:, 2] + sym.p_obs[:, layer]
+        dist2 = (X[:, 0] - xyr[:, 0]) ** 2 + (X[:, 1] - xyr[:, 1]) ** 2
+        on = sym.p_oon[:, layer]
+        add(on * (dist2 / rr ** 2 - 1) + (1 - on), 0.0, np.inf, "obstacle")
+
+
+def _rows_current(r, sym, add):
+    """Flyable: ground speed s >= a floor where the current can reach the vehicle's speed
+    (V^2 - |c x e|^2 > 0 is kept by the surge floor)."""
+    if sym.c_max >= sym.V:
+        add(sym.s / sym.V - r.margins.flyable_fraction, 0.0, np.inf, "ground_speed")
+
+
+ROWS = {"depth": _rows_depth, "surge": _rows_surge, "sway": _rows_sway,
+        "pitch": _rows_pitch, "yaw_rate": _rows_yaw_rate, "land": _rows_land,
+        "obstacle": _rows_obstacle, "current": _rows_current}
+"""The program's rows for each constraint of the table (engine.constraints), by name."""
+
+C.check_covers("refine.nlp", ROWS)
+
+
 class Refiner:
     """The refinement program for one world, built once, solved for many paths.
 
@@ -288,7 +442,7 @@ class Refiner:
             the first solve by :func:`default_n_ctrl` from DE's polygon).
         n_samples: samples of the program's path (None: chosen at the first solve from
             DE's path length, about one per safety distance, see
-            :func:`default_n_samples`). Later paths of other lengths keep it.
+            :func:`program_n_samples`). Later paths of other lengths keep it.
         order: B-spline order K (4 = cubic), as the search's.
         obstacle_layers: obstacle rows per sample (None: min(n_obs, 2)); each row watches
             one obstacle, picked per solve (the nearest ones).
@@ -302,6 +456,8 @@ class Refiner:
     The program is built at the first :meth:`solve` (or by :meth:`build`), then re-solved
     through its parameters: start, goal, initial guess, limit fractions, margins and which
     land / obstacle rows are on and which obstacle each watches.
+
+    Raises InputError for counts too small to make a program.
     """
 
     def __init__(self, world, n_ctrl: int | None = None, n_samples: int | None = None, *,
@@ -329,9 +485,11 @@ class Refiner:
         if obstacle_layers is None:
             obstacle_layers = min(self.n_obstacles, 2)
         self.n_layers = min(int(obstacle_layers), self.n_obstacles)
-        self._solver = None
-        self._warm = None  # (x, lam_x, lam_g) of the last solve
+        # the variables' scale (m): control points move by sc z, samples by sc xi
+        self.scale_m = max(float(world.grid.meters_per_pixel), 1.0) * 10.0
         self.build_time_s = 0.0
+        self._program: _Program | None = None
+        self._warm = None  # (x, lam_x, lam_g) of the last solve
 
     # --- settings ---------------------------------------------------------------------
     @staticmethod
@@ -371,11 +529,16 @@ class Refiner:
     @property
     def n_constraints(self) -> int:
         """Rows of the program (equalities of the lifted samples and times included)."""
-        return 0 if self._solver is None else int(self._lbg.size)
+        return 0 if self._program is None else int(self._program.lbg.size)
 
     @property
     def n_variables(self) -> int:
-        return 0 if self._solver is None else int(self._nx)
+        return 0 if self._program is None else int(self._program.n_x)
+
+    @property
+    def constraint_names(self) -> tuple:
+        """The name of every row of the program, in order."""
+        return () if self._program is None else self._program.names
 
     # --- the program ------------------------------------------------------------------
     def build(self, n_ctrl: int, n_samples: int) -> None:
@@ -383,26 +546,24 @@ class Refiner:
 
         Decision variables: the free control points z and, lifted, the samples X, their
         times t and the current c at the segment midpoints, tied by equality rows
-        X = B ctrl, c_k = current(midpoint_k) and t_{k+1} = t_k + L_k / s_k. Lifting keeps
-        every other row local to one or two samples, so derivatives stay sparse and cheap
-        (with X, t and c eliminated the Hessian is dense and costs ~10x more here). The
-        Hessian of the Lagrangian is assembled block by block (:func:`_blockwise_hessian`).
+        X = B ctrl, c_k = current(midpoint_k, t_k) and t_{k+1} = t_k + L_k / s_k. Lifting
+        keeps every other row local to one or two samples, so derivatives stay sparse and
+        cheap (with X, t and c eliminated the Hessian is dense and costs ~10x more). Then
+        the rows of every hard constraint of the table (:data:`ROWS`). The Hessian of the
+        Lagrangian is assembled block by block (:func:`_blockwise_hessian`).
         """
-        if self._solver is not None:
+        if self._program is not None:
             return
         t_build = time.perf_counter()
         self.n_ctrl, self.n_samples = int(n_ctrl), int(n_samples)
-        world, veh = self.world, self.world.vehicle
         n, S = self.n_ctrl, self.n_samples
         n_free, nL = n - 2, self.n_layers
-        V = float(veh.speed_mps)
+        V = float(self.world.vehicle.speed_mps)
         current = self._current()
-        c_max = float(current.max_speed)
-        ff = self.margins.flyable_fraction
-        self.scale_m = max(float(world.grid.meters_per_pixel), 1.0) * 10.0
         sc = self.scale_m
 
         # ---- parameters ----
+        sym = _Sym()
         p_start = ca.SX.sym("start", 3)
         p_goal = ca.SX.sym("goal", 3)
         p_off = ca.SX.sym("offset", n_free, 3)  # initial guess of the free points
@@ -410,36 +571,37 @@ class Refiner:
         p_B = ca.SX.sym("B", S, n)  # basis at the samples' spline parameters
         p_T0 = ca.SX.sym("T0")  # time scale: the initial guess's travel time
         p_ds = ca.SX.sym("ds")  # the initial guess's sample spacing (m)
-        p_frac = ca.SX.sym("frac", 3)  # fraction of the pitch, yaw-rate, sway limits used
-        p_land = ca.SX.sym("land_min")  # clearance required where a land row is on (m)
-        p_lon = ca.SX.sym("land_on", S)  # 1: land row of sample k on, 0: off
-        p_obs = ca.SX.sym("obs_margin", S, max(nL, 1))  # extra distance per row (m)
-        p_oj = ca.SX.sym("obs_j", S, max(nL, 1))  # obstacle watched by each row
-        p_oon = ca.SX.sym("obs_on", S, max(nL, 1))
-        params = [p_start, p_goal, p_off, p_Xref, p_B, p_T0, p_ds, p_frac, p_land, p_lon,
-                  p_obs, p_oj, p_oon]
+        sym.p_frac = ca.SX.sym("frac", 3)  # fraction of the pitch, yaw-rate, sway limits
+        sym.p_land = ca.SX.sym("land_min")  # clearance required where a land row is on (m)
+        sym.p_lon = ca.SX.sym("land_on", S)  # 1: land row of sample k on, 0: off
+        sym.p_obs = ca.SX.sym("obs_margin", S, max(nL, 1))  # extra distance per row (m)
+        sym.p_oj = ca.SX.sym("obs_j", S, max(nL, 1))  # obstacle watched by each row
+        sym.p_oon = ca.SX.sym("obs_on", S, max(nL, 1))
+        params = [p_start, p_goal, p_off, p_Xref, p_B, p_T0, p_ds, sym.p_frac, sym.p_land,
+                  sym.p_lon, sym.p_obs, sym.p_oj, sym.p_oon]
 
         # ---- decision variables: free control points, samples, times (all scaled) ----
         z = ca.SX.sym("z", n_free, 3)  # free = offset + sc z
         xi = ca.SX.sym("xi", S, 3)  # X = Xref + sc xi
         tau = ca.SX.sym("tau", S)  # t = T0 tau
+        gam = ca.SX.sym("gamma", S - 1, 2)  # current at the midpoints, c = V gamma
         ctrl = ca.vertcat(p_start.T, p_off + sc * z, p_goal.T)  # (n, 3)
         X = p_Xref + sc * xi
         t = p_T0 * tau
 
         # ---- segments: length, direction, current at the midpoint, ground speed ----
         d = X[1:, :] - X[:-1, :]
-        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-        h2 = dx ** 2 + dy ** 2
-        L2 = h2 + dz ** 2 + 1e-9
-        L = ca.sqrt(L2)
-        mid = 0.5 * (X[1:, :2] + X[:-1, :2])  # (S-1, 2)
-        gam = ca.SX.sym("gamma", S - 1, 2)  # current at the midpoints, c = V gamma
-        cn, ce = V * gam[:, 0], V * gam[:, 1]
-        c_dot_e = (cn * dx + ce * dy) / L
-        u2 = V * V - (cn ** 2 + ce ** 2 - c_dot_e ** 2)  # surge^2 = V^2 - |c x e|^2
-        s = c_dot_e + ca.sqrt(ca.fmax(u2, 1e-6 * V * V))  # ground speed along e
-        dt = t[1:] - t[:-1]
+        sym.X, sym.t, sym.V, sym.c_max = X, t, V, float(current.max_speed)
+        sym.dx, sym.dy, sym.dz = d[:, 0], d[:, 1], d[:, 2]
+        sym.h2 = sym.dx ** 2 + sym.dy ** 2
+        sym.L2 = sym.h2 + sym.dz ** 2 + 1e-9
+        L = ca.sqrt(sym.L2)
+        mid = 0.5 * (X[1:, :] + X[:-1, :])  # (S-1, 3)
+        sym.cn, sym.ce = V * gam[:, 0], V * gam[:, 1]
+        c_dot_e = (sym.cn * sym.dx + sym.ce * sym.dy) / L
+        sym.u2 = V * V - (sym.cn ** 2 + sym.ce ** 2 - c_dot_e ** 2)  # surge^2 = V^2 - |c x e|^2
+        sym.s = c_dot_e + ca.sqrt(ca.fmax(sym.u2, 1e-6 * V * V))  # ground speed along e
+        sym.dt = t[1:] - t[:-1]
         tau_ref = p_T0 / (S - 1)
 
         # ---- objective: travel time T = t_{S-1} (Eq. 11) ----
@@ -456,71 +618,41 @@ class Refiner:
 
         # ---- dynamics of the lifting: samples on the spline, times from the kinematics ----
         add(ca.vec(X - ca.mtimes(p_B, ctrl)) / sc, 0.0, 0.0, "spline")
-        cur = current_function(current).map(S - 1)(mid.T).T  # (S-1, 2) u_north, v_east
+        # the current at each midpoint, at the time its segment starts
+        cur = current_function(current).map(S - 1)(mid[:, :2].T, mid[:, 2].T, t[:-1].T).T
         add(ca.vec(V * gam - cur) / V, 0.0, 0.0, "current_at_mid")
-        add((dt * s - L) / (V * tau_ref), 0.0, 0.0, "time")  # dt_k = L_k / s_k
-
-        # ---- path constraints ----
+        add((sym.dt * sym.s - L) / (V * tau_ref), 0.0, 0.0, "time")  # dt_k = L_k / s_k
         # no cusp: a segment keeps >= min_spacing_fraction of its initial length (the
         # samples start equally spaced; where the spline's speed collapses, it can turn
         # on the spot between two samples, which the yaw rows would not see)
-        add(L2 / p_ds ** 2, self.margins.min_spacing_fraction ** 2, np.inf, "spacing")
-        # pitch: |dz| <= tan(f theta_max) h, squared and divided by L^2
-        tan2 = ca.tan(p_frac[0] * veh.pitch_max_rad) ** 2
-        add((dz ** 2 - tan2 * h2) / L2, -np.inf, 0.0, "pitch")
-        # yaw rate at interior samples: |dpsi / tau_k| <= f psi_dot_max
-        cross = dx[:-1] * dy[1:] - dy[:-1] * dx[1:]
-        dot = dx[:-1] * dx[1:] + dy[:-1] * dy[1:]
-        dpsi = ca.atan2(cross, dot)  # wrap(psi_k - psi_{k-1})
-        r_max = p_frac[1] * veh.yaw_rate_max_rad_s
-        tau_k = 0.5 * (dt[:-1] + dt[1:])
-        add(dpsi / (r_max * tau_k), -1.0, 1.0, "yaw_rate")
-        # sway |v| = |c_n dy - c_e dx| / h <= f v_max: only if |v| <= max |c| can exceed it
-        if c_max > self.margins.limit_fraction * veh.sway_max_mps:
-            vmax = p_frac[2] * veh.sway_max_mps
-            add(((cn * dy - ce * dx) ** 2 - vmax ** 2 * h2) / (L2 * V * V), -np.inf, 0.0,
-                "sway")
-        # surge u = sqrt(u2) in [u_min, u_max] and the current flyable (u2 > 0, s > 0)
-        u_floor = max(float(veh.surge_min_mps), ff * V)
-        if c_max >= V or math.sqrt(max(V * V - c_max * c_max, 0.0)) <= u_floor:
-            add((u2 - u_floor ** 2) / (V * V), 0.0, np.inf, "surge_min")
-        if veh.surge_max_mps < V and c_max > 0:
-            add((u2 - float(veh.surge_max_mps) ** 2) / (V * V), -np.inf, 0.0, "surge_max")
-        if c_max >= V:
-            add(s / V - ff, 0.0, np.inf, "ground_speed")
-        # land: clearance(X_k) >= d_safe + margin where switched on (off: the constant 1)
-        clr = clearance_function(world.grid).map(S)(X[:, :2].T).T
-        add(p_lon * (clr - p_land) / sc + (1 - p_lon), 0.0, np.inf, "land")
-        # obstacles: |X_k - centre_j(t_k)| >= R_j(t_k) + margin, j chosen per row
-        if nL:
-            fo = obstacle_functions(world.obstacles).map(S)
-            for layer in range(nL):
-                xyr = fo(p_oj[:, layer].T, t.T).T  # (S, 3)
-                rr = xyr[:, 2] + p_obs[:, layer]
-                dist2 = (X[:, 0] - xyr[:, 0]) ** 2 + (X[:, 1] - xyr[:, 1]) ** 2
-                on = p_oon[:, layer]
-                add(on * (dist2 / rr ** 2 - 1) + (1 - on), 0.0, np.inf, "obstacle")
-        # depth and chart extent: bounds on the control points (convex hull), in solve()
+        add(sym.L2 / p_ds ** 2, self.margins.min_spacing_fraction ** 2, np.inf, "spacing")
+
+        # ---- the constraint table's hard rows ----
+        for row in C.CONSTRAINTS:
+            if row.hard:
+                ROWS[row.name](self, sym, add)
 
         # ---- solver ----
         x = ca.vertcat(ca.vec(z), ca.vec(xi), tau, ca.vec(gam))
-        self._nx = x.shape[0]
         pv = ca.vertcat(*[ca.vec(q) for q in params])
         nlp = {"x": x, "p": pv, "f": objective, "g": ca.vertcat(*g)}
         opts = {"ipopt": dict(self.ipopt_options), "print_time": False,
                 "error_on_fail": False,
                 "hess_lag": _blockwise_hessian(x, pv, objective, g)}
-        self._solver = ca.nlpsol("refine", "ipopt", nlp, opts)
-        self._lbg = np.concatenate(lbg)
-        self._ubg = np.concatenate(ubg)
-        self.constraint_names = tuple(names)
-        self._param_shapes = [q.shape for q in params]
-        self._ctrl_fn = ca.Function("ctrl", [x, nlp["p"]], [ctrl])
+        self._program = _Program(
+            solver=ca.nlpsol("refine", "ipopt", nlp, opts), lbg=np.concatenate(lbg),
+            ubg=np.concatenate(ubg), names=tuple(names),
+            param_shapes=[q.shape for q in params],
+            ctrl_fn=ca.Function("ctrl", [x, nlp["p"]], [ctrl]), n_x=int(x.shape[0]))
         self.build_time_s = time.perf_counter() - t_build
+
+    @property
+    def _solver(self):
+        return None if self._program is None else self._program.solver
 
     def _pack(self, *values) -> np.ndarray:
         out = []
-        for v, shape in zip(values, self._param_shapes):
+        for v, shape in zip(values, self._program.param_shapes):
             a = np.asarray(v, dtype=float)
             if a.ndim == 1 and shape[1] == 1:
                 a = a[:, None]  # a vector parameter is an (m, 1) column
@@ -598,17 +730,17 @@ class Refiner:
         return basis_at(u, ctrl.shape[0], self.order) @ ctrl
 
     def _setup(self, ctrl_de: np.ndarray) -> None:
-        if self._solver is not None:
+        """Build the program for DE's polygon if not built: the control points
+        (:func:`default_n_ctrl`) and samples (:func:`program_n_samples` of its length)
+        not given at construction are chosen from it."""
+        if self._program is not None:
             return
-        veh = self.world.vehicle
         n_ctrl = self.n_ctrl or default_n_ctrl(ctrl_de.shape[0], self.order)
         n_samples = self.n_samples
         if n_samples is None:
             xyz = clamped_basis(ctrl_de.shape[0], 200, self.order) @ ctrl_de
             length = float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
-            spacing = veh.safety_distance_m
-            n_samples = default_n_samples(length, spacing)
-        self.n_samples = n_samples
+            n_samples = program_n_samples(length, self.world.vehicle.safety_distance_m)
         self.build(n_ctrl, n_samples)
 
     def solve(self, ctrl, *, warm_start: bool = False) -> RefineResult:
@@ -618,151 +750,183 @@ class Refiner:
         ``warm_start`` passes the previous solve's multipliers to the first round (for a
         re-solve of nearly the same path); otherwise the first round starts with zero
         multipliers, and every later round with the previous round's.
+
+        Raises InputError for a malformed polygon; everything else (Ipopt failing, a
+        slower or infeasible result) returns DE's path with ``success=False`` and why.
         """
         ctrl_de = _check_ctrl(ctrl)
         self._setup(ctrl_de)
-        world = self.world
-        veh = world.vehicle
-        S = self.n_samples
-
-        # ---- DE's path, judged on the fine sampling ----
-        u = arc_length_parameters(ctrl_de, S, self.order)
-        u_fine = self.fine_parameters(u)
-        xyz_de = self.samples(ctrl_de, u_fine)
-        ev_de = _evaluate(world, xyz_de)
-        viol_de = _violations(ev_de)
-        de_feasible = _worst(viol_de)[1] <= FEASIBILITY_TOL
-        T_de = float(ev_de.time_s)
-
-        # ---- initial guess: DE's spline on the program's control points and samples ----
-        init = refit_ctrl(ctrl_de, self.n_ctrl, self.order)
-        start, goal, offset = init[0], init[-1], init[1:-1]
-        B = basis_at(u, self.n_ctrl, self.order)
-        Xref = B @ init
-        t_ref = np.asarray(_evaluate(world, Xref).t, dtype=float)
-        T0 = max(float(t_ref[-1]), 1e-3)
-        ds = max(float(np.linalg.norm(np.diff(Xref, axis=0), axis=1).mean()), 1e-3)
-        lbx, ubx = self._bounds(offset)
-        c_ref = self._current().sample(0.5 * (Xref[1:, :2] + Xref[:-1, :2]))
-        x0 = np.concatenate([np.zeros(offset.size + 3 * S), t_ref / T0,
-                             (c_ref / veh.speed_mps).ravel(order="F")])
-        x0 = np.clip(x0, lbx, ubx)
-        lam_x = lam_g = None
-        if warm_start and self._warm is not None:
-            lam_x, lam_g = self._warm[1], self._warm[2]
-
-        frac = np.full(3, self.margins.limit_fraction)
-        # between two samples a chord of length ds bulges up to ds^2 / (8 r) into a
-        # circle of radius r it clears at both ends: an obstacle (r = its smallest
-        # radius), or land round a point (the clearance contour d_safe has r = d_safe)
-        d_safe = veh.safety_distance_m
-        land_min = d_safe + self.margins.land_m + ds * ds / (8.0 * max(d_safe, 1.0))
-        obs_margin = self.margins.obstacle_m
-        r_min = (np.maximum(np.asarray(world.obstacles.radius).min(axis=1), 1.0)
-                 if self.n_layers else np.ones(1))
-        paths, times = [xyz_de], [ev_de.t]
-        iterations, solve_time, rounds = 0, 0.0, 0
-        status, ev_new, ctrl_new, xyz_new = "not_run", None, None, None
-        n_on = (0, 0)
-        log = []
-        for rounds in range(1, self.max_rounds + 1):
-            lon = self._land_rows(paths)
-            oj, oon = self._obstacle_rows(paths, times)
-            n_on = (int(lon.sum()), int(oon.sum()))
-            row_margin = obs_margin + ds * ds / (8.0 * r_min[oj.astype(int)])
-            p = self._pack(start, goal, offset, Xref, B, T0, ds, frac, land_min, lon,
-                           row_margin, oj, oon)
-            self._last_p = p  # the parameters of the last solve, for inspection
-            args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self._lbg,
-                    "ubg": self._ubg}
-            if lam_x is not None:
-                args["lam_x0"], args["lam_g0"] = lam_x, lam_g
-            t0 = time.perf_counter()
-            sol = self._solver(**args)
-            solve_time += time.perf_counter() - t0
-            st = self._solver.stats()
-            status = str(st.get("return_status", "unknown"))
-            iterations += int(st.get("iter_count", 0))
-            x = np.asarray(sol["x"]).ravel()
-            lam_x = np.asarray(sol["lam_x"]).ravel()
-            lam_g = np.asarray(sol["lam_g"]).ravel()
-            self._warm = (x, lam_x, lam_g)
-            log.append({"round": rounds, "status": status,
-                        "iterations": int(st.get("iter_count", 0)),
-                        "solve_time_s": time.perf_counter() - t0,
-                        "objective": float(sol["f"]),
-                        "program_time_s": float(sol["f"]) * T0, "land_rows": n_on[0],
-                        "obstacle_rows": n_on[1], "limit_fraction": frac.tolist(),
-                        "land_min_m": land_min, "obstacle_margin_m": obs_margin})
-            if status not in _IPOPT_SUCCESS:
+        de = self._judge_de(ctrl_de)
+        guess = self._initial_guess(ctrl_de, de.u)
+        state = self._first_round_state(guess, de, warm_start)
+        for state.rounds in range(1, self.max_rounds + 1):
+            x, p, lon, oon, oj = self._solve_round(guess, state)
+            if state.status not in _IPOPT_SUCCESS:
                 break
-            ctrl_new = np.asarray(self._ctrl_fn(x, p))
-            xyz_new = self.samples(ctrl_new, u_fine)
-            ev_new = _evaluate(world, xyz_new)
-            viol = _violations(ev_new)
-            bad = {k: viol.get(k, 0.0) for k in HARD_CONSTRAINTS
-                   if viol.get(k, 0.0) > FEASIBILITY_TOL}
-            log[-1].update(time_s=float(ev_new.time_s), violated=dict(bad))
+            bad = self._judge_round(x, p, de, state)
             if not bad:
                 break
-            # ---- tighten what the fine sampling caught, re-solve from this solution ----
-            step = self.margins.tighten_fraction
-            limits = (veh.pitch_max_rad, veh.yaw_rate_max_rad_s, veh.sway_max_mps)
-            for k, name in enumerate(("pitch", "yaw_rate", "sway")):
-                if name in bad:  # scale by limit / (what the fine sampling saw), and more
-                    ratio = limits[k] / (limits[k] + bad[name])
-                    frac[k] = max(min(frac[k] * ratio, frac[k] - step), 0.5)
-            # a margin grows only for violations between samples whose rows were on;
-            # elsewhere the next round's rows (chosen on this path too) switch on
-            k_of = np.rint(np.arange(self.n_fine) / self.fine_factor).astype(int)
-            ex = np.asarray(ev_new.excess["land"]) * (lon[k_of] > 0)
-            if ex.max(initial=0.0) > FEASIBILITY_TOL:
-                land_min += float(ex.max()) + self.margins.tighten_m
-            if self.n_layers and "obstacle" in bad:
-                oex = np.asarray(ev_new.obstacle_excess)  # (n_fine, n_obs)
-                watched = np.zeros_like(oex, dtype=bool)
-                for layer in range(self.n_layers):
-                    on_k = oon[k_of, layer] > 0
-                    watched[np.nonzero(on_k)[0], oj[k_of, layer].astype(int)[on_k]] = True
-                wex = oex * watched
-                if wex.max(initial=0.0) > FEASIBILITY_TOL:
-                    obs_margin += float(wex.max()) + self.margins.tighten_m
-            paths.append(xyz_new)
-            times.append(ev_new.t)
-            x0 = x
+            self._tighten(bad, lon, oj, oon, state)
+            state.x0 = x
+        return self._verdict(ctrl_de, de, state)
 
-        common = dict(status=status, iterations=iterations, solve_time_s=solve_time,
-                      time_before_s=T_de, max_violation_before=viol_de, rounds=rounds,
-                      n_constraints=self.n_constraints, n_rows_on=n_on,
-                      evaluation_before=ev_de, rounds_log=log, u=u)
+    # --- the stages of a solve -------------------------------------------------------
+    def _judge_de(self, ctrl_de: np.ndarray) -> _Path:
+        """DE's path on the verification sampling: its samples at equal arc length, the
+        fine sampling between them, and the evaluator's judgement."""
+        u = arc_length_parameters(ctrl_de, self.n_samples, self.order)
+        u_fine = self.fine_parameters(u)
+        xyz = self.samples(ctrl_de, u_fine)
+        ev = _evaluate(self.world, xyz)
+        return _Path(u, u_fine, xyz, ev, _violations(ev), float(ev.time_s))
+
+    def _initial_guess(self, ctrl_de: np.ndarray, u: np.ndarray) -> _Guess:
+        """DE's spline on the program's control points and samples, and the variables'
+        start and bounds."""
+        veh = self.world.vehicle
+        init = refit_ctrl(ctrl_de, self.n_ctrl, self.order)
+        B = basis_at(u, self.n_ctrl, self.order)
+        Xref = B @ init
+        t_ref = np.asarray(_evaluate(self.world, Xref).t, dtype=float)
+        T0 = max(float(t_ref[-1]), 1e-3)
+        ds = max(float(np.linalg.norm(np.diff(Xref, axis=0), axis=1).mean()), 1e-3)
+        offset = init[1:-1]
+        lbx, ubx = self._bounds(offset)
+        c_ref = self._current().sample(0.5 * (Xref[1:, :2] + Xref[:-1, :2]))
+        x0 = np.concatenate([np.zeros(offset.size + 3 * self.n_samples), t_ref / T0,
+                             (c_ref / veh.speed_mps).ravel(order="F")])
+        return _Guess(init[0], init[-1], offset, B, Xref, T0, ds, np.clip(x0, lbx, ubx),
+                      lbx, ubx)
+
+    def _first_round_state(self, guess: _Guess, de: _Path, warm_start: bool) -> _Rounds:
+        """The fractions and margins of the first round. Between two samples a chord of
+        length ds bulges up to ds^2 / (8 r) into a circle of radius r it clears at both
+        ends: an obstacle (r = its smallest radius), or land round a point (the clearance
+        contour d_safe has r = d_safe)."""
+        d_safe = self.world.vehicle.safety_distance_m
+        land_min = d_safe + self.margins.land_m + guess.ds ** 2 / (8.0 * max(d_safe, 1.0))
+        state = _Rounds(frac=np.full(3, self.margins.limit_fraction), land_min=land_min,
+                        obs_margin=self.margins.obstacle_m, paths=[de.xyz],
+                        times=[de.evaluation.t], x0=guess.x0)
+        if warm_start and self._warm is not None:
+            state.lam_x, state.lam_g = self._warm[1], self._warm[2]
+        return state
+
+    def _solve_round(self, guess: _Guess, state: _Rounds):
+        """One Ipopt solve with the rows chosen on the paths so far; updates the state's
+        tally and multipliers. Returns (x, p, land rows on, obstacle rows on, watched)."""
+        lon = self._land_rows(state.paths)
+        oj, oon = self._obstacle_rows(state.paths, state.times)
+        state.n_on = (int(lon.sum()), int(oon.sum()))
+        r_min = (np.maximum(np.asarray(self.world.obstacles.radius).min(axis=1), 1.0)
+                 if self.n_layers else np.ones(1))
+        row_margin = state.obs_margin + guess.ds ** 2 / (8.0 * r_min[oj.astype(int)])
+        p = self._pack(guess.start, guess.goal, guess.offset, guess.Xref, guess.B, guess.T0,
+                       guess.ds, state.frac, state.land_min, lon, row_margin, oj, oon)
+        prog = self._program
+        args = {"x0": state.x0, "p": p, "lbx": guess.lbx, "ubx": guess.ubx,
+                "lbg": prog.lbg, "ubg": prog.ubg}
+        if state.lam_x is not None:
+            args["lam_x0"], args["lam_g0"] = state.lam_x, state.lam_g
+        t0 = time.perf_counter()
+        sol = prog.solver(**args)
+        elapsed = time.perf_counter() - t0
+        st = prog.solver.stats()
+        state.solve_time_s += elapsed
+        state.status = str(st.get("return_status", "unknown"))
+        state.iterations += int(st.get("iter_count", 0))
+        x = np.asarray(sol["x"]).ravel()
+        state.lam_x = np.asarray(sol["lam_x"]).ravel()
+        state.lam_g = np.asarray(sol["lam_g"]).ravel()
+        self._warm = (x, state.lam_x, state.lam_g)
+        state.log.append({"round": state.rounds, "status": state.status,
+                          "iterations": int(st.get("iter_count", 0)),
+                          "solve_time_s": elapsed, "objective": float(sol["f"]),
+                          "program_time_s": float(sol["f"]) * guess.T0,
+                          "land_rows": state.n_on[0], "obstacle_rows": state.n_on[1],
+                          "limit_fraction": state.frac.tolist(),
+                          "land_min_m": state.land_min,
+                          "obstacle_margin_m": state.obs_margin})
+        return x, p, lon, oon, oj
+
+    def _judge_round(self, x, p, de: _Path, state: _Rounds) -> dict:
+        """The round's path on the fine sampling, kept in the state: the hard
+        constraints it violates (name -> largest excess), {} if none."""
+        state.ctrl = np.asarray(self._program.ctrl_fn(x, p))
+        state.xyz = self.samples(state.ctrl, de.u_fine)
+        state.evaluation = _evaluate(self.world, state.xyz)
+        viol = _violations(state.evaluation)
+        bad = {k: viol.get(k, 0.0) for k in HARD_CONSTRAINTS
+               if viol.get(k, 0.0) > FEASIBILITY_TOL}
+        state.log[-1].update(time_s=float(state.evaluation.time_s), violated=dict(bad))
+        return bad
+
+    def _tighten(self, bad: dict, lon, oj, oon, state: _Rounds) -> None:
+        """Tighten what the fine sampling caught, for the next round: a violated limit's
+        fraction, and a land or obstacle margin only for violations between samples
+        whose rows were on (elsewhere the next round's rows, chosen on this path too,
+        switch on)."""
+        veh = self.world.vehicle
+        step = self.margins.tighten_fraction
+        limits = (veh.pitch_max_rad, veh.yaw_rate_max_rad_s, veh.sway_max_mps)
+        for k, name in enumerate(("pitch", "yaw_rate", "sway")):
+            if name in bad:  # scale by limit / (what the fine sampling saw), and more
+                ratio = limits[k] / (limits[k] + bad[name])
+                state.frac[k] = max(min(state.frac[k] * ratio, state.frac[k] - step), 0.5)
+        ev = state.evaluation
+        k_of = np.rint(np.arange(self.n_fine) / self.fine_factor).astype(int)
+        ex = np.asarray(ev.excess["land"]) * (lon[k_of] > 0)
+        if ex.max(initial=0.0) > FEASIBILITY_TOL:
+            state.land_min += float(ex.max()) + self.margins.tighten_m
+        if self.n_layers and "obstacle" in bad:
+            oex = np.asarray(ev.obstacle_excess)  # (n_fine, n_obs)
+            watched = np.zeros_like(oex, dtype=bool)
+            for layer in range(self.n_layers):
+                on_k = oon[k_of, layer] > 0
+                watched[np.nonzero(on_k)[0], oj[k_of, layer].astype(int)[on_k]] = True
+            wex = oex * watched
+            if wex.max(initial=0.0) > FEASIBILITY_TOL:
+                state.obs_margin += float(wex.max()) + self.margins.tighten_m
+        state.paths.append(state.xyz)
+        state.times.append(ev.t)
+
+    def _verdict(self, ctrl_de: np.ndarray, de: _Path, state: _Rounds) -> RefineResult:
+        """The refined path if Ipopt converged and it is feasible and (when DE's was
+        feasible) no slower; else DE's path, with the reason."""
+        common = dict(status=state.status, iterations=state.iterations,
+                      solve_time_s=state.solve_time_s, time_before_s=de.time_s,
+                      max_violation_before=de.violations, rounds=state.rounds,
+                      n_constraints=self.n_constraints, n_rows_on=state.n_on,
+                      evaluation_before=de.evaluation, rounds_log=state.log, u=de.u)
 
         def keep_de(why: str, T_after=float("nan"), viol_after=None, ev_after=None):
-            return RefineResult(ctrl=ctrl_de.copy(), xyz=xyz_de, success=False,
+            return RefineResult(ctrl=ctrl_de.copy(), xyz=de.xyz, success=False,
                                 time_after_s=T_after, max_violation_after=viol_after or {},
                                 message=why, evaluation_after=ev_after, **common)
 
-        if status not in _IPOPT_SUCCESS:
-            return keep_de(f"Ipopt did not converge ({status}) in round {rounds}; "
-                           "DE's path kept")
-        viol_new = _violations(ev_new)
-        T_new = float(ev_new.time_s)
+        if state.status not in _IPOPT_SUCCESS:
+            return keep_de(f"Ipopt did not converge ({state.status}) in round "
+                           f"{state.rounds}; DE's path kept")
+        ev = state.evaluation
+        viol_new = _violations(ev)
+        T_new = float(ev.time_s)
         name, worst = _worst(viol_new)
         if worst > FEASIBILITY_TOL:
             return keep_de(f"refined path violates {name} by {worst:.3g} on the fine "
-                           f"sampling after {rounds} round(s); DE's path kept",
-                           T_new, viol_new, ev_new)
-        if de_feasible and T_new > T_de * (1.0 + TIME_TOL_REL):
-            return keep_de(f"refined path is slower ({T_new:.3f} s > DE's {T_de:.3f} s); "
-                           "DE's path kept", T_new, viol_new, ev_new)
-        if de_feasible:
-            msg = f"refined: travel time {T_de:.3f} s -> {T_new:.3f} s, no violation"
+                           f"sampling after {state.rounds} round(s); DE's path kept",
+                           T_new, viol_new, ev)
+        if de.feasible and T_new > de.time_s * (1.0 + TIME_TOL_REL):
+            return keep_de(f"refined path is slower ({T_new:.3f} s > DE's {de.time_s:.3f} "
+                           "s); DE's path kept", T_new, viol_new, ev)
+        if de.feasible:
+            msg = f"refined: travel time {de.time_s:.3f} s -> {T_new:.3f} s, no violation"
         else:
-            dname, dworst = _worst(viol_de)
+            dname, dworst = _worst(de.violations)
             msg = (f"refined: repaired DE's path (it violated {dname} by {dworst:.3g}); "
-                   f"travel time {T_de:.3f} s -> {T_new:.3f} s")
-        return RefineResult(ctrl=ctrl_new, xyz=xyz_new, success=True, time_after_s=T_new,
+                   f"travel time {de.time_s:.3f} s -> {T_new:.3f} s")
+        return RefineResult(ctrl=state.ctrl, xyz=state.xyz, success=True, time_after_s=T_new,
                             max_violation_after=viol_new, message=msg,
-                            evaluation_after=ev_new, **common)
+                            evaluation_after=ev, **common)
 
 
 def refine_path(world, ctrl, *, n_ctrl: int | None = None, n_samples: int | None = None,

@@ -57,8 +57,9 @@ def test_current_interpolant_reproduces_current_field_sample():
     field = CurrentField(5.0, 15.0, 10.0, 20.0, rng.normal(size=(7, 4)), rng.normal(size=(7, 4)))
     f = current_function(field)
     pts = np.column_stack([rng.uniform(-30, 110, 300), rng.uniform(-30, 110, 300)])  # some outside
-    got = np.array(f.map(len(pts))(pts.T)).T
-    assert np.allclose(got, field.sample(pts), atol=1e-12)
+    z, t = rng.uniform(1, 100, len(pts)), rng.uniform(0, 3000, len(pts))
+    got = np.array(f.map(len(pts))(pts.T, z[None], t[None])).T
+    assert np.allclose(got, field.sample(pts, z, t), atol=1e-12)
     # the Fortran order matters: the same table flattened in C order gives other values
     xs, ys = 5.0 + 10.0 * np.arange(7), 15.0 + 20.0 * np.arange(4)
     wrong = ca.interpolant("c_order", "linear", [xs, ys], field.u_north.ravel(order="C"))
