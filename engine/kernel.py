@@ -486,3 +486,111 @@ def _build():
                 out[p, 4] = complete
 
     return population_cost
+
+
+# --- compiling once, and before it is needed -----------------------------------------------
+def cache_dir() -> str:
+    """Taichi's offline cache folder: TI_OFFLINE_CACHE_FILE_PATH, else Taichi's default."""
+    import os
+
+    return os.environ.get("TI_OFFLINE_CACHE_FILE_PATH") or os.path.expanduser(
+        os.path.join("~", ".cache", "taichi", "ticache"))
+
+
+def _marker(arch: str) -> str:
+    """A file beside Taichi's cache saying this kernel (this source, this Taichi, this
+    backend) was compiled into it."""
+    import hashlib
+    import os
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        ti_version = version("taichi")
+    except PackageNotFoundError:
+        ti_version = "?"
+    with open(__file__, "rb") as fh:
+        digest = hashlib.sha256(fh.read() + ti_version.encode() + arch.encode()).hexdigest()
+    return os.path.join(cache_dir(), f"auv-de-planner-kernel-{digest[:16]}.done")
+
+
+def is_cached(arch: str = "cpu") -> bool:
+    """Whether an earlier process compiled this kernel into the offline cache (a hint: a
+    cache Taichi has since cleaned only costs a compile)."""
+    import os
+
+    return os.path.exists(_marker(arch))
+
+
+def _dummy_args(serial: bool = True):
+    """A tiny problem with the argument types TaichiFitness uses: enough to compile."""
+    import numpy as np
+
+    P, K, S = 2, 4, 5
+    ip = np.zeros(IP.size, dtype=np.int32)
+    for name, v in dict(S=S, K=K, M=4, N_CHORDS=1, BAND=4, H=2, W=2, NX=2, NY=2, N_OBS=0,
+                        N_STATIC=0, N_T=1).items():
+        ip[getattr(IP, name)] = v
+    fp = np.zeros(N_FP)
+    fp[FP.V] = fp[FP.INV_RES] = fp[FP.INV_CDX] = fp[FP.INV_CDY] = fp[FP.INV_ODT] = 1.0
+    basis = np.zeros((S, BAND_MAX))
+    basis[:, 0] = 1.0
+    return (np.zeros((P, K, 3)), np.full(1, -1.0), np.full(P, NO_LIMIT), np.zeros((P, 5)),
+            1, fp, ip, basis, np.zeros(S, np.int32), np.zeros((1, 3)), np.zeros(1, np.int32),
+            np.ones((2, 2)), np.zeros((2, 2, 2)), np.zeros((1, 1, 3)), np.zeros((P, K)), serial)
+
+
+def warm_up() -> float:
+    """Compile (or load from the offline cache) the kernel's serial form now, on a tiny
+    problem; Taichi must be initialised. Returns the seconds it took."""
+    import os
+    import time
+
+    t0 = time.perf_counter()
+    population_cost_kernel()(*_dummy_args())
+    try:
+        os.makedirs(cache_dir(), exist_ok=True)
+        with open(_marker(_arch()), "w") as fh:
+            fh.write("compiled\n")
+    except OSError:  # a read-only cache folder: nothing to remember
+        pass
+    return time.perf_counter() - t0
+
+
+def _arch() -> str:
+    from engine.backend import current_arch
+
+    return current_arch()
+
+
+def compile_in_background(arch: str = "cpu"):
+    """Start a process that compiles the kernel into the offline cache (Taichi holds the
+    interpreter lock while compiling, so a thread would not overlap with this one's
+    work); None where it is cached already. The caller waits for it (``.wait()``) before
+    its own first use, which then loads from the cache."""
+    import os
+    import subprocess
+    import sys
+
+    if is_cached(arch):
+        return None
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    try:
+        return subprocess.Popen([sys.executable, "-m", "engine.kernel", arch], cwd=root,
+                                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+
+
+if __name__ == "__main__":  # python -m engine.kernel [arch]: fill the offline cache
+    import sys
+
+    from engine.backend import init_taichi
+
+    init_taichi(sys.argv[1] if len(sys.argv) > 1 else "cpu")
+    warm_up()
+    import taichi as ti
+
+    ti.reset()  # writes the offline cache

@@ -635,7 +635,7 @@ def _check_point(sc: Scenario, grid, label: str, p):
                             f"{veh.depth_max_m:g}]")
 
 
-def load_chart(scenario: Scenario):
+def scenario_grid(scenario: Scenario):
     """The scenario's chart as an ``OccupancyGrid`` (via ``maps.chart.load_grid``)."""
     if scenario.chart is None:
         raise ScenarioError(f"{scenario.source}: chart is missing (chart.image: the chart "
@@ -664,7 +664,7 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
         maps.errors.ChartError: the chart cannot be read.
     """
     if grid is None:
-        grid = load_chart(scenario)
+        grid = scenario_grid(scenario)
     _check_point(scenario, grid, "start", scenario.start)
     for i, g in enumerate(scenario.goals):
         _check_point(scenario, grid, "goal" if len(scenario.goals) == 1 else f"goal {i + 1}",

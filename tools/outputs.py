@@ -1,56 +1,19 @@
 """Mission files: path.json, path.csv, path.geojson and QGroundControl mission.plan.
 
 Everything here turns result objects into plain dicts and text; writing to disk is done by
-the caller (tools/plan_from_chart.py), into a temporary folder moved into place.
+the caller (tools/plan_from_chart.py), into a temporary folder moved into place. path.json
+itself is built by the library (engine.documents).
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import math
 
 import numpy as np
 
-SCHEMA_VERSION = 1
-FRAME = {
-    "name": "NED",
-    "origin": "chart south-west corner",
-    "x": "north, metres",
-    "y": "east, metres",
-    "z": "depth, metres, positive down",
-    "t": "seconds from departure",
-    "angles": "degrees (psi: heading of the ground track from north, clockwise; theta: "
-              "pitch, positive nose up)",
-    "u_v_w": "surge, sway, heave: water-referenced velocity in the track frame, m/s",
-}
-
-
-def waypoints_from_evaluation(ev) -> list[dict]:
-    """Timed waypoints from a PathEvaluation of a path sampled <= 10 m apart.
-
-    Segment quantities (psi, theta, u, v, w) are given at the vertex that starts the
-    segment; the last vertex repeats the last segment's values.
-    """
-    xyz = np.asarray(ev.xyz)
-    n = len(xyz)
-    seg = lambda a: np.append(np.asarray(a, float), np.asarray(a, float)[-1:]) if n > 1 else np.zeros(1)  # noqa: E731
-    psi, theta = np.degrees(seg(ev.psi)), np.degrees(seg(ev.theta))
-    u, v, w = seg(ev.u), seg(ev.v), seg(ev.w)
-    out = []
-    for k in range(n):
-        out.append({
-            "t": round(float(ev.t[k]), 3),
-            "x": round(float(xyz[k, 0]), 3),
-            "y": round(float(xyz[k, 1]), 3),
-            "z": round(float(xyz[k, 2]), 3),
-            "psi": round(float(psi[k]) % 360.0, 3),
-            "theta": round(float(theta[k]), 3),
-            "u": round(float(u[k]), 4),
-            "v": round(float(v[k]), 4),
-            "w": round(float(w[k]), 4),
-        })
-    return out
+# path.json's schema, its frame and its waypoints are the library's (engine.documents)
+from engine.documents import FRAME, SCHEMA_VERSION, jsonable, waypoints_from_evaluation  # noqa: E402,F401
 
 
 def waypoints_csv(waypoints: list[dict]) -> str:
@@ -181,21 +144,3 @@ def mission_plan(xyz: np.ndarray, grid, speed_mps: float) -> dict:
         "rallyPoints": {"points": [], "version": 2},
         "version": 1,
     }
-
-
-def jsonable(obj):
-    """NumPy scalars/arrays and tuples to plain JSON types; non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    return obj

@@ -60,78 +60,6 @@ def apply_overrides(data: dict, args) -> dict:
     return data
 
 
-def mission_document(mission, scenario_dict, out_files) -> dict:
-    """The content of path.json."""
-    world = mission.world
-    goals = []
-    for g in mission.goals:
-        ev = g.evaluation
-        de = g.de
-        ref = g.reference
-        refine = g.refine
-        goals.append({
-            "index": g.index,
-            "goal": g.goal.tolist(),
-            "path_source": g.source,
-            "travel_time_s": g.travel_time_s,
-            "length_m": g.length_m,
-            "feasible": bool(ev.feasible),
-            "violations": dict(ev.max_violation),
-            "reference": None if ref is None else {
-                "travel_time_s": float(ref.time_s),
-                "length_m": float(ref.length_m),
-                "time_ratio": g.travel_time_s / float(ref.time_s),
-            },
-            "de": {
-                "generations": int(de.nit),
-                "evaluations": int(de.nfev),
-                "best_cost": float(de.fun),
-                "best_cost_history": [float(c) for c in de.history_best_cost],
-                "best_penalty_history": [float(c) for c in de.history_best_penalty],
-                "median_cost_history": [float(c) for c in de.history_median_cost],
-                "median_penalty_history": [float(c) for c in de.history_median_penalty],
-                "control_points": np.asarray(g.plan.ctrl).tolist(),
-                "travel_time_s": float(g.plan.evaluation.time_s),
-                "violations": dict(g.plan.evaluation.max_violation),
-            },
-            "refine": None if refine is None else {
-                "used": bool(refine.success),
-                "status": refine.status,
-                "message": refine.message,
-                "iterations": refine.iterations,
-                "solve_time_s": refine.solve_time_s,
-                "travel_time_before_s": refine.time_before_s,
-                "travel_time_after_s": refine.time_after_s,
-                "violations_before": refine.max_violation_before,
-                "violations_after": refine.max_violation_after,
-                "control_points": np.asarray(refine.ctrl).tolist(),
-            },
-            "waypoints": outputs.waypoints_from_evaluation(ev),
-        })
-    grid = world.grid
-    doc = {
-        "schema_version": outputs.SCHEMA_VERSION,
-        "frame": outputs.FRAME,
-        "units": {"length": "m", "time": "s", "speed": "m/s", "angle": "deg"},
-        "chart": {
-            "shape": list(grid.shape),
-            "meters_per_pixel": grid.meters_per_pixel,
-            "georeference": None if grid.georef is None else {
-                "lat0_deg": grid.georef.lat0_deg, "lon0_deg": grid.georef.lon0_deg,
-                "origin": "chart south-west corner", "source": grid.georef.source},
-        },
-        "scenario": scenario_dict,
-        "backend": mission.backend,
-        "goals": goals,
-        "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
-        "files": out_files,
-    }
-    from tools.mission import package_versions
-
-    doc["versions"] = package_versions()
-    return outputs.jsonable(doc)
-
-
 OUTPUT_PATTERNS = ("path.*", "mission*.plan", "fig*_*.png", "occupancy.png", "grid.json")
 
 
@@ -171,8 +99,9 @@ def staging_dir(out_dir) -> Path:
     return Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
 
 
-def write_mission(mission, scenario_dict, out_dir, *, figures=True) -> list[str]:
-    """Write every output into a temporary folder, then move it into out_dir."""
+def write_mission(mission, out_dir, *, figures=True, progress=None) -> list[str]:
+    """Write every output into a temporary folder, then move it into out_dir;
+    ``progress`` receives the "figures" stage (engine.mission.Progress)."""
     out_dir = Path(out_dir).resolve()
     tmp = staging_dir(out_dir)
     try:
@@ -195,12 +124,19 @@ def write_mission(mission, scenario_dict, out_dir, *, figures=True) -> list[str]
                 (tmp / name).write_text(json.dumps(plan, indent=1))
                 files.append(name)
         if figures:
+            from engine.mission import Progress
+
+            if progress is not None:
+                progress(Progress("figures"))
             t0 = time.perf_counter()
             from tools.figures import write_figures
 
             files += write_figures(mission, tmp)
             mission.timings_s["figures"] = time.perf_counter() - t0
-        doc = mission_document(mission, scenario_dict, files)
+            if progress is not None:
+                progress(Progress("figures", done=1, note=f"{len(files) - 2} files",
+                                  finished=True, seconds=mission.timings_s["figures"]))
+        doc = mission.document(files)
         (tmp / "path.json").write_text(json.dumps(doc, indent=1))
         publish(tmp, out_dir)
     except BaseException:
@@ -227,22 +163,30 @@ def summary_lines(mission) -> list[str]:
     return lines
 
 
-def eprint(*a):
-    print(*a, file=sys.stderr)
+STAGE_NAMES = {"chart": "chart -> grid", "world": "world", "kernel": "search kernel",
+               "reference": "reference planner", "de": "DE", "refine": "refinement",
+               "evaluate": "final check", "figures": "figures"}
+
+
+def _label(ev, n_goals: int) -> str:
+    name = STAGE_NAMES.get(ev.stage, ev.stage)
+    return f"goal {ev.goal}/{n_goals} {name}" if ev.goal else name
 
 
 def make_progress(*, quiet: bool, verbose: bool, n_goals: int, n_generations: int):
-    """A progress callback for plan_mission and a function that closes the display.
+    """A progress callback for engine.mission.plan_mission (engine.mission.Progress
+    events) and a function that closes the display.
 
-    On a terminal: a rich progress bar per goal (DE generations, best cost, penalty).
-    Elsewhere: one line per goal when its search ends (every 50 generations with -v).
-    Nothing with -q.
+    On a terminal: a rich progress line per stage on stderr (a bar of generations for DE).
+    Elsewhere: one line per stage on stdout when it ends (and every 50 generations with
+    -v), so that stderr holds only an error. Nothing with -q.
     """
     if quiet:
         return None, lambda: None
     if sys.stderr.isatty():
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn)
 
         prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                         MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
@@ -250,23 +194,24 @@ def make_progress(*, quiet: bool, verbose: bool, n_goals: int, n_generations: in
         prog.start()
         tasks: dict = {}
 
-        def cb(stage, goal, gen, n_gen, best_cost, best_penalty):
-            if stage == "de":
-                if goal not in tasks:
-                    tasks[goal] = prog.add_task(f"goal {goal}/{n_goals} DE", total=n_gen,
-                                                info="")
-                prog.update(tasks[goal], completed=gen,
-                            info=f"cost {best_cost:9.1f}  penalty {best_penalty:8.3g}")
-            elif stage == "refine" and goal in tasks:
-                prog.update(tasks[goal], info="refined", completed=n_generations)
+        def cb(ev):
+            key = (ev.stage, ev.goal)
+            if key not in tasks:
+                total = n_generations if ev.stage == "de" else 1
+                tasks[key] = prog.add_task(_label(ev, n_goals), total=total, info="")
+            if ev.stage == "de":
+                prog.update(tasks[key], completed=ev.done, info=ev.note)
+            if ev.finished:
+                prog.update(tasks[key], completed=prog.tasks[tasks[key]].total,
+                            info=(ev.note or "")[:60])
 
         return cb, prog.stop
 
-    def cb_plain(stage, goal, gen, n_gen, best_cost, best_penalty):
-        if stage == "de" and (gen == n_gen or (verbose and gen % 50 == 0)):
-            eprint(f"goal {goal}/{n_goals}: DE generation {gen}/{n_gen}, best cost "
-                   f"{best_cost:.1f}, penalty {best_penalty:.3g}")
-        elif stage == "refine" and verbose:
-            eprint(f"goal {goal}/{n_goals}: refined")
+    def cb_plain(ev):
+        if ev.finished:
+            print(f"{_label(ev, n_goals)}: {ev.seconds:.2f} s" + (f", {ev.note}" if ev.note else ""),
+                  flush=True)
+        elif verbose and ev.stage == "de" and ev.done % 50 == 0:
+            print(f"{_label(ev, n_goals)}: generation {ev.done}/{ev.total}, {ev.note}", flush=True)
 
     return cb_plain, lambda: None

@@ -97,61 +97,10 @@ def _parse_pixel(text):
     return r, c
 
 
-def grid_summary(loaded) -> dict:
-    """What grid.json holds for a :class:`maps.chart.LoadedChart`."""
-    grid = loaded.grid
-    H, W = grid.shape
-    info = {
-        "image": os.path.abspath(loaded.path),
-        "shape": [int(H), int(W)],
-        "meters_per_pixel": grid.meters_per_pixel,
-        "meters_per_pixel_source": loaded.scale_source,
-        "extent_m": {"x_north": H * grid.meters_per_pixel, "y_east": W * grid.meters_per_pixel},
-        "frame": "NED metres, origin at the chart's SW corner, x north, y east, z down; "
-                 "pixel (r, c) centre at x = (H - r - 0.5) res, y = (c + 0.5) res",
-        "water_fraction": grid.water_fraction,
-        "seed": loaded.seed,
-    }
-    cls = loaded.classification
-    if cls.two_level:
-        info["classification"] = {"method": "two-level image (white allowed, black forbidden)"}
-    else:
-        c = cls.clusters
-        info["classification"] = {
-            "method": "k-means on CIELAB colours",
-            "n_clusters": c.n_clusters,
-            "n_fitted": c.n_fitted,
-            "clusters": [
-                {"rgb": [int(round(v)) for v in c.centers_rgb[j]],
-                 "fraction": round(float(c.fraction[j]), 6),
-                 "water": bool(cls.water_clusters[j]),
-                 "ink": bool(cls.ink_clusters[j]),
-                 "mixed": bool(cls.mixed_clusters[j])}
-                for j in range(c.n_clusters)],
-        }
-    geo = loaded.georeference
-    if geo is not None and geo.georef is not None:
-        sw = geo.georef
-        corners = {}
-        xm, ym = grid.extent_m
-        for name, xy in (("sw", (0.0, 0.0)), ("se", (0.0, ym)), ("nw", (xm, 0.0)),
-                         ("ne", (xm, ym))):
-            lat, lon = grid.xy_to_latlon(np.array(xy))
-            corners[name] = {"lat_deg": float(lat), "lon_deg": float(lon)}
-        info["georeference"] = {"lat0_deg": sw.lat0_deg, "lon0_deg": sw.lon0_deg,
-                                "source": geo.source, "corners": corners,
-                                "conversion": "tangent plane (ENU) at the SW corner"}
-    else:
-        info["georeference"] = None
-        if geo is not None:
-            info["georeference_note"] = (f"{geo.source} is in projected coordinates; its CRS is "
-                                         f"not known, so the chart has no lat/lon")
-    return info
-
-
 def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
     """Write DIR/occupancy.png and DIR/grid.json for a loaded chart, via a temporary folder
     beside DIR moved into place. Returns the paths written."""
+    from engine.documents import grid_document
     from tools.plan_cli import publish, staging_dir
 
     out_dir = os.path.abspath(out_dir)
@@ -161,7 +110,7 @@ def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
         if not cv2.imwrite(os.path.join(tmp, "occupancy.png"), occ):
             raise OSError("cannot write occupancy.png")
         with open(os.path.join(tmp, "grid.json"), "w") as fh:
-            json.dump(grid_summary(loaded), fh, indent=2)
+            json.dump(grid_document(loaded), fh, indent=2)
             fh.write("\n")
         publish(tmp, out_dir)
     except BaseException:
@@ -208,7 +157,7 @@ def run_plan(args) -> int:
     out_dir = args.out or plan_cli.DEFAULT_OUT
     plan_cli.check_out_dir(out_dir)  # a bad --out fails now, not after the planning
 
-    from tools.mission import plan_mission
+    from engine.mission import plan_mission
 
     progress, finish = plan_cli.make_progress(quiet=args.quiet, verbose=args.verbose,
                                               n_goals=len(scenario.goals),
@@ -216,10 +165,10 @@ def run_plan(args) -> int:
     try:
         mission = plan_mission(scenario, arch=args.arch, refine=not args.no_refine,
                                progress=progress)
+        files = plan_cli.write_mission(mission, out_dir, figures=not args.no_figures,
+                                       progress=progress)
     finally:
         finish()
-    files = plan_cli.write_mission(mission, mission.resolved, out_dir,
-                                   figures=not args.no_figures)
     if not args.quiet:
         for line in plan_cli.summary_lines(mission):
             print(line)

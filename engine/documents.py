@@ -1,0 +1,211 @@
+"""The JSON documents the planner publishes: path.json (a planned mission) and grid.json
+(a chart turned into a grid), as plain dicts.
+
+Nothing here writes a file; ``tools/`` writes these dicts where the user asked. Frame and
+units are stated in the documents themselves (:data:`FRAME`).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import math
+import os
+import platform
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+"""Version of path.json's layout."""
+
+FRAME = {
+    "name": "NED",
+    "origin": "chart south-west corner",
+    "x": "north, metres",
+    "y": "east, metres",
+    "z": "depth, metres, positive down",
+    "t": "seconds from departure",
+    "angles": "degrees (psi: heading of the ground track from north, clockwise; theta: "
+              "pitch, positive nose up)",
+    "u_v_w": "surge, sway, heave: water-referenced velocity in the track frame, m/s",
+}
+
+GRID_FRAME = ("NED metres, origin at the chart's SW corner, x north, y east, z down; "
+              "pixel (r, c) centre at x = (H - r - 0.5) res, y = (c + 0.5) res")
+
+PACKAGES = ("numpy", "scipy", "taichi", "casadi", "scikit-learn", "opencv-python-headless",
+            "matplotlib", "auv-de-planner")
+
+
+def package_versions() -> dict:
+    """The versions of Python and of the packages a plan depends on (None: not found)."""
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def jsonable(obj):
+    """NumPy scalars/arrays and tuples to plain JSON types; non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj
+
+
+def waypoints_from_evaluation(ev) -> list[dict]:
+    """Timed waypoints {t, x, y, z, psi, theta (deg), u, v, w} from a PathEvaluation.
+
+    Segment quantities (psi, theta, u, v, w) are given at the vertex that starts the
+    segment; the last vertex repeats the last segment's values.
+    """
+    xyz = np.asarray(ev.xyz)
+    n = len(xyz)
+
+    def per_vertex(a):
+        a = np.asarray(a, float)
+        return np.append(a, a[-1:]) if n > 1 else np.zeros(1)
+
+    psi, theta = np.degrees(per_vertex(ev.psi)), np.degrees(per_vertex(ev.theta))
+    u, v, w = per_vertex(ev.u), per_vertex(ev.v), per_vertex(ev.w)
+    return [{"t": round(float(ev.t[k]), 3), "x": round(float(xyz[k, 0]), 3),
+             "y": round(float(xyz[k, 1]), 3), "z": round(float(xyz[k, 2]), 3),
+             "psi": round(float(psi[k]) % 360.0, 3), "theta": round(float(theta[k]), 3),
+             "u": round(float(u[k]), 4), "v": round(float(v[k]), 4),
+             "w": round(float(w[k]), 4)} for k in range(n)]
+
+
+def goal_document(g) -> dict:
+    """path.json's entry for one goal (an ``engine.mission.GoalResult``)."""
+    ev, de, ref, refine = g.evaluation, g.de, g.reference, g.refine
+    return {
+        "index": g.index,
+        "goal": g.goal.tolist(),
+        "path_source": g.source,
+        "travel_time_s": g.travel_time_s,
+        "length_m": g.length_m,
+        "feasible": bool(ev.feasible),
+        "violations": dict(ev.max_violation),
+        "reference": None if ref is None else {
+            "travel_time_s": float(ref.time_s),
+            "length_m": float(ref.length_m),
+            "time_ratio": g.travel_time_s / float(ref.time_s),
+        },
+        "de": {
+            "generations": int(de.nit),
+            "evaluations": int(de.nfev),
+            "best_cost": float(de.fun),
+            "best_cost_history": [float(c) for c in de.history_best_cost],
+            "best_penalty_history": [float(c) for c in de.history_best_penalty],
+            "median_cost_history": [float(c) for c in de.history_median_cost],
+            "median_penalty_history": [float(c) for c in de.history_median_penalty],
+            "control_points": np.asarray(g.plan.ctrl).tolist(),
+            "travel_time_s": float(g.plan.evaluation.time_s),
+            "violations": dict(g.plan.evaluation.max_violation),
+        },
+        "refine": None if refine is None else {
+            "used": bool(refine.success),
+            "status": refine.status,
+            "message": refine.message,
+            "iterations": refine.iterations,
+            "solve_time_s": refine.solve_time_s,
+            "travel_time_before_s": refine.time_before_s,
+            "travel_time_after_s": refine.time_after_s,
+            "violations_before": refine.max_violation_before,
+            "violations_after": refine.max_violation_after,
+            "control_points": np.asarray(refine.ctrl).tolist(),
+        },
+        "waypoints": waypoints_from_evaluation(ev),
+    }
+
+
+def mission_document(mission, files=()) -> dict:
+    """The content of path.json for an ``engine.mission.MissionResult``: schema version,
+    frame and units, chart, the resolved scenario, backend, every goal
+    (:func:`goal_document`), stage timings (s), the files written beside it and the
+    package versions. JSON-ready (plain types, no NaN)."""
+    grid = mission.world.grid
+    doc = {
+        "schema_version": SCHEMA_VERSION,
+        "frame": FRAME,
+        "units": {"length": "m", "time": "s", "speed": "m/s", "angle": "deg"},
+        "chart": {
+            "shape": list(grid.shape),
+            "meters_per_pixel": grid.meters_per_pixel,
+            "georeference": None if grid.georef is None else {
+                "lat0_deg": grid.georef.lat0_deg, "lon0_deg": grid.georef.lon0_deg,
+                "origin": "chart south-west corner", "source": grid.georef.source},
+        },
+        "scenario": mission.resolved,
+        "backend": mission.backend,
+        "goals": [goal_document(g) for g in mission.goals],
+        "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
+        "files": list(files),
+        "versions": package_versions(),
+    }
+    return jsonable(doc)
+
+
+def grid_document(loaded) -> dict:
+    """The content of grid.json for a ``maps.chart.LoadedChart``: image, shape, scale and
+    its source, extent, frame, water fraction, seed, how the pixels were classified, and
+    the georeference (corners in lat/lon) if any."""
+    grid = loaded.grid
+    H, W = grid.shape
+    info = {
+        "image": os.path.abspath(loaded.path),
+        "shape": [int(H), int(W)],
+        "meters_per_pixel": grid.meters_per_pixel,
+        "meters_per_pixel_source": loaded.scale_source,
+        "extent_m": {"x_north": H * grid.meters_per_pixel, "y_east": W * grid.meters_per_pixel},
+        "frame": GRID_FRAME,
+        "water_fraction": grid.water_fraction,
+        "seed": loaded.seed,
+    }
+    cls = loaded.classification
+    if cls.two_level:
+        info["classification"] = {"method": "two-level image (white allowed, black forbidden)"}
+    else:
+        c = cls.clusters
+        info["classification"] = {
+            "method": "k-means on CIELAB colours",
+            "n_clusters": c.n_clusters,
+            "n_fitted": c.n_fitted,
+            "clusters": [
+                {"rgb": [int(round(v)) for v in c.centers_rgb[j]],
+                 "fraction": round(float(c.fraction[j]), 6),
+                 "water": bool(cls.water_clusters[j]),
+                 "ink": bool(cls.ink_clusters[j]),
+                 "mixed": bool(cls.mixed_clusters[j])}
+                for j in range(c.n_clusters)],
+        }
+    geo = loaded.georeference
+    if geo is not None and geo.georef is not None:
+        sw = geo.georef
+        corners = {}
+        xm, ym = grid.extent_m
+        for name, xy in (("sw", (0.0, 0.0)), ("se", (0.0, ym)), ("nw", (xm, 0.0)),
+                         ("ne", (xm, ym))):
+            lat, lon = grid.xy_to_latlon(np.array(xy))
+            corners[name] = {"lat_deg": float(lat), "lon_deg": float(lon)}
+        info["georeference"] = {"lat0_deg": sw.lat0_deg, "lon0_deg": sw.lon0_deg,
+                                "source": geo.source, "corners": corners,
+                                "conversion": "tangent plane (ENU) at the SW corner"}
+    else:
+        info["georeference"] = None
+        if geo is not None:
+            info["georeference_note"] = (f"{geo.source} is in projected coordinates; its CRS is "
+                                         f"not known, so the chart has no lat/lon")
+    return info

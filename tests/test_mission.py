@@ -1,0 +1,73 @@
+"""The pipeline in the library (engine.mission): every stage reported, results as objects,
+path.json's content as a plain dict, no files written."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.mission import MissionResult, Progress, plan_mission
+from engine.scenario import parse_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+CHART = ROOT / "maps" / "charts" / "benoits_cove.png"
+
+
+@pytest.fixture(scope="module")
+def mission_and_events(taichi_arch):
+    data = {
+        "chart": {"image": str(CHART)},
+        "start": [2095.0, 305.0, 10.0],
+        "goals": [[1500.0, 1200.0, 20.0], [2245.0, 1605.0, 15.0]],
+        "current": {"vortices": [{"x": 1200, "y": 900, "strength": 500, "radius": 200}]},
+        "obstacles": [{"type": "static", "x": 1800, "y": 800, "radius": 30, "sigma": 5}],
+        "planner": {"population": 16, "iterations": 6, "control_points": 4, "seed": 2},
+    }
+    events = []
+    mission = plan_mission(parse_scenario(data, ROOT), progress=events.append)
+    return mission, events
+
+
+def test_every_stage_is_reported_and_timed(mission_and_events):
+    mission, events = mission_and_events
+    assert isinstance(mission, MissionResult) and all(isinstance(e, Progress) for e in events)
+    finished = [(e.stage, e.goal) for e in events if e.finished]
+    assert finished == [("chart", 0), ("world", 0), ("kernel", 0), ("reference", 0),
+                        ("de", 1), ("de", 2), ("refine", 1), ("refine", 2), ("evaluate", 0)]
+    # every stage starts before it ends, DE reports each generation of each goal
+    for stage, goal in finished:
+        firsts = [i for i, e in enumerate(events) if (e.stage, e.goal) == (stage, goal)]
+        assert not events[firsts[0]].finished and events[firsts[-1]].finished
+    gens = [e.done for e in events if e.stage == "de" and e.goal == 1 and not e.finished]
+    assert gens[1:] == list(range(7))  # the start event, then generations 0..6
+    kernel = next(e for e in events if e.stage == "kernel" and e.finished)
+    assert "compiled" in kernel.note or "loaded" in kernel.note
+    assert set(mission.timings_s) == {"grid", "world", "kernel", "reference", "de", "refine",
+                                      "evaluate"}
+
+
+def test_results_are_objects_and_the_document_is_plain_json(mission_and_events):
+    mission, _ = mission_and_events
+    assert [g.index for g in mission.goals] == [1, 2]
+    for g in mission.goals:
+        assert g.xyz.shape[1] == 3 and g.t.shape == (g.xyz.shape[0],)
+        assert np.linalg.norm(np.diff(g.xyz, axis=0), axis=1).max() <= 10.0 + 1e-9
+        assert g.source in ("refined", "de") and g.evaluation.feasible
+        assert g.travel_time_s == pytest.approx(g.t[-1])
+    doc = mission.document(["path.json"])
+    text = json.dumps(doc, allow_nan=False)  # plain types, no NaN
+    back = json.loads(text)
+    assert back["schema_version"] == 1 and back["files"] == ["path.json"]
+    assert [g["index"] for g in back["goals"]] == [1, 2]
+    assert back["goals"][0]["waypoints"][0]["t"] == 0.0
+
+
+def test_grid_document_of_a_chart():
+    from engine.documents import grid_document
+    from maps.chart import load_chart
+
+    doc = grid_document(load_chart(CHART))
+    json.dumps(doc, allow_nan=False)
+    assert doc["shape"] == [250, 250] and doc["georeference"]["corners"]["sw"]
+    assert doc["classification"]["method"].startswith("k-means")
