@@ -168,7 +168,7 @@ def fit_free_ctrl(polyline, start, goal, n_free: int, order: int = 4,
         # re-parameterise: each target point takes the parameter of its nearest spline
         # sample (kept monotone), then fit again
         curve = dense_B @ control_polygon(start, goal, free)
-        d2 = ((target[:, None, :] - curve[None, :, :]) ** 2).sum(-1)
+        d2 = sum((target[:, None, d] - curve[None, :, d]) ** 2 for d in range(3))
         u = np.maximum.accumulate(dense_u[np.argmin(d2, axis=1)])
         u[0], u[-1] = 0.0, 1.0
     return free

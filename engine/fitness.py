@@ -105,6 +105,26 @@ def numpy_population_cost(world, start, goal, X, basis, *, static_radii=None,
     return np.array([e.cost for e in ev]), np.array([e.penalty for e in ev])
 
 
+class NumpyFitness:
+    """The NumPy fitness with :class:`TaichiFitness`'s interface: ``engine.evaluate.
+    evaluate_paths`` on the whole population per call (the search's baseline and
+    specification). ``fitness(X (P, D), static_radii=None) -> (cost (P,), penalty (P,))``;
+    attributes ``world``, ``start``, ``goal``, ``basis``, ``S``, ``K``, ``D``, ``stride``."""
+
+    def __init__(self, world, start, goal, basis, *, stride: int = 1):
+        self.world = world
+        self.start = np.asarray(start, float).reshape(3).copy()
+        self.goal = np.asarray(goal, float).reshape(3).copy()
+        self.basis = np.asarray(basis, dtype=np.float64)
+        self.S, self.K = self.basis.shape
+        self.D = 3 * (self.K - 2)
+        self.stride = check_stride(self.S, stride)
+
+    def __call__(self, X, static_radii=None) -> tuple[np.ndarray, np.ndarray]:
+        return numpy_population_cost(self.world, self.start, self.goal, X, self.basis,
+                                     static_radii=static_radii, stride=self.stride)
+
+
 def world_parameters(world) -> dict:
     """The world as the kernel reads it (``engine.kernel``): float parameters ``fp``
     (N_FP,), the clearance (H, W) north-up, the current's nodes (nx, ny, 2) and the
@@ -210,7 +230,7 @@ def path_parameters(basis, stride: int) -> dict:
 
 
 class _Rows(np.ndarray):
-    """A NumPy array passed to the kernel as a 1-D ndarray of vectors (its last axis)."""
+    """A NumPy array passed to the kernel as an ndarray of vectors (its last axis)."""
 
     def __new__(cls, a):
         return np.asarray(a).view(cls)
@@ -288,7 +308,8 @@ class TaichiFitness:
         dev = self._device
         # arguments 5..14 of the kernel: the world and the path, fixed for this instance
         self._fixed = (dev(wp["fp"]), dev(ip), dev(pp["basis"], rows=True), dev(pp["first"]),
-                       dev(pp["reach"]), dev(pp["rfirst"]), dev(wp["clr"]), dev(wp["cur"]),
+                       dev(pp["reach"]), dev(pp["rfirst"]), dev(wp["clr"]),
+                       dev(wp["cur"], rows=True),
                        dev(wp["otab"]))
         self._order = wp["order"]  # kernel obstacle row -> world obstacle
         self._no_override = np.full(max(self.n_obs, 1), -1.0)
@@ -299,14 +320,14 @@ class TaichiFitness:
     def _device(self, a: np.ndarray, rows: bool = False):
         """``a`` as the kernel receives it: the NumPy array itself (by pointer), or a
         Taichi ndarray holding a copy (``device_arrays``). ``rows``: the last axis is the
-        element (a vector) of a 1-D ndarray."""
+        element (a vector) of an ndarray over the others."""
         a = np.ascontiguousarray(a)
         if not self.device_arrays:
             return _Rows(a) if rows else a
         import taichi as ti
 
         if rows:
-            arr = ti.Vector.ndarray(a.shape[1], ti.f64, a.shape[:1])
+            arr = ti.Vector.ndarray(a.shape[-1], ti.f64, a.shape[:-1])
         else:
             arr = ti.ndarray(ti.i32 if a.dtype == np.int32 else ti.f64, a.shape)
         arr.from_numpy(a)
@@ -369,7 +390,7 @@ class TaichiFitness:
                     ctx.set_arg_ndarray((i,), a.arr)
                 elif isinstance(a, _Rows):  # the element axis is not part of the shape
                     ctx.set_arg_external_array_with_shape((i,), int(a.ctypes.data), a.nbytes,
-                                                          list(a.shape[:1]), 0)
+                                                          list(a.shape[:-1]), 0)
                 else:
                     ctx.set_arg_external_array_with_shape((i,), int(a.ctypes.data), a.nbytes,
                                                           list(a.shape), 0)

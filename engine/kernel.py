@@ -118,7 +118,7 @@ def population_cost_kernel():
       :func:`engine.fitness.path_parameters`);
     * reach (n_chords, wr), rfirst (n_chords,): the banded chord-reach weights;
     * clr (H, W): the clearance field, row i ascending north (node x = (i + 0.5) res);
-    * cur (nx, ny, 2): the current's nodes (u_north, v_east);
+    * cur (nx, ny) of (u_north, v_east) vectors: the current's nodes;
     * otab (n_obs, n_t, 3): obstacle x, y, R at t_k = k dt, the static (constant) rows
       first (``ip[IP.N_STATIC]`` of them);
     * legs (P, K): scratch (each member's control-polygon legs |dx| + |dy|);
@@ -165,12 +165,17 @@ def _build():
         return i0, ti.min(i0 + 1, n - 1), f - i0
 
     @ti.func
+    def lerp2(f00, f01, f10, f11, a, b):
+        """Bilinear blend of a cell's corner values: weights a along i, b along j."""
+        f0 = f00 + b * (f01 - f00)
+        return f0 + a * ((f10 + b * (f11 - f10)) - f0)
+
+    @ti.func
     def clearance_at(clr: tmpl, fp: tmpl, ip: tmpl, x, y):
         """Bilinear clearance at (x, y), nodes at the cell centres (OccupancyGrid's)."""
         i0, i1, a = cell(x, fp[FP.CLR_X0], fp[FP.INV_RES], ip[IP.H])
         j0, j1, b = cell(y, fp[FP.CLR_X0], fp[FP.INV_RES], ip[IP.W])
-        return ((1 - a) * (1 - b) * clr[i0, j0] + (1 - a) * b * clr[i0, j1]
-                + a * (1 - b) * clr[i1, j0] + a * b * clr[i1, j1])
+        return lerp2(clr[i0, j0], clr[i0, j1], clr[i1, j0], clr[i1, j1], a, b)
 
     @ti.func
     def current_at(cur: tmpl, fp: tmpl, ip: tmpl, x, y, z, t):
@@ -179,14 +184,12 @@ def _build():
         at every depth, so z and t are not read."""
         i0, i1, a = cell(x, fp[FP.CUR_X0], fp[FP.INV_CDX], ip[IP.NX])
         j0, j1, b = cell(y, fp[FP.CUR_Y0], fp[FP.INV_CDY], ip[IP.NY])
-        cn = ((1 - a) * (1 - b) * cur[i0, j0, 0] + (1 - a) * b * cur[i0, j1, 0]
-              + a * (1 - b) * cur[i1, j0, 0] + a * b * cur[i1, j1, 0])
-        ce = ((1 - a) * (1 - b) * cur[i0, j0, 1] + (1 - a) * b * cur[i0, j1, 1]
-              + a * (1 - b) * cur[i1, j0, 1] + a * b * cur[i1, j1, 1])
-        return cn, ce
+        c = lerp2(cur[i0, j0], cur[i0, j1], cur[i1, j0], cur[i1, j1], a, b)  # (2,) vectors
+        return c[0], c[1]
 
     vec3 = ti.types.vector(3, f64)
     rows = ti.types.ndarray(dtype=ti.types.vector(BAND_MAX, f64), ndim=1)
+    pairs = ti.types.ndarray(dtype=ti.types.vector(2, f64), ndim=2)
 
     @ti.func
     def point(ctrl: tmpl, p, k):
@@ -294,16 +297,19 @@ def _build():
         return dtn, chn, shn, acc
 
     @ti.func
-    def turn(fp: tmpl, c0, s0, c1, s1, mdt):
-        """Yaw-rate penalty between unit headings (c0, s0) and (c1, s1) over mean time
-        mdt: wrap(dpsi) / mdt; atan2 skipped where cos(dpsi) = dot >= 1 - q^2/2 + q^4/24
-        >= cos(q), q = rate limit x mdt (then |dpsi| <= q)."""
+    def turn(fp: tmpl, ax, ay, aa, bx, by, bb, mdt):
+        """Yaw-rate penalty between the horizontal directions a = (ax, ay) and b = (bx, by)
+        (|a|^2 = aa, |b|^2 = bb, any lengths) over mean time mdt: wrap(dpsi) / mdt.
+        atan2 runs only where cos(dpsi) < k = 1 - q^2/2 + q^4/24, q = rate limit x mdt
+        (elsewhere cos(dpsi) >= k >= cos(q): |dpsi| <= q, no excess), tested without a
+        square root: a.b < 0, or (a.b)^2 < k^2 |a|^2 |b|^2."""
         rmax = fp[FP.LIMITS + 3 * YAW + 1]
         q2 = (rmax * mdt) * (rmax * mdt)
-        dot = c0 * c1 + s0 * s1
+        k = 1.0 - 0.5 * q2 + q2 * q2 / 24.0
+        dot = ax * bx + ay * by
         acc = 0.0
-        if mdt > 0.0 and dot < 1.0 - 0.5 * q2 + q2 * q2 / 24.0:
-            dpsi = ti.atan2(c0 * s1 - s0 * c1, dot)
+        if mdt > 0.0 and (k <= 0.0 or dot < 0.0 or dot * dot < k * k * aa * bb):
+            dpsi = ti.atan2(ax * by - ay * bx, dot)
             acc = excess(fp, YAW, ti.abs(dpsi / mdt))
         return acc
 
@@ -395,7 +401,7 @@ def _build():
         # the yaw rate is judged at every sample on the sample-to-sample headings: the
         # last sample, its segment's heading and duration (its chord's dt / m)
         px, py = 0.0, 0.0
-        pch, psh, pdt = 1.0, 0.0, 0.0
+        pcx, pcy, pnn, pdt = 1.0, 0.0, 1.0, 0.0  # its direction, |.|^2, duration
         have_prev = 0
         # two cursors over the spline: the chords' vertices, and the samples between
         band = ip[IP.BAND]
@@ -434,14 +440,12 @@ def _build():
                 if c > 0 or j > 0:
                     # the previous sample's turn, between its segment and this one
                     sdx, sdy = xs - px, ys - py
-                    shh = sdx * sdx + sdy * sdy
-                    spos = shh > 0.0  # no horizontal extent: the kept heading
-                    inv_s = 1.0 / ti.sqrt(ti.select(spos, shh, 1.0))
-                    scn = ti.select(spos, sdx * inv_s, pch)
-                    ssn = ti.select(spos, sdy * inv_s, psh)
+                    snn = sdx * sdx + sdy * sdy
+                    if snn == 0.0:  # no horizontal extent: the kept heading
+                        sdx, sdy, snn = pcx, pcy, pnn
                     if have_prev:
-                        tot += turn(fp, pch, psh, scn, ssn, 0.5 * (pdt + dts))
-                    pch, psh, pdt = scn, ssn, dts
+                        tot += turn(fp, pcx, pcy, pnn, sdx, sdy, snn, 0.5 * (pdt + dts))
+                    pcx, pcy, pnn, pdt = sdx, sdy, snn, dts
                     have_prev = 1
                 px, py = xs, ys
                 if j >= j_check:
@@ -468,7 +472,7 @@ def _build():
     @ti.kernel
     def population_cost(ctrl: nd3, rover: nd1, bound: nd1, out: nd2, spread: i32, fp: nd1,
                         ip: ni1, basis: rows, first: ni1, reach_w: nd2, rfirst: ni1, clr: nd2,
-                        cur: nd3, otab: nd3, legs: nd2, serial: ti.template()):
+                        cur: pairs, otab: nd3, legs: nd2, serial: ti.template()):
         # member p at iteration p * spread of a loop of P * spread (Taichi's CPU backend
         # hands each thread >= 512 iterations: spread > 1 puts a small population on
         # several threads)
@@ -537,6 +541,7 @@ def _dummy_args(serial: bool = True):
     return (np.zeros((P, K, 3)), np.full(1, -1.0), np.full(P, NO_LIMIT), np.zeros((P, 5)),
             1, fp, ip, basis, np.zeros(S, np.int32), np.zeros((1, 3)), np.zeros(1, np.int32),
             np.ones((2, 2)), np.zeros((2, 2, 2)), np.zeros((1, 1, 3)), np.zeros((P, K)), serial)
+
 
 
 def warm_up() -> float:

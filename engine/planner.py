@@ -220,19 +220,23 @@ def sample_detour(settings) -> float:
 
 def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
                  margin_m: float | None = None, detour: float | None = None,
-                 sway_margin: bool = False) -> TaichiFitness:
-    """The Taichi fitness :func:`plan_path` would build (reuse it across plans of one
-    world/start/goal/settings to pay the compile once).
+                 sway_margin: bool = False, kind: str = "taichi"):
+    """The population fitness :func:`plan_path` would build: a
+    ``engine.fitness.TaichiFitness`` (``kind="numpy"``: the same numbers from
+    ``engine.fitness.NumpyFitness``, the baseline). Building one compiles nothing (the
+    kernel is compiled once per process); reuse it for several plans of one
+    world/start/goal/settings to skip its NumPy setup too.
 
     It scores paths in :func:`search_world` (margin default :func:`search_margin_m`);
-    ``fitness.world`` is that world. ``n_samples`` defaults to :func:`search_n_samples`
-    (``detour``, default :func:`sample_detour`, sets both). ``sway_margin``: also lower the sway limit by
-    :func:`sway_margin_mps` (off by default: measured on naeroyfjord, 1.92 m/s current,
-    it makes the seeded plans feasible at the 2 m check in 5 of 5 seeds instead of 0,
-    their sway otherwise ~0.001 m/s over the limit between samples, but 4.1 % slower
-    than the reference instead of 1.5 %).
+    ``fitness.world`` is that world, ``fitness.margin_m`` the margin. ``n_samples``
+    defaults to :func:`search_n_samples` (``detour``, default :func:`sample_detour`, sets
+    both). ``sway_margin``: also lower the sway limit by :func:`sway_margin_mps` (off by
+    default; docs/model.md).
+
+    Raises InputError for a stride < 1 or a sample count whose steps it does not divide.
     """
-    _ensure_taichi()
+    from engine.fitness import NumpyFitness
+
     n_ctrl = int(settings.control_points) + 2
     stride = int(settings.time_stride)
     if stride < 1:
@@ -249,8 +253,14 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
     basis = clamped_basis(n_ctrl, n_samples, settings.spline_order)
     # the sample spacing margin_m stands for, times the samples per timed chord
     sway = sway_margin_mps(world, stride * LIPSCHITZ * margin_m) if sway_margin else 0.0
-    fit = TaichiFitness(search_world(world, margin_m, sway), start, goal, basis,
-                        stride=stride)
+    sworld = search_world(world, margin_m, sway)
+    if kind == "numpy":
+        fit = NumpyFitness(sworld, start, goal, basis, stride=stride)
+    elif kind == "taichi":
+        _ensure_taichi()
+        fit = TaichiFitness(sworld, start, goal, basis, stride=stride)
+    else:
+        raise ValueError(f"fitness kind must be 'taichi' or 'numpy', got {kind!r}")
     fit.margin_m = float(margin_m)
     return fit
 
@@ -270,14 +280,15 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
 
 
 def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
-                      step_m: float = DENSE_STEP_M) -> float:
+                      step_m: float = DENSE_STEP_M, free=None) -> float:
     """How far the least-squares spline fit of ``n_free`` free control points strays from
     a route: the horizontal Hausdorff distance (m) between the route and the fitted
-    curve, both sampled every ``step_m``."""
+    curve, both sampled every ``step_m``. ``free``: the fit, if already made."""
     from scipy.spatial import cKDTree
 
     route = np.asarray(route, dtype=float)
-    free = fit_free_ctrl(route, start, goal, int(n_free), order)
+    if free is None:
+        free = fit_free_ctrl(route, start, goal, int(n_free), order)
     curve = dense_samples(control_polygon(start, goal, free), order, step_m)[:, :2]
     seg = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
@@ -286,27 +297,35 @@ def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
     return float(max(cKDTree(curve).query(pts)[0].max(), cKDTree(pts).query(curve)[0].max()))
 
 
-def control_points_for_route(route, start, goal, n_min: int, *, tol_m: float,
-                             order: int = 4, n_max: int | None = None) -> int:
+def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
+              n_max: int | None = None) -> tuple[int, np.ndarray]:
     """The fewest free control points, from ``n_min`` up to ``n_max`` (default
     ``max(2 n_min, n_min + 6)``), whose spline fit follows ``route`` within ``tol_m``
-    (:func:`route_deviation_m`); the closest-fitting count if none does.
+    (:func:`route_deviation_m`), the closest-fitting count if none does, and that fit:
+    (n_free, (n_free, 3) control points).
 
     Where a channel winds, the paper's 5 free points cannot bend with it: the seeded
     member then starts off the fast route and the search settles on a slower one.
     :func:`plan_path` uses this with ``tol_m`` = :data:`ROUTE_TOLERANCE` x the safety
-    distance when it seeds from the reference route (``auto_control_points``).
+    distance when it seeds from a route (``auto_control_points``).
     """
     n_min = int(n_min)
     n_max = max(2 * n_min, n_min + 6) if n_max is None else int(n_max)
-    best_n, best_dev = n_min, np.inf
+    best = (n_min, None, np.inf)
     for n in range(n_min, max(n_max, n_min) + 1):
-        dev = route_deviation_m(route, start, goal, n, order)
+        free = fit_free_ctrl(route, start, goal, n, order)
+        dev = route_deviation_m(route, start, goal, n, order, free=free)
         if dev <= tol_m:
-            return n
-        if dev < best_dev:
-            best_n, best_dev = n, dev
-    return best_n
+            return n, free
+        if dev < best[2]:
+            best = (n, free, dev)
+    return best[0], best[1]
+
+
+def control_points_for_route(route, start, goal, n_min: int, *, tol_m: float,
+                             order: int = 4, n_max: int | None = None) -> int:
+    """The free control-point count of :func:`fit_route`."""
+    return fit_route(route, start, goal, n_min, tol_m=tol_m, order=order, n_max=n_max)[0]
 
 
 def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
@@ -317,11 +336,13 @@ def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
 
     Used on the least-squares fit of the reference route before it seeds the DE: the fit
     of a few control points grazes land in a winding channel, and a greedy local repair
-    keeps it in the fast route's basin. Deterministic (no random draws).
-    Returns (x, cost, n_rounds).
+    keeps it in the fast route's basin. Deterministic (no random draws). A
+    ``TaichiFitness`` gets the current cost as the candidates' bound (one that loses
+    stops early; the moves are the same). Returns (x, cost, n_rounds).
     """
     x = np.clip(np.asarray(x0, float).reshape(-1), bounds[:, 0], bounds[:, 1])
     D = x.size
+    bounded = isinstance(fitness, TaichiFitness)
     c0 = fitness(x[None])[0][0]
     h = float(step_m)
     eye = np.eye(D)
@@ -331,7 +352,7 @@ def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
             break
         cand = np.vstack([x + h * eye * scale, x - h * eye * scale])
         cand = np.clip(cand, bounds[:, 0], bounds[:, 1])
-        c = fitness(cand)[0]
+        c = fitness(cand, bound=c0)[0] if bounded else fitness(cand)[0]
         k = int(np.argmin(c))
         if c[k] < c0:
             x, c0 = cand[k], float(c[k])
@@ -373,21 +394,23 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     goal = _check_point(world.grid, world.vehicle, "goal", goal)
     check_settings(settings)
     seeds = _seed_shapes(world, start, goal, settings, init)
+    fits = {}  # (seed index, n_free) -> its fitted control points
     if fitness is None:
-        routes = [s for s in seeds if s.shape[0] != settings.control_points]
+        routes = [k for k, s in enumerate(seeds) if s.shape[0] != settings.control_points]
         if routes and settings.auto_control_points:
-            settings = replace(settings, control_points=max(
-                control_points_for_route(r, start, goal, int(settings.control_points),
-                                         order=settings.spline_order,
-                                         tol_m=ROUTE_TOLERANCE * world.vehicle.safety_distance_m)
-                for r in routes))
+            tol = ROUTE_TOLERANCE * world.vehicle.safety_distance_m
+            for k in routes:
+                n, free = fit_route(seeds[k], start, goal, int(settings.control_points),
+                                    tol_m=tol, order=settings.spline_order)
+                fits[k, n] = free
+            settings = replace(settings, control_points=max(n for _, n in fits))
         fitness = make_fitness(world, start, goal, settings)
     n_free = int(settings.control_points)
     if isinstance(fitness, TaichiFitness) and fitness.K != n_free + 2:
         raise InputError(f"the given TaichiFitness has {fitness.K - 2} free control points; "
                          f"settings need {n_free}")
     bounds = search_bounds(world, n_free)
-    members = _repaired_members(fitness, seeds, start, goal, settings, bounds,
+    members = _repaired_members(fitness, seeds, fits, start, goal, settings, bounds,
                                 world.vehicle.safety_distance_m)
     t_setup = time.perf_counter()
 
@@ -435,14 +458,20 @@ def _seed_shapes(world, start, goal, settings, init) -> list:
     return out
 
 
-def _repaired_members(fitness, seeds, start, goal, settings, bounds, d_safe) -> np.ndarray | None:
-    """One genome per seed: a route fitted (:func:`engine.bspline.fit_free_ctrl`), a
-    control-point guess taken as is, then each repaired by :func:`repair_seed`."""
+def _repaired_members(fitness, seeds, fits, start, goal, settings, bounds, d_safe):
+    """One genome per seed, (m, D), or None without seeds: a route fitted
+    (:func:`engine.bspline.fit_free_ctrl`; ``fits`` holds fits already made, by (seed
+    index, n_free)), a control-point guess taken as is, then each repaired by
+    :func:`repair_seed`."""
     n_free = int(settings.control_points)
     members = []
-    for s in seeds:
-        guess = s if s.shape[0] == n_free else fit_free_ctrl(s, start, goal, n_free,
-                                                             settings.spline_order)
+    for k, s in enumerate(seeds):
+        if s.shape[0] == n_free:
+            guess = s
+        elif (k, n_free) in fits:
+            guess = fits[k, n_free]
+        else:
+            guess = fit_free_ctrl(s, start, goal, n_free, settings.spline_order)
         x, _, _ = repair_seed(fitness, guess.reshape(-1), bounds, 4.0 * max(d_safe, 1.0))
         members.append(x)
     return np.array(members) if members else None
