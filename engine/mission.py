@@ -8,8 +8,14 @@ Stages, each reported to an optional ``progress`` callable as :class:`Progress` 
 "chart" (the chart image to an occupancy grid), "world" (current, obstacle tracks),
 "kernel" (Taichi started and the search kernel compiled, or loaded from the offline
 cache), "reference" (one graph search for every goal), "de" (per goal, per generation),
-"refine" (per goal) and "evaluate". Independent work overlaps: on a first run the kernel
-compiles in a separate process while the chart loads and the reference planner runs.
+"refine" (per goal) and "evaluate".
+
+Independent work overlaps (``workers=2``, the default on a machine with two or more
+CPUs): a helper process loads the chart and builds the world while this one starts
+Taichi and readies the kernel, then builds the refinement's program while this one runs
+the reference planner and DE, and refines each goal as its DE plan arrives. (Threads
+would not overlap: Taichi and CasADi hold the interpreter lock while they compile.) With
+``workers=1`` everything runs here, one stage after the other, with the same results.
 """
 
 from __future__ import annotations
@@ -158,8 +164,15 @@ def _kernel_stage(arch: str, compiling) -> tuple[str, str]:
     return backend, how
 
 
+def default_workers() -> int:
+    """2 where the machine has two or more CPUs, else 1 (see the module notes)."""
+    import os
+
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
+
+
 def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=None,
-                 grid=None) -> MissionResult:
+                 grid=None, workers: int | None = None, while_waiting=None) -> MissionResult:
     """Plan every goal of a scenario.
 
     Args:
@@ -168,6 +181,10 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
         refine: run the CasADi/Ipopt refinement on DE's best path.
         progress: optional callable receiving :class:`Progress` events.
         grid: an ``OccupancyGrid`` to use instead of loading the scenario's chart.
+        workers: 2 to overlap independent stages in a helper process, 1 to run every
+            stage here (default :func:`default_workers`); the results are the same.
+        while_waiting: optional callable run once while this process would otherwise
+            wait for the helper (e.g. importing what the caller needs next).
 
     Returns:
         :class:`MissionResult`; the same scenario (seeds included) gives the same paths.
@@ -176,39 +193,79 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
         maps.errors.InputError (and subclasses) for bad input: unreadable chart, a point on
         land, an unreachable goal, a current too strong to fly.
     """
+    from engine.kernel import is_cached
+
+    workers = default_workers() if workers is None else int(workers)
+    timings: dict[str, float] = {}
+    stages = _Stages(timings, progress)
+    helper = None
+    if workers >= 2:
+        # on a first run the kernel compiles here for seconds: the helper then runs the
+        # reference planner too
+        helper = _Helper.start(scenario, grid, refine,
+                               reference=not is_cached("cpu" if arch == "auto" else arch))
+    try:
+        return _plan(scenario, arch, refine, grid, stages, helper, while_waiting)
+    finally:
+        if helper is not None:
+            helper.close()
+
+
+def _plan(scenario, arch, refine, grid, stages, helper, while_waiting) -> MissionResult:
     from engine.kernel import compile_in_background
     from engine.scenario import scenario_grid
 
-    timings: dict[str, float] = {}
-    stages = _Stages(timings, progress)
-    compiling = compile_in_background(arch if arch != "auto" else "cpu") if arch in (
-        "cpu", "auto") else None
-    try:
-        if grid is None:
-            grid = stages.run("chart", "grid", lambda: scenario_grid(scenario),
-                              note=lambda g: f"{g.shape[0]}x{g.shape[1]} px, "
-                                             f"{g.meters_per_pixel:g} m/px")
-        resolved, world = stages.run("world", "world", lambda: _world(scenario, grid))
-        backend, how = stages.run("kernel", "kernel", lambda: _kernel_stage(arch, compiling),
-                                  note=lambda r: r[1])
-    finally:
-        if compiling is not None and compiling.poll() is None:
-            compiling.kill()
+    settings = scenario.planner
     start = np.asarray(scenario.start, float)
     goals = [np.asarray(g, float) for g in scenario.goals]
+    if helper is not None:
+        # the helper loads the chart and builds the world while Taichi starts here
+        backend, how = stages.run("kernel", "kernel", lambda: _kernel_stage(arch, None),
+                                  note=lambda r: r[1])
+        if while_waiting is not None:
+            while_waiting()
+        grid, resolved, world = helper.world(stages)
+    else:
+        compiling = compile_in_background(arch if arch != "auto" else "cpu") if arch in (
+            "cpu", "auto") else None
+        try:
+            if grid is None:
+                grid = stages.run("chart", "grid", lambda: scenario_grid(scenario),
+                                  note=_grid_note)
+            resolved, world = stages.run("world", "world", lambda: _world(scenario, grid))
+            backend, how = stages.run("kernel", "kernel",
+                                      lambda: _kernel_stage(arch, compiling),
+                                      note=lambda r: r[1])
+        finally:
+            if compiling is not None and compiling.poll() is None:
+                compiling.kill()
     # the reference planner: one graph search for every goal (it also proves each goal
     # reachable, or raises UnreachableError naming it, before the search starts)
-    references = stages.run("reference", "reference", lambda: _references(world, start, goals))
-    plans = [_plan_goal(stages, world, start, goal, ref, scenario.planner, k)
-             for k, (goal, ref) in enumerate(zip(goals, references), start=1)]
-    refined = _refine_all(stages, world, plans, scenario.planner) if refine else [None] * len(plans)
+    if helper is not None and helper.reference:
+        (references,) = helper.references(stages)
+    else:
+        references = stages.run("reference", "reference",
+                                lambda: _references(world, start, goals))
+    if refine:
+        size = _program_size(world, start, goals, references, settings)
+        refiner = helper.refiner(*size) if helper is not None else _LocalRefiner(world, *size)
+    plans = []
+    for k, (goal, ref) in enumerate(zip(goals, references), start=1):
+        plans.append(_plan_goal(stages, world, start, goal, ref, settings, k))
+        if refine:
+            refiner.submit(k, plans[-1].ctrl)
+    refined = refiner.results(stages, len(plans)) if refine else [None] * len(plans)
     result = MissionResult(scenario=scenario, world=world, resolved=resolved.to_dict(),
-                           timings_s=timings, backend=backend)
+                           timings_s=stages.timings, backend=backend)
     result.goals = stages.run("evaluate", "evaluate", lambda: [
         _goal_result(world, k, goal, ref, plan, ref_res)
         for k, (goal, ref, plan, ref_res) in enumerate(zip(goals, references, plans, refined),
                                                       start=1)])
     return result
+
+
+def _grid_note(g) -> str:
+    return f"{g.shape[0]}x{g.shape[1]} px, {g.meters_per_pixel:g} m/px"
 
 
 def _world(scenario, grid):
@@ -222,6 +279,25 @@ def _references(world, start, goals):
     from engine.reference import ReferencePlanner
 
     return ReferencePlanner(world).plan_many(start, goals)
+
+
+def _program_size(world, start, goals, references, settings) -> tuple[int, int, int]:
+    """The refinement program for every goal: (control points, samples, spline order).
+    Control points: twice the knot spans of the first goal's DE spline (the count its
+    search will use, ``engine.planner.seeded_control_points``); samples: about one per
+    safety distance along the longest reference route (known before the search, so the
+    program can be built while it runs)."""
+    from engine.planner import seeded_control_points
+    from refine.nlp import default_n_ctrl, program_n_samples
+
+    n_free = int(settings.control_points)
+    if settings.seed_from_reference:
+        n_free, _ = seeded_control_points(world, start, goals[0], settings,
+                                          [references[0].xyz])
+    longest = max(float(r.length_m) for r in references)
+    return (default_n_ctrl(n_free + 2, settings.spline_order),
+            program_n_samples(longest, world.vehicle.safety_distance_m),
+            int(settings.spline_order))
 
 
 def _plan_goal(stages, world, start, goal, ref, settings, k):
@@ -243,16 +319,25 @@ def _plan_goal(stages, world, start, goal, ref, settings, k):
                                      f"{p.timings_s['search']:.2f} s")
 
 
-def _refine_all(stages, world, plans, settings):
-    """One refinement program for every goal, sized for the longest of DE's paths."""
-    from refine.nlp import Refiner, program_n_samples
+def _refine_note(r) -> str:
+    return r.message
 
-    longest = max(float(p.evaluation.length_m) for p in plans)
-    refiner = Refiner(world, order=settings.spline_order,
-                      n_samples=program_n_samples(longest, world.vehicle.safety_distance_m))
-    return [stages.run("refine", "refine", lambda p=plan: refiner.solve(p.ctrl), goal=k,
-                       note=lambda r: r.message)
-            for k, plan in enumerate(plans, start=1)]
+
+class _LocalRefiner:
+    """The refinement run here: one program for every goal, each solved when asked."""
+
+    def __init__(self, world, n_ctrl, n_samples, order):
+        from refine.nlp import Refiner
+
+        self.refiner = Refiner(world, n_ctrl, n_samples, order=order)
+        self.pending = []
+
+    def submit(self, k, ctrl):
+        self.pending.append((k, ctrl))
+
+    def results(self, stages, n):
+        return [stages.run("refine", "refine", lambda c=ctrl: self.refiner.solve(c), goal=k,
+                           note=_refine_note) for k, ctrl in self.pending]
 
 
 def _goal_result(world, k, goal, ref, plan, ref_res) -> GoalResult:
@@ -269,3 +354,136 @@ def _goal_result(world, k, goal, ref, plan, ref_res) -> GoalResult:
     return GoalResult(index=k, goal=goal, xyz=dense, t=np.asarray(ev.t), evaluation=ev,
                       de=plan.de, plan=plan, de_xyz=plan.xyz, refine=ref_res, reference=ref,
                       source=source)
+
+
+# --- the helper process -------------------------------------------------------------------
+class HelperError(RuntimeError):
+    """The helper process ended without an answer."""
+
+
+class _Helper:
+    """The main process's side of the helper (:func:`_helper_main`): messages over a
+    pipe; progress events and timings forwarded as they arrive; an exception raised
+    there is raised here."""
+
+    def __init__(self, process, conn, reference: bool):
+        self.process, self.conn, self.reference = process, conn, reference
+
+    @classmethod
+    def start(cls, scenario, grid, refine: bool, reference: bool) -> "_Helper":
+        import multiprocessing as mp
+        import sys
+
+        # fork while this process has no Taichi threads (fast: nothing to import again);
+        # spawn a fresh interpreter otherwise
+        method = ("fork" if "taichi" not in sys.modules and "fork" in mp.get_all_start_methods()
+                  else "spawn")
+        ctx = mp.get_context(method)
+        here, there = ctx.Pipe()
+        process = ctx.Process(target=_helper_main,
+                              args=(there, scenario, grid, refine, reference),
+                              daemon=True, name="auv-plan-helper")
+        process.start()
+        there.close()
+        return cls(process, here, reference)
+
+    def _receive(self, stages, want: str):
+        """Messages until one of kind ``want``: its payload (progress forwarded,
+        timings added, an error raised)."""
+        while True:
+            try:
+                kind, *payload = self.conn.recv()
+            except EOFError:
+                raise HelperError("the planner's helper process ended unexpectedly "
+                                  f"(exit code {self.process.exitcode})") from None
+            if kind == "progress":
+                stages.report(payload[0])
+            elif kind == "timing":
+                key, seconds = payload
+                stages.timings[key] = stages.timings.get(key, 0.0) + seconds
+            elif kind == "error":
+                raise payload[0]
+            elif kind == want:
+                return payload
+
+    def world(self, stages):
+        return self._receive(stages, "world")
+
+    def references(self, stages):
+        return self._receive(stages, "reference")
+
+    def refiner(self, n_ctrl, n_samples, order) -> "_Helper":
+        self.conn.send(("refine", n_ctrl, n_samples, order))
+        self.n_submitted = 0
+        return self
+
+    def submit(self, k, ctrl):
+        self.conn.send(("solve", k, np.asarray(ctrl)))
+        self.n_submitted += 1
+
+    def results(self, stages, n):
+        return [self._receive(stages, "refined")[1] for _ in range(self.n_submitted)]
+
+    def close(self):
+        try:
+            self.conn.send(("done",))
+        except (OSError, ValueError):
+            pass
+        self.process.join(timeout=5)
+        if self.process.is_alive():
+            self.process.kill()
+        self.conn.close()
+
+
+def _helper_main(conn, scenario, grid, refine: bool, reference: bool) -> None:
+    """The helper process: the chart and the world, sent back (and the reference routes
+    if ``reference``); then, if asked, the refinement program built and each goal
+    refined as its DE plan arrives."""
+    from engine.scenario import scenario_grid
+
+    timings: dict = {}
+    stages = _Stages(timings, lambda ev: conn.send(("progress", ev)))
+
+    def send_timings():
+        for key, seconds in timings.items():
+            conn.send(("timing", key, seconds))
+        timings.clear()
+
+    try:
+        if grid is None:
+            grid = stages.run("chart", "grid", lambda: scenario_grid(scenario), note=_grid_note)
+        resolved, world = stages.run("world", "world", lambda: _world(scenario, grid))
+        send_timings()
+        conn.send(("world", grid, resolved, world))
+        if reference:
+            start = np.asarray(scenario.start, float)
+            goals = [np.asarray(g, float) for g in scenario.goals]
+            refs = stages.run("reference", "reference", lambda: _references(world, start, goals))
+            send_timings()
+            conn.send(("reference", refs))
+        if refine:
+            import refine.nlp  # noqa: F401 - imported while the main process works
+        refiner = None
+        while True:
+            kind, *payload = conn.recv()
+            if kind == "done":
+                return
+            if kind == "refine":
+                n_ctrl, n_samples, order = payload
+                from refine.nlp import Refiner
+
+                t0 = time.perf_counter()
+                refiner = Refiner(world, n_ctrl, n_samples, order=order)
+                refiner.build(n_ctrl, n_samples)
+                timings["refine"] = time.perf_counter() - t0
+            elif kind == "solve":
+                k, ctrl = payload
+                res = stages.run("refine", "refine", lambda: refiner.solve(ctrl), goal=k,
+                                 note=_refine_note)
+                send_timings()
+                conn.send(("refined", k, res))
+    except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
+        try:
+            conn.send(("error", exc))
+        except Exception:  # noqa: BLE001 - unpicklable: say what it was
+            conn.send(("error", HelperError(f"{type(exc).__name__}: {exc}")))

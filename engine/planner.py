@@ -396,14 +396,8 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     seeds = _seed_shapes(world, start, goal, settings, init)
     fits = {}  # (seed index, n_free) -> its fitted control points
     if fitness is None:
-        routes = [k for k, s in enumerate(seeds) if s.shape[0] != settings.control_points]
-        if routes and settings.auto_control_points:
-            tol = ROUTE_TOLERANCE * world.vehicle.safety_distance_m
-            for k in routes:
-                n, free = fit_route(seeds[k], start, goal, int(settings.control_points),
-                                    tol_m=tol, order=settings.spline_order)
-                fits[k, n] = free
-            settings = replace(settings, control_points=max(n for _, n in fits))
+        n_free, fits = seeded_control_points(world, start, goal, settings, seeds)
+        settings = replace(settings, control_points=n_free)
         fitness = make_fitness(world, start, goal, settings)
     n_free = int(settings.control_points)
     if isinstance(fitness, TaichiFitness) and fitness.K != n_free + 2:
@@ -436,6 +430,25 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
         n_samples=n_samples, seed=int(settings.seed),
         margin_m=float(getattr(fitness, "margin_m", 0.0)),
         stride=int(getattr(fitness, "stride", settings.time_stride)))
+
+
+def seeded_control_points(world, start, goal, settings, seeds) -> tuple[int, dict]:
+    """The free control points a search from ``seeds`` ((M, 3) arrays) uses, and the route
+    fits made deciding it ({(seed index, n_free): (n_free, 3) fit}): with
+    ``settings.auto_control_points`` the most any route seed needs (:func:`fit_route`,
+    within :data:`ROUTE_TOLERANCE` safety distances), never fewer than
+    ``settings.control_points``; a seed of exactly that many points is a control-point
+    guess, not a route."""
+    n_free = int(settings.control_points)
+    fits = {}
+    if not settings.auto_control_points:
+        return n_free, fits
+    tol = ROUTE_TOLERANCE * world.vehicle.safety_distance_m
+    for k, s in enumerate(seeds):
+        if s.shape[0] != n_free:
+            n, free = fit_route(s, start, goal, n_free, tol_m=tol, order=settings.spline_order)
+            fits[k, n] = free
+    return max([n for _, n in fits] + [n_free]), fits
 
 
 def _seed_shapes(world, start, goal, settings, init) -> list:

@@ -14,18 +14,22 @@ ROOT = Path(__file__).resolve().parent.parent
 CHART = ROOT / "maps" / "charts" / "benoits_cove.png"
 
 
+SCENARIO = {
+    "chart": {"image": str(CHART)},
+    "start": [2095.0, 305.0, 10.0],
+    "goals": [[1500.0, 1200.0, 20.0], [2245.0, 1605.0, 15.0]],
+    "current": {"vortices": [{"x": 1200, "y": 900, "strength": 500, "radius": 200}]},
+    "obstacles": [{"type": "static", "x": 1800, "y": 800, "radius": 30, "sigma": 5},
+                  {"type": "moving", "x": 1700, "y": 1100, "radius": 25,
+                   "velocity": [0.1, -0.1]}],
+    "planner": {"population": 16, "iterations": 6, "control_points": 4, "seed": 2},
+}
+
+
 @pytest.fixture(scope="module")
 def mission_and_events(taichi_arch):
-    data = {
-        "chart": {"image": str(CHART)},
-        "start": [2095.0, 305.0, 10.0],
-        "goals": [[1500.0, 1200.0, 20.0], [2245.0, 1605.0, 15.0]],
-        "current": {"vortices": [{"x": 1200, "y": 900, "strength": 500, "radius": 200}]},
-        "obstacles": [{"type": "static", "x": 1800, "y": 800, "radius": 30, "sigma": 5}],
-        "planner": {"population": 16, "iterations": 6, "control_points": 4, "seed": 2},
-    }
     events = []
-    mission = plan_mission(parse_scenario(data, ROOT), progress=events.append)
+    mission = plan_mission(parse_scenario(SCENARIO, ROOT), progress=events.append, workers=1)
     return mission, events
 
 
@@ -71,3 +75,29 @@ def test_grid_document_of_a_chart():
     json.dumps(doc, allow_nan=False)
     assert doc["shape"] == [250, 250] and doc["georeference"]["corners"]["sw"]
     assert doc["classification"]["method"].startswith("k-means")
+
+
+def test_a_helper_process_gives_the_same_mission(mission_and_events):
+    """workers=2 (chart, world and refinement in a helper process) plans the same paths
+    as every stage in one process, and reports the same stages."""
+    serial, serial_events = mission_and_events
+    events = []
+    waited = []
+    two = plan_mission(parse_scenario(SCENARIO, ROOT), progress=events.append, workers=2,
+                       while_waiting=lambda: waited.append(1))
+    assert waited == [1]
+    for a, b in zip(serial.goals, two.goals):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
+        np.testing.assert_array_equal(a.plan.ctrl, b.plan.ctrl)
+        assert a.source == b.source and a.travel_time_s == b.travel_time_s
+    assert sorted((e.stage, e.goal) for e in events if e.finished) == sorted(
+        (e.stage, e.goal) for e in serial_events if e.finished)
+    assert set(two.timings_s) == set(serial.timings_s)
+
+
+def test_bad_input_in_the_helper_is_raised_here(taichi_arch):
+    from engine.scenario import ScenarioError
+
+    bad = dict(SCENARIO, current={"uniform": [0.0, 5.0]})  # stronger than the vehicle
+    with pytest.raises(ScenarioError, match="current"):
+        plan_mission(parse_scenario(bad, ROOT), workers=2)

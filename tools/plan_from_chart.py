@@ -163,8 +163,10 @@ def run_plan(args) -> int:
                                               n_goals=len(scenario.goals),
                                               n_generations=scenario.planner.iterations)
     try:
+        # the figures' imports (matplotlib) while the planner waits for its helper
+        prefetch = None if args.no_figures else (lambda: __import__("tools.figures"))
         mission = plan_mission(scenario, arch=args.arch, refine=not args.no_refine,
-                               progress=progress)
+                               progress=progress, while_waiting=prefetch)
         files = plan_cli.write_mission(mission, out_dir, figures=not args.no_figures,
                                        progress=progress)
     finally:
