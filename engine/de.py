@@ -102,7 +102,7 @@ def _as_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
 def donor_vectors(X: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """Eq. 8: donor_i = sum_j (lam_ij / sum_j lam_ij) X[r_ij]; r, lam (P, 3) -> (P, D)."""
     w = lam / lam.sum(axis=1, keepdims=True)  # convex weights, rows sum to 1
-    out = w[:, 0, None] * X[r[:, 0]]  # three products, not an einsum: ~3x faster at P = 100
+    out = w[:, 0, None] * X[r[:, 0]]  # three products, not an einsum (faster at P = 100)
     for j in range(1, r.shape[1]):
         out += w[:, j, None] * X[r[:, j]]
     return out

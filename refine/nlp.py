@@ -17,7 +17,9 @@ sampled field) and the same chart clearance and obstacle tables as the NumPy eva
 than DE's (when DE's is feasible), or if it violates any hard constraint by more than
 :data:`FEASIBILITY_TOL`. Never silently.
 
-The program (:meth:`Refiner.build`), in sections:
+The program (:meth:`Refiner.build`), in sections (the constraint rows come from the hard
+rows of the constraint table, ``engine.constraints``, one builder per row in
+:data:`ROWS`):
 
 * decision variables: the free control points, and -- lifted -- the samples X_k, their
   times t_k and the current c_k at each segment midpoint, tied to the control points by
@@ -267,7 +269,7 @@ def _blockwise_hessian(x, p, f, blocks) -> ca.Function:
 
     Each block of rows touches a few variables, so its Hessian needs few seed directions;
     CasADi's default, one Hessian of the whole Lagrangian, colours the union and evaluates
-    every interpolant call once per colour: measured 3.5x slower here.
+    every interpolant call once per colour, several times slower.
     """
     lam_f = ca.SX.sym("lam_f")
     lam_g = ca.SX.sym("lam_g", sum(b.shape[0] for b in blocks))
