@@ -27,7 +27,31 @@ CONSTRAINTS = C.NAMES
 
 
 @dataclass(frozen=True, eq=False)
-class PathEvaluation:
+class _Judged:
+    """What the evaluator finds for a path (one, or a batch with a leading axis)."""
+
+    xyz: np.ndarray
+    t: np.ndarray
+    dt: np.ndarray
+    length_m: object
+    time_s: object
+    ground_speed_mps: np.ndarray
+    psi: np.ndarray
+    theta: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    yaw_rate: np.ndarray
+    flyable: np.ndarray
+    excess: dict
+    obstacle_excess: np.ndarray
+    n_hits: object
+    penalty: object
+    cost: object
+
+
+@dataclass(frozen=True, eq=False)
+class PathEvaluation(_Judged):
     """A path judged by the world model (docs/model.md). Shapes for N vertices.
 
     With ``stride`` m > 1 (:func:`evaluate_path`) the segment-wise arrays belong to the
@@ -51,63 +75,27 @@ class PathEvaluation:
             every obstacle at that vertex, summed), surge, sway, pitch, current (N-1,),
             yaw_rate (N-2,).
         obstacle_excess: (N, n_obs) intrusion into every obstacle at every vertex (m).
-        max_violation: name -> largest excess (0.0 if none).
-        obstacle_max_violation: (n_obs,) largest intrusion per obstacle.
         n_hits: number of vertices with land or obstacle excess > 0.
         penalty: sum_k eps_k sum excess_k + eps_hit n_hits.
         cost: time_s + penalty (Eq. 12).
+        max_violation: name -> largest excess (0.0 if none).
+        obstacle_max_violation: (n_obs,) largest intrusion per obstacle.
         feasible: no hard constraint is violated (every hard max_violation is 0).
         stride: m, the samples per timed segment (1: every vertex is timed).
     """
 
-    xyz: np.ndarray
-    t: np.ndarray
-    dt: np.ndarray
-    length_m: float
-    time_s: float
-    ground_speed_mps: np.ndarray
-    psi: np.ndarray
-    theta: np.ndarray
-    u: np.ndarray
-    v: np.ndarray
-    w: np.ndarray
-    yaw_rate: np.ndarray
-    flyable: np.ndarray
-    excess: dict
-    obstacle_excess: np.ndarray
-    max_violation: dict
-    obstacle_max_violation: np.ndarray
-    n_hits: int
-    penalty: float
-    cost: float
-    feasible: bool
+    max_violation: dict = None  # type: ignore[assignment]
+    obstacle_max_violation: np.ndarray = None  # type: ignore[assignment]
+    feasible: bool = False
     stride: int = 1
 
 
 @dataclass(frozen=True, eq=False)
-class PathBatch:
+class PathBatch(_Judged):
     """P paths of N vertices judged at once: :class:`PathEvaluation`'s arrays with a
     leading axis P (``length_m``, ``time_s``, ``n_hits``, ``penalty``, ``cost``: (P,)).
     :meth:`member` gives one path's :class:`PathEvaluation`."""
 
-    xyz: np.ndarray
-    t: np.ndarray
-    dt: np.ndarray
-    length_m: np.ndarray
-    time_s: np.ndarray
-    ground_speed_mps: np.ndarray
-    psi: np.ndarray
-    theta: np.ndarray
-    u: np.ndarray
-    v: np.ndarray
-    w: np.ndarray
-    yaw_rate: np.ndarray
-    flyable: np.ndarray
-    excess: dict
-    obstacle_excess: np.ndarray
-    n_hits: np.ndarray
-    penalty: np.ndarray
-    cost: np.ndarray
     stride: int = 1
 
     def member(self, i: int) -> PathEvaluation:

@@ -21,6 +21,7 @@ applies (:func:`draw_static_radii` draws them for "redraw" mode).
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 
@@ -119,10 +120,30 @@ class NumpyFitness:
         self.S, self.K = self.basis.shape
         self.D = 3 * (self.K - 2)
         self.stride = check_stride(self.S, stride)
+        self.margin_m = 0.0  # the search margin the world was grown by (make_fitness)
 
     def __call__(self, X, static_radii=None) -> tuple[np.ndarray, np.ndarray]:
         return numpy_population_cost(self.world, self.start, self.goal, X, self.basis,
                                      static_radii=static_radii, stride=self.stride)
+
+
+_CLEARANCE = weakref.WeakKeyDictionary()
+
+
+def _clearance_table(grid) -> tuple[np.ndarray, float, float]:
+    """The clearance field north-up as a contiguous float64 array and the Lipschitz
+    constants of its bilinear interpolant along x and y (the largest neighbour
+    difference per metre; 1 for a distance field), with a hair of slack. Kept per grid:
+    a replan on the same chart does not redo them."""
+    got = _CLEARANCE.get(grid)
+    if got is None:
+        res = float(grid.meters_per_pixel)
+        clr = np.ascontiguousarray(grid.clearance_north_up, dtype=np.float64)
+        clr.setflags(write=False)
+        kx = float(np.abs(np.diff(clr, axis=0)).max(initial=0.0) / res) * (1 + 1e-9)
+        ky = float(np.abs(np.diff(clr, axis=1)).max(initial=0.0) / res) * (1 + 1e-9)
+        got = _CLEARANCE[grid] = (clr, kx, ky)
+    return got
 
 
 def world_parameters(world) -> dict:
@@ -138,12 +159,7 @@ def world_parameters(world) -> dict:
     grid, cur, obs = world.grid, world.current, world.obstacles
     veh, wts = world.vehicle, world.weights
     nodes = cell_centre_axes(grid)
-    res = nodes.dx  # square cells: dx = dy
-    clr = np.ascontiguousarray(grid.clearance_north_up, dtype=np.float64)
-    # Lipschitz constants of the bilinear clearance along x and y (the largest
-    # neighbour difference per metre; 1 for a distance field), with a hair of slack
-    kx = float(np.abs(np.diff(clr, axis=0)).max(initial=0.0) / res) * (1 + 1e-9)
-    ky = float(np.abs(np.diff(clr, axis=1)).max(initial=0.0) / res) * (1 + 1e-9)
+    clr, kx, ky = _clearance_table(grid)
     d_safe = C.by_name("land").bounds(veh)[0]
     pitch_max = C.by_name("pitch").bounds(veh)[1]
     fp = np.zeros(K.N_FP)
@@ -151,7 +167,7 @@ def world_parameters(world) -> dict:
     fp[K.FP.V] = V
     fp[K.FP.SLOW_V] = float(UNFLYABLE_SPEED_FRACTION) * V
     fp[K.FP.CLR_X0] = nodes.x0  # = nodes.y0: the cell centres
-    fp[K.FP.INV_RES] = 1.0 / res  # x * (1/dx) for x / dx: a last-bit difference
+    fp[K.FP.INV_RES] = 1.0 / nodes.dx  # x * (1/dx) for x / dx: a last-bit difference
     fp[K.FP.KX], fp[K.FP.KY], fp[K.FP.KMAX] = kx, ky, max(kx, ky)
     fp[K.FP.LAND_SKIP] = d_safe + 1e-6 * (1.0 + abs(d_safe))  # a hair above: rounding
     fp[K.FP.CUR_X0], fp[K.FP.CUR_Y0] = float(cur.x0), float(cur.y0)
@@ -159,6 +175,9 @@ def world_parameters(world) -> dict:
     fp[K.FP.INV_ODT] = 1.0 / float(obs.dt_s)
     fp[K.FP.TAN_PITCH] = math.tan(pitch_max) if pitch_max < math.pi / 2 else K.NO_LIMIT
     fp[K.FP.W_HIT] = float(wts.hit)
+    # no ground speed exceeds V + the fastest current (bilinear values stay within the
+    # nodes'), with a hair of slack
+    fp[K.FP.TOP_SPEED] = (V + float(cur.max_speed)) * (1 + 1e-9)
     for k, row in enumerate(C.CONSTRAINTS):
         lo, hi = row.bounds(veh)
         fp[K.FP.LIMITS + 3 * k: K.FP.LIMITS + 3 * k + 3] = (
@@ -306,7 +325,7 @@ class TaichiFitness:
             ip[getattr(IP, name)] = v
         self._kernel = population_cost_kernel()
         dev = self._device
-        # arguments 5..14 of the kernel: the world and the path, fixed for this instance
+        # arguments 5..13 of the kernel: the world and the path, fixed for this instance
         self._fixed = (dev(wp["fp"]), dev(ip), dev(pp["basis"], rows=True), dev(pp["first"]),
                        dev(pp["reach"]), dev(pp["rfirst"]), dev(wp["clr"]),
                        dev(wp["cur"], rows=True),
@@ -315,7 +334,11 @@ class TaichiFitness:
         self._no_override = np.full(max(self.n_obs, 1), -1.0)
         self._slots: dict = {}
         self.fast_launch = True  # False: always the ordinary Taichi kernel call
+        self.margin_m = 0.0  # the search margin the world was grown by (make_fitness)
         self.n_launches = 0
+
+    takes_bound = True
+    """Called with ``bound=`` it may stop a member early (see :meth:`__call__`)."""
 
     def _device(self, a: np.ndarray, rows: bool = False):
         """``a`` as the kernel receives it: the NumPy array itself (by pointer), or a
@@ -450,10 +473,11 @@ class TaichiFitness:
         """(cost, penalty) of every member of X.
 
         ``bound`` (scalar or (P,), optional; e.g. the parents' costs in DE's greedy
-        selection): a member stops as soon as its cost so far (every term is >= 0, so
-        the cost only grows along the path) is above its bound; its returned cost is
-        then a partial sum that is still above the bound, so ``cost <= bound`` is decided
-        exactly as with the full cost, and its penalty is partial. Members at or below
+        selection): a member stops as soon as its cost is sure to exceed its bound (every
+        term is >= 0 and the rest of the path takes at least its straight distance to
+        the goal at V + the fastest current); its returned cost is then that lower bound
+        of its cost, still above the bound, so ``cost <= bound`` is decided exactly as
+        with the full cost, and its penalty and time are partial. Members at or below
         their bound get their exact numbers.
         """
         out = self._evaluate(X, static_radii, bound)

@@ -37,9 +37,11 @@ Exactness of the shortcuts (each keeps the numbers of the full evaluation):
   moved and (top speed + growth) x the time elapsed, could reach 0; a whole chord's inner
   samples only where its reach (:func:`engine.fitness.chord_reach_weights`) keeps depth,
   land and every obstacle clear;
-* early stop: every term is >= 0, so once a member's cost so far is above its bound (the
-  parent's cost in DE) it is sure to lose Eq. 10's comparison; it stops with a partial
-  cost still above the bound (``out[p, 4] = 0``).
+* early stop: every term is >= 0, and the rest of the path takes at least its straight
+  distance to the goal at V + the fastest current, so once a member's cost so far plus
+  that is above its bound (the parent's cost in DE) it is sure to lose Eq. 10's
+  comparison; it stops with that lower bound of its cost, still above the bound
+  (``out[p, 4] = 0``).
 
 Floats are f64 (a position 10 km from the origin has millimetre resolution in f32).
 """
@@ -60,7 +62,7 @@ class _Layout:
 
 FP = _Layout("V", "SLOW_V", "CLR_X0", "INV_RES", "KX", "KY", "KMAX", "LAND_SKIP",
              "CUR_X0", "CUR_Y0", "INV_CDX", "INV_CDY", "INV_ODT", "OBS_SPEED", "TAN_PITCH",
-             "W_HIT", "LIMITS")
+             "W_HIT", "TOP_SPEED", "LIMITS")
 """Float parameters; from ``LIMITS`` on, (lower, upper, weight) of every table row."""
 
 IP = _Layout("S", "K", "M", "N_CHORDS", "BAND", "H", "W", "NX", "NY", "N_OBS", "N_STATIC",
@@ -110,7 +112,8 @@ def population_cost_kernel():
     * ctrl (P, K, 3): every member's control polygon, start and goal included;
     * rover (n_obs,): a radius per obstacle replacing its table's (< 0: the table's);
     * bound (P,): stop a member once its cost is sure to exceed this (NO_LIMIT: never);
-    * out (P, 5): cost, penalty, travel time, hit count, complete (1) or stopped (0);
+    * out (P, 5): cost, penalty, travel time, hit count, complete (1) or stopped (0; then
+      the cost is a lower bound above ``bound`` and the rest partial);
     * spread: member p runs at iteration p x spread of a parallel loop of P x spread;
     * fp (N_FP,), ip (IP.size,): see :data:`FP`, :data:`IP`;
     * basis (S, BAND_MAX), first (S,): the banded B-spline basis, sample s = sum_k
@@ -412,6 +415,7 @@ def _build():
         # sample 0 is the start (the clamped spline begins on its first control point)
         xv, yv, zv = ctrl[p, 0, 0], ctrl[p, 0, 1], ctrl[p, 0, 2]
         complete = 1
+        rest = 0.0  # a lower bound on the time still to go where the member stopped
         for c in range(n_chords):
             x, y, z = xv, yv, zv
             ve, vj, v0, v1, v2, v3 = spline_at(ctrl, basis, first, band, p, (c + 1) * m, vj,
@@ -462,12 +466,18 @@ def _build():
                     xf, yf, tf = xs, ys, ts
             t += dtn
             xv, yv, zv = xe, ye, ze
-            # every term is >= 0: once the cost so far is above the bound it stays so
-            if t + (tot + fp[FP.W_HIT] * nh) > thr and c + 1 < n_chords:
-                complete = 0
-                break
+            # every term is >= 0, and the rest of the path takes at least its straight
+            # distance to the goal at the top ground speed (V + the fastest current):
+            # once that is above the bound the member is sure to lose; it stops with a
+            # cost still above the bound
+            if c + 1 < n_chords:
+                gx, gy, gz = xe - ctrl[p, K - 1, 0], ye - ctrl[p, K - 1, 1], ze - ctrl[p, K - 1, 2]
+                rest = ti.sqrt(gx * gx + gy * gy + gz * gz) / fp[FP.TOP_SPEED]
+                if t + (tot + fp[FP.W_HIT] * nh) + rest > thr:
+                    complete = 0
+                    break
         tot += fp[FP.W_HIT] * nh
-        return t, tot, nh, complete
+        return t, tot, nh, complete, rest
 
     @ti.kernel
     def population_cost(ctrl: nd3, rover: nd1, bound: nd1, out: nd2, spread: i32, fp: nd1,
@@ -481,9 +491,10 @@ def _build():
         for q in range(P * spread):
             if q % spread == 0:
                 p = q // spread
-                t, tot, nh, complete = member_cost(ctrl, rover, bound, fp, ip, basis, first,
-                                                   reach_w, rfirst, clr, cur, otab, legs, p)
-                out[p, 0] = t + tot
+                t, tot, nh, complete, rest = member_cost(ctrl, rover, bound, fp, ip, basis,
+                                                         first, reach_w, rfirst, clr, cur,
+                                                         otab, legs, p)
+                out[p, 0] = t + tot + ti.select(complete, 0.0, rest)
                 out[p, 1] = tot
                 out[p, 2] = t
                 out[p, 3] = nh
@@ -536,6 +547,7 @@ def _dummy_args(serial: bool = True):
         ip[getattr(IP, name)] = v
     fp = np.zeros(N_FP)
     fp[FP.V] = fp[FP.INV_RES] = fp[FP.INV_CDX] = fp[FP.INV_CDY] = fp[FP.INV_ODT] = 1.0
+    fp[FP.TOP_SPEED] = 1.0
     basis = np.zeros((S, BAND_MAX))
     basis[:, 0] = 1.0
     return (np.zeros((P, K, 3)), np.full(1, -1.0), np.full(P, NO_LIMIT), np.zeros((P, 5)),

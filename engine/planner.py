@@ -337,12 +337,13 @@ def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
     Used on the least-squares fit of the reference route before it seeds the DE: the fit
     of a few control points grazes land in a winding channel, and a greedy local repair
     keeps it in the fast route's basin. Deterministic (no random draws). A
-    ``TaichiFitness`` gets the current cost as the candidates' bound (one that loses
-    stops early; the moves are the same). Returns (x, cost, n_rounds).
+    fitness that ``takes_bound`` (TaichiFitness) gets the current cost as the
+    candidates' bound (one that loses stops early; the moves are the same). Returns (x,
+    cost, n_rounds).
     """
     x = np.clip(np.asarray(x0, float).reshape(-1), bounds[:, 0], bounds[:, 1])
     D = x.size
-    bounded = isinstance(fitness, TaichiFitness)
+    bounded = getattr(fitness, "takes_bound", False)
     c0 = fitness(x[None])[0][0]
     h = float(step_m)
     eye = np.eye(D)
@@ -375,7 +376,8 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
             the population. None with that setting: the reference planner's route.
         fitness: a population fitness to reuse (:func:`make_fitness`), ``f(X (P, D),
             static_radii=None) -> (cost, penalty)``; its ``S`` (samples) is used and, when
-            present, its ``world``, ``margin_m`` and ``stride``. Default: built here.
+            present, its ``world``, ``margin_m`` and ``stride``; one with ``takes_bound``
+            true is also called with ``bound=`` (see TaichiFitness). Default: built here.
         callback: ``callback(generation, best_cost, best_penalty)`` after the initial
             population (generation 0) and every generation; returning True stops.
 
@@ -400,8 +402,8 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
         settings = replace(settings, control_points=n_free)
         fitness = make_fitness(world, start, goal, settings)
     n_free = int(settings.control_points)
-    if isinstance(fitness, TaichiFitness) and fitness.K != n_free + 2:
-        raise InputError(f"the given TaichiFitness has {fitness.K - 2} free control points; "
+    if getattr(fitness, "K", n_free + 2) != n_free + 2:
+        raise InputError(f"the given fitness has {fitness.K - 2} free control points; "
                          f"settings need {n_free}")
     bounds = search_bounds(world, n_free)
     members = _repaired_members(fitness, seeds, fits, start, goal, settings, bounds,
@@ -491,14 +493,15 @@ def _repaired_members(fitness, seeds, fits, start, goal, settings, bounds, d_saf
 
 
 def _search(fitness, bounds, settings, members, callback, tracks) -> DEResult:
-    """The paper's DE on ``fitness`` (:func:`engine.de.minimize_de`): a TaichiFitness gets
-    the parents' costs as bounds (a trial stops once it is sure to lose, Eq. 10 decided
-    exactly); "redraw" mode draws the static radii each generation."""
+    """The paper's DE on ``fitness`` (:func:`engine.de.minimize_de`): a fitness that
+    ``takes_bound`` (TaichiFitness) gets the parents' costs as bounds (a trial stops once
+    it is sure to lose, Eq. 10 decided exactly); "redraw" mode draws the static radii
+    each generation."""
     redraw = (settings.static_radius_mode == "redraw" and tracks.n_obs > 0
               and bool(np.any(tracks.is_static)))
     draw = (lambda rng: {"static_radii": draw_static_radii(tracks, rng)}) if redraw else None
     return minimize_de(fitness, bounds, population=int(settings.population),
                        iterations=int(settings.iterations), F=settings.F, CR=settings.CR,
                        rng=np.random.default_rng(settings.seed), init=members,
-                       callback=callback, use_bound=isinstance(fitness, TaichiFitness),
+                       callback=callback, use_bound=getattr(fitness, "takes_bound", False),
                        draw=draw)

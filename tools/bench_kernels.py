@@ -111,6 +111,7 @@ def fitness_section(case_name: str, rounds: int) -> None:
 
     recording.world, recording.margin_m, recording.stride, recording.S = (
         fit.world, fit.margin_m, fit.stride, fit.S)
+    recording.takes_bound = True
     plan_path(world, start, goal, settings, fitness=recording, init=ref.xyz)
     P = settings.population
     pops = [q for q in pops if q[0].shape[0] == P]
