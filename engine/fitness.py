@@ -283,6 +283,10 @@ class TaichiFitness:
     whether each member ran to the goal. With a ``bound`` (the parents' costs, in DE) a
     member stops once it is sure to exceed it (see :meth:`__call__`).
 
+    Retargeting (for replanning): :meth:`set_endpoints` and :meth:`set_obstacles` change
+    the end points or the obstacle tables of a built fitness without a rebuild of the
+    rest; a new fitness for another world, basis or stride costs NumPy setup only.
+
     Launch: after the first call for a population size the compiled kernel is launched
     directly through a launch context bound once to that size's buffers (Taichi 1.7
     internals; any failure falls back to the ordinary call, ``fast_launch = False``
@@ -297,7 +301,7 @@ class TaichiFitness:
                  min_iterations: int = 1024, stride: int = 1,
                  device_arrays: bool | None = None):
         from engine.backend import current_arch
-        from engine.kernel import IP, population_cost_kernel
+        from engine.kernel import population_cost_kernel
 
         basis = np.ascontiguousarray(np.asarray(basis, dtype=np.float64))
         if basis.ndim != 2 or basis.shape[0] < 2 or basis.shape[1] < 3:
@@ -311,31 +315,60 @@ class TaichiFitness:
         self.D = 3 * (self.K - 2)
         self.parallel = None if parallel is None else bool(parallel)
         self.min_iterations = int(min_iterations)
-        self.world = world
         self.basis = basis
         self.start = np.asarray(start, float).reshape(3).copy()
         self.goal = np.asarray(goal, float).reshape(3).copy()
         self.arch = current_arch()
         self.device_arrays = (self.arch != "cpu") if device_arrays is None else bool(device_arrays)
+        self._path = path_parameters(basis, self.stride)
+        self._kernel = population_cost_kernel()
+        self.fast_launch = True  # False: always the ordinary Taichi kernel call
+        self.margin_m = 0.0  # the search margin the world was grown by (make_fitness)
+        self.n_launches = 0
+        self._bind(world)
+
+    def _bind(self, world) -> None:
+        """Lay ``world`` out for the kernel (arguments 5..13: the world and the path) and
+        forget the buffers of the last one."""
+        from engine.kernel import IP
+
+        self.world = world
         wp = world_parameters(world)
-        pp = path_parameters(basis, self.stride)
+        pp = self._path
         self.n_obs = wp["sizes"]["N_OBS"]
         ip = np.zeros(IP.size, dtype=np.int32)
         for name, v in {**wp["sizes"], **pp["sizes"]}.items():
             ip[getattr(IP, name)] = v
-        self._kernel = population_cost_kernel()
         dev = self._device
-        # arguments 5..13 of the kernel: the world and the path, fixed for this instance
         self._fixed = (dev(wp["fp"]), dev(ip), dev(pp["basis"], rows=True), dev(pp["first"]),
                        dev(pp["reach"]), dev(pp["rfirst"]), dev(wp["clr"]),
-                       dev(wp["cur"], rows=True),
-                       dev(wp["otab"]))
+                       dev(wp["cur"], rows=True), dev(wp["otab"]))
         self._order = wp["order"]  # kernel obstacle row -> world obstacle
         self._no_override = np.full(max(self.n_obs, 1), -1.0)
         self._slots: dict = {}
-        self.fast_launch = True  # False: always the ordinary Taichi kernel call
-        self.margin_m = 0.0  # the search margin the world was grown by (make_fitness)
-        self.n_launches = 0
+
+    def set_endpoints(self, start, goal) -> None:
+        """Score paths from ``start`` to ``goal`` ((3,) NED metres) from now on, in the same
+        world with the same basis: cheap (no rebuild, no compile)."""
+        self.start = np.asarray(start, float).reshape(3).copy()
+        self.goal = np.asarray(goal, float).reshape(3).copy()
+        for slot in self._slots.values():
+            slot["ctrl"][:, 0] = self.start
+            slot["ctrl"][:, -1] = self.goal
+
+    def set_obstacles(self, tracks) -> None:
+        """Score paths against ``tracks`` (engine.obstacles.ObstacleTracks: any number of
+        obstacles, any table length) from now on, their radii grown by ``margin_m`` as
+        the rest of this fitness's world: NumPy only, no compile."""
+        from dataclasses import replace
+
+        from engine.obstacles import ObstacleTracks
+
+        if self.margin_m and tracks.n_obs:
+            m = self.margin_m
+            tracks = ObstacleTracks(tracks.dt_s, tracks.center, tracks.radius + m,
+                                    tracks.is_static, tracks.nominal_radius + m, tracks.sigma)
+        self._bind(replace(self.world, obstacles=tracks))
 
     takes_bound = True
     """Called with ``bound=`` it may stop a member early (see :meth:`__call__`)."""
@@ -355,15 +388,6 @@ class TaichiFitness:
             arr = ti.ndarray(ti.i32 if a.dtype == np.int32 else ti.f64, a.shape)
         arr.from_numpy(a)
         return arr
-
-    def set_ends(self, start, goal) -> None:
-        """Score paths from ``start`` to ``goal`` from now on (same world and basis):
-        cheap, no rebuild."""
-        self.start = np.asarray(start, float).reshape(3).copy()
-        self.goal = np.asarray(goal, float).reshape(3).copy()
-        for slot in self._slots.values():
-            slot["ctrl"][:, 0] = self.start
-            slot["ctrl"][:, -1] = self.goal
 
     def runs_parallel(self, P: int) -> bool:
         """Whether a population of P members runs over the threads (see ``parallel``)."""

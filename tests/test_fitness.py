@@ -407,6 +407,20 @@ def test_device_arrays_and_new_ends_give_the_same_numbers(world, taichi_arch):
     goal2 = np.array([700.0, 1000.0, 30.0])
     moved = TaichiFitness(world, START, GOAL, B, stride=4)
     moved(X)
-    moved.set_ends(START, goal2)
+    moved.set_endpoints(START, goal2)
     fresh = TaichiFitness(world, START, goal2, B, stride=4)
     np.testing.assert_array_equal(moved(X)[0], fresh(X)[0])
+    # new obstacle tables (another count and length) in a built fitness: its numbers
+    tracks = build_tracks([StaticObstacle(400, 600, 50, 4)],
+                          [MovingObstacle(200, 300, 30, (0.4, 0.4)),
+                           MovingObstacle(600, 900, 20, (-0.2, 0.3)),
+                           MovingObstacle(500, 500, 25, (0.0, -0.5), growth=0.01)],
+                          world.current, 1800.0)
+    moved.set_obstacles(tracks)
+    from dataclasses import replace as dc_replace
+
+    direct = TaichiFitness(dc_replace(world, obstacles=tracks), START, goal2, B, stride=4)
+    np.testing.assert_array_equal(moved(X)[0], direct(X)[0])
+    twin = evaluate_paths(dc_replace(world, obstacles=tracks),
+                          path_samples(X, START, goal2, B), stride=4)
+    np.testing.assert_allclose(moved(X)[0], twin.cost, rtol=1e-10)
