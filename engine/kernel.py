@@ -203,6 +203,17 @@ def _build():
         return v
 
     @ti.func
+    def spline_point(ctrl: tmpl, basis: tmpl, first: tmpl, band, p, s):
+        """Sample s of member p's spline from the control points in memory (the chords'
+        vertices: one per chord)."""
+        b = basis[s]
+        j = first[s]
+        pos = vec3(0.0)
+        for k in range(ti.max(band, 4)):  # a band <= 4 sits in 4 columns from first[s]
+            pos += b[k] * point(ctrl, p, j + k)
+        return pos
+
+    @ti.func
     def spline_at(ctrl: tmpl, basis: tmpl, first: tmpl, band, p, s, wj, w0, w1, w2, w3):
         """Sample s of member p's spline: sum_k basis[s][k] ctrl[p, first[s] + k] (Eq. 4).
 
@@ -300,18 +311,25 @@ def _build():
         return dtn, chn, shn, acc
 
     @ti.func
-    def turn(fp: tmpl, ax, ay, aa, bx, by, bb, mdt):
+    def turn_threshold(fp: tmpl, mdt):
+        """For turns over mean time mdt: (k^2, every turn is tested), k = 1 - q^2/2 +
+        q^4/24, q = rate limit x mdt (see :func:`turn`); once per chord, not per sample."""
+        rmax = fp[FP.LIMITS + 3 * YAW + 1]
+        q2 = (rmax * mdt) * (rmax * mdt)
+        k = 1.0 - 0.5 * q2 + q2 * q2 / 24.0
+        return k * k, k <= 0.0
+
+    @ti.func
+    def turn(fp: tmpl, ax, ay, aa, bx, by, bb, mdt, k2, always):
         """Yaw-rate penalty between the horizontal directions a = (ax, ay) and b = (bx, by)
         (|a|^2 = aa, |b|^2 = bb, any lengths) over mean time mdt: wrap(dpsi) / mdt.
         atan2 runs only where cos(dpsi) < k = 1 - q^2/2 + q^4/24, q = rate limit x mdt
         (elsewhere cos(dpsi) >= k >= cos(q): |dpsi| <= q, no excess), tested without a
-        square root: a.b < 0, or (a.b)^2 < k^2 |a|^2 |b|^2."""
-        rmax = fp[FP.LIMITS + 3 * YAW + 1]
-        q2 = (rmax * mdt) * (rmax * mdt)
-        k = 1.0 - 0.5 * q2 + q2 * q2 / 24.0
+        square root: a.b < 0, or (a.b)^2 < k^2 |a|^2 |b|^2 (``k2``, ``always``:
+        :func:`turn_threshold`)."""
         dot = ax * bx + ay * by
         acc = 0.0
-        if mdt > 0.0 and (k <= 0.0 or dot < 0.0 or dot * dot < k * k * aa * bb):
+        if mdt > 0.0 and (always or dot < 0.0 or dot * dot < k2 * aa * bb):
             dpsi = ti.atan2(ax * by - ay * bx, dot)
             acc = excess(fp, YAW, ti.abs(dpsi / mdt))
         return acc
@@ -406,20 +424,18 @@ def _build():
         px, py = 0.0, 0.0
         pcx, pcy, pnn, pdt = 1.0, 0.0, 1.0, 0.0  # its direction, |.|^2, duration
         have_prev = 0
-        # two cursors over the spline: the chords' vertices, and the samples between
+        # a cursor over the samples between the chords' vertices
         band = ip[IP.BAND]
-        vj = first[0]
-        v0, v1, v2, v3 = (point(ctrl, p, vj), point(ctrl, p, vj + 1), point(ctrl, p, vj + 2),
-                          point(ctrl, p, vj + 3))
-        sj, s0, s1, s2, s3 = vj, v0, v1, v2, v3
+        sj = first[0]
+        s0, s1, s2, s3 = (point(ctrl, p, sj), point(ctrl, p, sj + 1), point(ctrl, p, sj + 2),
+                          point(ctrl, p, sj + 3))
         # sample 0 is the start (the clamped spline begins on its first control point)
         xv, yv, zv = ctrl[p, 0, 0], ctrl[p, 0, 1], ctrl[p, 0, 2]
         complete = 1
         rest = 0.0  # a lower bound on the time still to go where the member stopped
         for c in range(n_chords):
             x, y, z = xv, yv, zv
-            ve, vj, v0, v1, v2, v3 = spline_at(ctrl, basis, first, band, p, (c + 1) * m, vj,
-                                               v0, v1, v2, v3)
+            ve = spline_point(ctrl, basis, first, band, p, (c + 1) * m)
             xe, ye, ze = ve[0], ve[1], ve[2]
             dtn, ch, sh, acc = chord(cur, fp, ip, x, y, z, xe, ye, ze, t, ch, sh)
             tot += acc
@@ -433,6 +449,10 @@ def _build():
                 if clear:
                     j_check = m
             dts = dtn * inv_m  # each sample-to-sample segment's share of the chord's time
+            # the turns' thresholds: at the chord's first vertex (mean of the last chord's
+            # segment and this one's) and between its own segments
+            k2_edge, all_edge = turn_threshold(fp, 0.5 * (pdt + dts))
+            k2_in, all_in = turn_threshold(fp, dts)
             for j in range(0 if c == 0 else 1, m + 1):
                 xs, ys, zs = xe, ye, ze
                 ts = t + dtn
@@ -448,7 +468,11 @@ def _build():
                     if snn == 0.0:  # no horizontal extent: the kept heading
                         sdx, sdy, snn = pcx, pcy, pnn
                     if have_prev:
-                        tot += turn(fp, pcx, pcy, pnn, sdx, sdy, snn, 0.5 * (pdt + dts))
+                        if j == 1:
+                            tot += turn(fp, pcx, pcy, pnn, sdx, sdy, snn, 0.5 * (pdt + dts),
+                                        k2_edge, all_edge)
+                        else:
+                            tot += turn(fp, pcx, pcy, pnn, sdx, sdy, snn, dts, k2_in, all_in)
                     pcx, pcy, pnn, pdt = sdx, sdy, snn, dts
                     have_prev = 1
                 px, py = xs, ys
