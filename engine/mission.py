@@ -254,7 +254,7 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting) -> Missio
         plans.append(_plan_goal(stages, world, start, goal, ref, settings, k))
         if refine:
             refiner.submit(k, plans[-1].ctrl)
-    refined = refiner.results(stages, len(plans)) if refine else [None] * len(plans)
+    refined = refiner.results(stages) if refine else [None] * len(plans)
     result = MissionResult(scenario=scenario, world=world, resolved=resolved.to_dict(),
                            timings_s=stages.timings, backend=backend)
     result.goals = stages.run("evaluate", "evaluate", lambda: [
@@ -335,7 +335,7 @@ class _LocalRefiner:
     def submit(self, k, ctrl):
         self.pending.append((k, ctrl))
 
-    def results(self, stages, n):
+    def results(self, stages):
         return [stages.run("refine", "refine", lambda c=ctrl: self.refiner.solve(c), goal=k,
                            note=_refine_note) for k, ctrl in self.pending]
 
@@ -421,7 +421,7 @@ class _Helper:
         self.conn.send(("solve", k, np.asarray(ctrl)))
         self.n_submitted += 1
 
-    def results(self, stages, n):
+    def results(self, stages):
         return [self._receive(stages, "refined")[1] for _ in range(self.n_submitted)]
 
     def close(self):
