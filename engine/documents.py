@@ -87,8 +87,10 @@ def waypoints_from_evaluation(ev) -> list[dict]:
              "w": round(float(w[k]), 4)} for k in range(n)]
 
 
-def goal_document(g) -> dict:
-    """path.json's entry for one goal (an ``engine.mission.GoalResult``)."""
+def goal_document(g, check=None, exports=None) -> dict:
+    """path.json's entry for one goal (an ``engine.mission.GoalResult``); ``check``: its
+    final check (an object with ``feasible`` and ``summary()``), whose verdict is then the
+    goal's "feasible"; ``exports``: {file: summary} of what was exported for it."""
     ev, de, ref, refine = g.evaluation, g.de, g.reference, g.refine
     return {
         "index": g.index,
@@ -96,7 +98,9 @@ def goal_document(g) -> dict:
         "path_source": g.source,
         "travel_time_s": g.travel_time_s,
         "length_m": g.length_m,
-        "feasible": bool(ev.feasible),
+        "feasible": bool(ev.feasible if check is None else check.feasible),
+        "final_check": None if check is None else check.summary(),
+        "exports": exports,
         "violations": dict(ev.max_violation),
         "reference": None if ref is None else {
             "travel_time_s": float(ref.time_s),
@@ -131,11 +135,15 @@ def goal_document(g) -> dict:
     }
 
 
-def mission_document(mission, files=()) -> dict:
+def mission_document(mission, files=(), *, checks=None, exports=None, manifest=None) -> dict:
     """The content of path.json for an ``engine.mission.MissionResult``: schema version,
     frame and units, chart, the resolved scenario, backend, every goal
     (:func:`goal_document`), stage timings (s), the files written beside it and the
-    package versions. JSON-ready (plain types, no NaN)."""
+    package versions. JSON-ready (plain types, no NaN).
+
+    ``checks``: goal index -> its final check (see :func:`goal_document`; then the
+    document's "feasible" is that all passed); ``exports``: goal index -> {file: summary};
+    ``manifest``: what the run wrote, stored as given."""
     grid = mission.world.grid
     doc = {
         "schema_version": SCHEMA_VERSION,
@@ -150,11 +158,17 @@ def mission_document(mission, files=()) -> dict:
         },
         "scenario": mission.resolved,
         "backend": mission.backend,
-        "goals": [goal_document(g) for g in mission.goals],
+        "goals": [goal_document(g, None if checks is None else checks[g.index],
+                                None if exports is None else exports.get(g.index, {}))
+                  for g in mission.goals],
         "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
         "files": list(files),
-        "versions": package_versions(),
     }
+    if checks is not None:
+        doc["feasible"] = all(c.feasible for c in checks.values())
+    if manifest is not None:
+        doc["manifest"] = manifest
+    doc["versions"] = package_versions()
     return jsonable(doc)
 
 

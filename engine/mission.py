@@ -118,12 +118,13 @@ class MissionResult:
     timings_s: dict = field(default_factory=dict)
     backend: str = "cpu"
 
-    def document(self, files=()) -> dict:
-        """path.json's content (``engine.documents.mission_document``), JSON-ready;
-        ``files``: the names written beside it."""
+    def document(self, files=(), **sections) -> dict:
+        """path.json's content (``engine.documents.mission_document``; ``sections``: its
+        ``checks``, ``exports``, ``manifest``), JSON-ready; ``files``: the names written
+        beside it."""
         from engine.documents import mission_document
 
-        return mission_document(self, files)
+        return mission_document(self, files, **sections)
 
 
 class _Stages:

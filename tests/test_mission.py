@@ -101,3 +101,24 @@ def test_bad_input_in_the_helper_is_raised_here(taichi_arch):
     bad = dict(SCENARIO, current={"uniform": [0.0, 5.0]})  # stronger than the vehicle
     with pytest.raises(ScenarioError, match="current"):
         plan_mission(parse_scenario(bad, ROOT), workers=2)
+
+
+def test_the_document_takes_final_checks_exports_and_a_manifest(mission_and_events):
+    """What the command line adds to path.json goes through the library's builder."""
+    mission, _ = mission_and_events
+
+    class Check:
+        def __init__(self, ok):
+            self.feasible = ok
+
+        def summary(self):
+            return {"feasible": self.feasible}
+
+    doc = mission.document(["path.json"], checks={1: Check(True), 2: Check(False)},
+                           exports={1: {"mission.plan": {"n": 3}}}, manifest={"path.json": 1})
+    assert doc["feasible"] is False and doc["manifest"] == {"path.json": 1}
+    assert [g["feasible"] for g in doc["goals"]] == [True, False]
+    assert doc["goals"][0]["final_check"] == {"feasible": True}
+    assert doc["goals"][0]["exports"] == {"mission.plan": {"n": 3}} and doc["goals"][1]["exports"] == {}
+    plain = mission.document()
+    assert "feasible" not in plain and plain["goals"][0]["final_check"] is None
