@@ -51,7 +51,7 @@ most the safety distance: between two samples clearance falls by at most sqrt(2)
 
 YAW_STEP_M = 10.0
 """Step (m) on which the yaw rate of a waypoint sequence is judged: the planned path's
-waypoint spacing (tools.mission.WAYPOINT_SPACING_M)."""
+waypoint spacing (engine.mission.WAYPOINT_SPACING_M)."""
 
 EXPORT_MARGIN_M = 1.0
 """A thinned leg (one that replaces planned vertices by a straight line) must clear land by

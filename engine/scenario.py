@@ -1247,7 +1247,7 @@ def chart_option_error(message: str, where) -> str:
     return message
 
 
-def load_chart(scenario: Scenario):
+def scenario_grid(scenario: Scenario):
     """The scenario's chart as an ``OccupancyGrid`` (via ``maps.chart.load_grid``).
 
     The image is refused before decoding when it is beyond ``LIMITS["chart_cells"]``;
@@ -1297,7 +1297,7 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
     from types import SimpleNamespace
 
     if grid is None:
-        grid = load_chart(scenario)
+        grid = scenario_grid(scenario)
     check_grid_budget(scenario, grid)
     scenario = resolved.scenario if resolved is not None else resolve_positions(scenario, grid)
     labels = endpoint_labels(scenario)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.scenario import (ScenarioError, build_world, load_chart, parse_scenario,
+from engine.scenario import (ScenarioError, build_world, scenario_grid, parse_scenario,
                              read_scenario_file, resolve_scenario)
 from sim.config import parse_closed_loop, split_scenario
 
@@ -74,7 +74,7 @@ class Mission:
             raise ScenarioError(f"{spec.source}: simulation.goal {goal_k} is not one of the "
                                 f"scenario's {len(self.scenario.goals)} goal(s)")
         timings = {}
-        grid = load_chart(self.scenario)
+        grid = scenario_grid(self.scenario)
         timings["chart"] = time.perf_counter() - t0
         resolved = resolve_scenario(self.scenario, grid)
         self.scenario = resolved.scenario  # lat/lon positions placed on the chart (NED)

@@ -13,9 +13,8 @@ of a fixed shape (n_obs, n_t) whose rows all count as moving (so the kernel read
 from its table field at run time instead of baking static centres in as constants) and
 whose speed bound is ``speed_bound_mps`` (the kernel's lookup skipping is compiled for a
 top rate at which an obstacle's gap can close). A replan then changes only run-time data:
-the path's end points and the obstacle table. Today's ``TaichiFitness`` has no public
-setter for those, so :meth:`PlannerAdapter._load` writes its ``ends`` and ``otab`` fields
-(docs/closed_loop.md, "For the planner's API", says what public call would replace it).
+the path's end points and the obstacle table, through ``TaichiFitness.set_endpoints``
+and ``set_obstacles`` (:meth:`PlannerAdapter._load`).
 The sample count S and the control-point count K stay those of the mission plan: the
 remaining route only gets shorter, so its samples only get denser.
 
@@ -156,13 +155,16 @@ class PlannerAdapter:
 
     def _load(self, start, center=None, radius=None):
         """Point the compiled fitness at a new start and obstacle table (run-time data
-        only; no compile). Writes TaichiFitness fields directly: see the module notes."""
+        only; no compile): ``TaichiFitness.set_endpoints`` and ``set_obstacles`` (which
+        adds the search margin to the radii)."""
         fit = self.fitness
-        fit.start = np.asarray(start, float).reshape(3)
-        fit.ends.from_numpy(np.stack([fit.start, self.goal]))
-        if self.n_obs:
-            tab = np.concatenate([center, (radius + self.margin_m)[..., None]], axis=-1)
-            fit.otab.from_numpy(np.ascontiguousarray(tab, dtype=np.float64))
+        fit.set_endpoints(start, self.goal)
+        if self.n_obs and center is not None:
+            tr = self.world.obstacles
+            fit.set_obstacles(ObstacleTracks(self.dt_s, np.ascontiguousarray(center, float),
+                                             np.ascontiguousarray(radius, float),
+                                             np.zeros(self.n_obs, bool), tr.nominal_radius,
+                                             tr.sigma))
 
     def mission_plan(self) -> Plan:
         """The offline plan from the forecast (the scenario's planner settings, seeded

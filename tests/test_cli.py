@@ -462,7 +462,7 @@ def test_an_unwritable_out_is_refused_before_any_work(tmp_path, capsys, monkeypa
         locked.mkdir()
         locked.chmod(0o555)
         target = locked / "out"
-    from tools import mission
+    from engine import mission
 
     def boom(*a, **k):  # pragma: no cover - must not be reached
         raise AssertionError("planned before checking --out")
@@ -478,7 +478,7 @@ def _through_land(monkeypatch):
     """Make the planner's final path for goal 1 cut through an island (the 24 km case:
     DE's and the refinement's best still crossing land)."""
     from engine.evaluate import densify, evaluate_path
-    from tools import mission
+    from engine import mission
 
     real = mission.plan_mission
 

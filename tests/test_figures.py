@@ -18,7 +18,7 @@ from matplotlib.quiver import Quiver
 from engine.scenario import parse_scenario
 from maps.grid import OccupancyGrid
 from tools import figures
-from tools.mission import plan_mission
+from engine.mission import plan_mission
 
 matplotlib.use("Agg")
 ROOT = Path(__file__).resolve().parent.parent

@@ -379,7 +379,7 @@ def test_bad_latlon_and_export_options(tmp_path, capsys, extra, needle):
 def test_export_none_and_a_chosen_few(tmp_path, taichi_arch):
     """One plan, written with --export none, a chosen few, then another few into the same
     folder (one plan for all: every plan in a process holds Taichi fields)."""
-    from tools.mission import plan_mission
+    from engine.mission import plan_mission
     from tools.plan_cli import parse_exports, write_mission
 
     assert parse_exports("GPX, moos") == ("moos", "gpx") and parse_exports("none") == ()
@@ -389,7 +389,7 @@ def test_export_none_and_a_chosen_few(tmp_path, taichi_arch):
     mission = plan_mission(sc, refine=False)
 
     def write(folder, formats):
-        return write_mission(mission, mission.resolved, tmp_path / folder, figures=False,
+        return write_mission(mission, tmp_path / folder, figures=False,
                              formats=formats)
 
     assert write("a", ()) == ["path.json", "path.csv"]

@@ -47,7 +47,7 @@ if ROOT not in sys.path:
 
 SCALE_DIR = os.path.join(ROOT, "tests", "data", "scale")
 CHARTS = ("portland_500", "casco_1000", "stockholm_2000")
-STAGES = ("grid", "world", "taichi_init", "reference", "de", "refine", "evaluate")
+STAGES = ("grid", "world", "kernel", "reference", "de", "refine", "evaluate")
 
 
 def run_front_door(scenario: str, out_dir: str, timeout_s: float) -> dict:
@@ -81,10 +81,10 @@ def run_front_door(scenario: str, out_dir: str, timeout_s: float) -> dict:
 def check_2m(scenario: str, waypoints: list[dict]):
     """Re-judge a written path every 2 m: (feasible, {constraint: largest excess})."""
     from engine.evaluate import densify, evaluate_path
-    from engine.scenario import build_world, load_chart, load_scenario
+    from engine.scenario import build_world, scenario_grid, load_scenario
 
     sc = load_scenario(scenario)
-    world = build_world(sc, load_chart(sc))
+    world = build_world(sc, scenario_grid(sc))
     xyz = np.array([[w["x"], w["y"], w["z"]] for w in waypoints], float)
     ev = evaluate_path(world, densify(xyz, 2.0))
     return bool(ev.feasible), {k: float(v) for k, v in ev.max_violation.items() if v > 0}
@@ -162,10 +162,10 @@ def _reference_child(scenario: str, kw: str) -> None:
     import resource
 
     from engine.reference import ReferencePlanner
-    from engine.scenario import build_world, load_chart, load_scenario
+    from engine.scenario import build_world, scenario_grid, load_scenario
 
     sc = load_scenario(scenario)
-    world = build_world(sc, load_chart(sc))
+    world = build_world(sc, scenario_grid(sc))
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()
     c0 = time.process_time()

@@ -284,11 +284,11 @@ def file_sha256(path) -> str:
 
 
 def run_scenario(path, reach: int, out_path=None) -> dict:
-    from engine.scenario import build_world, load_chart, load_scenario
+    from engine.scenario import build_world, scenario_grid, load_scenario
 
     t0 = time.time()
     sc = load_scenario(path)
-    grid = load_chart(sc)
+    grid = scenario_grid(sc)
     world = build_world(sc, grid)
     print(f"{path}: {grid.shape[0]}x{grid.shape[1]} px, reach {reach} "
           f"({len(all_moves(reach))} directions)", flush=True)

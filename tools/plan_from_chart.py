@@ -186,55 +186,6 @@ def _parse_pixel(text):
     return r, c
 
 
-def grid_summary(loaded) -> dict:
-    """What grid.json holds for a :class:`maps.chart.LoadedChart`."""
-    grid = loaded.grid
-    H, W = grid.shape
-    info = {
-        "image": os.path.abspath(loaded.path),
-        "shape": [int(H), int(W)],
-        "meters_per_pixel": grid.meters_per_pixel,
-        "meters_per_pixel_source": loaded.scale_source,
-        "extent_m": {"x_north": H * grid.meters_per_pixel, "y_east": W * grid.meters_per_pixel},
-        "frame": "NED metres, origin at the chart's SW corner, x north, y east, z down; "
-                 "pixel (r, c) centre at x = (H - r - 0.5) res, y = (c + 0.5) res",
-        "water_fraction": grid.water_fraction,
-        "seed": loaded.seed,
-    }
-    cls = loaded.classification
-    if cls.two_level:
-        info["classification"] = {"method": "two-level image (white allowed, black forbidden)"}
-    else:
-        c = cls.clusters
-        info["classification"] = {
-            "method": "k-means on CIELAB colours",
-            "n_clusters": c.n_clusters,
-            "n_fitted": c.n_fitted,
-            "clusters": [
-                {"rgb": [int(round(v)) for v in c.centers_rgb[j]],
-                 "fraction": round(float(c.fraction[j]), 6),
-                 "water": bool(cls.water_clusters[j]),
-                 "ink": bool(cls.ink_clusters[j]),
-                 "mixed": bool(cls.mixed_clusters[j])}
-                for j in range(c.n_clusters)],
-        }
-    geo = loaded.georeference
-    if geo is not None and geo.georef is not None:
-        corners = {}
-        xm, ym = grid.extent_m
-        for name, xy in (("sw", (0.0, 0.0)), ("se", (0.0, ym)), ("nw", (xm, 0.0)),
-                         ("ne", (xm, ym))):
-            lat, lon = grid.xy_to_latlon(np.array(xy))
-            corners[name] = {"lat_deg": float(lat), "lon_deg": float(lon)}
-        info["georeference"] = {**geo.as_dict(), "corners": corners}
-    else:
-        info["georeference"] = None
-        if geo is not None:
-            info["georeference_note"] = (f"{geo.source} is in projected coordinates; its CRS is "
-                                         f"not known, so the chart has no lat/lon")
-    return info
-
-
 def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
     """Write DIR/occupancy.png and DIR/grid.json for a loaded chart, via a staging folder
     moved into place (grid.json records the manifest). Returns the paths written."""
@@ -250,7 +201,9 @@ def write_grid_outputs(loaded, out_dir, *, quiet: bool = False) -> list[str]:
         write_world_file(loaded.georeference, os.path.join(tmp, "occupancy.png"))
         # every file staged so far, then grid.json (which lists them all) last
         names = sorted(os.listdir(tmp)) + ["grid.json"]
-        info = grid_summary(loaded)
+        from engine.documents import grid_document
+
+        info = grid_document(loaded)
         info["manifest"] = manifest(tmp, names, "grid.json")
         with open(os.path.join(tmp, "grid.json"), "w") as fh:
             json.dump(info, fh, indent=2)
@@ -351,24 +304,26 @@ def run_plan(args) -> int:
     # a bad --out fails now, not after the planning
     out_dir = plan_cli.check_out_dir(args.out if args.out is not None else plan_cli.DEFAULT_OUT)
 
-    from tools.mission import plan_mission
+    from engine.mission import plan_mission
 
     progress, finish = plan_cli.make_progress(quiet=args.quiet, verbose=args.verbose,
                                               n_goals=len(scenario.goals),
                                               n_generations=scenario.planner.iterations)
     try:
+        # the figures' imports (matplotlib) while the planner waits for its helper
+        prefetch = None if args.no_figures else (lambda: __import__("tools.figures"))
         mission = plan_mission(scenario, arch=args.arch or "cpu", refine=not args.no_refine,
-                               progress=progress)
+                               progress=progress, while_waiting=prefetch)
+        # the final check: no infeasible path is handed out (issue 10, item 1)
+        checks = plan_cli.final_checks(mission)
+        infeasible = plan_cli.infeasible_error(mission, checks)
+        if infeasible is not None and not args.allow_infeasible:
+            raise infeasible
+        files = plan_cli.write_mission(mission, out_dir, figures=not args.no_figures,
+                                       checks=checks, allow_infeasible=args.allow_infeasible,
+                                       formats=requested, progress=progress)
     finally:
         finish()
-    # the final check: no infeasible path is handed out (issue 10, item 1)
-    checks = plan_cli.final_checks(mission)
-    infeasible = plan_cli.infeasible_error(mission, checks)
-    if infeasible is not None and not args.allow_infeasible:
-        raise infeasible
-    files = plan_cli.write_mission(mission, mission.resolved, out_dir,
-                                   figures=not args.no_figures, checks=checks,
-                                   allow_infeasible=args.allow_infeasible, formats=requested)
     if not args.quiet:
         for line in plan_cli.summary_lines(mission):
             print(line)

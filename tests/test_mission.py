@@ -1,0 +1,124 @@
+"""The pipeline in the library (engine.mission): every stage reported, results as objects,
+path.json's content as a plain dict, no files written."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.mission import MissionResult, Progress, plan_mission
+from engine.scenario import parse_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+CHART = ROOT / "maps" / "charts" / "benoits_cove.png"
+
+
+SCENARIO = {
+    "chart": {"image": str(CHART)},
+    "start": [2095.0, 305.0, 10.0],
+    "goals": [[1500.0, 1200.0, 20.0], [2245.0, 1605.0, 15.0]],
+    "current": {"vortices": [{"x": 1200, "y": 900, "strength": 500, "radius": 200}]},
+    "obstacles": [{"type": "static", "x": 1800, "y": 800, "radius": 30, "sigma": 5},
+                  {"type": "moving", "x": 1700, "y": 1100, "radius": 25,
+                   "velocity": [0.1, -0.1]}],
+    "planner": {"population": 16, "iterations": 6, "control_points": 4, "seed": 2},
+}
+
+
+@pytest.fixture(scope="module")
+def mission_and_events(taichi_arch):
+    events = []
+    mission = plan_mission(parse_scenario(SCENARIO, ROOT), progress=events.append, workers=1)
+    return mission, events
+
+
+def test_every_stage_is_reported_and_timed(mission_and_events):
+    mission, events = mission_and_events
+    assert isinstance(mission, MissionResult) and all(isinstance(e, Progress) for e in events)
+    finished = [(e.stage, e.goal) for e in events if e.finished]
+    assert finished == [("chart", 0), ("world", 0), ("kernel", 0), ("reference", 0),
+                        ("de", 1), ("de", 2), ("refine", 1), ("refine", 2), ("evaluate", 0)]
+    # every stage starts before it ends, DE reports each generation of each goal
+    for stage, goal in finished:
+        firsts = [i for i, e in enumerate(events) if (e.stage, e.goal) == (stage, goal)]
+        assert not events[firsts[0]].finished and events[firsts[-1]].finished
+    gens = [e.done for e in events if e.stage == "de" and e.goal == 1 and not e.finished]
+    assert gens[1:] == list(range(7))  # the start event, then generations 0..6
+    kernel = next(e for e in events if e.stage == "kernel" and e.finished)
+    assert "compiled" in kernel.note or "loaded" in kernel.note
+    assert set(mission.timings_s) == {"grid", "world", "kernel", "reference", "de", "refine",
+                                      "evaluate"}
+
+
+def test_results_are_objects_and_the_document_is_plain_json(mission_and_events):
+    mission, _ = mission_and_events
+    assert [g.index for g in mission.goals] == [1, 2]
+    for g in mission.goals:
+        assert g.xyz.shape[1] == 3 and g.t.shape == (g.xyz.shape[0],)
+        assert np.linalg.norm(np.diff(g.xyz, axis=0), axis=1).max() <= 10.0 + 1e-9
+        assert g.source in ("refined", "de") and g.evaluation.feasible
+        assert g.travel_time_s == pytest.approx(g.t[-1])
+    doc = mission.document(["path.json"])
+    text = json.dumps(doc, allow_nan=False)  # plain types, no NaN
+    back = json.loads(text)
+    assert back["schema_version"] == 1 and back["files"] == ["path.json"]
+    assert [g["index"] for g in back["goals"]] == [1, 2]
+    assert back["goals"][0]["waypoints"][0]["t"] == 0.0
+
+
+def test_grid_document_of_a_chart():
+    from engine.documents import grid_document
+    from maps.chart import load_chart
+
+    doc = grid_document(load_chart(CHART))
+    json.dumps(doc, allow_nan=False)
+    assert doc["shape"] == [250, 250] and doc["georeference"]["corners"]["sw"]
+    assert doc["classification"]["method"].startswith("k-means")
+
+
+def test_a_helper_process_gives_the_same_mission(mission_and_events):
+    """workers=2 (chart, world and refinement in a helper process) plans the same paths
+    as every stage in one process, and reports the same stages."""
+    serial, serial_events = mission_and_events
+    events = []
+    waited = []
+    two = plan_mission(parse_scenario(SCENARIO, ROOT), progress=events.append, workers=2,
+                       while_waiting=lambda: waited.append(1))
+    assert waited == [1]
+    for a, b in zip(serial.goals, two.goals):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
+        np.testing.assert_array_equal(a.plan.ctrl, b.plan.ctrl)
+        assert a.source == b.source and a.travel_time_s == b.travel_time_s
+    assert sorted((e.stage, e.goal) for e in events if e.finished) == sorted(
+        (e.stage, e.goal) for e in serial_events if e.finished)
+    assert set(two.timings_s) == set(serial.timings_s)
+
+
+def test_bad_input_in_the_helper_is_raised_here(taichi_arch):
+    from engine.scenario import ScenarioError
+
+    bad = dict(SCENARIO, current={"uniform": [0.0, 5.0]})  # stronger than the vehicle
+    with pytest.raises(ScenarioError, match="current"):
+        plan_mission(parse_scenario(bad, ROOT), workers=2)
+
+
+def test_the_document_takes_final_checks_exports_and_a_manifest(mission_and_events):
+    """What the command line adds to path.json goes through the library's builder."""
+    mission, _ = mission_and_events
+
+    class Check:
+        def __init__(self, ok):
+            self.feasible = ok
+
+        def summary(self):
+            return {"feasible": self.feasible}
+
+    doc = mission.document(["path.json"], checks={1: Check(True), 2: Check(False)},
+                           exports={1: {"mission.plan": {"n": 3}}}, manifest={"path.json": 1})
+    assert doc["feasible"] is False and doc["manifest"] == {"path.json": 1}
+    assert [g["feasible"] for g in doc["goals"]] == [True, False]
+    assert doc["goals"][0]["final_check"] == {"feasible": True}
+    assert doc["goals"][0]["exports"] == {"mission.plan": {"n": 3}} and doc["goals"][1]["exports"] == {}
+    plain = mission.document()
+    assert "feasible" not in plain and plain["goals"][0]["final_check"] is None
