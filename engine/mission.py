@@ -384,7 +384,7 @@ class _Helper:
         ctx = mp.get_context(method)
         here, there = ctx.Pipe()
         process = ctx.Process(target=_helper_main,
-                              args=(there, scenario, grid, refine, reference),
+                              args=(there, scenario, grid, refine, reference, here),
                               daemon=True, name="auv-plan-helper")
         process.start()
         there.close()
@@ -438,12 +438,32 @@ class _Helper:
         self.conn.close()
 
 
-def _helper_main(conn, scenario, grid, refine: bool, reference: bool) -> None:
+def _receive_while_parent_lives(conn):
+    """The next message from the main process; SystemExit once it has gone (a SIGTERM
+    ends it at once, and a forked helper holds both ends of the pipe, so no EOF would come:
+    without this the helper would wait for ever, holding the caller's stdout and stderr)."""
+    import multiprocessing as mp
+    import os
+
+    parent, ppid = mp.parent_process(), os.getppid()
+    while not conn.poll(0.25):
+        if os.getppid() != ppid or (parent is not None and not parent.is_alive()):
+            raise SystemExit(0)
+    return conn.recv()
+
+
+def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None) -> None:
     """The helper process: the chart and the world, sent back (and the reference routes
     if ``reference``); then, if asked, the refinement program built and each goal
-    refined as its DE plan arrives."""
+    refined as its DE plan arrives. It ends quietly once the main process has gone.
+
+    ``ours``: the main process's end of the pipe, closed here first (a forked helper
+    inherits it; holding it, a send to a main process that has gone would block for ever
+    instead of failing)."""
     from engine.scenario import scenario_grid
 
+    if ours is not None:
+        ours.close()
     timings: dict = {}
     stages = _Stages(timings, lambda ev: conn.send(("progress", ev)))
 
@@ -469,7 +489,7 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool) -> None:
             import refine.nlp  # noqa: F401 - imported while the main process works
         refiner = None
         while True:
-            kind, *payload = conn.recv()
+            kind, *payload = _receive_while_parent_lives(conn)
             if kind == "done":
                 return
             if kind == "refine":
@@ -486,8 +506,15 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool) -> None:
                                  note=_refine_note)
                 send_timings()
                 conn.send(("refined", k, res))
+    except (SystemExit, BrokenPipeError, ConnectionResetError, EOFError):
+        return  # the main process has gone: nobody to tell
     except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
         try:
             conn.send(("error", exc))
+        except (BrokenPipeError, ConnectionResetError):
+            return
         except Exception:  # noqa: BLE001 - unpicklable: say what it was
-            conn.send(("error", HelperError(f"{type(exc).__name__}: {exc}")))
+            try:
+                conn.send(("error", HelperError(f"{type(exc).__name__}: {exc}")))
+            except OSError:
+                return

@@ -199,6 +199,9 @@ PLANNER_SPEC = {
     "seed_from_reference": Spec("boolean", "start one DE member from the reference route"),
     "time_stride": Spec("integer", "the search times each path on chords of this many "
                                    "sample steps", lo=1, hi=64),
+    "auto_control_points": Spec("boolean", "raise control_points until the spline fits the "
+                                           "seed route within the tolerance (never lowers "
+                                           "them)"),
 }
 for _k in list(PLANNER_SPEC):
     PLANNER_SPEC[_k] = replace(PLANNER_SPEC[_k], default=getattr(_PL, _k))
