@@ -391,10 +391,6 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
-
-
 # --- appended for issue 11 (chart -> grid never gives land to the water) ---------------
 # Coasts the chart stage was never tuned on, and an "islets" variant of each that keeps
 # every GSHHG land pixel (an island of one pixel is still an island). The block sits after
@@ -498,3 +494,10 @@ def main_held_out(argv=None) -> int:
         render(spec, args.seed, quiet=args.quiet)
         render_islets(spec, args.seed, quiet=args.quiet)
     return 0
+
+
+if __name__ == "__main__":
+    # `--held-out` renders HELD_OUT_CHARTS (main_held_out); otherwise CHARTS
+    if "--held-out" in sys.argv[1:]:
+        sys.exit(main_held_out([a for a in sys.argv[1:] if a != "--held-out"]))
+    sys.exit(main())
