@@ -1,9 +1,13 @@
 """The ocean current: Lamb vortices (Garau et al.) and the sampled field everything uses.
 
 Downstream code (the evaluator, the DE fitness kernel, the refinement, the reports) sees
-only a :class:`CurrentField`: a horizontal, time-invariant current sampled on a regular
-grid and interpolated bilinearly (docs/model.md, "Current"). A field built from vortices,
-a uniform one, or a gridded one read from a file are all the same object.
+only a :class:`CurrentField`: a horizontal current sampled on a regular grid and
+interpolated bilinearly (docs/model.md, "Current"). A field built from vortices, a uniform
+one, or a gridded one read from a file are all the same object. A forecast
+(``ocean.read_forecast``) adds a time and a depth axis (:meth:`CurrentField.from_table`):
+the field is then trilinear in (x, y, t) and linear in depth, clamped at the edges of every
+axis; ``u_north``/``v_east`` stay the (nx, ny) layer at the departure (t = 0) and the top
+depth, and ``u_table``/``v_table`` hold the whole (nt, nz, nx, ny) forecast.
 
 Frame: NED metres, x north, y east (docs/model.md). Velocities in m/s as (u_north, v_east).
 
@@ -143,6 +147,21 @@ def lamb_velocity_taichi(xy, vortices) -> np.ndarray:
     return out.reshape(shape + (2,))
 
 
+def axis_weights(nodes: np.ndarray, q) -> tuple[np.ndarray, np.ndarray]:
+    """Lower node index k and weight w of the linear interpolation at ``q`` on ascending
+    ``nodes`` (n,): q clamped to [nodes[0], nodes[-1]], k the last node <= q (at most n-2),
+    w = (q - nodes[k]) / (nodes[k+1] - nodes[k]); a single node gives k = 0, w = 0."""
+    q = np.asarray(q, dtype=float)
+    nodes = np.asarray(nodes, dtype=float)
+    n = nodes.size
+    if n == 1:
+        return np.zeros(q.shape, dtype=np.int64), np.zeros(q.shape)
+    qc = np.clip(q, nodes[0], nodes[-1])
+    k = np.clip(np.searchsorted(nodes, qc, side="right") - 1, 0, n - 2)
+    w = (qc - nodes[k]) / (nodes[k + 1] - nodes[k])
+    return k, w
+
+
 @dataclass(frozen=True, eq=False)
 class CurrentField:
     """A horizontal current sampled on a regular grid (docs/model.md, "Current").
@@ -163,6 +182,10 @@ class CurrentField:
     dy: float
     u_north: np.ndarray
     v_east: np.ndarray
+    times_s: np.ndarray | None = None
+    depths_m: np.ndarray | None = None
+    u_table: np.ndarray | None = None
+    v_table: np.ndarray | None = None
 
     def __post_init__(self):
         u = np.ascontiguousarray(np.asarray(self.u_north, dtype=float))
@@ -184,6 +207,125 @@ class CurrentField:
         v.setflags(write=False)
         object.__setattr__(self, "u_north", u)
         object.__setattr__(self, "v_east", v)
+        if self.u_table is None and self.v_table is None:
+            if self.times_s is not None or self.depths_m is not None:
+                raise ValueError("times_s/depths_m need u_table and v_table")
+            return
+        ut = np.ascontiguousarray(np.asarray(self.u_table, dtype=float))
+        vt = np.ascontiguousarray(np.asarray(self.v_table, dtype=float))
+        ts = np.ascontiguousarray(np.asarray(self.times_s, dtype=float).reshape(-1))
+        zs = np.ascontiguousarray(np.asarray(self.depths_m, dtype=float).reshape(-1))
+        if ut.ndim != 4 or vt.shape != ut.shape or ut.shape[2:] != u.shape:
+            raise ValueError(f"u_table/v_table must be equal (nt, nz, {u.shape[0]}, "
+                             f"{u.shape[1]}) arrays, got {ut.shape} and {vt.shape}")
+        if ut.shape[:2] != (ts.size, zs.size):
+            raise ValueError(f"current table shape {ut.shape} does not match {ts.size} times "
+                             f"and {zs.size} depths")
+        if not (np.isfinite(ut).all() and np.isfinite(vt).all()
+                and np.isfinite(ts).all() and np.isfinite(zs).all()):
+            raise ValueError("current table holds non-finite values")
+        for name, a in (("times_s", ts), ("depths_m", zs)):
+            if a.size > 1 and not np.all(np.diff(a) > 0):
+                raise ValueError(f"current {name} must be strictly ascending")
+        for name, a in (("u_table", ut), ("v_table", vt), ("times_s", ts), ("depths_m", zs)):
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def from_table(cls, x0, y0, dx, dy, u_table, v_table, times_s, depths_m
+                   ) -> "CurrentField":
+        """A current varying in time and depth: ``u_table``/``v_table`` (nt, nz, nx, ny)
+        m/s at ``times_s`` (nt,) seconds from the departure and ``depths_m`` (nz,) metres,
+        both ascending (maybe uneven). A table of one time and one depth gives the plain
+        steady field."""
+        u_table = np.asarray(u_table, dtype=float)
+        v_table = np.asarray(v_table, dtype=float)
+        times_s = np.asarray(times_s, dtype=float).reshape(-1)
+        depths_m = np.asarray(depths_m, dtype=float).reshape(-1)
+        if u_table.ndim != 4:
+            raise ValueError(f"u_table must be (nt, nz, nx, ny), got shape {u_table.shape}")
+        if u_table.shape[:2] == (1, 1):
+            return cls(x0, y0, dx, dy, u_table[0, 0], v_table[0, 0])
+        tmp = cls(x0, y0, dx, dy, u_table[0, 0], v_table[0, 0], times_s, depths_m,
+                  u_table, v_table)
+        u0, v0 = tmp.layer(0.0, None)
+        return cls(x0, y0, dx, dy, u0, v0, times_s, depths_m, u_table, v_table)
+
+    # --- time and depth -------------------------------------------------------------------
+    @property
+    def steady(self) -> bool:
+        """True when the field does not change in time."""
+        return self.times_s is None or self.times_s.size == 1
+
+    @property
+    def layered(self) -> bool:
+        """True when the field changes with depth."""
+        return self.depths_m is not None and self.depths_m.size > 1
+
+    @property
+    def varying(self) -> bool:
+        """True when the field changes in time or depth (a forecast table)."""
+        return not self.steady or self.layered
+
+    @property
+    def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(times_s (nt,), depths_m (nz,), u (nt, nz, nx, ny), v): the whole field; a
+        steady field is one time (0) and one depth (0)."""
+        if self.u_table is None:
+            return (np.zeros(1), np.zeros(1), self.u_north[None, None],
+                    self.v_east[None, None])
+        return self.times_s, self.depths_m, self.u_table, self.v_table
+
+    @property
+    def last_time_s(self) -> float:
+        """Seconds from the departure of the table's last record (0 when steady); later
+        times hold it."""
+        return 0.0 if self.steady else float(self.times_s[-1])
+
+    def layer(self, t=0.0, z=None) -> tuple[np.ndarray, np.ndarray]:
+        """(u_north, v_east), each (nx, ny), at time ``t`` (s) and depth ``z`` (m; None:
+        the top layer): linear in each between records/layers, clamped."""
+        ts, zs, ut, vt = self.table
+        kt, wt = axis_weights(ts, 0.0 if t is None else float(t))
+        kz, wz = axis_weights(zs, zs[0] if z is None else float(z))
+        kt, wt, kz, wz = int(kt), float(wt), int(kz), float(wz)
+        kt1, kz1 = min(kt + 1, ts.size - 1), min(kz + 1, zs.size - 1)
+        out = []
+        for f in (ut, vt):
+            early = f[kt, kz] + wz * (f[kt, kz1] - f[kt, kz])
+            late = f[kt1, kz] + wz * (f[kt1, kz1] - f[kt1, kz])
+            out.append(early + wt * (late - early))
+        return out[0], out[1]
+
+    def at(self, t=0.0, z=None) -> "CurrentField":
+        """The steady field frozen at time ``t`` and depth ``z`` (None: the top layer)."""
+        if not self.varying:
+            return self
+        u, v = self.layer(t, z)
+        return CurrentField(self.x0, self.y0, self.dx, self.dy, u, v)
+
+    def at_depth(self, z: float) -> "CurrentField":
+        """The field with its depth fixed at ``z`` (one layer for the whole plan), still
+        varying in time."""
+        if not self.layered:
+            return self
+        ts, zs, ut, vt = self.table
+        kz, wz = axis_weights(zs, float(z))
+        kz, wz = int(kz), float(wz)
+        kz1 = min(kz + 1, zs.size - 1)
+        u = ut[:, kz] + wz * (ut[:, kz1] - ut[:, kz])
+        v = vt[:, kz] + wz * (vt[:, kz1] - vt[:, kz])
+        return CurrentField.from_table(self.x0, self.y0, self.dx, self.dy, u[:, None],
+                                       v[:, None], ts, np.array([float(z)]))
+
+    def shifted(self, dt_s: float) -> "CurrentField":
+        """The same forecast for a departure ``dt_s`` seconds later (its time axis moved
+        back by dt_s); steady fields are returned as they are."""
+        if self.steady:
+            return self
+        ts, zs, ut, vt = self.table
+        return CurrentField.from_table(self.x0, self.y0, self.dx, self.dy, ut, vt,
+                                       ts - float(dt_s), zs)
 
     # --- constructors -----------------------------------------------------------------
     @staticmethod
@@ -248,7 +390,10 @@ class CurrentField:
 
     @property
     def max_speed(self) -> float:
-        """Largest speed at any node (m/s); bilinear interpolation never exceeds it."""
+        """Largest speed at any node, time and depth (m/s); interpolation never exceeds
+        it."""
+        if self.u_table is not None:
+            return float(np.hypot(self.u_table, self.v_table).max())
         return float(self.speed.max())
 
     def sample(self, xy, z=None, t=None) -> np.ndarray:
@@ -259,31 +404,57 @@ class CurrentField:
         This is the one lookup every NumPy caller uses (the kernel's ``current_at`` and
         the refinement's interpolant mirror it). ``z`` (depth, m) and ``t`` (s from
         departure), broadcastable to ``xy``'s leading shape, are where and when the
-        current is wanted; this field is steady and the same at every depth, so it does
-        not read them (None is fine).
+        current is wanted; a steady, depth-uniform field does not read them (None is
+        fine; None means t = 0 and the top layer).
 
         Index arithmetic (mirrored by the kernels): fi = clip((x - x0)/dx, 0, nx - 1),
         i0 = min(floor(fi), max(nx - 2, 0)), i1 = min(i0 + 1, nx - 1), ti = fi - i0; the
-        same along y.
+        same along y. Time and depth (a forecast table): :func:`axis_weights` on
+        ``times_s`` and ``depths_m`` (clamped), the value the product of the weights of
+        the 16 corners: trilinear in (x, y, t), linear in z.
         """
         xy = np.asarray(xy, dtype=float)
-        return self._bilinear(xy[..., 0], xy[..., 1])
+        if not self.varying:
+            return self._bilinear(xy[..., 0], xy[..., 1])
+        shape = xy.shape[:-1]
+        ts, zs, ut, vt = self.table
+        t = np.broadcast_to(np.asarray(0.0 if t is None else t, dtype=float), shape)
+        z = np.broadcast_to(np.asarray(zs[0] if z is None else z, dtype=float), shape)
+        kt, wt = axis_weights(ts, t)
+        kz, wz = axis_weights(zs, z)
+        kt1 = np.minimum(kt + 1, ts.size - 1)
+        kz1 = np.minimum(kz + 1, zs.size - 1)
+        i0, i1, a, j0, j1, b = self._weights(xy[..., 0], xy[..., 1])
+        out = np.zeros(shape + (2,))
+        for k, f in enumerate((ut, vt)):
+            acc = np.zeros(shape)
+            for tk, wtk in ((kt, 1 - wt), (kt1, wt)):
+                for zk, wzk in ((kz, 1 - wz), (kz1, wz)):
+                    acc += wtk * wzk * ((1 - a) * (1 - b) * f[tk, zk, i0, j0]
+                                        + (1 - a) * b * f[tk, zk, i0, j1]
+                                        + a * (1 - b) * f[tk, zk, i1, j0]
+                                        + a * b * f[tk, zk, i1, j1])
+            out[..., k] = acc
+        return out
 
-    def _bilinear(self, x, y) -> np.ndarray:
-        """Bilinear, clamped values of both components at x, y (same shape): (..., 2)."""
+    def _weights(self, x, y):
+        """The clamped bilinear indices and weights (i0, i1, a, j0, j1, b) at x, y."""
         nx, ny = self.shape
         fi = np.clip((x - self.x0) / self.dx, 0.0, nx - 1.0)
         fj = np.clip((y - self.y0) / self.dy, 0.0, ny - 1.0)
         i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
         j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
-        i1 = np.minimum(i0 + 1, nx - 1)
-        j1 = np.minimum(j0 + 1, ny - 1)
-        ti, tj = fi - i0, fj - j0
+        return (i0, np.minimum(i0 + 1, nx - 1), fi - i0, j0, np.minimum(j0 + 1, ny - 1),
+                fj - j0)
+
+    def _bilinear(self, x, y) -> np.ndarray:
+        """Bilinear, clamped values of both components at x, y (same shape): (..., 2)."""
+        i0, i1, ti, j0, j1, tj = self._weights(x, y)
         w00 = (1 - ti) * (1 - tj)
         w01 = (1 - ti) * tj
         w10 = ti * (1 - tj)
         w11 = ti * tj
-        out = np.empty(np.broadcast_shapes(np.shape(fi), np.shape(fj)) + (2,))
+        out = np.empty(np.broadcast_shapes(np.shape(ti), np.shape(tj)) + (2,))
         for k, f in enumerate((self.u_north, self.v_east)):
             out[..., k] = (w00 * f[i0, j0] + w01 * f[i0, j1] + w10 * f[i1, j0]
                            + w11 * f[i1, j1])

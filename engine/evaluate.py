@@ -136,7 +136,10 @@ def segment_kinematics(xyz, current, V) -> dict:
     Returns a dict with L, e (..., 3), c (..., 2) (current at the midpoints), s, flyable,
     dt, psi, theta, u, v, w. A zero-length segment takes its direction from the kept
     heading (and theta = 0) and has dt = 0. The current is looked up at each segment's
-    midpoint (x, y, z); the field is steady, so no time is needed (``CurrentField.sample``).
+    midpoint (x, y, z) (``CurrentField.sample``), at the time the vehicle enters the
+    segment: for a field that varies in time the segments are timed in order along the
+    path (t_0 = 0, t_{k+1} = t_k + dt_k; docs/model.md, "Time- and depth-varying
+    current"); a steady field needs no time.
     """
     xyz = np.asarray(xyz, dtype=float)
     d = np.diff(xyz, axis=-2)
@@ -150,8 +153,17 @@ def segment_kinematics(xyz, current, V) -> dict:
         e = np.where(pos, d / np.where(pos, L[..., None], 1.0),
                      np.stack([cp * ct, sp * ct, -st], axis=-1))
     mid = 0.5 * (xyz[..., 1:, :] + xyz[..., :-1, :])
-    c = (current.sample(mid[..., :2], z=mid[..., 2]) if current is not None
-         else np.zeros(mid.shape[:-1] + (2,)))
+    if current is None:
+        c = np.zeros(mid.shape[:-1] + (2,))
+    elif getattr(current, "steady", True):
+        c = current.sample(mid[..., :2], z=mid[..., 2])
+    else:  # the time of passage is known only in order along the path
+        c = np.empty(mid.shape[:-1] + (2,))
+        t = np.zeros(mid.shape[:-2])
+        for k in range(mid.shape[-2]):
+            c[..., k, :] = current.sample(mid[..., k, :2], z=mid[..., k, 2], t=t)
+            s_k, _ = ground_speed(e[..., k, :], c[..., k, :], V)
+            t = t + L[..., k] / s_k
     s, flyable = ground_speed(e, c, V)
     dt = L / s
     u, v, w = body_velocities_cs(cp, sp, ct, st, s, e, c)

@@ -148,7 +148,8 @@ def _clearance_table(grid) -> tuple[np.ndarray, float, float]:
 
 def world_parameters(world) -> dict:
     """The world as the kernel reads it (``engine.kernel``): float parameters ``fp``
-    (N_FP,), the clearance (H, W) north-up, the current's nodes (nx, ny, 2) and the
+    (N_FP + nt + nz: the current's time and depth axes last), the clearance (H, W)
+    north-up, the current's nodes (nt nz nx, ny, 2) and the
     obstacle tables (n_obs, n_t, 3), static (constant) rows first, as float64 arrays;
     ``order`` (n_obs,): the world's obstacle index of each kernel row; the integer sizes
     (dict). Shapes are padded to one obstacle where there is none."""
@@ -200,12 +201,17 @@ def world_parameters(world) -> dict:
         growth = max(float(np.diff(r).max(initial=0.0)), 0.0) / obs.dt_s
         speed = max(speed, float(v + growth))
     fp[K.FP.OBS_SPEED] = speed * (1 + 1e-9) + 1e-12
-    current = np.ascontiguousarray(np.stack([cur.u_north, cur.v_east], axis=-1),
+    # the current's nodes, time- and depth-major (kernel rows (kt nz + kz) nx + i); its
+    # time and depth axes after the N_FP parameters
+    times, depths, ut, vt = cur.table if hasattr(cur, "table") else (
+        np.zeros(1), np.zeros(1), cur.u_north[None, None], cur.v_east[None, None])
+    nt, nz, nx, ny = ut.shape
+    current = np.ascontiguousarray(np.stack([ut, vt], axis=-1).reshape(nt * nz * nx, ny, 2),
                                    dtype=np.float64)
+    fp = np.concatenate([fp, np.asarray(times, float), np.asarray(depths, float)])
     H, W = grid.shape
-    nx, ny = cur.shape
     sizes = {"H": H, "W": W, "NX": nx, "NY": ny, "N_OBS": n_obs,
-             "N_STATIC": int(const.sum()), "N_T": n_t}
+             "N_STATIC": int(const.sum()), "N_T": n_t, "CNT": nt, "CNZ": nz}
     return {"fp": fp, "clr": clr, "cur": current, "otab": otab, "order": order,
             "sizes": sizes}
 

@@ -66,10 +66,11 @@ FP = _Layout("V", "SLOW_V", "CLR_X0", "INV_RES", "KX", "KY", "KMAX", "LAND_SKIP"
 """Float parameters; from ``LIMITS`` on, (lower, upper, weight) of every table row."""
 
 IP = _Layout("S", "K", "M", "N_CHORDS", "BAND", "H", "W", "NX", "NY", "N_OBS", "N_STATIC",
-             "N_T")
+             "N_T", "CNT", "CNZ")
 """Integer parameters: samples, control points, samples per timed chord, chords, chart
 rows/cols, current nodes along x/y, obstacles (the static ones first in the table),
-obstacle table times."""
+obstacle table times, the current's times and depths (1 and 1: steady, depth-uniform; the
+axes then follow the N_FP float parameters in ``fp``: times, then depths)."""
 
 N_FP = FP.LIMITS + 3 * len(C.CONSTRAINTS)
 
@@ -121,7 +122,8 @@ def population_cost_kernel():
       :func:`engine.fitness.path_parameters`);
     * reach (n_chords, wr), rfirst (n_chords,): the banded chord-reach weights;
     * clr (H, W): the clearance field, row i ascending north (node x = (i + 0.5) res);
-    * cur (nx, ny) of (u_north, v_east) vectors: the current's nodes;
+    * cur (nt nz nx, ny) of (u_north, v_east) vectors: the current's nodes, time- and
+      depth-major (a steady, depth-uniform field: (nx, ny));
     * otab (n_obs, n_t, 3): obstacle x, y, R at t_k = k dt, the static (constant) rows
       first (``ip[IP.N_STATIC]`` of them);
     * legs (P, K): scratch (each member's control-polygon legs |dx| + |dy|);
@@ -181,13 +183,54 @@ def _build():
         return lerp2(clr[i0, j0], clr[i0, j1], clr[i1, j0], clr[i1, j1], a, b)
 
     @ti.func
+    def axis_at(fp: tmpl, base, n, q):
+        """Linear interpolation on the ascending nodes fp[base .. base + n - 1] at q, as
+        engine.current.axis_weights: q clamped to the first/last node, k the last node
+        <= q (at most n - 2, by bisection), weight w of node k + 1; one node: (0, 0, 0)."""
+        k = 0
+        w = 0.0
+        if n > 1:
+            qc = ti.min(ti.max(q, fp[base]), fp[base + n - 1])
+            lo, hi = 0, n - 2
+            while lo < hi:
+                mid = (lo + hi + 1) // 2
+                if fp[base + mid] <= qc:
+                    lo = mid
+                else:
+                    hi = mid - 1
+            k = lo
+            w = (qc - fp[base + k]) / (fp[base + k + 1] - fp[base + k])
+        return k, ti.min(k + 1, n - 1), w
+
+    @ti.func
     def current_at(cur: tmpl, fp: tmpl, ip: tmpl, x, y, z, t):
         """The current (u_north, v_east) at (x, y), depth z, time t, as
-        CurrentField.sample: bilinear in x, y, clamped; the field is steady and the same
-        at every depth, so z and t are not read."""
+        CurrentField.sample: bilinear in x, y, clamped; for a forecast table (more than
+        one time or depth: ``ip[IP.CNT]``, ``ip[IP.CNZ]``, the axes in ``fp`` after
+        N_FP) linear in t and in z between the four bilinear layers around (t, z)
+        (trilinear in x, y, t, linear in depth). ``cur`` rows are (time, depth, x)
+        flattened: row (kt nz + kz) nx + i."""
         i0, i1, a = cell(x, fp[FP.CUR_X0], fp[FP.INV_CDX], ip[IP.NX])
         j0, j1, b = cell(y, fp[FP.CUR_Y0], fp[FP.INV_CDY], ip[IP.NY])
-        c = lerp2(cur[i0, j0], cur[i0, j1], cur[i1, j0], cur[i1, j1], a, b)  # (2,) vectors
+        nt, nz = ip[IP.CNT], ip[IP.CNZ]
+        c = ti.Vector([0.0, 0.0], dt=f64)
+        if nt == 1 and nz == 1:
+            c = lerp2(cur[i0, j0], cur[i0, j1], cur[i1, j0], cur[i1, j1], a, b)  # (2,) vectors
+        else:
+            nx = ip[IP.NX]
+            k0, k1, wt = axis_at(fp, N_FP, nt, t)
+            z0, z1, wz = axis_at(fp, N_FP + nt, nz, z)
+            r00, r01 = (k0 * nz + z0) * nx, (k0 * nz + z1) * nx
+            r10, r11 = (k1 * nz + z0) * nx, (k1 * nz + z1) * nx
+            c00 = lerp2(cur[r00 + i0, j0], cur[r00 + i0, j1], cur[r00 + i1, j0],
+                        cur[r00 + i1, j1], a, b)
+            c01 = lerp2(cur[r01 + i0, j0], cur[r01 + i0, j1], cur[r01 + i1, j0],
+                        cur[r01 + i1, j1], a, b)
+            c10 = lerp2(cur[r10 + i0, j0], cur[r10 + i0, j1], cur[r10 + i1, j0],
+                        cur[r10 + i1, j1], a, b)
+            c11 = lerp2(cur[r11 + i0, j0], cur[r11 + i0, j1], cur[r11 + i1, j0],
+                        cur[r11 + i1, j1], a, b)
+            c = lerp2(c00, c01, c10, c11, wt, wz)
         return c[0], c[1]
 
     vec3 = ti.types.vector(3, f64)
@@ -567,9 +610,9 @@ def _dummy_args(serial: bool = True):
     P, K, S = 2, 4, 5
     ip = np.zeros(IP.size, dtype=np.int32)
     for name, v in dict(S=S, K=K, M=4, N_CHORDS=1, BAND=4, H=2, W=2, NX=2, NY=2, N_OBS=0,
-                        N_STATIC=0, N_T=1).items():
+                        N_STATIC=0, N_T=1, CNT=1, CNZ=1).items():
         ip[getattr(IP, name)] = v
-    fp = np.zeros(N_FP)
+    fp = np.zeros(N_FP + 2)
     fp[FP.V] = fp[FP.INV_RES] = fp[FP.INV_CDX] = fp[FP.INV_CDY] = fp[FP.INV_ODT] = 1.0
     fp[FP.TOP_SPEED] = 1.0
     basis = np.zeros((S, BAND_MAX))

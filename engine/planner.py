@@ -150,8 +150,11 @@ def current_gradient_bound(current) -> float:
     def axis(f, h, ax):
         return float(np.abs(np.diff(f, axis=ax)).max(initial=0.0)) / h
 
-    gu = np.hypot(axis(current.u_north, current.dx, 0), axis(current.u_north, current.dy, 1))
-    gv = np.hypot(axis(current.v_east, current.dx, 0), axis(current.v_east, current.dy, 1))
+    # every time and depth of a forecast (CurrentField.table)
+    _, _, u, v = current.table if hasattr(current, "table") else (
+        None, None, current.u_north, current.v_east)
+    gu = np.hypot(axis(u, current.dx, -2), axis(u, current.dy, -1))
+    gv = np.hypot(axis(v, current.dx, -2), axis(v, current.dy, -1))
     return float(np.hypot(gu, gv))
 
 

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engine.current import CurrentField
+from engine.current import CurrentField, axis_weights
 from maps.errors import InputError
 from ocean.errors import DataFileError
 from ocean.regrid import NearestFill, cut_for_points, fail, find_latlon_dims, open_netcdf
@@ -293,20 +293,6 @@ def _layout(ds, east, north, path) -> _Layout:
 
 
 # --- the result --------------------------------------------------------------------------
-def axis_weights(nodes: np.ndarray, q) -> tuple[np.ndarray, np.ndarray]:
-    """Lower node index k and weight w of the linear interpolation at ``q`` on ascending
-    ``nodes`` (n,): q clamped to [nodes[0], nodes[-1]], k the last node <= q (at most n-2),
-    w = (q - nodes[k]) / (nodes[k+1] - nodes[k]); a single node gives k = 0, w = 0."""
-    q = np.asarray(q, dtype=float)
-    n = nodes.size
-    if n == 1:
-        return np.zeros(q.shape, dtype=np.int64), np.zeros(q.shape)
-    qc = np.clip(q, nodes[0], nodes[-1])
-    k = np.clip(np.searchsorted(nodes, qc, side="right") - 1, 0, n - 2)
-    w = (qc - nodes[k]) / (nodes[k + 1] - nodes[k])
-    return k, w
-
-
 @dataclass(frozen=True, eq=False)
 class Forecast:
     """A current forecast on a node grid in the chart's NED frame.
@@ -487,6 +473,15 @@ class Forecast:
         u, v = self.layer(t, z)
         return CurrentField(self.x0, self.y0, self.dx, self.dy, u, v)
 
+    def to_field(self, depth=None) -> CurrentField:
+        """The whole forecast as the engine's current: a ``CurrentField`` varying in time
+        and depth (``CurrentField.from_table``; the same rule as :meth:`sample`).
+        ``depth`` None: every layer (the current at the vehicle's depth along the path);
+        a number: that one layer for the whole plan."""
+        field = CurrentField.from_table(self.x0, self.y0, self.dx, self.dy, self.u_north,
+                                        self.v_east, self.times_s, self.depths_m)
+        return field if depth is None else field.at_depth(float(depth))
+
     def metadata(self) -> dict:
         """What a mission file records about the forecast (no arrays)."""
         return {"file": self.source, "variables": dict(self.variables),
@@ -500,6 +495,18 @@ class Forecast:
 
 
 # --- the reader ----------------------------------------------------------------------------
+def convergence_deg(grid, xy) -> np.ndarray:
+    """Angle (degrees, clockwise) from true north to the chart's +x axis at the points
+    ``xy`` (..., 2): the meridian convergence of a projected chart
+    (``maps.georef.ChartFrame.convergence_deg``), 0 on a lon/lat chart or a tangent-plane
+    georeference (whose x axis is true north)."""
+    conv = getattr(grid.georef, "convergence_deg", None)
+    xy = np.asarray(xy, dtype=float)
+    if conv is None:
+        return np.zeros(xy.shape[:-1])
+    return np.asarray(conv(xy), dtype=float)
+
+
 def _node_axis(extent_m: float, spacing_m: float, res_m: float) -> tuple[int, float]:
     """(n, d): n >= 2 nodes from 0 to extent_m with spacing d <= spacing_m (>= res_m)."""
     spacing = max(float(spacing_m), float(res_m))
@@ -654,8 +661,17 @@ def read_forecast(path, grid, variables=None, depart=None, *,
                     vn_[k, z] = vn_[k, src]
 
         # onto the nodes
-        u_north = cut.interpolate(vn_).reshape(nt, nz, nx, ny)
-        v_east = cut.interpolate(ue).reshape(nt, nz, nx, ny)
+        to_north = cut.interpolate(vn_).reshape(nt, nz, nx, ny)
+        to_east = cut.interpolate(ue).reshape(nt, nz, nx, ny)
+        # the chart's x axis is grid north on a projected chart: turn (north, east) into
+        # the frame's (x, y) by minus the meridian convergence at each node
+        gamma = convergence_deg(grid, node_xy)
+        if np.any(gamma != 0.0):
+            cg, sg = np.cos(np.radians(gamma)), np.sin(np.radians(gamma))
+            u_north = to_north * cg + to_east * sg
+            v_east = -to_north * sg + to_east * cg
+        else:
+            u_north, v_east = to_north, to_east
 
         enc = ve.encoding
         time_units = None if lay.time is None else ds[lay.time].encoding.get(
@@ -674,6 +690,7 @@ def read_forecast(path, grid, variables=None, depart=None, *,
             "file_spacing_m": [round(cut.spacing_m[0], 3), round(cut.spacing_m[1], 3)],
             "filled_cells": n_filled,
             "records_before_departure_dropped": k0,
+            "convergence_deg": [round(float(gamma.min()), 6), round(float(gamma.max()), 6)],
         }
         return Forecast(
             source=path, x0=0.0, y0=0.0, dx=dx, dy=dy, times_s=times_s, depths_m=depths,
@@ -684,5 +701,5 @@ def read_forecast(path, grid, variables=None, depart=None, *,
             layout=layout)
 
 
-__all__ = ["Forecast", "read_forecast", "axis_weights", "velocity_factor", "parse_utc",
+__all__ = ["Forecast", "read_forecast", "axis_weights", "convergence_deg", "velocity_factor", "parse_utc",
            "format_utc", "find_velocity", "DataFileError", "STANDARD_NAMES", "COMMON_NAMES"]
