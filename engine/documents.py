@@ -73,8 +73,10 @@ def jsonable(obj):
     return obj
 
 
-def waypoints_from_evaluation(ev) -> list[dict]:
-    """Timed waypoints {t, x, y, z, psi, theta (deg), u, v, w} from a PathEvaluation.
+def waypoints_from_evaluation(ev, depart: str | None = None) -> list[dict]:
+    """Timed waypoints {t, x, y, z, psi, theta (deg), u, v, w} from a PathEvaluation;
+    with a departure time ``depart`` (UTC ISO string) each also has "utc", its absolute
+    time (ISO 8601, UTC, to the millisecond) beside ``t``.
 
     Segment quantities (psi, theta, u, v, w) are given at the vertex that starts the
     segment; the last vertex repeats the last segment's values.
@@ -88,14 +90,46 @@ def waypoints_from_evaluation(ev) -> list[dict]:
 
     psi, theta = np.degrees(per_vertex(ev.psi)), np.degrees(per_vertex(ev.theta))
     u, v, w = per_vertex(ev.u), per_vertex(ev.v), per_vertex(ev.w)
-    return [{"t": round(float(ev.t[k]), 3), "x": round(float(xyz[k, 0]), 3),
-             "y": round(float(xyz[k, 1]), 3), "z": round(float(xyz[k, 2]), 3),
-             "psi": round(float(psi[k]) % 360.0, 3), "theta": round(float(theta[k]), 3),
-             "u": round(float(u[k]), 4), "v": round(float(v[k]), 4),
-             "w": round(float(w[k]), 4)} for k in range(n)]
+    out = [{"t": round(float(ev.t[k]), 3), "x": round(float(xyz[k, 0]), 3),
+            "y": round(float(xyz[k, 1]), 3), "z": round(float(xyz[k, 2]), 3),
+            "psi": round(float(psi[k]) % 360.0, 3), "theta": round(float(theta[k]), 3),
+            "u": round(float(u[k]), 4), "v": round(float(v[k]), 4),
+            "w": round(float(w[k]), 4)} for k in range(n)]
+    if depart is not None:
+        from engine.utc import utc_after
+
+        for wp, utc in zip(out, utc_after(depart, np.asarray(ev.t, float))):
+            wp["utc"] = utc
+    return out
 
 
-def goal_document(g, check=None, exports=None) -> dict:
+def current_document(world, goals) -> dict:
+    """path.json's "current" section: where the current came from, the departure, and
+    for a forecast file: the file, its variables, the depth rule and whether a goal's
+    mission outlasts the file (then it flew the file's last record from its end on)."""
+    fc = getattr(world, "forecast", None)
+    depart = getattr(world, "depart", None)
+    cur = world.current
+    doc = {"source": "forecast file" if fc is not None else "scenario", "depart": depart,
+           "varies_in_time": not getattr(cur, "steady", True),
+           "varies_with_depth": bool(getattr(cur, "layered", False))}
+    if fc is not None:
+        last = float(fc["last_time_s"])
+        outlast = [int(g.index) for g in goals
+                   if not fc["steady"] and g.travel_time_s > last]
+        doc.update({"file": fc["file"], "variables": fc["variables"],
+                    "standard_names": fc["standard_names"], "depth": fc["depth"],
+                    "file_time_range": fc["file_time_range"], "last_time_s": last,
+                    "outlasts_file": outlast,
+                    "note": (f"goal(s) {outlast} arrive after the file's last record "
+                             f"({fc['file_time_range'][1]}); from then on the last record's "
+                             "current is held") if outlast else None,
+                    "nodes": fc["nodes"], "depths_m": fc["depths_m"],
+                    "layout": fc["layout"]})
+    return doc
+
+
+def goal_document(g, check=None, exports=None, depart=None) -> dict:
     """path.json's entry for one goal (an ``engine.mission.GoalResult``); ``check``: its
     final check (an object with ``feasible`` and ``summary()``), whose verdict is then the
     goal's "feasible"; ``exports``: {file: summary} of what was exported for it."""
@@ -139,7 +173,7 @@ def goal_document(g, check=None, exports=None) -> dict:
             "violations_after": refine.max_violation_after,
             "control_points": np.asarray(refine.ctrl).tolist(),
         },
-        "waypoints": waypoints_from_evaluation(ev),
+        "waypoints": waypoints_from_evaluation(ev, depart),
     }
 
 
@@ -167,8 +201,10 @@ def mission_document(mission, files=(), *, checks=None, exports=None, manifest=N
         },
         "scenario": mission.resolved,
         "backend": mission.backend,
+        "current": current_document(mission.world, mission.goals),
         "goals": [goal_document(g, None if checks is None else checks[g.index],
-                                None if exports is None else exports.get(g.index, {}))
+                                None if exports is None else exports.get(g.index, {}),
+                                getattr(mission.world, "depart", None))
                   for g in mission.goals],
         "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
         "files": list(files),

@@ -57,7 +57,8 @@ CLOSED_LOOP_KEYS = ("uncertainty", "sensor", "replan", "simulation")
 """Top-level sections read by the closed-loop tools (sim.config, tools/campaign.py,
 docs/closed_loop.md); the planner keeps them as given and otherwise ignores them."""
 TOP_KEYS = ("chart", "start", "goal", "goals", "vehicle", "current", "obstacles", "planner",
-            "weights", "name", "description", "positions_latlon", *CLOSED_LOOP_KEYS)
+            "weights", "name", "description", "positions_latlon", "depart",
+            *CLOSED_LOOP_KEYS)
 
 # --- the resource budget and physical bounds (docs/scenario.md, "Limits") -----------------
 LIMITS = {
@@ -359,6 +360,11 @@ class Scenario:
         vortices: explicit Lamb vortices (may be empty).
         current_uniform: (u_north, v_east) m/s of a uniform current, or None.
         current_random: settings of random vortices, or None.
+        current_file: a forecast file (issue 12): {"file": Path, "variables": {"east",
+            "north"} or None, "depth": "path" (the current at the vehicle's depth along the
+            path) or a number (one layer, m)}, or None.
+        depart: the departure time, "YYYY-MM-DDTHH:MM:SSZ" (None: the forecast's first
+            time, or unknown without a forecast).
         static, moving: explicit obstacles (or GeoPoints, until resolved).
         obstacles_random: settings of random obstacles, or None.
         k_sigma, obstacle_dt_s, horizon_s, growth_per_current: obstacle-table settings
@@ -386,6 +392,8 @@ class Scenario:
     vortices: tuple = ()
     current_uniform: tuple | None = None
     current_random: dict | None = None
+    current_file: dict | None = None
+    depart: str | None = None
     static: tuple = ()
     moving: tuple = ()
     obstacles_random: dict | None = None
@@ -451,7 +459,12 @@ class ResolvedScenario:
         out["start"] = list(sc.start)
         out["goals"] = [list(g) for g in sc.goals]
         out["vehicle"] = veh
-        if sc.current_uniform is not None:
+        if sc.current_file is not None:
+            cf = sc.current_file
+            out["current"] = {"file": str(Path(cf["file"]).resolve()), "depth": cf["depth"]}
+            if cf["variables"] is not None:
+                out["current"]["variables"] = dict(cf["variables"])
+        elif sc.current_uniform is not None:
             out["current"] = {"uniform": list(sc.current_uniform)}
         else:
             out["current"] = {"vortices": [v.to_dict() for v in self.vortices]}
@@ -463,6 +476,8 @@ class ResolvedScenario:
         if sc.obstacles_random is not None:
             obs["generated_from"] = {"random": dict(sc.obstacles_random)}
         out["obstacles"] = obs
+        if sc.depart is not None:
+            out["depart"] = sc.depart
         pl = {f.name: getattr(sc.planner, f.name) for f in fields(sc.planner)}
         pl["F"] = list(pl["F"])
         out["planner"] = pl
@@ -743,7 +758,9 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
     vehicle = _parse_vehicle(ck, data.get("vehicle", {}))
     weights = _parse_weights(ck, data.get("weights", {}))
     planner = _parse_planner(ck, data.get("planner", {}))
-    vortices, uniform, rand_cur = _parse_current(ck, data.get("current", {}))
+    vortices, uniform, rand_cur, cur_file = _parse_current(ck, data.get("current", {}),
+                                                           base_dir)
+    depart = _parse_depart(ck, data["depart"]) if "depart" in data else None
     obs = _parse_obstacles(ck, data.get("obstacles", []))
     name = data.get("name", "")
     if not isinstance(name, str):
@@ -762,7 +779,8 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
         _check_search_work(ck, planner, vehicle, start, goals)  # else once they are placed
     return Scenario(source=source, chart=chart, start=start, goals=goals, vehicle=vehicle,
                     weights=weights, planner=planner, vortices=vortices,
-                    current_uniform=uniform, current_random=rand_cur, name=name, cli=cli,
+                    current_uniform=uniform, current_random=rand_cur, current_file=cur_file,
+                    depart=depart, name=name, cli=cli,
                     positions_latlon=given, closed_loop=closed, **obs)
 
 
@@ -889,13 +907,58 @@ def _check_search_work(ck: _Checker, planner, vehicle, start, goals) -> None:
                 f"(lower planner.population or planner.iterations)")
 
 
-def _parse_current(ck: _Checker, c):
-    ck.table(c, "current", ("vortices", "random", "uniform", "generated_from"))
-    given = [k for k in ("vortices", "random", "uniform") if k in c]
+def _parse_depart(ck: _Checker, value) -> str:
+    """The departure: an ISO 8601 time (UTC; an offset is converted) -> "...Z"."""
+    from engine.utc import format_utc, parse_utc
+
+    if not isinstance(value, str):
+        ck.fail(f"depart must be an ISO 8601 UTC time such as \"2026-12-16T06:00:00Z\", got "
+                f"{ck._show(value)}")
+    try:
+        return format_utc(parse_utc(value))
+    except InputError:
+        ck.fail(f"depart {value!r} is not an ISO 8601 UTC time (e.g. 2026-12-16T06:00:00Z)")
+
+
+def _parse_current_file(ck: _Checker, c, base_dir) -> dict:
+    """The forecast-file form of the current section (issue 12, docs/scenario.md)."""
+    f = c["file"]
+    if not isinstance(f, str) or not f.strip():
+        ck.fail(f"current.file must be the path of a NetCDF forecast (relative to the "
+                f"scenario file), got {ck._show(f)}")
+    path = Path(f)
+    if not path.is_absolute():
+        path = Path(base_dir) / path
+    variables = c.get("variables")
+    if variables is not None:
+        if (not isinstance(variables, dict) or set(variables) != {"east", "north"}
+                or not all(isinstance(v, str) and v for v in variables.values())):
+            ck.fail(f"current.variables must be {{\"east\": NAME, \"north\": NAME}} (the "
+                    f"file's eastward and northward velocity), got {ck._show(variables)}")
+        variables = {"east": variables["east"], "north": variables["north"]}
+    depth = c.get("depth", "path")
+    if depth != "path":
+        if isinstance(depth, bool) or not isinstance(depth, (int, float)):
+            ck.fail(f"current.depth must be \"path\" (the vehicle's depth along the path) or "
+                    f"a depth in metres, got {ck._show(depth)}")
+        depth = ck.number(depth, "current.depth", nonneg=True, hi=LIMITS["depth_m"])
+    return {"file": path, "variables": variables, "depth": depth}
+
+
+def _parse_current(ck: _Checker, c, base_dir="."):
+    ck.table(c, "current", ("vortices", "random", "uniform", "generated_from", "file",
+                            "variables", "depth"))
+    given = [k for k in ("vortices", "random", "uniform", "file") if k in c]
     if len(given) > 1:
-        ck.fail(f"current: give one of vortices, random or uniform, not {' and '.join(given)}")
-    vortices, uniform, rand = (), None, None
-    if "vortices" in c:
+        ck.fail(f"current: give one of vortices, random, uniform or file, not "
+                f"{' and '.join(given)}")
+    for key in ("variables", "depth"):
+        if key in c and "file" not in c:
+            ck.fail(f"current.{key} belongs with current.file (a forecast file)")
+    vortices, uniform, rand, cur_file = (), None, None, None
+    if "file" in c:
+        cur_file = _parse_current_file(ck, c, base_dir)
+    elif "vortices" in c:
         vl = c["vortices"]
         if not isinstance(vl, list):
             ck.fail(f"current.vortices must be a list of {{x, y, strength, radius}}, "
@@ -911,7 +974,7 @@ def _parse_current(ck: _Checker, c):
         rand = RANDOM_CURRENT_DEFAULTS | ck.section(c["random"], "current.random",
                                                     CURRENT_RANDOM_SPEC)
         rand["radius_fraction"] = list(rand["radius_fraction"])
-    return vortices, uniform, rand
+    return vortices, uniform, rand, cur_file
 
 
 def _parse_obstacles(ck: _Checker, o) -> dict:
@@ -1216,8 +1279,24 @@ def _check_obstacle_budget(scenario: Scenario, n_obs: int, horizon: float) -> No
             f"{LIMITS['obstacle_entries']:.3g} limit")
 
 
+def forecast_current(scenario: Scenario, grid) -> tuple:
+    """The scenario's forecast file read onto the chart (``ocean.read_forecast``): (the
+    ``CurrentField``, varying in time and depth, the forecast's metadata for path.json
+    with the scenario's depth choice). Raises ``ocean.DataFileError`` (one line) for a
+    file that cannot be used."""
+    from ocean.forecast import read_forecast  # lazy: xarray is heavy
+
+    cf = scenario.current_file
+    fc = read_forecast(cf["file"], grid, cf["variables"], scenario.depart)
+    meta = fc.metadata()
+    meta["depth"] = cf["depth"]
+    field = fc.to_field(None if cf["depth"] == "path" else cf["depth"])
+    return field, meta
+
+
 def _check_current_speed(scenario: Scenario, current, grid) -> None:
-    speed = np.hypot(current.u_north, current.v_east)
+    _, _, ut, vt = current.table
+    speed = np.hypot(ut, vt).max(axis=(0, 1))
     k = int(np.argmax(speed))
     top = float(speed.flat[k])
     if top > LIMITS["speed_mps"]:
@@ -1307,7 +1386,10 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
     if resolved is None:
         resolved = resolve_scenario(scenario, grid)
     V = scenario.vehicle.speed_mps
-    if scenario.current_uniform is not None:
+    forecast = None
+    if scenario.current_file is not None:
+        current, forecast = forecast_current(scenario, grid)
+    elif scenario.current_uniform is not None:
         current = CurrentField.uniform(*scenario.current_uniform, grid)
     elif resolved.vortices:
         current = CurrentField.from_vortices(resolved.vortices, grid)
@@ -1328,7 +1410,8 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
                           dt_s=scenario.obstacle_dt_s, k_sigma=scenario.k_sigma,
                           growth_per_current=scenario.growth_per_current)
     world = World(grid=grid, current=current, obstacles=tracks, vehicle=scenario.vehicle,
-                  weights=scenario.weights)
+                  weights=scenario.weights, forecast=forecast, depart=(
+                      forecast["depart"] if forecast is not None else scenario.depart))
     check_endpoints(world, scenario.start, scenario.goals, labels=labels, error=ScenarioError)
     return world
 

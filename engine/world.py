@@ -41,6 +41,10 @@ class World:
         obstacles: obstacle tracks in time (engine.obstacles.ObstacleTracks).
         vehicle: speed and limits.
         weights: penalty weights of the cost.
+        forecast: what path.json records about a current read from a forecast file
+            (``ocean.Forecast.metadata()`` + the scenario's "depth"), or None.
+        depart: the departure time (UTC ISO string), or None when unknown; the current's
+            and the obstacles' times are seconds from it.
     """
 
     grid: OccupancyGrid
@@ -48,6 +52,8 @@ class World:
     obstacles: "object"  # engine.obstacles.ObstacleTracks
     vehicle: Vehicle = field(default_factory=Vehicle)
     weights: PenaltyWeights = field(default_factory=PenaltyWeights)
+    forecast: dict | None = None
+    depart: str | None = None
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,6 @@ the shore a water node is never blended with a made-up zero.
 
 from __future__ import annotations
 
-import datetime as _dt
 import math
 import os
 import re
@@ -45,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from engine.current import CurrentField, axis_weights
+from engine.utc import format_utc, parse_utc
 from maps.errors import InputError
 from ocean.errors import DataFileError
 from ocean.regrid import NearestFill, cut_for_points, fail, find_latlon_dims, open_netcdf
@@ -94,38 +94,6 @@ def velocity_factor(units: str):
     if length not in _LENGTH or time not in _TIME:
         return None
     return _LENGTH[length]
-
-
-def parse_utc(value) -> np.datetime64:
-    """A departure time: an ISO 8601 string ("2026-12-16T06:00:00Z", an offset such as
-    "+02:00" is converted to UTC, no offset means UTC), a ``datetime`` (naive: UTC) or a
-    ``numpy.datetime64`` (UTC) -> numpy datetime64[ns] in UTC."""
-    if isinstance(value, np.datetime64):
-        return value.astype("datetime64[ns]")
-    if isinstance(value, str):
-        text = value.strip()
-        try:
-            if re.fullmatch(r"\d{4}-\d{2}-\d{2}", text):
-                text += "T00:00:00"
-            d = _dt.datetime.fromisoformat(text.replace("Z", "+00:00").replace("z", "+00:00"))
-        except ValueError:
-            raise InputError(f"depart {value!r} is not an ISO 8601 UTC time "
-                             "(e.g. 2026-12-16T06:00:00Z)") from None
-    elif isinstance(value, _dt.datetime):
-        d = value
-    else:
-        raise InputError(f"depart must be an ISO 8601 string or a datetime, got "
-                         f"{type(value).__name__} {value!r}")
-    if d.tzinfo is not None:
-        d = d.astimezone(_dt.timezone.utc).replace(tzinfo=None)
-    return np.datetime64(d, "ns")
-
-
-def format_utc(t) -> str:
-    """numpy datetime64 (UTC) -> "YYYY-MM-DDTHH:MM:SSZ" (milliseconds when not whole)."""
-    t = np.datetime64(t, "ns")
-    unit = "s" if t == t.astype("datetime64[s]") else "ms"
-    return str(np.datetime_as_string(t, unit=unit)) + "Z"
 
 
 def _decode_times(ds, name, path) -> np.ndarray:

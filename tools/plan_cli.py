@@ -80,7 +80,8 @@ def parse_latlon_point(text: str, what: str) -> dict:
 
 
 CLI_FIELDS = {"chart.image": "IMAGE", "chart.meters_per_pixel": "--meters-per-pixel",
-              "start": "--start", "goals": "--goal", "planner.seed": "--seed"}
+              "start": "--start", "goals": "--goal", "planner.seed": "--seed",
+              "current": "--currents", "current.file": "--currents", "depart": "--depart"}
 """Scenario fields the command line may set -> the option named in their errors."""
 
 
@@ -133,6 +134,20 @@ def apply_overrides(data: dict, args) -> dict:
         if not isinstance(planner, dict):
             raise InputError("scenario field 'planner' must be an object")
         planner["seed"] = args.seed
+    currents = getattr(args, "currents", None)
+    if currents is not None:
+        if not str(currents).strip():
+            raise InputError("--currents is empty: give a NetCDF current forecast file")
+        path = Path(currents)
+        if not path.is_file():
+            raise InputError(f"--currents {currents}: no such file")
+        old = data.get("current")
+        depth = old.get("depth") if isinstance(old, dict) and "file" in old else None
+        data["current"] = {"file": str(path.resolve())}
+        if depth is not None:
+            data["current"]["depth"] = depth
+    if getattr(args, "depart", None) is not None:
+        data["depart"] = args.depart
     return data
 
 
@@ -141,7 +156,10 @@ def data_cli(args) -> dict:
     given = {"chart.image": getattr(args, "image", None),
              "chart.meters_per_pixel": getattr(args, "meters_per_pixel", None),
              "start": getattr(args, "start", None), "goals": getattr(args, "goal", None),
-             "planner.seed": getattr(args, "seed", None)}
+             "planner.seed": getattr(args, "seed", None),
+             "current": getattr(args, "currents", None),
+             "current.file": getattr(args, "currents", None),
+             "depart": getattr(args, "depart", None)}
     out = {k: CLI_FIELDS[k] for k, v in given.items() if v is not None}
     if getattr(args, "start_latlon", None) is not None:
         out["start"] = "--start-latlon"

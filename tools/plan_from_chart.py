@@ -150,6 +150,12 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--arch", default=None, choices=("auto", "cpu", "cuda", "vulkan"),
                    help="Taichi backend for the fitness kernels (default cpu; auto tries cuda, "
                         "vulkan, then cpu)")
+    p.add_argument("--currents", default=None, metavar="FILE",
+                   help="a CF NetCDF current forecast (CMEMS, HYCOM, ...) to plan through, "
+                        "in time and depth (overrides the scenario's current; docs/data.md)")
+    p.add_argument("--depart", default=None, metavar="ISO",
+                   help="departure time, ISO 8601 UTC, e.g. 2026-12-16T06:00:00Z (default: "
+                        "the scenario's, else the forecast's first time)")
     p.add_argument("--no-refine", action="store_true",
                    help="skip the CasADi/Ipopt refinement; DE's best path is the result")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
@@ -235,6 +241,7 @@ def run_grid_only(args) -> int:
         ("--start-latlon", args.start_latlon is not None),
         ("--goal", args.goal is not None), ("--goal-latlon", args.goal_latlon is not None),
         ("--export", args.export is not None), ("--arch", args.arch is not None),
+        ("--currents", args.currents is not None), ("--depart", args.depart is not None),
         ("--no-refine", args.no_refine), ("--no-figures", args.no_figures),
         ("--allow-infeasible", args.allow_infeasible)) if given]
     if planning:
