@@ -1,7 +1,6 @@
 """Issue 12's must-show cases with exact answers: currents read from files, planned
 through in time (and the same plan from the CMEMS and HYCOM layouts)."""
 
-import os
 
 import numpy as np
 import pytest
@@ -90,7 +89,6 @@ def test_uniform_steady_current_from_a_file_gives_the_zermelo_time(tmp_path):
 
 # --- a spatially uniform tide that varies in time ----------------------------------------
 PERIOD_S = 3 * 3600.0
-DEPART_S = 1800.0  # the departure, 30 min after the file's first record
 REC_S = np.arange(0.0, 6 * 3600.0 + 1, 300.0)
 
 

@@ -168,6 +168,38 @@ def fitness_section(case_name: str, rounds: int) -> None:
         print(f"| {name} | {t * 1e3:.3f} | {r:.2f}x |")
     print(f"| DE ask/tell alone (a dummy cost), for scale | {t_de * 1e3:.3f} | "
           f"{t_de / statistics.median(per['ti']):.2f}x |")
+    return pops, sworld, basis, m, start, goal
+
+
+def forecast_section(recorded, rounds: int) -> None:
+    """The time- and depth-aware search against the frozen one (issue 12): the same
+    populations scored in the bundled forecast (ocean/data/benoits_cove_currents.nc: 49
+    hourly records x 7 depths), in that forecast frozen at the departure and top layer,
+    and in it with one layer (time only)."""
+    from engine.fitness import TaichiFitness
+    from ocean import read_forecast
+
+    pops, sworld, basis, m, start, goal = recorded
+    fc = read_forecast(ROOT / "ocean" / "data" / "benoits_cove_currents.nc", sworld.grid)
+    field = fc.to_field()
+    worlds = {"frozen": replace(sworld, current=field.at(0.0)),
+              "time": replace(sworld, current=field.at_depth(10.0)),
+              "time+depth": replace(sworld, current=field)}
+    fits = {k: TaichiFitness(w, start, goal, basis, stride=m) for k, w in worlds.items()}
+    variants = {k: ((lambda f=f: [f(X, bound=b) for X, b in pops]), len(pops))
+                for k, f in fits.items()}
+    per = _round_robin(variants, rounds)
+    print(f"\n## The search in a forecast, time- and depth-aware vs frozen (the same "
+          f"{len(pops)} populations; {fc.shape[0]} records x {fc.shape[1]} depths on "
+          f"{fc.shape[2]} x {fc.shape[3]} nodes; medians of {rounds} interleaved rounds; "
+          f"load average {_load()})")
+    print("| current | ms / generation | vs frozen (median of per-round ratios) |")
+    print("|---|---|---|")
+    for name, key in (("frozen at the departure, top layer", "frozen"),
+                      ("in time, one layer (depth 10 m)", "time"),
+                      ("in time and depth (the vehicle's depth)", "time+depth")):
+        t, r = _summary(per, key, "frozen")
+        print(f"| {name} | {t * 1e3:.3f} | {r:.2f}x |")
 
 
 def de_stage_section(plans: int) -> None:
@@ -225,6 +257,8 @@ def main(argv=None) -> int:
                     help="interleaved rounds of the DE-stage timings")
     ap.add_argument("--no-start-probe", action="store_true",
                     help="skip the kernel-start probe (fresh subprocesses)")
+    ap.add_argument("--only-forecast", action="store_true",
+                    help="only the fitness sections (the forecast one included): no DE stage")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     print(f"# bench_kernels (os.cpu_count {os.cpu_count()}, load average {_load()})")
@@ -241,8 +275,10 @@ def main(argv=None) -> int:
     from engine.backend import init_taichi
 
     init_taichi("cpu")
-    fitness_section(args.scenario, args.rounds)
-    de_stage_section(args.plans)
+    recorded = fitness_section(args.scenario, args.rounds)
+    forecast_section(recorded, args.rounds)
+    if not args.only_forecast:
+        de_stage_section(args.plans)
     print(f"\nload average at the end {_load()}")
     return 0
 
