@@ -53,11 +53,57 @@ def grid_interpolant(name: str, x0: float, dx: float, y0: float, dy: float,
     return ca.Function(name, [xy], [lut(ca.vertcat(xc, yc))], ["xy"], [name])
 
 
+def _axis_nodes(a: np.ndarray) -> np.ndarray:
+    """An uneven axis's nodes for CasADi; a single node gets a second one 1 further on
+    (with duplicated values: the same constant)."""
+    a = np.asarray(a, dtype=float).reshape(-1)
+    return a if a.size > 1 else np.array([a[0], a[0] + 1.0])
+
+
+def table_interpolant(name: str, field, values: np.ndarray) -> ca.Function:
+    """``f(xy (2,), z, t) -> scalar``: a forecast table ``values`` (nt, nz, nx, ny) on
+    ``field``'s nodes, times and depths (``CurrentField.table``) interpolated as
+    ``CurrentField.sample`` does: linear in each of x, y, z, t (the 16-corner product
+    rule; CasADi's n-D "linear" interpolant is exactly that), every argument clamped to its
+    axis. The grid axes are (x, y, z, t), so the values go in as the (nx, ny, nz, nt)
+    array raveled in Fortran order (x fastest)."""
+    times, depths = field.table[:2]
+    nt, nz, nx, ny = values.shape
+    arr = np.transpose(np.asarray(values, dtype=float), (2, 3, 1, 0))  # (nx, ny, nz, nt)
+    for ax in range(4):
+        arr = _pad_axis(arr, ax)
+    xs = _nodes(field.x0, field.dx, nx)
+    ys = _nodes(field.y0, field.dy, ny)
+    zs, ts = _axis_nodes(depths), _axis_nodes(times)
+    lut = ca.interpolant(name + "_lut", "linear", [xs, ys, zs, ts], arr.ravel(order="F"))
+    xy = ca.SX.sym("xy", 2)
+    z = ca.SX.sym("z")
+    t = ca.SX.sym("t")
+
+    def clamp(v, lo, hi):
+        return ca.fmin(ca.fmax(v, lo), hi)
+
+    arg = ca.vertcat(clamp(xy[0], xs[0], field.x0 + field.dx * (nx - 1)),
+                     clamp(xy[1], ys[0], field.y0 + field.dy * (ny - 1)),
+                     clamp(z, depths[0], depths[-1]), clamp(t, times[0], times[-1]))
+    return ca.Function(name, [xy, z, t], [lut(arg)], ["xy", "z", "t"], [name])
+
+
 def current_function(field) -> ca.Function:
     """``c(xy (2,), z, t) -> (u_north, v_east) (2,)`` (m/s) from an
     ``engine.current.CurrentField``: its ``sample(xy, z, t)`` as a CasADi function, the
-    refinement's one current lookup. The field is steady and the same at every depth, so
-    z (m) and t (s) do not enter the value."""
+    refinement's one current lookup. A steady, depth-uniform field is bilinear in xy (z
+    and t do not enter the value); a forecast table (``field.varying``) is linear in x, y,
+    z and t (:func:`table_interpolant`)."""
+    if getattr(field, "varying", False):
+        _, _, ut, vt = field.table
+        fu = table_interpolant("u_north", field, ut)
+        fv = table_interpolant("v_east", field, vt)
+        xy = ca.SX.sym("xy", 2)
+        z = ca.SX.sym("z")
+        t = ca.SX.sym("t")
+        return ca.Function("current", [xy, z, t], [ca.vertcat(fu(xy, z, t), fv(xy, z, t))],
+                           ["xy", "z", "t"], ["c"])
     fu = grid_interpolant("u_north", field.x0, field.dx, field.y0, field.dy, field.u_north)
     fv = grid_interpolant("v_east", field.x0, field.dx, field.y0, field.dy, field.v_east)
     xy = ca.SX.sym("xy", 2)

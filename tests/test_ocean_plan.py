@@ -111,3 +111,19 @@ def test_kernel_matches_evaluator_in_time_and_depth(taichi_arch, n_ctrl, stride)
     frozen = World(world.grid, world.current.at(0.0, None), world.obstacles)
     assert np.max(np.abs(evaluate_paths(frozen, xyz, stride=stride).time_s
                          - twin.time_s) / twin.time_s) > 1e-3
+
+
+def test_refinement_interpolant_is_the_sample_rule_in_time_and_depth():
+    """current_function of a forecast table: CasADi's values (Fortran order) equal
+    CurrentField.sample in x, y, z, t, clamped beyond every axis."""
+    from refine.interpolants import current_function
+
+    grid = OccupancyGrid(np.ones((80, 100), bool), 12.0)
+    for f in (_varying_field(grid), _varying_field(grid).at_depth(20.0)):
+        c = current_function(f)
+        rng = np.random.default_rng(5)
+        xy = rng.uniform(-50, 1300, (60, 2))
+        z = rng.uniform(-5, 120, 60)
+        t = rng.uniform(-800, 4000, 60)
+        got = np.array([np.asarray(c(xy[k], z[k], t[k])).ravel() for k in range(60)])
+        np.testing.assert_allclose(got, f.sample(xy, z=z, t=t), rtol=0, atol=1e-12)
