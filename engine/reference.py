@@ -63,15 +63,22 @@ The search is horizontal; depth then varies linearly with horizontal distance fr
 start depth to the goal depth. Corners are sharp, so the yaw-rate limit is not respected:
 this is an oracle for the travel time, not a flyable plan.
 
-Time-varying currents (issue 12): the fine search is a forward, label-setting search from
-the start and an edge's time is computed from its tail, its move and the current alone
-(:meth:`ReferencePlanner._move_times`); a time-dependent Dijkstra (exact for FIFO travel
-times) would evaluate that at the tail's arrival time instead of beforehand. The coarse
-stage only chooses the corridor and can keep a frozen (or time-averaged) current.
+Time-varying currents (issue 12): the fine search is then a time-dependent Dijkstra
+(:meth:`ReferencePlanner._td_search`): every edge is timed in the current of each of the
+forecast's records from the departure to the horizon (at the start's depth), its time
+tau_e(t) is linear in the departure time t between records (held beyond them), and a node
+is settled at its earliest arrival a_u, its edges relaxed with a_u + tau_e(a_u). With FIFO
+edge times (a later departure never arrives earlier: d tau / dt > -1, true unless the
+current changes by more than the vehicle's speed within an edge's time) this label-setting
+search is exact for that model. The coarse corridor, the line-of-sight shortcut and the
+polish use the current frozen at the departure; the unpolished time-dependent lattice
+route is kept as a candidate beside the polished one and the straight line, and the
+evaluator (time-aware) picks the fastest, so the polish can only help.
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 import time
 from dataclasses import dataclass, field
@@ -200,6 +207,7 @@ class _FineGraph:
     ids: np.ndarray  # (H * W,) int32: node of a cell, -1 if none
     csr: sparse.csr_matrix
     build_s: float
+    layer_w: np.ndarray | None = None  # (nnz, n_records): csr's edge times per record
 
     @property
     def n(self) -> int:
@@ -264,8 +272,14 @@ class ReferencePlanner:
         slow = world.current is None or world.current.max_speed < self.V
         self.time_step = max(self.step, res) if slow else self.step
         self.H, self.W = H, W = grid.shape
-        self._current = cf = world.current
-        self._still = cf is None or cf.max_speed == 0.0
+        self._field = world.current
+        self._time_varying = not getattr(world.current, "steady", True)
+        self._layers = None  # [(t_k, frozen field)]: the records a time-dependent search uses
+        cf = world.current
+        if cf is not None and getattr(cf, "varying", False):
+            cf = cf.at(0.0, None)  # the corridor, shortcut and polish: frozen at departure
+        self._current = cf
+        self._still = (cf is None or cf.max_speed == 0.0) and not self._time_varying
         self._current_on_cells = (not self._still and cf.shape == (H, W)
                                   and cf.x0 == 0.5 * res and cf.y0 == 0.5 * res
                                   and cf.dx == res and cf.dy == res)
@@ -314,13 +328,20 @@ class ReferencePlanner:
         self.build_time_s = time.perf_counter() - t0
 
     # --- edge times -------------------------------------------------------------------
-    def _move_times(self, I, J, di, dj, L, n_sub):
+    def _move_times(self, I, J, di, dj, L, n_sub, current=None):
         """Times of the edges from cells (I, J) (north-up indices) by move (di, dj)
         (length L, n_sub parts) and back: (t_fwd, flyable_fwd, t_bwd, flyable_bwd).
 
-        Each part is flown at ``ground_speed`` for the current at its midpoint. Depends on
-        the tail and the move only (a time-dependent search would add the departure time).
+        Each part is flown at ``ground_speed`` for the current at its midpoint (in
+        ``current``, a steady field: one of a forecast's records; default the planner's).
         """
+        if current is not None:
+            saved = self._current, self._current_on_cells
+            self._current, self._current_on_cells = current, False
+            try:
+                return self._move_times(I, J, di, dj, L, n_sub)
+            finally:
+                self._current, self._current_on_cells = saved
         m = I.size
         if self._still:
             t = np.full(m, L / self.V)
@@ -416,15 +437,34 @@ class ReferencePlanner:
                     keep[cand] &= _segment_circle_clear(pa, pb, cxy[None], np.array([r]))
             a, b = a[keep], b[keep]
             n_time = max(1, int(math.ceil(L / self.time_step - 1e-12)))
-            t_f, fly_f, t_b, fly_b = self._move_times(I[a], J[a], di, dj, L, n_time)
+            if self._time_varying:  # one time per record; flyable in every record
+                per = [self._move_times(I[a], J[a], di, dj, L, n_time, cur)
+                       for _, cur in self._layers]
+                fly_f = np.logical_and.reduce([q[1] for q in per])
+                fly_b = np.logical_and.reduce([q[3] for q in per])
+                t_f = np.stack([q[0] for q in per], axis=1)
+                t_b = np.stack([q[2] for q in per], axis=1)
+            else:
+                t_f, fly_f, t_b, fly_b = self._move_times(I[a], J[a], di, dj, L, n_time)
             rows += [a[fly_f], b[fly_b]]
             cols += [b[fly_f], a[fly_b]]
             wts += [t_f[fly_f], t_b[fly_b]]
+        n_l = len(self._layers) if self._time_varying else 0
         rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-        wts = np.concatenate(wts) if wts else np.zeros(0)
-        csr = sparse.csr_matrix((wts, (rows, cols)), shape=(n, n))
-        return _FineGraph(cells=cells, ids=ids, csr=csr, build_s=time.perf_counter() - t0)
+        wts = (np.concatenate(wts) if wts else
+               np.zeros((0, n_l) if n_l else 0))
+        layer_w = None
+        if n_l:  # CSR of the first record's times; the others in the same entry order
+            order = sparse.csr_matrix((np.arange(1, rows.size + 1, dtype=float),
+                                       (rows, cols)), shape=(n, n))
+            layer_w = np.ascontiguousarray(wts[order.data.astype(np.int64) - 1])
+            csr = sparse.csr_matrix((layer_w[:, 0], order.indices, order.indptr),
+                                    shape=(n, n))
+        else:
+            csr = sparse.csr_matrix((wts, (rows, cols)), shape=(n, n))
+        return _FineGraph(cells=cells, ids=ids, csr=csr, build_s=time.perf_counter() - t0,
+                          layer_w=layer_w)
 
     def _segments(self, a, b, min_clearance):
         """Times and clearness of straight segments a -> b (m, 2), cut as densify does.
@@ -557,9 +597,72 @@ class ReferencePlanner:
         indptr = np.concatenate([g.indptr, [g.indptr[-1] + s_nodes.size]])
         indices = np.concatenate([g.indices, s_nodes])
         data = np.concatenate([g.data, s_t])
+        if fg.layer_w is not None:
+            return self._td_search(fg, s_nodes, s_t)
         ext = sparse.csr_matrix((data, indices, indptr), shape=(n + 1, n + 1))
         dist, pred = dijkstra(ext, directed=True, indices=n, return_predecessors=True)
         return dist, pred
+
+    def _td_search(self, fg: _FineGraph, s_nodes, s_t):
+        """Time-dependent Dijkstra from the start (linked to ``s_nodes`` in ``s_t``):
+        (arrival (n + 1,), predecessor (n + 1,), node n the start, -9999 none), as
+        scipy's dijkstra returns them. Edge e left at time t takes
+        tau_e(t) = linear interpolation of ``fg.layer_w[e]`` over the records' times
+        (clamped); exact for FIFO times (module docstring)."""
+        n = fg.n
+        g = fg.csr
+        indptr, indices, W = g.indptr, g.indices, fg.layer_w
+        times = np.array([t for t, _ in self._layers])
+        n_l = times.size
+        dist = np.full(n + 1, np.inf)
+        pred = np.full(n + 1, -9999, dtype=np.int64)
+        done = np.zeros(n + 1, dtype=bool)
+        dist[n] = 0.0
+        heap = []
+        for v, t in zip(s_nodes.tolist(), s_t.tolist()):
+            if t < dist[v]:
+                dist[v] = t
+                pred[v] = n
+                heap.append((t, v))
+        heapq.heapify(heap)
+        done[n] = True
+        while heap:
+            a, u = heapq.heappop(heap)
+            if done[u]:
+                continue
+            done[u] = True
+            e0, e1 = indptr[u], indptr[u + 1]
+            if e0 == e1:
+                continue
+            if n_l == 1 or a <= times[0]:
+                tau = W[e0:e1, 0]
+            elif a >= times[-1]:
+                tau = W[e0:e1, -1]
+            else:
+                k = min(int(np.searchsorted(times, a, side="right")) - 1, n_l - 2)
+                w = (a - times[k]) / (times[k + 1] - times[k])
+                tau = W[e0:e1, k] + w * (W[e0:e1, k + 1] - W[e0:e1, k])
+            arr = a + tau
+            v = indices[e0:e1]
+            better = arr < dist[v]
+            if better.any():
+                vb, ab = v[better], arr[better]
+                dist[vb] = ab
+                pred[vb] = u
+                for vv, aa in zip(vb.tolist(), ab.tolist()):
+                    heapq.heappush(heap, (aa, vv))
+        return dist, pred
+
+    def _time_layers(self, z_ref: float) -> list:
+        """The forecast's records a time-dependent search uses: [(t_k, the steady field
+        at t_k and depth z_ref)] from the record at or before the departure to the first
+        one after the horizon (4 (x_max + y_max) / V, the obstacle tables' default)."""
+        times = self._field.table[0]
+        xm, ym = self.world.grid.extent_m
+        horizon = 4.0 * (xm + ym) / self.V
+        k0 = max(int(np.searchsorted(times, 0.0, side="right")) - 1, 0)
+        k1 = min(int(np.searchsorted(times, horizon, side="left")), times.size - 1)
+        return [(float(t), self._field.at(float(t), z_ref)) for t in times[k0:k1 + 1]]
 
     def _fine_route(self, fg: _FineGraph, dist, pred, goal):
         """Best route in ``fg`` to goal (2,): (cell centres (K, 2), time) or (None, inf)."""
@@ -606,6 +709,11 @@ class ReferencePlanner:
         t0 = time.perf_counter()
         timings = {"setup": self.build_time_s}
         stats = {"method": self.method, "n_directions": self.n_directions}
+        if self._time_varying:
+            if self._layers is None:
+                self._layers = self._time_layers(float(start[2]))
+            stats["time_dependent"] = {"records": len(self._layers),
+                                       "depth_m": float(start[2])}
         s_cells, _ = self._link(start[:2], outgoing=True)
         if s_cells.size == 0:
             raise UnreachableError(
@@ -691,6 +799,8 @@ class ReferencePlanner:
         """Shortcut, polish and evaluate one route; compare with the straight line."""
         t_post = {}
         candidates = []  # (corners, graph time)
+        if cells is not None and self._time_varying:  # the time-dependent lattice optimum
+            candidates.append((np.vstack([start[:2], cells, goal[:2]]), t_graph))
         if cells is not None:
             ts = time.perf_counter()
             corners = self._shortcut(np.vstack([start[:2], cells, goal[:2]]))

@@ -127,3 +127,69 @@ def test_refinement_interpolant_is_the_sample_rule_in_time_and_depth():
         t = rng.uniform(-800, 4000, 60)
         got = np.array([np.asarray(c(xy[k], z[k], t[k])).ravel() for k in range(60)])
         np.testing.assert_allclose(got, f.sample(xy, z=z, t=t), rtol=0, atol=1e-12)
+
+
+def _tidal_world(free=None, V=2.0):
+    """A spatially uniform current turning with a 3 h tide, records every 300 s."""
+    from engine.world import Vehicle
+
+    free = np.ones((60, 60), bool) if free is None else free
+    grid = OccupancyGrid(free, 20.0)
+    nx, ny = CurrentField.zeros(grid).shape
+    times = np.arange(0.0, 4 * 3600.0 + 1, 300.0)
+    w = 2 * np.pi / (3 * 3600.0)
+    u = np.broadcast_to((0.1 + 0.9 * np.cos(w * times))[:, None, None, None],
+                        (times.size, 1, nx, ny))
+    v = np.broadcast_to((0.7 * np.sin(w * times))[:, None, None, None], u.shape)
+    base = CurrentField.zeros(grid)
+    f = CurrentField.from_table(base.x0, base.y0, base.dx, base.dy, u, v, times, [0.0])
+    return World(grid, f, ObstacleTracks.empty(), Vehicle(speed_mps=V))
+
+
+def test_time_dependent_dijkstra_is_the_fixed_point_of_its_edge_times():
+    """The label-setting search gives the earliest arrivals that a label-correcting
+    relaxation to convergence (Bellman-Ford on tau_e(t)) gives: exact for FIFO times."""
+    from engine.reference import ReferencePlanner
+
+    free = np.ones((60, 60), bool)
+    free[20:40, 25:30] = False  # an island to go around
+    rp = ReferencePlanner(_tidal_world(free), method="lattice", n_directions=16)
+    res = rp.plan([100.0, 100.0, 5.0], [1100.0, 1050.0, 5.0])
+    assert res.stats["time_dependent"]["records"] > 1
+    fg = rp._full_graph()
+    dist, _ = rp._fine_search(fg, np.array([100.0, 100.0]))
+    # Bellman-Ford on the same edges and times
+    times = np.array([t for t, _ in rp._layers])
+    tails = np.repeat(np.arange(fg.n), np.diff(fg.csr.indptr))
+    heads = fg.csr.indices
+    W = fg.layer_w
+    best = np.full(fg.n + 1, np.inf)
+    s_cells, s_t = rp._link(np.array([100.0, 100.0]), outgoing=True)
+    s_nodes = fg.ids[s_cells]
+    np.minimum.at(best, s_nodes[s_nodes >= 0], s_t[s_nodes >= 0])
+    for _ in range(400):
+        a = best[tails]
+        ok = np.isfinite(a)
+        tau = np.array([np.interp(a[e], times, W[e]) if ok[e] else np.inf
+                        for e in range(tails.size)])
+        new = best.copy()
+        np.minimum.at(new, heads, a + tau)
+        if np.array_equal(new, best):
+            break
+        best = new
+    np.testing.assert_allclose(dist[:fg.n], best[:fg.n], rtol=1e-12, atol=1e-9)
+
+
+def test_time_dependent_reference_beats_the_frozen_one_in_a_tide():
+    from engine.evaluate import evaluate_path
+    from engine.reference import ReferencePlanner
+
+    world = _tidal_world()
+    start, goal = np.array([60.0, 60.0, 5.0]), np.array([1150.0, 1100.0, 5.0])
+    td = ReferencePlanner(world).plan(start, goal)
+    frozen_world = World(world.grid, world.current.at(0.0), world.obstacles, world.vehicle)
+    fr = ReferencePlanner(frozen_world).plan(start, goal)
+    flown = evaluate_path(world, fr.xyz if fr.xyz.shape[0] > 2 else fr.xyz).time_s
+    assert td.time_s <= flown * (1 + 1e-9)
+    # and it is the time the evaluator gives its route in the true world
+    assert td.time_s == pytest.approx(evaluate_path(world, td.xyz).time_s, rel=1e-12)
