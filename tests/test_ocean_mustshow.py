@@ -9,6 +9,7 @@ from scipy.optimize import brentq
 
 from engine.obstacles import ObstacleTracks
 from engine.planner import plan_path
+from engine.constraints import PenaltyWeights
 from engine.world import PlannerSettings, Vehicle, World
 from maps.georef import Georef
 from maps.grid import OccupancyGrid
@@ -159,3 +160,98 @@ def test_cmems_and_hycom_layouts_give_the_same_plan(tmp_path):
     pb = plan_path(_world(b.to_field()), START, goal, SETTINGS)
     np.testing.assert_allclose(pa.ctrl, pb.ctrl, rtol=0, atol=1e-6)
     assert pa.evaluation.time_s == pytest.approx(pb.evaluation.time_s, rel=1e-9)
+
+
+# --- a depth-layered flow: adverse above 30 m, none below 60 m --------------------------
+ADVERSE_MPS = 1.5
+DEPTHS = np.array([0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0, 150.0])
+
+
+def _adverse(z):
+    """Speed (m/s) of the southward (adverse) current at depth z: full to 30 m, linear to
+    0 at 60 m, none below (piecewise linear, exact on the file's levels)."""
+    return ADVERSE_MPS * np.clip((60.0 - np.asarray(z, float)) / 30.0, 0.0, 1.0)
+
+
+def vertical_plane_optimum(x_range, z_range, start, goal, V, pitch_max, c_of_z, hx=5.0,
+                           hz=1.0, dmax=5, parts=8):
+    """The least time from ``start`` to ``goal`` ((x, z)) in the vertical plane of a
+    northward route, in a northward current -c(z), with the track's pitch within
+    ``pitch_max``: Dijkstra on an (x, z) lattice (steps hx, hz; every move (di, dk) with
+    |di| <= dmax, gcd 1, within the pitch limit, backwards included), each move timed
+    exactly for its direction with the current at ``parts`` depths along it. Independent
+    of the planner (no spline, no evaluator)."""
+    import math
+
+    from scipy import sparse
+    from scipy.sparse.csgraph import dijkstra
+
+    xs = np.arange(x_range[0], x_range[1] + 1e-9, hx)
+    zs = np.arange(z_range[0], z_range[1] + 1e-9, hz)
+    nx, nz = xs.size, zs.size
+    tanp = math.tan(pitch_max)
+    moves = [(di, dk) for di in range(-dmax, dmax + 1) for dk in range(-4 * dmax, 4 * dmax + 1)
+             if di != 0 and math.gcd(abs(di), abs(dk)) == 1
+             and abs(dk) * hz <= tanp * abs(di) * hx + 1e-12]
+    I, K = np.meshgrid(np.arange(nx), np.arange(nz), indexing="ij")
+    I, K = I.ravel(), K.ravel()
+    rows, cols, w = [], [], []
+    f = (np.arange(parts) + 0.5) / parts
+    for di, dk in moves:
+        a = np.flatnonzero((I + di >= 0) & (I + di < nx) & (K + dk >= 0) & (K + dk < nz))
+        dx, dz = di * hx, dk * hz
+        L = math.hypot(dx, dz)
+        c = -c_of_z(zs[K[a]][:, None] + f[None, :] * dz)  # the current along +x
+        ce = c * dx / L
+        s = ce + np.sqrt(V * V - (c * c - ce * ce))
+        rows.append(a)
+        cols.append((I[a] + di) * nz + K[a] + dk)
+        w.append((L / parts / s).sum(axis=1))
+    g = sparse.csr_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(nx * nz, nx * nz))
+
+    def node(p):
+        return int(round((p[0] - xs[0]) / hx)) * nz + int(round((p[1] - zs[0]) / hz))
+
+    return float(dijkstra(g, indices=node(start))[node(goal)])
+
+
+def test_depth_layered_flow_plan_dives_within_two_percent_of_the_profile_optimum(tmp_path):
+    from engine.evaluate import evaluate_path
+
+    shape = (DEPTHS.size, FILE_LAT.size, FILE_LON.size)
+    north = np.broadcast_to(-_adverse(DEPTHS)[:, None, None], shape)
+    p = _write(tmp_path / "layers.nc", np.zeros(shape), north, depth=DEPTHS)
+    fc = read_forecast(p, _grid())
+    field = fc.to_field()
+    assert field.layered and field.steady
+    start, goal = np.array([200.0, 1500.0, 5.0]), np.array([2800.0, 1500.0, 5.0])
+    # the search weighs the pitch limit hard (a scenario's weights.pitch): the default
+    # weight lets DE trade a few degrees over the limit for time (the refinement's job)
+    world = World(_grid(), field, ObstacleTracks.empty(), Vehicle(speed_mps=V),
+                  PenaltyWeights(pitch=1e4))
+    veh = world.vehicle
+    plan = plan_path(world, start, goal, PlannerSettings(population=60, iterations=300,
+                                                         control_points=7, seed=2))
+    ev = plan.evaluation
+    L = float(goal[0] - start[0])
+    T_opt = vertical_plane_optimum((0.0, 3000.0), (veh.depth_min_m, veh.depth_max_m),
+                                   start[[0, 2]], goal[[0, 2]], V, veh.pitch_max_rad,
+                                   _adverse)
+    T_flat = L / (V - ADVERSE_MPS)
+    # depth limits held; the pitch limit held to within 1 degree (the search's pitch is a
+    # penalty, heavily weighted here; DE's path is judged as it is, unrefined)
+    assert ev.max_violation["depth"] == 0.0
+    assert ev.max_violation["pitch"] <= np.radians(1.0)
+    assert ev.xyz[:, 2].max() >= 55.0  # it dives
+    # within 2 % either way: the plan may also leave the vertical plane (diving across
+    # the current is faster), which the vertical-plane optimum does not model
+    assert abs(ev.time_s / T_opt - 1.0) <= 0.02
+    assert ev.time_s < 0.5 * T_flat
+    # the path at the start depth, timed by the evaluator, is the flat time
+    flat = np.stack([np.linspace(start[0], goal[0], 300), np.full(300, 1500.0),
+                     np.full(300, 5.0)], axis=1)
+    assert evaluate_path(world, flat).time_s == pytest.approx(T_flat, rel=1e-9)
+    print(f"\ndepth: optimum {T_opt:.2f} s, plan {ev.time_s:.2f} s "
+          f"({100 * (ev.time_s / T_opt - 1):+.3f} %), deepest {ev.xyz[:, 2].max():.1f} m, "
+          f"at the start depth {T_flat:.1f} s")
