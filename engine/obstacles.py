@@ -8,7 +8,8 @@ vehicle is at each point (``ObstacleTracks.at(t)``), never against a frozen snap
 - Static: nominal radius with uncertainty N(0, sigma); the collision radius is
   radius + k_sigma sigma (k_sigma from the scenario, default 2). The nominal radius and
   sigma are kept so that a search may redraw uncertain radii instead.
-- Moving: d(centre)/dt = velocity + (current at the centre if drifts_with_current),
+- Moving: d(centre)/dt = velocity + (current at the centre if drifts_with_current; at the
+  time of the step for a forecast that varies in time, its top layer),
   integrated with Heun's method (RK2) at dt_s; R(t) = radius + integral of the growth
   rate, which is the given ``growth`` (m/s) or, by default,
   ``growth_per_current`` x |current at the centre| (the paper's uncertainty propagation
@@ -246,8 +247,10 @@ def build_tracks(static, moving, current, horizon_s: float, dt_s: float = DEFAUL
         center[k] = (ob.x, ob.y)
         radius[k] = ob.radius + k_sigma * ob.sigma
     if n_m:
-        def sample(xy):
-            return np.zeros_like(xy) if current is None else current.sample(xy)
+        def sample(xy, t):
+            # at time t (s from departure): a forecast's current changes as they drift
+            # (its top layer: obstacles are taken to drift with the surface current)
+            return np.zeros_like(xy) if current is None else current.sample(xy, t=t)
 
         pos = np.array([[ob.x, ob.y] for ob in moving])
         vel = np.array([ob.velocity for ob in moving])
@@ -257,17 +260,17 @@ def build_tracks(static, moving, current, horizon_s: float, dt_s: float = DEFAUL
         fixed = np.where(has_fixed, fixed, 0.0)
         rad = np.array([ob.radius for ob in moving])
 
-        def rates(p):
-            c = sample(p)
+        def rates(p, t):
+            c = sample(p, t)
             grow = np.where(has_fixed, fixed, growth_per_current * np.hypot(c[:, 0], c[:, 1]))
             return vel + drift * c, grow
 
         center[n_s:, 0] = pos
         radius[n_s:, 0] = rad
         for k in range(1, n_t):
-            k1, g1 = rates(pos)
+            k1, g1 = rates(pos, (k - 1) * dt_s)
             pred = pos + dt_s * k1
-            k2, g2 = rates(pred)
+            k2, g2 = rates(pred, k * dt_s)
             pos = pos + 0.5 * dt_s * (k1 + k2)
             rad = rad + 0.5 * dt_s * (g1 + g2)
             center[n_s:, k] = pos

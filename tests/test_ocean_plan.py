@@ -193,3 +193,29 @@ def test_time_dependent_reference_beats_the_frozen_one_in_a_tide():
     assert td.time_s <= flown * (1 + 1e-9)
     # and it is the time the evaluator gives its route in the true world
     assert td.time_s == pytest.approx(evaluate_path(world, td.xyz).time_s, rel=1e-12)
+
+
+def test_moving_obstacles_drift_in_the_time_varying_current():
+    """A drifting obstacle in a spatially uniform current that reverses at t = 100 s
+    goes out and comes back (Heun steps on the current at each step's time)."""
+    from engine.obstacles import MovingObstacle, build_tracks
+
+    grid = OccupancyGrid(np.ones((50, 50), bool), 20.0)
+    nx, ny = CurrentField.zeros(grid).shape
+    times = np.array([0.0, 100.0, 100.0 + 1e-6, 1e4])
+    u = np.zeros((4, 1, nx, ny))
+    u[:2], u[2:] = 0.5, -0.5
+    base = CurrentField.zeros(grid)
+    f = CurrentField.from_table(base.x0, base.y0, base.dx, base.dy, u, np.zeros_like(u),
+                                times, [0.0])
+    tr = build_tracks([], [MovingObstacle(500.0, 500.0, 20.0, (0.0, 0.0), growth=0.0)], f,
+                      200.0, dt_s=10.0)
+    x = tr.center[0, :, 0]
+    assert x[10] == pytest.approx(550.0, abs=1e-9)  # 0.5 m/s for 100 s
+    # Heun's step 100 -> 110 s averages +0.5 and -0.5 (net 0); then 9 steps back at 0.5
+    assert x[11] == pytest.approx(550.0, abs=1e-9)
+    assert x[20] == pytest.approx(505.0, abs=1e-9)
+    # a steady field's drift is what it was (t is not read)
+    still = build_tracks([], [MovingObstacle(500.0, 500.0, 20.0, (0.0, 0.0), growth=0.0)],
+                         f.at(0.0), 200.0, dt_s=10.0)
+    assert still.center[0, 20, 0] == pytest.approx(600.0, abs=1e-9)
