@@ -1,6 +1,7 @@
 """Issue 12's must-show cases with exact answers: currents read from files, planned
 through in time (and the same plan from the CMEMS and HYCOM layouts)."""
 
+import os
 
 import numpy as np
 import pytest
@@ -255,3 +256,22 @@ def test_depth_layered_flow_plan_dives_within_two_percent_of_the_profile_optimum
     print(f"\ndepth: optimum {T_opt:.2f} s, plan {ev.time_s:.2f} s "
           f"({100 * (ev.time_s / T_opt - 1):+.3f} %), deepest {ev.xyz[:, 2].max():.1f} m, "
           f"at the start depth {T_flat:.1f} s")
+
+
+def test_projected_chart_turns_east_north_by_the_meridian_convergence(tmp_path):
+    """On a UTM chart x is grid north: a true-north current of 1 m/s reads as
+    (cos g, -sin g) in the chart's (x, y), g the convergence at each node (-0.85 deg here)."""
+    import sys
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from georef_charts import write_utm_chart
+    from maps.chart import load_grid
+
+    grid = load_grid(write_utm_chart(tmp_path))
+    shape = (FILE_LAT.size, FILE_LON.size)
+    fc = read_forecast(_write(tmp_path / "n.nc", np.zeros(shape), np.ones(shape)), grid)
+    g = np.radians(grid.georef.convergence_deg(fc.node_xy))
+    assert -0.9 < np.degrees(g).mean() < -0.8
+    np.testing.assert_allclose(fc.u_north[0, 0], np.cos(g), atol=1e-7)
+    np.testing.assert_allclose(fc.v_east[0, 0], -np.sin(g), atol=1e-7)
+    assert fc.layout["convergence_deg"][0] < -0.8
