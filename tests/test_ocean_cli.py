@@ -38,7 +38,7 @@ def test_currents_and_depart_reach_path_json(tmp_path, capsys, taichi_arch):
     sc = _scenario(tmp_path, planner={**SMALL, "population": 30, "iterations": 40})
     code, _, err = _run(["--scenario", sc, "--currents", SAMPLE,
                          "--depart", "2026-12-16T06:30:00+01:00", "--out", out, "-q",
-                         "--no-figures", "--export", "none"], capsys)
+                         "--no-figures", "--export", "gpx"], capsys)
     assert code == 0, err
     doc = json.loads((out / "path.json").read_text())
     cur = doc["current"]
@@ -53,6 +53,8 @@ def test_currents_and_depart_reach_path_json(tmp_path, capsys, taichi_arch):
     last = np.datetime64(wps[-1]["utc"].rstrip("Z"))
     dt = (last - np.datetime64("2026-12-16T05:30:00")) / np.timedelta64(1, "ms") / 1000
     assert dt == pytest.approx(wps[-1]["t"], abs=1e-3)
+    # the timed exports carry the same departure
+    assert "<time>2026-12-16T05:30:00" in (out / "path.gpx").read_text()
 
 
 def test_scenario_current_file_relative_to_the_scenario_and_one_layer(tmp_path, capsys,

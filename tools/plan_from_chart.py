@@ -328,7 +328,8 @@ def run_plan(args) -> int:
             raise infeasible
         files = plan_cli.write_mission(mission, out_dir, figures=not args.no_figures,
                                        checks=checks, allow_infeasible=args.allow_infeasible,
-                                       formats=requested, progress=progress)
+                                       formats=requested, progress=progress,
+                                       departure=getattr(mission.world, "depart", None))
     finally:
         finish()
     if not args.quiet:
