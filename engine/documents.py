@@ -209,6 +209,9 @@ def mission_document(mission, files=(), *, checks=None, exports=None, manifest=N
         "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
         "files": list(files),
     }
+    window = getattr(mission, "departure_window", None)  # set by --depart-window
+    if window is not None:
+        doc["departure_window"] = window
     if checks is not None:
         doc["feasible"] = all(c.feasible for c in checks.values())
     if manifest is not None:

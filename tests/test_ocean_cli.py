@@ -125,3 +125,42 @@ def test_current_file_with_another_current_form_is_refused(tmp_path, capsys):
     sc = _scenario(tmp_path, current={"uniform": [0.1, 0.2], "depth": 3})
     code, _, err = _run(["--scenario", sc, "--out", tmp_path / "o", "-q"], capsys)
     assert code == 2 and "current.depth belongs with current.file" in err
+
+
+def test_depart_window_plans_each_departure_and_the_mission_at_the_best(tmp_path, capsys,
+                                                                       taichi_arch):
+    out = tmp_path / "out"
+    sc = _scenario(tmp_path, planner={**SMALL, "population": 30, "iterations": 40})
+    code, stdout, err = _run(["--scenario", sc, "--currents", SAMPLE, "--depart-window",
+                              "2026-12-16T00:00Z,2026-12-16T06:00Z,3h", "--out", out,
+                              "--no-figures", "--export", "none"], capsys)
+    assert code == 0, err
+    doc = json.loads((out / "path.json").read_text())
+    win = doc["departure_window"]
+    assert [r["depart"] for r in win["departures"]] == [
+        "2026-12-16T00:00:00Z", "2026-12-16T03:00:00Z", "2026-12-16T06:00:00Z"]
+    ok = [r for r in win["departures"] if all(r["feasible"])] or win["departures"]
+    assert win["best"] == min(ok, key=lambda r: r["total_s"])["depart"]
+    assert doc["current"]["depart"] == win["best"]
+    # the tide changes the travel time with the departure
+    totals = [r["total_s"] for r in win["departures"]]
+    assert max(totals) - min(totals) > 1.0
+    assert f"best departure {win['best']}" in stdout
+
+
+@pytest.mark.parametrize("args,part", [
+    (["--depart-window", "2026-12-16T00:00Z"], "must be START,END[,STEP]"),
+    (["--depart-window", "2026-12-16T06:00Z,2026-12-16T00:00Z"], "is before START"),
+    (["--depart-window", "2026-12-16T00:00Z,2026-12-16T06:00Z,0h"], "STEP must be"),
+    (["--depart-window", "2026-12-16T00:00Z,2026-12-20T00:00Z,1h"], "at most 49"),
+    (["--depart-window", "2026-12-16T00:00Z,2026-12-16T06:00Z", "--depart",
+      "2026-12-16T00:00Z"], "not both"),
+])
+def test_depart_window_errors(tmp_path, capsys, args, part):
+    code, _, err = _run(["--scenario", _scenario(tmp_path), "--currents", SAMPLE, *args,
+                         "--out", tmp_path / "o", "-q"], capsys)
+    assert code == 2 and part in err and len(err.strip().splitlines()) == 1, err
+    code, _, err = _run(["--scenario", _scenario(tmp_path), "--depart-window",
+                         "2026-12-16T00:00Z,2026-12-16T06:00Z", "--out", tmp_path / "o", "-q"],
+                        capsys)
+    assert code == 2 and "needs a current forecast" in err

@@ -151,6 +151,73 @@ def apply_overrides(data: dict, args) -> dict:
     return data
 
 
+MAX_DEPARTURES = 49
+"""Most departures ``--depart-window`` plans (e.g. two days hourly)."""
+
+
+def parse_depart_window(text: str, option: str = "--depart-window") -> list[str]:
+    """``START,END[,STEP]`` (ISO 8601 UTC times; STEP a duration such as 30m, 1h, 900s or
+    a number of minutes, default 1h) -> the departures START, START + STEP, ... <= END as
+    "...Z" strings."""
+    from engine.utc import format_utc, parse_utc
+
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) not in (2, 3) or not all(parts):
+        raise InputError(f"{option} must be START,END[,STEP] (ISO 8601 UTC times, STEP e.g. "
+                         f"30m or 1h), got {text!r}")
+    try:
+        t0, t1 = parse_utc(parts[0]), parse_utc(parts[1])
+    except InputError as exc:
+        raise InputError(f"{option}: {exc}") from None
+    step_s = 3600.0
+    if len(parts) == 3:
+        m = re.fullmatch(r"(\d+(?:\.\d*)?)\s*([smh]?)", parts[2].lower())
+        if not m or float(m.group(1)) <= 0:
+            raise InputError(f"{option}: STEP must be a positive duration such as 30m, 1h or "
+                             f"900s, got {parts[2]!r}")
+        step_s = float(m.group(1)) * {"s": 1.0, "m": 60.0, "h": 3600.0, "": 60.0}[m.group(2)]
+    if t1 < t0:
+        raise InputError(f"{option}: END {format_utc(t1)} is before START {format_utc(t0)}")
+    span = (t1 - t0) / np.timedelta64(1, "ms") / 1000.0
+    n = int(np.floor(span / step_s + 1e-9)) + 1
+    if n > MAX_DEPARTURES:
+        raise InputError(f"{option}: {n} departures, at most {MAX_DEPARTURES} (a longer STEP "
+                         f"or a shorter window)")
+    return [format_utc(t0 + np.timedelta64(int(round(k * step_s * 1000)), "ms"))
+            for k in range(n)]
+
+
+def departure_sweep(scenario, departures, *, arch="cpu", progress=None) -> list[dict]:
+    """Plan ``scenario`` (engine.scenario.Scenario with a forecast) at each departure,
+    DE only (no refinement), in this process (one kernel, compiled once): [{"depart",
+    "travel_time_s" (per goal), "total_s", "feasible" (DE's paths), "arrival_utc"}]."""
+    from dataclasses import replace
+
+    from engine.mission import plan_mission
+    from engine.scenario import scenario_grid
+    from engine.utc import utc_after
+
+    grid = scenario_grid(scenario)
+    rows = []
+    for d in departures:
+        m = plan_mission(replace(scenario, depart=d), arch=arch, refine=False, grid=grid,
+                         workers=1)
+        times = [float(g.travel_time_s) for g in m.goals]
+        rows.append({"depart": d, "travel_time_s": times, "total_s": float(sum(times)),
+                     "feasible": [bool(g.evaluation.feasible) for g in m.goals],
+                     "arrival_utc": [utc_after(d, [t])[0] for t in times]})
+        if progress is not None:
+            progress(rows[-1])
+    return rows
+
+
+def best_departure(rows) -> dict:
+    """The departure whose goals' summed travel time is least, among those whose DE paths
+    are all feasible (else among all)."""
+    ok = [r for r in rows if all(r["feasible"])] or rows
+    return min(ok, key=lambda r: r["total_s"])
+
+
 def data_cli(args) -> dict:
     """The scenario fields the command line set -> their option (for error messages)."""
     given = {"chart.image": getattr(args, "image", None),

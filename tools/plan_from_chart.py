@@ -156,6 +156,10 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--depart", default=None, metavar="ISO",
                    help="departure time, ISO 8601 UTC, e.g. 2026-12-16T06:00:00Z (default: "
                         "the scenario's, else the forecast's first time)")
+    p.add_argument("--depart-window", default=None, metavar="START,END[,STEP]",
+                   help="plan each departure from START to END every STEP (default 1h; e.g. "
+                        "30m) through the forecast, report each one's travel times and plan "
+                        "the mission at the best (least summed travel time)")
     p.add_argument("--no-refine", action="store_true",
                    help="skip the CasADi/Ipopt refinement; DE's best path is the result")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
@@ -242,6 +246,7 @@ def run_grid_only(args) -> int:
         ("--goal", args.goal is not None), ("--goal-latlon", args.goal_latlon is not None),
         ("--export", args.export is not None), ("--arch", args.arch is not None),
         ("--currents", args.currents is not None), ("--depart", args.depart is not None),
+        ("--depart-window", args.depart_window is not None),
         ("--no-refine", args.no_refine), ("--no-figures", args.no_figures),
         ("--allow-infeasible", args.allow_infeasible)) if given]
     if planning:
@@ -310,6 +315,31 @@ def run_plan(args) -> int:
                                     chart=f"the chart {scenario.chart.image.name}")
     # a bad --out fails now, not after the planning
     out_dir = plan_cli.check_out_dir(args.out if args.out is not None else plan_cli.DEFAULT_OUT)
+    window = None
+    if args.depart_window is not None:
+        if args.depart is not None:
+            raise InputError("give --depart or --depart-window, not both")
+        departures = plan_cli.parse_depart_window(args.depart_window)
+        if scenario.current_file is None:
+            raise InputError("--depart-window needs a current forecast (--currents FILE or "
+                             "the scenario's current.file)")
+        from dataclasses import replace
+
+        def said(row):
+            if not args.quiet:
+                times = ", ".join(f"{t:.1f} s" for t in row["travel_time_s"])
+                print(f"departure {row['depart']}: {times}"
+                      + ("" if all(row["feasible"]) else " (DE path infeasible)"))
+
+        rows = plan_cli.departure_sweep(scenario, departures, arch=args.arch or "cpu",
+                                        progress=said)
+        best = plan_cli.best_departure(rows)
+        window = {"departures": rows, "best": best["depart"],
+                  "criterion": "least summed travel time of the goals, DE only (no "
+                               "refinement), among departures whose DE paths are feasible"}
+        if not args.quiet:
+            print(f"best departure {best['depart']}: planning the mission there")
+        scenario = replace(scenario, depart=best["depart"])
 
     from engine.mission import plan_mission
 
@@ -321,6 +351,8 @@ def run_plan(args) -> int:
         prefetch = None if args.no_figures else (lambda: __import__("tools.figures"))
         mission = plan_mission(scenario, arch=args.arch or "cpu", refine=not args.no_refine,
                                progress=progress, while_waiting=prefetch)
+        if window is not None:  # path.json's "departure_window" (engine.documents)
+            mission.departure_window = window
         # the final check: no infeasible path is handed out (issue 10, item 1)
         checks = plan_cli.final_checks(mission)
         infeasible = plan_cli.infeasible_error(mission, checks)
