@@ -65,9 +65,10 @@ def test_scenario_current_file_relative_to_the_scenario_and_one_layer(tmp_path, 
     out = tmp_path / "out"
     sc = _scenario(tmp_path, current={"file": "fc.nc", "depth": 20,
                                       "variables": {"east": "uo", "north": "vo"}})
-    code, _, err = _run(["--scenario", sc, "--out", out, "-q", "--no-figures",
-                         "--no-refine", "--export", "none"], capsys)
+    code, _, err = _run(["--scenario", sc, "--out", out, "-q", "--no-refine", "--export",
+                         "none"], capsys)
     assert code == 0, err
+    assert (out / "fig2_current.png").stat().st_size > 10_000  # drawn at several times
     cur = json.loads((out / "path.json").read_text())["current"]
     assert cur["depth"] == 20.0 and not cur["varies_with_depth"] and cur["varies_in_time"]
     assert cur["depart"] == "2026-12-16T00:00:00Z"  # the file's first time

@@ -217,19 +217,16 @@ def draw_chart(mission):
 
 
 # --- Fig. 2: current ----------------------------------------------------------------------
-def draw_current(mission):
-    """Fig. 2: current speed (colour) and direction (arrows, over water only, with a
-    scale key) with the planned paths; the legend sits under the chart."""
-    grid, cur = mission.world.grid, mission.world.current
-    fig, ax = plt.subplots(figsize=(7.6, 8.2))
-    xs = cur.x0 + cur.dx * np.arange(cur.u_north.shape[0])
-    ys = cur.y0 + cur.dy * np.arange(cur.u_north.shape[1])
-    speed = np.hypot(cur.u_north, cur.v_east)
+def _current_panel(ax, grid, cur, u, v, vmax):
+    """Speed (colour, over water) and arrows of the field (u, v) (nx, ny) on ``cur``'s
+    nodes; returns the colour mesh and the quiver."""
+    xs = cur.x0 + cur.dx * np.arange(u.shape[0])
+    ys = cur.y0 + cur.dy * np.arange(u.shape[1])
+    speed = np.hypot(u, v)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     wet = grid.is_free(np.stack([X, Y], -1))
     m = ax.pcolormesh(ys, xs, np.ma.masked_where(~wet, speed), cmap="viridis", shading="auto",
-                      vmin=0, vmax=float(speed[wet].max()) if wet.any() else None, zorder=0)
-    _colourbar(fig, ax, m, "current speed (m/s)")
+                      vmin=0, vmax=vmax, zorder=0)
     land = np.ma.masked_where(grid.free, np.ones(grid.shape))
     xm, ym = grid.extent_m
     ax.imshow(land, cmap=ListedColormap([LAND_COLOUR]), extent=[0, ym, 0, xm], origin="upper",
@@ -237,12 +234,32 @@ def draw_current(mission):
     step = max(1, int(round(max(speed.shape) / 22)))
     sub = (slice(step // 2, None, step), slice(step // 2, None, step))
     keep = wet[sub]
+    ref = speed[wet] if wet.any() else speed.ravel()
     # quiver(X=east, Y=north, U=east component, V=north component), arrays [north, east]
-    q = ax.quiver(Y[sub][keep], X[sub][keep], cur.v_east[sub][keep], cur.u_north[sub][keep],
+    q = ax.quiver(Y[sub][keep], X[sub][keep], v[sub][keep], u[sub][keep],
                   color="white", edgecolor="k", linewidth=0.4, width=0.0035, headwidth=3.5,
-                  scale_units="xy", angles="xy", scale=_arrow_scale(speed[wet], step * cur.dx),
-                  zorder=2)
-    key = _key_speed(speed[wet])
+                  scale_units="xy", angles="xy",
+                  scale=_arrow_scale([vmax] if vmax else ref, step * cur.dx), zorder=2)
+    return m, q, ref
+
+
+def draw_current(mission):
+    """Fig. 2: current speed (colour) and direction (arrows, over water only, with a
+    scale key) with the planned paths; the legend sits under the chart. A forecast that
+    varies in time is drawn at the departure and at later times along the path (the
+    layer at the first goal's depth then), each path marked where it is at that time."""
+    grid, cur = mission.world.grid, mission.world.current
+    if not getattr(cur, "steady", True):
+        return _draw_current_in_time(mission)
+    fig, ax = plt.subplots(figsize=(7.6, 8.2))
+    speed = np.hypot(cur.u_north, cur.v_east)
+    xs = cur.x0 + cur.dx * np.arange(cur.u_north.shape[0])
+    ys = cur.y0 + cur.dy * np.arange(cur.u_north.shape[1])
+    wet = grid.is_free(np.stack(np.meshgrid(xs, ys, indexing="ij"), -1))
+    m, q, ref = _current_panel(ax, grid, cur, cur.u_north, cur.v_east,
+                               float(speed[wet].max()) if wet.any() else None)
+    _colourbar(fig, ax, m, "current speed (m/s)")
+    key = _key_speed(ref)
     ax.quiverkey(q, 1.035, -0.085, key, f"{key:g} m/s", labelpos="S", coordinates="axes",
                  color="k", fontproperties={"size": 8})
     _paths(ax, mission)
@@ -250,6 +267,40 @@ def draw_current(mission):
     draw_graticule(ax, grid)
     _legend_below(fig, ax, ncol=3)
     ax.set_title("Fig. 2 - path in the current (Lamb vortices)", pad=28)
+    return fig
+
+
+def _draw_current_in_time(mission, n_times=3):
+    """Fig. 2 for a forecast: panels at t = 0, ..., the last arrival (one colour scale)."""
+    grid, cur = mission.world.grid, mission.world.current
+    T = max(float(g.travel_time_s) for g in mission.goals)
+    times = np.linspace(0.0, T, n_times)
+    g0 = mission.goals[0]
+    depths = np.interp(times, np.asarray(g0.t), np.asarray(g0.xyz)[:, 2])
+    layers = [cur.layer(t, z) for t, z in zip(times, depths)]
+    vmax = max(float(np.hypot(u, v).max()) for u, v in layers) or None
+    fig, axes = plt.subplots(1, n_times, figsize=(5.2 * n_times, 6.4), squeeze=False)
+    for ax, t, z, (u, v) in zip(axes[0], times, depths, layers):
+        m, q, ref = _current_panel(ax, grid, cur, u, v, vmax)
+        _paths(ax, mission)
+        for k, g in enumerate(mission.goals):
+            tt = min(t, float(g.travel_time_s))
+            p = [np.interp(tt, np.asarray(g.t), np.asarray(g.xyz)[:, i]) for i in (0, 1)]
+            ax.plot(p[1], p[0], "o", color=_colour(k), markeredgecolor="k", zorder=5)
+        _frame_axes(ax, grid)
+        when = ("departure" if t == 0 else f"departure + {t / 60:.1f} min")
+        utc = getattr(mission.world, "depart", None)
+        if utc is not None:
+            from engine.utc import utc_after
+
+            when += f"\n{utc_after(utc, [t])[0][:19]}Z"
+        ax.set_title(f"{when}, layer at {z:.0f} m", fontsize=9)
+    _colourbar(fig, axes[0, -1], m, "current speed (m/s)")
+    key = _key_speed(ref)
+    axes[0, -1].quiverkey(q, 1.035, -0.085, key, f"{key:g} m/s", labelpos="S",
+                          coordinates="axes", color="k", fontproperties={"size": 8})
+    _legend_below(fig, axes[0, n_times // 2], ncol=3)
+    fig.suptitle("Fig. 2 - the paths in the forecast current, at the departure and later")
     return fig
 
 
