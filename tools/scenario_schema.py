@@ -156,8 +156,21 @@ def scenario_schema() -> dict:
     items = {"type": "array", "items": item, "maxItems": L["obstacles"]}
     current = {
         "type": "object", "additionalProperties": False,
-        "description": "one of vortices, random or uniform; absent: still water",
+        "description": "one of vortices, random, uniform or file; absent: still water",
         "properties": {
+            "file": {"type": "string", "minLength": 1,
+                     "description": "a CF NetCDF current forecast (relative to the scenario "
+                                    "file; docs/data.md), flown in time and depth"},
+            "variables": {"type": "object", "additionalProperties": False,
+                          "required": ["east", "north"],
+                          "properties": {"east": {"type": "string", "minLength": 1},
+                                         "north": {"type": "string", "minLength": 1}},
+                          "description": "the file's eastward and northward velocity "
+                                         "(default: found by standard_name or common names)"},
+            "depth": {"description": "\"path\" (default): the current at the vehicle's depth; "
+                                     "a number: that one layer (m)",
+                      "oneOf": [{"const": "path"},
+                                {"type": "number", "minimum": 0, "maximum": L["depth_m"]}]},
             "vortices": {"type": "array", "items": placed_schema(sc.VORTEX_SPEC),
                          "maxItems": L["vortices"]},
             "random": table_schema(sc.CURRENT_RANDOM_SPEC),
@@ -169,7 +182,11 @@ def scenario_schema() -> dict:
         },
         "not": {"anyOf": [{"required": ["vortices", "random"]},
                           {"required": ["vortices", "uniform"]},
-                          {"required": ["random", "uniform"]}]},
+                          {"required": ["random", "uniform"]},
+                          {"required": ["file", "vortices"]},
+                          {"required": ["file", "random"]},
+                          {"required": ["file", "uniform"]}]},
+        "dependentRequired": {"variables": ["file"], "depth": ["file"]},
     }
     obstacles = {"oneOf": [items, table_schema(sc.OBSTACLES_SPEC, extra={
         "items": items, "random": table_schema(sc.RANDOM_OBSTACLE_SPEC),
@@ -190,6 +207,9 @@ def scenario_schema() -> dict:
         "obstacles": obstacles,
         "planner": table_schema(sc.planner_spec()),
         "weights": table_schema(sc.WEIGHTS_SPEC),
+        "depart": {"type": "string", "minLength": 1,
+                   "description": "departure time, ISO 8601 UTC (e.g. 2026-12-16T06:00:00Z; "
+                                  "default: the forecast's first time)"},
         "positions_latlon": {"type": "object", "additionalProperties": latlon_given,
                              "description": "written by the planner: the lat/lon of positions "
                                             "given that way (informational; the NED values "
