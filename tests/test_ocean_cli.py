@@ -134,7 +134,7 @@ def test_depart_window_plans_each_departure_and_the_mission_at_the_best(tmp_path
     sc = _scenario(tmp_path, planner={**SMALL, "population": 30, "iterations": 40})
     code, stdout, err = _run(["--scenario", sc, "--currents", SAMPLE, "--depart-window",
                               "2026-12-16T00:00Z,2026-12-16T06:00Z,3h", "--out", out,
-                              "--no-figures", "--export", "none"], capsys)
+                              "--export", "none"], capsys)
     assert code == 0, err
     doc = json.loads((out / "path.json").read_text())
     win = doc["departure_window"]
@@ -147,6 +147,8 @@ def test_depart_window_plans_each_departure_and_the_mission_at_the_best(tmp_path
     totals = [r["total_s"] for r in win["departures"]]
     assert max(totals) - min(totals) > 1.0
     assert f"best departure {win['best']}" in stdout
+    assert "fig7_departures.png" in doc["files"]
+    assert (out / "fig7_departures.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("args,part", [

@@ -636,6 +636,35 @@ FIGURES = {
 """File name -> function(mission) returning the matplotlib Figure."""
 
 
+def draw_departures(mission):
+    """The departure window (``--depart-window``): each goal's planned travel time against
+    the departure, the best departure marked; hollow markers where DE's path was
+    infeasible. None without a window."""
+    win = getattr(mission, "departure_window", None)
+    if not win:
+        return None
+    rows = win["departures"]
+    t0 = np.datetime64(rows[0]["depart"].rstrip("Z"))
+    hours = np.array([(np.datetime64(r["depart"].rstrip("Z")) - t0) / np.timedelta64(1, "s")
+                      for r in rows]) / 3600.0
+    fig, ax = plt.subplots(figsize=(7.6, 4.4))
+    for k in range(len(rows[0]["travel_time_s"])):
+        T = np.array([r["travel_time_s"][k] for r in rows]) / 60.0
+        ok = np.array([r["feasible"][k] for r in rows])
+        ax.plot(hours, T, "-", color=_colour(k), label=f"goal {k + 1}")
+        ax.plot(hours[ok], T[ok], "o", color=_colour(k))
+        ax.plot(hours[~ok], T[~ok], "o", mfc="none", color=_colour(k))
+    best = (np.datetime64(win["best"].rstrip("Z")) - t0) / np.timedelta64(1, "s") / 3600.0
+    ax.axvline(best, color="k", ls=":", lw=1, label=f"best: {win['best']}")
+    ax.set_xlabel(f"departure, hours after {rows[0]['depart']}")
+    ax.set_ylabel("planned travel time (min)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Departure window: travel time by departure (search only; hollow: "
+                 "infeasible)", fontsize=10)
+    return fig
+
+
 def _draw(mission, names, out_dir):
     for name in names:
         _save(FIGURES[name](mission), os.path.join(out_dir, name))
@@ -665,4 +694,8 @@ def write_figures(mission, out_dir, *, jobs: int = 2) -> list[str]:
             raise RuntimeError(f"drawing figures {theirs} failed (exit {child.exitcode})")
     else:
         _draw(mission, names, out_dir)
+    fig = draw_departures(mission)  # only with --depart-window
+    if fig is not None:
+        _save(fig, os.path.join(out_dir, "fig7_departures.png"))
+        names.append("fig7_departures.png")
     return names
