@@ -48,34 +48,48 @@ def clamped_knots(n_ctrl: int, order: int = 4) -> np.ndarray:
 
 
 def basis_at(u, n_ctrl: int, order: int = 4) -> np.ndarray:
-    """B-spline basis B_{i,K}(u) by Cox-de Boor, ``u`` (m,) in [0, 1] -> (m, n_ctrl).
+    """B-spline basis B_{i,K}(u), ``u`` (m,) in [0, 1] -> (m, n_ctrl).
 
-    At u = 1 the last basis function is 1 (the clamped curve ends on the last point).
+    De Boor's triangle (the Cox-de Boor recursion restricted to the K functions that are
+    nonzero on each sample's knot span), vectorised over the samples: O(m K^2) work, so
+    long paths with many control points cost no more per sample than short ones. At
+    u = 1 the last basis function is 1 (the clamped curve ends on the last point).
     """
     u = np.atleast_1d(np.asarray(u, dtype=float))
     if np.any((u < 0.0) | (u > 1.0)) or not np.all(np.isfinite(u)):
         raise InputError("spline parameter u must lie in [0, 1]")
+    first, vals = basis_band(u, n_ctrl, order)
+    out = np.zeros((u.size, int(n_ctrl)))
+    rows = np.arange(u.size)
+    for r in range(vals.shape[1]):
+        out[rows, first + r] = vals[:, r]
+    return out
+
+
+def basis_band(u, n_ctrl: int, order: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """The nonzero band of the basis at ``u`` (m,) in [0, 1]: (first (m,) int, values
+    (m, K)), ``basis_at(u)[j, first[j] + r] == values[j, r]``."""
+    u = np.atleast_1d(np.asarray(u, dtype=float))
     k = effective_order(n_ctrl, order)
     t = clamped_knots(n_ctrl, order)
-    m = t.size - 1  # number of order-1 intervals
-    # order 1: indicator of [t_i, t_{i+1}); u = 1 goes to the last non-empty interval
-    N = np.zeros((u.size, m))
-    for i in range(m):
-        if t[i] < t[i + 1]:
-            N[:, i] = (u >= t[i]) & (u < t[i + 1])
-    last = np.max(np.nonzero(t[:-1] < t[1:])[0])
-    N[u >= 1.0, :] = 0.0
-    N[u >= 1.0, last] = 1.0
-    for q in range(2, k + 1):  # raise the order: N_{i,q} from N_{i,q-1}, N_{i+1,q-1}
-        Nq = np.zeros((u.size, m - q + 1))
-        for i in range(m - q + 1):
-            d1 = t[i + q - 1] - t[i]
-            d2 = t[i + q] - t[i + 1]
-            a = (u - t[i]) / d1 * N[:, i] if d1 > 0 else 0.0
-            b = (t[i + q] - u) / d2 * N[:, i + 1] if d2 > 0 else 0.0
-            Nq[:, i] = a + b
-        N = Nq
-    return N  # (m - k + 1) = n_ctrl columns
+    n_ctrl = int(n_ctrl)
+    # the knot span: t[i] <= u < t[i + 1], i in [k - 1, n_ctrl - 1]; u = 1 -> the last one
+    span = np.clip(np.searchsorted(t, u, side="right") - 1, k - 1, n_ctrl - 1)
+    N = np.zeros((u.size, k))
+    N[:, 0] = 1.0
+    left = np.zeros((u.size, k))
+    right = np.zeros((u.size, k))
+    for j in range(1, k):
+        left[:, j] = u - t[span + 1 - j]
+        right[:, j] = t[span + j] - u
+        saved = np.zeros(u.size)
+        for r in range(j):
+            den = right[:, r + 1] + left[:, j - r]
+            temp = np.divide(N[:, r], den, out=np.zeros(u.size), where=den != 0)
+            N[:, r] = saved + right[:, r + 1] * temp
+            saved = left[:, j - r] * temp
+        N[:, j] = saved
+    return span - (k - 1), N
 
 
 def clamped_basis(n_ctrl: int, n_samples: int, order: int = 4) -> np.ndarray:
@@ -136,14 +150,18 @@ def n_samples_for(start, goal, spacing_m: float, *, detour: float = 2.0,
 
 
 def fit_free_ctrl(polyline, start, goal, n_free: int, order: int = 4,
-                  n_fit: int = 200, n_iter: int = 3) -> np.ndarray:
+                  n_fit: int | None = None, n_iter: int = 3) -> np.ndarray:
     """Free control points whose spline best fits a polyline (least squares on the basis).
 
-    The polyline (M >= 2, 3) is resampled at ``n_fit`` points uniform in arc length, matched
-    to spline parameters (first by arc-length fraction, then ``n_iter`` times by each
-    point's nearest spline sample); start and goal stay fixed. Returns (n_free, 3).
-    Useful to seed the search from the reference planner's path and for refinement.
+    The polyline (M >= 2, 3) is resampled at ``n_fit`` points uniform in arc length
+    (default: 200, or 8 per control point when that is more), matched to spline
+    parameters (first by arc-length fraction, then ``n_iter`` times by each point's
+    nearest of 4 ``n_fit`` spline samples, kept monotone); start and goal stay fixed.
+    Returns (n_free, 3). Used to seed the search from reference routes and for
+    refinement.
     """
+    from scipy.spatial import cKDTree
+
     poly = np.asarray(polyline, dtype=float)
     if poly.ndim != 2 or poly.shape[1] != 3 or poly.shape[0] < 2:
         raise InputError(f"polyline must have shape (M >= 2, 3), got {poly.shape}")
@@ -151,24 +169,63 @@ def fit_free_ctrl(polyline, start, goal, n_free: int, order: int = 4,
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         raise InputError("polyline has zero length")
+    n_ctrl = int(n_free) + 2
+    n_fit = max(200, 8 * n_ctrl) if n_fit is None else int(n_fit)
     q = np.linspace(0.0, s[-1], n_fit)
     target = np.stack([np.interp(q, s, poly[:, d]) for d in range(3)], axis=1)
     start = np.asarray(start, float).reshape(3)
     goal = np.asarray(goal, float).reshape(3)
-    n_ctrl = n_free + 2
     u = q / s[-1]  # first guess: arc length fraction = spline parameter
-    dense_u = np.linspace(0.0, 1.0, 8 * n_fit)
-    dense_B = basis_at(dense_u, n_ctrl, order)
+    dense_u = np.linspace(0.0, 1.0, 4 * n_fit)
     for it in range(n_iter + 1):
-        B = basis_at(u, n_ctrl, order)
-        rhs = target - np.outer(B[:, 0], start) - np.outer(B[:, -1], goal)
-        free, *_ = np.linalg.lstsq(B[:, 1:-1], rhs, rcond=None)
+        free = _least_squares_free(u, target, start, goal, n_ctrl, order)
         if it == n_iter:
             break
         # re-parameterise: each target point takes the parameter of its nearest spline
         # sample (kept monotone), then fit again
-        curve = dense_B @ control_polygon(start, goal, free)
-        d2 = sum((target[:, None, d] - curve[None, :, d]) ** 2 for d in range(3))
-        u = np.maximum.accumulate(dense_u[np.argmin(d2, axis=1)])
+        curve = spline_at(dense_u, control_polygon(start, goal, free), order)
+        u = np.maximum.accumulate(dense_u[cKDTree(curve).query(target)[1]])
         u[0], u[-1] = 0.0, 1.0
     return free
+
+
+def spline_at(u, ctrl, order: int = 4) -> np.ndarray:
+    """Points of the clamped spline of ``ctrl`` (n_ctrl, 3) at parameters ``u`` (m,):
+    (m, 3), from the basis band (:func:`basis_band`; O(m K), whatever n_ctrl)."""
+    ctrl = np.asarray(ctrl, dtype=float)
+    first, vals = basis_band(u, ctrl.shape[0], order)
+    out = vals[:, 0, None] * ctrl[first]
+    for r in range(1, vals.shape[1]):
+        out += vals[:, r, None] * ctrl[first + r]
+    return out
+
+
+def _least_squares_free(u, target, start, goal, n_ctrl: int, order: int) -> np.ndarray:
+    """The free control points (n_ctrl - 2, 3) minimising sum |B(u) ctrl - target|^2 with
+    the end points fixed: the banded normal equations (a ridge of 1e-12 of their scale
+    keeps a span with no target point determined)."""
+    first, vals = basis_band(u, n_ctrl, order)
+    m, k = vals.shape
+    n = int(n_ctrl)
+    BtB = np.zeros((n, n))
+    for a in range(k):
+        for b in range(k):
+            np.add.at(BtB, (first + a, first + b), vals[:, a] * vals[:, b])
+    Bt_t = np.zeros((n, 3))
+    for a in range(k):
+        np.add.at(Bt_t, first + a, vals[:, a, None] * target)
+    inner = slice(1, n - 1)
+    rhs = Bt_t[inner] - np.outer(BtB[inner, 0], start) - np.outer(BtB[inner, n - 1], goal)
+    A = BtB[inner, inner]
+    A[np.diag_indices(n - 2)] += 1e-12 * max(float(np.trace(A)) / max(n - 2, 1), 1e-300)
+    # symmetric with k - 1 diagonals either side: the banded Cholesky solve, O(n k^2)
+    from scipy.linalg import solveh_banded
+
+    w = k - 1
+    ab = np.zeros((w + 1, n - 2))
+    for d in range(w + 1):
+        ab[w - d, d:] = np.diagonal(A, d)
+    try:
+        return solveh_banded(ab, rhs)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, rhs, rcond=None)[0]

@@ -77,3 +77,53 @@ def test_n_samples_spacing():
     assert n_samples_for([0, 0, 0], [1, 0, 0], 10.0) == 32
     with pytest.raises(InputError):
         n_samples_for([0, 0, 0], [1, 0, 0], 0.0)
+
+
+def _cox_de_boor(u, n_ctrl, order):
+    """The textbook recursion over every basis function (independent of basis_band)."""
+    from engine.bspline import clamped_knots, effective_order
+
+    k = effective_order(n_ctrl, order)
+    t = clamped_knots(n_ctrl, order)
+    m = t.size - 1
+    N = np.zeros((u.size, m))
+    for i in range(m):
+        if t[i] < t[i + 1]:
+            N[:, i] = (u >= t[i]) & (u < t[i + 1])
+    last = np.max(np.nonzero(t[:-1] < t[1:])[0])
+    N[u >= 1.0, :] = 0.0
+    N[u >= 1.0, last] = 1.0
+    for q in range(2, k + 1):
+        Nq = np.zeros((u.size, m - q + 1))
+        for i in range(m - q + 1):
+            d1, d2 = t[i + q - 1] - t[i], t[i + q] - t[i + 1]
+            a = (u - t[i]) / d1 * N[:, i] if d1 > 0 else 0.0
+            b = (t[i + q] - u) / d2 * N[:, i + 1] if d2 > 0 else 0.0
+            Nq[:, i] = a + b
+        N = Nq
+    return N
+
+
+@pytest.mark.parametrize("n_ctrl,order", [(2, 4), (3, 4), (7, 4), (40, 4), (12, 3), (9, 2)])
+def test_banded_basis_matches_cox_de_boor(n_ctrl, order):
+    from engine.bspline import basis_at, clamped_knots, spline_at
+
+    rng = np.random.default_rng(3)
+    u = np.concatenate([np.linspace(0, 1, 301), rng.random(200), clamped_knots(n_ctrl, order)])
+    B = basis_at(u, n_ctrl, order)
+    np.testing.assert_allclose(B, _cox_de_boor(u, n_ctrl, order), atol=1e-14)
+    ctrl = rng.normal(size=(n_ctrl, 3))
+    np.testing.assert_allclose(spline_at(u, ctrl, order), B @ ctrl, atol=1e-12)
+
+
+def test_fit_free_ctrl_follows_a_long_winding_route():
+    """A 20 km zig-zag: the banded fit with many control points stays within metres."""
+    from engine.bspline import fit_free_ctrl, spline_at, control_polygon
+
+    s = np.linspace(0.0, 20000.0, 4001)
+    route = np.stack([s, 300.0 * np.sin(s / 700.0), np.full_like(s, 10.0)], axis=1)
+    free = fit_free_ctrl(route, route[0], route[-1], 120)
+    curve = spline_at(np.linspace(0, 1, 20001), control_polygon(route[0], route[-1], free))
+    from scipy.spatial import cKDTree
+
+    assert cKDTree(curve).query(route)[0].max() < 2.0
