@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 
 from engine.bspline import (clamped_basis, control_polygon, effective_order, fit_free_ctrl,
-                            n_samples_for, spline_samples)
+                            n_samples_for, spline_at, spline_samples)
 from engine.de import DEResult, minimize_de
 from engine.fitness import TaichiFitness, draw_static_radii
 from engine.safety import check_endpoints
@@ -60,6 +60,9 @@ the route)."""
 ROUTE_TOLERANCE = 2.0
 """``auto_control_points``: the seed's spline fit must follow its route within this many
 safety distances (:func:`control_points_for_route`)."""
+
+MAX_FREE_CONTROL_POINTS = 400
+"""The most free control points a route seed raises the search to (genome 3x that)."""
 
 LIPSCHITZ = float(np.sqrt(2.0))
 """Bound on how fast clearance falls along a path, m per m (docs/model.md: the bilinear
@@ -258,7 +261,7 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
     poly = np.linalg.norm(np.diff(ctrl, axis=0), axis=1).sum()  # >= the curve's length
     n = max(int(np.ceil(poly / step_m)) + 1, 2)
     for _ in range(6):
-        xyz = spline_samples(clamped_basis(ctrl.shape[0], n, order), ctrl)
+        xyz = spline_at(np.linspace(0.0, 1.0, n), ctrl, order)
         gap = np.linalg.norm(np.diff(xyz, axis=0), axis=1).max()
         if gap <= step_m:
             return xyz
@@ -286,27 +289,58 @@ def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
 
 def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
               n_max: int | None = None) -> tuple[int, np.ndarray]:
-    """The fewest free control points, from ``n_min`` up to ``n_max`` (default
-    ``max(2 n_min, n_min + 6)``), whose spline fit follows ``route`` within ``tol_m``
-    (:func:`route_deviation_m`), the closest-fitting count if none does, and that fit:
-    (n_free, (n_free, 3) control points).
+    """The fewest free control points, from ``n_min`` up to ``n_max``, whose spline fit
+    follows ``route`` within ``tol_m`` (:func:`route_deviation_m`), the closest-fitting
+    count tried if none does, and that fit: (n_free, (n_free, 3) control points).
+
+    The count follows how the route winds, not its length: a straight route keeps
+    ``n_min`` however long it is, a winding channel gets what its bends need. Found by
+    doubling from ``n_min`` then bisecting (the deviation falls, near enough
+    monotonically, with the count), so about 2 log2(n / n_min) fits. ``n_max`` defaults
+    to :func:`max_control_points` (bounded by the route's length in ``tol_m`` units).
 
     Where a channel winds, the paper's 5 free points cannot bend with it: the seeded
     member then starts off the fast route and the search settles on a slower one.
     :func:`plan_path` uses this with ``tol_m`` = :data:`ROUTE_TOLERANCE` x the safety
     distance when it seeds from a route (``auto_control_points``).
     """
-    n_min = int(n_min)
-    n_max = max(2 * n_min, n_min + 6) if n_max is None else int(n_max)
-    best = (n_min, None, np.inf)
-    for n in range(n_min, max(n_max, n_min) + 1):
-        free = fit_free_ctrl(route, start, goal, n, order)
-        dev = route_deviation_m(route, start, goal, n, order, free=free)
-        if dev <= tol_m:
-            return n, free
-        if dev < best[2]:
-            best = (n, free, dev)
-    return best[0], best[1]
+    n_min = max(int(n_min), 1)
+    if n_max is None:
+        n_max = max_control_points(route, tol_m, n_min)
+    n_max = max(int(n_max), n_min)
+    tried = {}
+
+    def dev(n):
+        if n not in tried:
+            free = fit_free_ctrl(route, start, goal, n, order)
+            tried[n] = (route_deviation_m(route, start, goal, n, order, free=free), free)
+        return tried[n][0]
+
+    lo, hi = n_min, n_min
+    while dev(hi) > tol_m and hi < n_max:
+        lo, hi = hi, min(2 * hi, n_max)
+    if dev(hi) <= tol_m:
+        while hi - lo > 1 and dev(lo) > tol_m:  # the least count within tol_m
+            mid = (lo + hi) // 2
+            if dev(mid) <= tol_m:
+                hi = mid
+            else:
+                lo = mid
+        n = lo if dev(lo) <= tol_m else hi
+    else:
+        n = min(tried, key=lambda m: tried[m][0])
+    return n, tried[n][1]
+
+
+def max_control_points(route, tol_m: float, n_min: int = 1) -> int:
+    """The most free control points :func:`fit_route` tries for ``route``: one per 4
+    ``tol_m`` of its length (a B-spline span cannot follow bends much tighter than the
+    tolerance anyway), at least ``max(2 n_min, n_min + 6)``, at most
+    :data:`MAX_FREE_CONTROL_POINTS`."""
+    route = np.asarray(route, float)
+    length = float(np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1).sum())
+    by_length = int(np.ceil(length / max(4.0 * float(tol_m), 1e-9)))
+    return int(min(max(by_length, 2 * n_min, n_min + 6), max(MAX_FREE_CONTROL_POINTS, n_min)))
 
 
 def control_points_for_route(route, start, goal, n_min: int, *, tol_m: float,
