@@ -61,8 +61,25 @@ ROUTE_TOLERANCE = 2.0
 """``auto_control_points``: the seed's spline fit must follow its route within this many
 safety distances (:func:`control_points_for_route`)."""
 
+SAMPLE_BUDGET = 4097
+"""The most samples per path a seeded search scores (:func:`seed_sampling`): with the
+population, a bound on the fitness' cost per generation."""
+
+SEED_CLOUD = 0.1
+"""The spread of a seeded population around its seeds, in safety distances
+(:func:`seeded_population`)."""
+
+FULL_REPAIR_MAX_DIM = 60
+"""Seeds with genomes up to this long are repaired on every component (the repair also
+shortens them); longer ones only where they break a constraint."""
+
 MAX_FREE_CONTROL_POINTS = 400
 """The most free control points a route seed raises the search to (genome 3x that)."""
+
+SEED_TOLERANCE = 1.0
+"""``auto_control_points`` for the search's seeds: each cleared route is followed within
+this many safety distances (:func:`seeded_control_points`; measured on the bench charts,
+2.0 left fits up to 4 m into land at 24 km, 0.5 doubled the control points for 0.1 %)."""
 
 LIPSCHITZ = float(np.sqrt(2.0))
 """Bound on how fast clearance falls along a path, m per m (docs/model.md: the bilinear
@@ -86,6 +103,7 @@ class PlanResult:
         seed: the seed of the search's Generator.
         margin_m: the search margin (m) the fitness used (0 for a plain fitness).
         stride: samples per timed chord during the search.
+        seeds: :func:`seed_report` (None for an unseeded search).
     """
 
     ctrl: np.ndarray
@@ -98,6 +116,7 @@ class PlanResult:
     seed: int = 0
     margin_m: float = 0.0
     stride: int = 1
+    seeds: dict | None = None
 
 
 def search_bounds(world, n_free: int) -> np.ndarray:
@@ -350,36 +369,74 @@ def control_points_for_route(route, start, goal, n_min: int, *, tol_m: float,
 
 
 def repair_seed(fitness, x0, bounds, step_m: float, *, min_step_m: float = 0.5,
-                max_iter: int = 300):
+                max_iter: int = 300, active=None):
     """Compass search from genome ``x0``: each round scores x +- h e_j for every
     component j in one fitness call (2 D members), moves to the best if it lowers the
     cost, else halves h; stops below ``min_step_m`` or after ``max_iter`` rounds.
 
     Used on the least-squares fit of the reference route before it seeds the DE: the fit
     of a few control points grazes land in a winding channel, and a greedy local repair
-    keeps it in the fast route's basin. Deterministic (no random draws). A
-    fitness that ``takes_bound`` (TaichiFitness) gets the current cost as the
-    candidates' bound (one that loses stops early; the moves are the same). Returns (x,
-    cost, n_rounds).
+    keeps it in the fast route's basin.
+
+    ``active``: the components to move (default all; an empty set: no repair, the
+    seed's cost only); given, the repair stops as soon as the seed breaks nothing (the
+    search does the rest). Where they fall into separate runs of control points (B-spline
+    support is local, so runs far apart shape different stretches of the path), each
+    round also tries the best move of every run at once and keeps it when it beats the
+    best single move: a long route's repairs go on side by side, not one per round.
+    Deterministic (no random draws). A fitness that ``takes_bound`` (TaichiFitness) gets
+    the current cost as the candidates' bound (one that loses stops early; the moves are
+    the same). Returns (x, cost, n_rounds).
     """
     x = np.clip(np.asarray(x0, float).reshape(-1), bounds[:, 0], bounds[:, 1])
     D = x.size
     bounded = getattr(fitness, "takes_bound", False)
-    c0 = fitness(x[None])[0][0]
+
+    def cost(X, bound):
+        out = fitness(X, bound=bound) if bounded else fitness(X)
+        pen[0] = out[1]
+        return out[0]
+
+    pen = [None]
+    c0, p0 = (a[0] for a in fitness(x[None])[:2])
     h = float(step_m)
-    eye = np.eye(D)
+    comps = np.arange(D) if active is None else np.unique(np.asarray(active, int))
+    it = 0
+    if comps.size == 0:
+        return x, float(c0), 0
+    eye = np.eye(D)[comps]
     scale = np.where(np.arange(D) % 3 == 2, 0.2, 1.0)  # depth steps smaller
+    pts = comps // 3
+    group = np.concatenate([[0], np.cumsum(np.diff(pts) > 4)])  # runs of control points
+    group = np.concatenate([group, group])  # the + and - moves
+    n_groups = int(group[-1]) + 1
     for it in range(max_iter):
-        if h < min_step_m:
+        if h < min_step_m or (active is not None and p0 <= 0.0):
             break
         cand = np.vstack([x + h * eye * scale, x - h * eye * scale])
         cand = np.clip(cand, bounds[:, 0], bounds[:, 1])
-        c = fitness(cand, bound=c0)[0] if bounded else fitness(cand)[0]
+        c = cost(cand, c0)
+        pc = pen[0]
         k = int(np.argmin(c))
-        if c[k] < c0:
-            x, c0 = cand[k], float(c[k])
-        else:
+        if not c[k] < c0:
             h *= 0.5
+            continue
+        if n_groups > 1 and active is not None:
+            step = np.zeros(D)
+            n_moved = 0
+            for g in range(n_groups):
+                idx = np.nonzero(group == g)[0]
+                j = idx[int(np.argmin(c[idx]))]
+                if c[j] < c0:
+                    step += cand[j] - x
+                    n_moved += 1
+            if n_moved > 1:
+                joint = np.clip(x + step, bounds[:, 0], bounds[:, 1])
+                cj = float(cost(joint[None], c[k])[0])
+                if cj < c[k]:
+                    x, c0, p0 = joint, cj, float(pen[0][0])
+                    continue
+        x, c0, p0 = cand[k], float(c[k]), float(pc[k])
     return x, float(c0), it
 
 
@@ -393,12 +450,17 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
         init: seeds for the initial population, used when ``settings.seed_from_reference``:
             an (M, 3) route (e.g. ``ReferenceResult.xyz``), fitted by least squares; an
             (n_free, 3) control-point guess; or a list of such (several distinct routes,
-            one member each). Each is repaired by :func:`repair_seed` and placed first in
-            the population. None with that setting: the reference planner's route.
+            e.g. the reference route and ``ReferencePlanner.plan_alternatives``' other
+            sides of islands, one member each). Each route is cleared
+            (:func:`clear_route`), fitted once and repaired (:func:`repair_seed`); the
+            repaired seeds come first in the population and the rest of it is a cloud
+            around them (:func:`seeded_population`). None with that setting: the
+            reference planner's route.
         fitness: a population fitness to reuse (:func:`make_fitness`), ``f(X (P, D),
             static_radii=None) -> (cost, penalty)``; its ``S`` (samples) is used and, when
             present, its ``world``, ``margin_m`` and ``stride``; one with ``takes_bound``
-            true is also called with ``bound=`` (see TaichiFitness). Default: built here.
+            true is also called with ``bound=`` (see TaichiFitness). Default: built here,
+            with samples for the longest route seed (:func:`seed_sampling`).
         callback: ``callback(generation, best_cost, best_penalty)`` after the initial
             population (generation 0) and every generation; returning True stops.
 
@@ -406,7 +468,8 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     control points to :func:`control_points_for_route` (never lowers them).
 
     Returns:
-        :class:`PlanResult`; the same settings (seed included) give the same path.
+        :class:`PlanResult` (``seeds``: what each seed cost and how much the search
+        improved on the best); the same settings (seed included) give the same path.
 
     Raises:
         InputError: an end point off the chart or on land, a bad setting, a malformed
@@ -416,21 +479,26 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     start, (goal,) = check_endpoints(world, start, [goal])
     check_settings(settings)
     seeds = _seed_shapes(world, start, goal, settings, init)
-    fits = {}  # (seed index, n_free) -> its fitted control points
+    fits = {}  # seed index -> its fitted control points
     if fitness is None:
-        n_free, fits = seeded_control_points(world, start, goal, settings, seeds)
+        n_samples, margin = seed_sampling(world, start, goal, settings, seeds)
+        n_free, fits = seeded_control_points(world, start, goal, settings, seeds,
+                                             margin_m=margin)
         settings = replace(settings, control_points=n_free)
-        fitness = make_fitness(world, start, goal, settings)
+        fitness = make_fitness(world, start, goal, settings, n_samples, margin_m=margin)
     n_free = int(settings.control_points)
     if getattr(fitness, "K", n_free + 2) != n_free + 2:
         raise InputError(f"the given fitness has {fitness.K - 2} free control points; "
                          f"settings need {n_free}")
     bounds = search_bounds(world, n_free)
-    members = _repaired_members(fitness, seeds, fits, start, goal, settings, bounds,
-                                world.vehicle.safety_distance_m)
+    members, seed_costs = _repaired_members(fitness, seeds, fits, start, goal, settings,
+                                            bounds, world.vehicle.safety_distance_m)
+    population = (None if members is None else seeded_population(
+        members, seed_costs, bounds, int(settings.population),
+        world.vehicle.safety_distance_m, np.random.default_rng([int(settings.seed), 1])))
     t_setup = time.perf_counter()
 
-    result = _search(fitness, bounds, settings, members, callback,
+    result = _search(fitness, bounds, settings, population, callback,
                      getattr(fitness, "world", world).obstacles)
     t_search = time.perf_counter()
 
@@ -439,7 +507,7 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     n_samples = int(getattr(fitness, "S", None) or search_n_samples(
         world, start, goal, sample_detour(settings), int(settings.time_stride)))
     ctrl = control_polygon(start, goal, result.x)
-    xyz = spline_samples(clamped_basis(n_ctrl, n_samples, order), ctrl)
+    xyz = spline_at(np.linspace(0.0, 1.0, n_samples), ctrl, order)
     dense = dense_samples(ctrl, order)
     from engine.evaluate import evaluate_path
 
@@ -451,26 +519,140 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
                    "check": t_end - t_search, "total": t_end - t_start},
         n_samples=n_samples, seed=int(settings.seed),
         margin_m=float(getattr(fitness, "margin_m", 0.0)),
-        stride=int(getattr(fitness, "stride", settings.time_stride)))
+        stride=int(getattr(fitness, "stride", settings.time_stride)),
+        seeds=seed_report(members, seed_costs, result))
 
 
-def seeded_control_points(world, start, goal, settings, seeds) -> tuple[int, dict]:
-    """The free control points a search from ``seeds`` ((M, 3) arrays) uses, and the route
-    fits made deciding it ({(seed index, n_free): (n_free, 3) fit}): with
-    ``settings.auto_control_points`` the most any route seed needs (:func:`fit_route`,
-    within :data:`ROUTE_TOLERANCE` safety distances), never fewer than
-    ``settings.control_points``; a seed of exactly that many points is a control-point
-    guess, not a route."""
+def seed_report(members, seed_costs, result) -> dict | None:
+    """How the search did against its seeds (None when unseeded): "seed_costs" (each
+    repaired seed's cost in the search world, in the order given), "best_seed" (index of
+    the cheapest), "best_seed_cost", "improvement_s" (best seed's cost minus the
+    search's best, >= 0: Eq. 10 never loses a member), "improvement_fraction" (of the
+    best seed's cost), and "nearest_seed": the seed whose genome the result is closest
+    to (which route won)."""
+    if members is None:
+        return None
+    costs = [float(c) for c in seed_costs]
+    b = int(np.argmin(costs))
+    gain = costs[b] - float(result.fun)
+    near = int(np.argmin(np.linalg.norm(np.asarray(members) - result.x[None], axis=1)))
+    return {"n_seeds": len(costs), "seed_costs": costs, "best_seed": b,
+            "best_seed_cost": costs[b], "improvement_s": gain,
+            "improvement_fraction": gain / costs[b] if np.isfinite(costs[b]) and costs[b] else 0.0,
+            "nearest_seed": near}
+
+
+def route_length_m(route) -> float:
+    """3-D length of a polyline (M, 3) (m)."""
+    return float(np.linalg.norm(np.diff(np.asarray(route, float), axis=0), axis=1).sum())
+
+
+def seed_sampling(world, start, goal, settings, seeds) -> tuple[int, float]:
+    """Samples per path and search margin for a search from ``seeds``: one sample per
+    safety distance along the longest route seed (never fewer than
+    :func:`search_n_samples` gives, never more than :data:`SAMPLE_BUDGET`, aligned to the
+    stride), and the margin :func:`search_margin_m` for that spacing along that route.
+    Without route seeds: :func:`search_n_samples` and its margin. The budget bounds the
+    fitness' cost per generation (population x samples) however long the route: past it
+    the samples spread out and the margin grows with them."""
+    stride = int(settings.time_stride)
+    detour = sample_detour(settings)
+    n = search_n_samples(world, start, goal, detour, stride)
     n_free = int(settings.control_points)
+    routes = [s for s in seeds if s.shape[0] != n_free]
+    if not routes:
+        return n, search_margin_m(start, goal, n, detour)
+    length = max(route_length_m(r) for r in routes)
+    d_safe = world.vehicle.safety_distance_m
+    want = int(np.ceil(length / max(d_safe, 1e-9))) + 1
+    budget = 1 + stride * ((SAMPLE_BUDGET - 1) // stride)
+    n = max(n, min(aligned_samples(want, stride), budget))
+    d = float(np.linalg.norm(np.asarray(goal, float) - np.asarray(start, float)))
+    along = max(length, detour * d)
+    return n, along / (n - 1) / LIPSCHITZ
+
+
+def clear_route(world, route, target_m: float, *, step_m: float | None = None,
+                n_iter: int = 24) -> np.ndarray:
+    """The route (M, 3), resampled every half cell, with its points pushed up the
+    clearance gradient until each has ``target_m`` of clearance (or stands on a ridge:
+    a channel narrower than twice that keeps its middle). The end points stay; the
+    target near them falls to their own clearance plus the distance to them, so no
+    point is pushed across a bend that the end point itself sits in.
+
+    The reference route keeps exactly the safety distance at its corners; the search
+    wants that plus its margin plus the fit's tolerance, or the fitted seed starts on
+    the penalty."""
+    grid = world.grid
+    res = float(grid.meters_per_pixel)
+    route = np.asarray(route, float)
+    seg = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return route.copy()
+    step = 0.5 * res if step_m is None else float(step_m)
+    q = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step)) + 1, 2))
+    p = np.stack([np.interp(q, s, route[:, d]) for d in range(3)], axis=1)
+    c_ends = grid.clearance_at(p[[0, -1], :2])
+    target = np.minimum(float(target_m), np.minimum(c_ends[0] + q, c_ends[1] + (q[-1] - q)))
+    h = 0.5 * res
+    ex, ey = np.array([h, 0.0]), np.array([0.0, h])
+    for _ in range(int(n_iter)):
+        xy = p[1:-1, :2]
+        c = grid.clearance_at(xy)
+        need = target[1:-1] - c
+        act = need > 1e-6
+        if not act.any():
+            break
+        a = xy[act]
+        g = np.stack([grid.clearance_at(a + ex) - grid.clearance_at(a - ex),
+                      grid.clearance_at(a + ey) - grid.clearance_at(a - ey)], axis=1)
+        gn = np.linalg.norm(g, axis=1)
+        ok = gn > 1e-9 * h  # a ridge or flat: nowhere better to go
+        move = np.zeros_like(a)
+        move[ok] = (g[ok] / gn[ok, None]) * np.minimum(need[act][ok], 0.5 * res)[:, None]
+        idx = np.nonzero(act)[0][ok]
+        new = a[ok] + move[ok]
+        better = grid.clearance_at(new) > c[act][ok]
+        xy[idx[better]] = new[better]
+        if not better.any():
+            break
+    return p
+
+
+def seeded_control_points(world, start, goal, settings, seeds, *,
+                          margin_m: float | None = None) -> tuple[int, dict]:
+    """The free control points a search from ``seeds`` ((M, 3) arrays) uses, and the
+    fitted route seeds ({seed index: (n_free, 3) control points}, every route seed at
+    that count).
+
+    Each route seed is first cleared (:func:`clear_route`, to the safety distance +
+    ``margin_m`` (default :func:`seed_sampling`'s) + the fit's tolerance); with
+    ``settings.auto_control_points`` the count is the most any cleared route needs to be
+    followed within :data:`SEED_TOLERANCE` safety distances (:func:`fit_route`), never
+    fewer than ``settings.control_points``. A seed of exactly that many points is a
+    control-point guess, not a route."""
+    n_free = int(settings.control_points)
+    d_safe = world.vehicle.safety_distance_m
+    tol = SEED_TOLERANCE * d_safe
+    if margin_m is None:
+        margin_m = seed_sampling(world, start, goal, settings, seeds)[1]
+    routes = {k: clear_route(world, s, d_safe + margin_m + tol)
+              for k, s in enumerate(seeds) if s.shape[0] != n_free}
     fits = {}
-    if not settings.auto_control_points:
-        return n_free, fits
-    tol = ROUTE_TOLERANCE * world.vehicle.safety_distance_m
-    for k, s in enumerate(seeds):
-        if s.shape[0] != n_free:
-            n, free = fit_route(s, start, goal, n_free, tol_m=tol, order=settings.spline_order)
-            fits[k, n] = free
-    return max([n for _, n in fits] + [n_free]), fits
+    if settings.auto_control_points:
+        n_lo = n_free
+        for k, r in routes.items():  # later routes start from the count found so far
+            n, free = fit_route(r, start, goal, n_lo, tol_m=tol, order=settings.spline_order)
+            fits[k] = (n, free)
+            n_lo = max(n_lo, n)
+        n_free = max([n for n, _ in fits.values()] + [n_free])
+    out = {}
+    for k, r in routes.items():
+        n, free = fits.get(k, (None, None))
+        out[k] = free if n == n_free else fit_free_ctrl(r, start, goal, n_free,
+                                                        settings.spline_order)
+    return n_free, out
 
 
 def _seed_shapes(world, start, goal, settings, init) -> list:
@@ -494,22 +676,92 @@ def _seed_shapes(world, start, goal, settings, init) -> list:
 
 
 def _repaired_members(fitness, seeds, fits, start, goal, settings, bounds, d_safe):
-    """One genome per seed, (m, D), or None without seeds: a route fitted
-    (:func:`engine.bspline.fit_free_ctrl`; ``fits`` holds fits already made, by (seed
-    index, n_free)), a control-point guess taken as is, then each repaired by
-    :func:`repair_seed`."""
+    """One genome per seed, (m, D), and their costs after repair, or (None, None)
+    without seeds: a route fitted (``fits``: seed index -> its fit, else fitted here), a
+    control-point guess taken as is, then each repaired by :func:`repair_seed` (on the
+    control points near its violations, :func:`violated_components`)."""
     n_free = int(settings.control_points)
-    members = []
+    members, costs = [], []
     for k, s in enumerate(seeds):
         if s.shape[0] == n_free:
             guess = s
-        elif (k, n_free) in fits:
-            guess = fits[k, n_free]
+        elif k in fits:
+            guess = fits[k]
         else:
             guess = fit_free_ctrl(s, start, goal, n_free, settings.spline_order)
-        x, _, _ = repair_seed(fitness, guess.reshape(-1), bounds, 4.0 * max(d_safe, 1.0))
+        x = guess.reshape(-1)
+        active = (None if x.size <= FULL_REPAIR_MAX_DIM else
+                  violated_components(fitness, start, goal, x, settings.spline_order))
+        # a whole-genome repair starts at 4 safety distances (a few control points far
+        # off their route); a local one at one (a close fit grazing its margins)
+        step = (4.0 if active is None else 1.0) * max(d_safe, 1.0)
+        x, c, _ = repair_seed(fitness, x, bounds, step, active=active)
         members.append(x)
-    return np.array(members) if members else None
+        costs.append(c)
+    if not members:
+        return None, None
+    return np.array(members), np.array(costs)
+
+
+def violated_components(fitness, start, goal, x, order: int = 4, *, spread: int = 1):
+    """The genome components (indices) whose control points shape the samples where
+    genome ``x`` breaks a constraint in the fitness' world (the free control points of
+    each violated sample's basis band, ``spread`` more either side); None where that
+    cannot be told (a fitness without ``world`` and ``S``: repair everything). Judged
+    with ``engine.evaluate.evaluate_path`` on the search samples."""
+    world = getattr(fitness, "world", None)
+    S = getattr(fitness, "S", None)
+    if world is None or not S:
+        return None
+    from engine.bspline import basis_band
+    from engine.evaluate import evaluate_path
+
+    n_free = x.size // 3
+    ctrl = control_polygon(start, goal, x)
+    k = effective_order(n_free + 2, order)
+    u = np.linspace(0.0, 1.0, int(S))
+    xyz = spline_at(u, ctrl, k)
+    stride = int(getattr(fitness, "stride", 1))
+    ev = evaluate_path(world, xyz, stride=stride if (S - 1) % stride == 0 else 1)
+    bad = np.zeros(int(S), bool)
+    for a in ev.excess.values():
+        a = np.asarray(a).reshape(-1)
+        if a.size and (a > 0).any():
+            idx = np.nonzero(a > 0)[0]
+            bad[np.minimum(np.round(idx * (S - 1) / max(a.size - 1, 1)).astype(int), S - 1)] = True
+    if not bad.any():
+        return np.zeros(0, int)
+    first, _ = basis_band(u[bad], n_free + 2, k)
+    pts = set()
+    for f in np.unique(first):
+        pts.update(range(f - spread, f + k + spread))
+    free = sorted(p - 1 for p in pts if 1 <= p <= n_free)  # polygon index -> free index
+    return np.array([3 * j + d for j in free for d in range(3)], int)
+
+
+def seeded_population(members, costs, bounds, population: int, spread_m: float,
+                      rng: np.random.Generator) -> np.ndarray:
+    """The initial population of a seeded search: the seeds first (in the given order),
+    then a cloud around them: member j of the rest is seed ``order[j % m]`` (cheapest
+    first) plus N(0, :data:`SEED_CLOUD` x ``spread_m``) in x and y and a fifth of that in
+    depth, clipped to ``bounds``.
+
+    The paper fills the rest uniformly over the chart; with dozens of control points a
+    uniform member never comes near a seed's cost and its differences (Eq. 7) are
+    chart-sized, so DE returned its seed unchanged. Around the seeds, its differences
+    are the seeds' own scale and it searches their neighbourhood (and, with several
+    seeds, each route's)."""
+    members = np.atleast_2d(np.asarray(members, float))
+    m, D = members.shape
+    P = int(population)
+    if m >= P:
+        return members[:P]
+    order = np.argsort(np.asarray(costs, float), kind="stable")
+    sigma = np.where(np.arange(D) % 3 == 2, 0.2, 1.0) * SEED_CLOUD * float(spread_m)
+    base = members[order[np.arange(P - m) % m]]
+    cloud = base + rng.standard_normal((P - m, D)) * sigma
+    cloud = np.clip(cloud, bounds[:, 0], bounds[:, 1])
+    return np.vstack([members, cloud])
 
 
 def _search(fitness, bounds, settings, members, callback, tracks) -> DEResult:
