@@ -95,6 +95,21 @@ def waypoints_from_evaluation(ev) -> list[dict]:
              "w": round(float(w[k]), 4)} for k in range(n)]
 
 
+def de_seed_section(plan) -> dict:
+    """The "de" section's search size and seed keys for an ``engine.planner.PlanResult``:
+    "n_free_control_points", "n_samples", "margin_m", and (seeded searches) "n_seeds",
+    "seed_costs" (each repaired seed's cost, the reference route first, then its
+    alternatives), "best_seed", "best_seed_cost", "improvement_s" (best seed's cost minus
+    DE's best cost, both in the search world), "improvement_fraction" and "nearest_seed"
+    (the seed DE's best is closest to: which route won)."""
+    out = {"n_free_control_points": int(np.asarray(plan.ctrl).shape[0]) - 2,
+           "n_samples": int(plan.n_samples), "margin_m": float(plan.margin_m)}
+    seeds = getattr(plan, "seeds", None)
+    if seeds:
+        out.update(seeds)
+    return out
+
+
 def goal_document(g, check=None, exports=None) -> dict:
     """path.json's entry for one goal (an ``engine.mission.GoalResult``); ``check``: its
     final check (an object with ``feasible`` and ``summary()``), whose verdict is then the
@@ -126,6 +141,7 @@ def goal_document(g, check=None, exports=None) -> dict:
             "control_points": np.asarray(g.plan.ctrl).tolist(),
             "travel_time_s": float(g.plan.evaluation.time_s),
             "violations": dict(g.plan.evaluation.max_violation),
+            **de_seed_section(g.plan),
         },
         "refine": None if refine is None else {
             "used": bool(refine.success),

@@ -278,10 +278,30 @@ def _world(scenario, grid):
     return resolved, build_world(resolved.scenario, grid, resolved=resolved)
 
 
-def _references(world, start, goals):
+N_ALTERNATIVES = 4
+"""Routes per goal the DE is seeded with: the reference route and up to this many minus
+one of ``ReferencePlanner.plan_alternatives``' other routes (other sides of islands)."""
+
+
+def _references(world, start, goals, n_routes: int = N_ALTERNATIVES):
+    """The reference route of every goal (one search), each with its alternatives'
+    routes in ``stats["alternatives"]`` ((M, 3) arrays, fastest first; the DE's other
+    seeds). With one goal the alternatives' search is the main one too."""
     from engine.reference import ReferencePlanner
 
-    return ReferencePlanner(world).plan_many(start, goals)
+    planner = ReferencePlanner(world)
+    if len(goals) == 1 and n_routes > 1:
+        main, *alts = planner.plan_alternatives(start, goals[0], n_routes)
+        refs = [main]
+        routes = [alts]
+    else:
+        refs = planner.plan_many(start, goals)
+        routes = [planner.plan_alternatives(start, g, n_routes)[1:] if n_routes > 1 else []
+                  for g in goals]
+    for ref, alts in zip(refs, routes):
+        ref.stats["alternatives"] = [a.xyz for a in alts]
+        ref.stats["alternative_times_s"] = [float(a.time_s) for a in alts]
+    return refs
 
 
 def _program_size(world, start, goals, references, settings) -> tuple[int, int, int]:
@@ -304,7 +324,8 @@ def _program_size(world, start, goals, references, settings) -> tuple[int, int, 
 
 
 def _plan_goal(stages, world, start, goal, ref, settings, k):
-    """DE for goal k, seeded from its reference route; per-generation progress."""
+    """DE for goal k, seeded from its reference route and that route's alternatives
+    (``_references``); per-generation progress."""
     from engine.planner import plan_path
 
     n_gen = int(settings.iterations)
@@ -314,7 +335,9 @@ def _plan_goal(stages, world, start, goal, ref, settings, k):
                                f"cost {best_cost:.1f}, penalty {best_penalty:.3g}"))
 
     def run():
-        init = ref.xyz if settings.seed_from_reference else None
+        # the reference route first, then its alternatives (other sides of islands)
+        init = ([ref.xyz] + list(ref.stats.get("alternatives", []))
+                if settings.seed_from_reference else None)
         return plan_path(world, start, goal, settings, init=init, callback=cb)
 
     return stages.run("de", "de", run, goal=k,

@@ -208,3 +208,135 @@ def test_early_stop_gives_the_same_search(world, fitness):
     np.testing.assert_array_equal(a.de.history_best_cost, b.de.history_best_cost)
     np.testing.assert_array_equal(a.de.history_median_cost, b.de.history_median_cost)
     np.testing.assert_array_equal(a.de.population_cost, b.de.population_cost)
+
+
+# --- issue 10 item 3: seeds from several routes, a search sized to the route -------------
+def _island_world(obstacles=None):
+    from engine.current import CurrentField
+    from engine.obstacles import ObstacleTracks
+    from engine.world import Vehicle, World
+    from maps.grid import OccupancyGrid
+
+    free = np.ones((100, 120), bool)
+    free[30:70, 40:80] = False  # an island: x in [300, 700] m, y in [400, 800] m
+    grid = OccupancyGrid(free, 10.0)
+    return World(grid, CurrentField.zeros(grid), obstacles or ObstacleTracks.empty(),
+                 Vehicle())
+
+
+ISLAND_START, ISLAND_GOAL = np.array([520.0, 100.0, 10.0]), np.array([540.0, 1100.0, 10.0])
+SEEDED = PlannerSettings(population=30, iterations=40, seed=3)
+
+
+def _sides(world):
+    from engine.reference import ReferencePlanner
+
+    alts = ReferencePlanner(world).plan_alternatives(ISLAND_START, ISLAND_GOAL, k=4)
+    north = [a for a in alts if a.xyz[:, 0].max() > 700.0]
+    south = [a for a in alts if a.xyz[:, 0].min() < 300.0]
+    assert north and south
+    return alts, north[0], south[0]
+
+
+def test_alternative_seed_finds_the_other_side_of_the_island(taichi_arch):
+    """A moving obstacle (which the reference planner does not see) parks in the north
+    passage. Seeded with the north route alone the search cannot get past it; seeded
+    with the alternatives too it takes the south side, feasible, and says so."""
+    from engine.obstacles import MovingObstacle, build_tracks
+
+    open_world = _island_world()
+    alts, north, south = _sides(open_world)
+    assert alts[0] is north  # the reference's first choice is the north side
+    blocker = MovingObstacle(850.0, 600.0, 170.0, (0.0, 0.0), growth=0.0)
+    world = _island_world(build_tracks([], [blocker], None, 2000.0))
+    only_north = plan_path(world, ISLAND_START, ISLAND_GOAL, SEEDED, init=north.xyz)
+    assert not only_north.evaluation.feasible  # stuck behind the obstacle
+    both = plan_path(world, ISLAND_START, ISLAND_GOAL, SEEDED, init=[a.xyz for a in alts])
+    assert both.evaluation.feasible, both.evaluation.max_violation
+    assert both.dense_xyz[:, 0].min() < 300.0  # south of the island
+    s = both.seeds
+    assert s["n_seeds"] == len(alts)
+    assert s["best_seed"] == alts.index(south) == s["nearest_seed"]
+    assert s["improvement_s"] >= 0.0
+    assert both.de.fun <= s["best_seed_cost"]
+    assert both.de.fun < only_north.de.fun
+
+
+def test_seeded_search_improves_on_its_seed_and_seeds_differ(taichi_arch):
+    """The population is a cloud around the seeds: the search improves on the repaired
+    seed, and another RNG seed gives another path (it no longer returns the seed)."""
+    world = _island_world()
+    alts, _, _ = _sides(world)
+    paper = replace(SEEDED, population=100, iterations=200)  # the paper's sizes
+    a = plan_path(world, ISLAND_START, ISLAND_GOAL, paper, init=[r.xyz for r in alts])
+    b = plan_path(world, ISLAND_START, ISLAND_GOAL, replace(paper, seed=4),
+                  init=[r.xyz for r in alts])
+    for r in (a, b):
+        assert r.seeds["improvement_s"] > 0.0
+        assert r.de.fun == pytest.approx(r.seeds["best_seed_cost"] - r.seeds["improvement_s"])
+        assert r.evaluation.feasible
+    assert not np.array_equal(a.ctrl, b.ctrl)
+    # the same seed, the same path
+    c = plan_path(world, ISLAND_START, ISLAND_GOAL, paper, init=[r.xyz for r in alts])
+    np.testing.assert_array_equal(a.ctrl, c.ctrl)
+
+
+def test_clear_route_pushes_a_hugging_route_off_the_shore():
+    from engine.planner import clear_route
+
+    world = _island_world()
+    # along the island's north shore at 12 m, then on to the goal
+    route = np.array([[520.0, 100.0, 10.0], [712.0, 400.0, 10.0], [712.0, 800.0, 10.0],
+                      [540.0, 1100.0, 10.0]])
+    out = clear_route(world, route, 30.0)
+    np.testing.assert_allclose(out[[0, -1]], route[[0, -1]])
+    clr = world.grid.clearance_at(out[:, :2])
+    assert clr.min() >= 30.0 - 0.5
+    assert world.grid.clearance_at(route[1:3, :2]).max() < 13.0  # it was hugging
+
+
+def test_sample_budget_bounds_the_search_and_widens_the_margin():
+    from engine.planner import SAMPLE_BUDGET, search_margin_m, seed_sampling
+
+    world = _island_world()
+    settings = PlannerSettings()
+    short = np.array([ISLAND_START, [850.0, 600.0, 10.0], ISLAND_GOAL])
+    n, margin = seed_sampling(world, ISLAND_START, ISLAND_GOAL, settings, [short])
+    length = np.linalg.norm(np.diff(short, axis=0), axis=1).sum()
+    assert (n - 1) % settings.time_stride == 0
+    assert n >= length / world.vehicle.safety_distance_m  # one per safety distance
+    assert margin == pytest.approx(length / (n - 1) / np.sqrt(2.0))
+    # a zig-zag 40x longer than the budget allows: capped, the margin grows to match
+    zig = np.array([[100.0 + 800.0 * (k % 2), 100.0 + k, 10.0] for k in range(300)])
+    n2, m2 = seed_sampling(world, zig[0], zig[-1], settings, [zig])
+    assert n2 <= SAMPLE_BUDGET
+    assert m2 > margin
+    assert m2 == pytest.approx(np.linalg.norm(np.diff(zig, axis=0), axis=1).sum()
+                               / (n2 - 1) / np.sqrt(2.0))
+    # without route seeds: the straight-line count and margin
+    n3, m3 = seed_sampling(world, ISLAND_START, ISLAND_GOAL, settings, [])
+    assert m3 == pytest.approx(search_margin_m(ISLAND_START, ISLAND_GOAL, n3, 1.0))
+
+
+def test_violated_components_are_the_control_points_near_the_violation(taichi_arch):
+    from engine.planner import violated_components
+
+    world = _island_world()
+    settings = replace(SEEDED, control_points=20)
+    fit = make_fitness(world, ISLAND_START, ISLAND_GOAL, settings)
+    # a route through open water except where it clips the island's two north corners
+    route = np.array([ISLAND_START, [690.0, 420.0, 10.0], [900.0, 600.0, 10.0],
+                      [690.0, 780.0, 10.0], ISLAND_GOAL])
+    x = fit_free_ctrl(route, ISLAND_START, ISLAND_GOAL, 20).reshape(-1)
+    comps = violated_components(fit, ISLAND_START, ISLAND_GOAL, x)
+    assert comps.size > 0 and comps.size % 3 == 0
+    moved = np.unique(comps // 3)
+    pts = x.reshape(-1, 3)
+    far = np.hypot(pts[:, 0] - 700.0, np.minimum(np.abs(pts[:, 1] - 400.0),
+                                                 np.abs(pts[:, 1] - 800.0)))
+    assert far[moved].max() < 250.0  # only control points near the two corners
+    middle = int(np.argmin(np.hypot(pts[:, 0] - 900.0, pts[:, 1] - 600.0)))
+    assert middle not in moved and 0 not in moved and 19 not in moved
+    clear = fit_free_ctrl(np.array([ISLAND_START, [900.0, 300.0, 10.0], [900.0, 900.0, 10.0],
+                                    ISLAND_GOAL]), ISLAND_START, ISLAND_GOAL, 20).reshape(-1)
+    assert violated_components(fit, ISLAND_START, ISLAND_GOAL, clear).size == 0

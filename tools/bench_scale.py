@@ -12,12 +12,15 @@ path.json (``timings_s``), the plan's travel time T against the exact 80-directi
 lattice optimum stored beside the chart (NAME_lattice.json, tools/lattice_optimum.py),
 feasibility of the written path re-checked here every 2 m (land with the safety distance,
 obstacles, kinematic limits: ``engine.evaluate.evaluate_path``), whether the refinement's
-path was used, and the reference planner's own time, share of the wall time and T
-against the lattice optimum. Prints a markdown table.
+path was used, the reference planner's own time, share of the wall time and T against
+the lattice optimum, and the DE's size (free control points, samples, seeds) and gain
+on its best seed (path.json goal "de"). Infeasible plans are measured too (the front
+door runs with ``--allow-infeasible``: exit 3, path.json written). Prints a markdown
+table; ``--no-refine`` runs the front door without refinement.
 
 Usage::
 
-    python tools/bench_scale.py [--only NAME ...] [--json FILE] [--keep DIR]
+    python tools/bench_scale.py [--only NAME ...] [--no-refine] [--json FILE] [--keep DIR]
     python tools/bench_scale.py --reference [--only NAME ...]
 
 ``--reference`` times the reference planner alone instead (chart and world loaded first,
@@ -50,10 +53,12 @@ CHARTS = ("portland_500", "casco_1000", "stockholm_2000")
 STAGES = ("grid", "world", "kernel", "reference", "de", "refine", "evaluate")
 
 
-def run_front_door(scenario: str, out_dir: str, timeout_s: float) -> dict:
-    """One front-door run in a fresh process: exit code, wall time, peak RSS, stderr."""
+def run_front_door(scenario: str, out_dir: str, timeout_s: float, refine: bool = True) -> dict:
+    """One front-door run in a fresh process: exit code, wall time, peak RSS, stderr.
+    ``--allow-infeasible``, so that an infeasible plan (exit 3) is still measured."""
     cmd = [sys.executable, os.path.join(ROOT, "tools", "plan_from_chart.py"),
-           "--scenario", scenario, "--no-figures", "--out", out_dir, "-q"]
+           "--scenario", scenario, "--no-figures", "--out", out_dir, "-q",
+           "--allow-infeasible"] + ([] if refine else ["--no-refine"])
     env = dict(os.environ)
     env.setdefault("TI_OFFLINE_CACHE_FILE_PATH", os.path.join(ROOT, ".taichi_cache"))
     t0 = time.perf_counter()
@@ -90,7 +95,7 @@ def check_2m(scenario: str, waypoints: list[dict]):
     return bool(ev.feasible), {k: float(v) for k, v in ev.max_violation.items() if v > 0}
 
 
-def bench_one(name: str, timeout_s: float, keep: str | None) -> dict:
+def bench_one(name: str, timeout_s: float, keep: str | None, refine: bool = True) -> dict:
     scenario = os.path.join(SCALE_DIR, name + ".json")
     with open(os.path.join(SCALE_DIR, name + "_lattice.json")) as fh:
         lattice = json.load(fh)
@@ -103,9 +108,9 @@ def bench_one(name: str, timeout_s: float, keep: str | None) -> dict:
     if os.path.exists(out_dir):
         shutil.rmtree(out_dir)
     row = {"chart": name, "straight_km": straight_km}
-    row.update(run_front_door(scenario, out_dir, timeout_s))
+    row.update(run_front_door(scenario, out_dir, timeout_s, refine))
     path_json = os.path.join(out_dir, "path.json")
-    if row["exit"] == 0 and os.path.exists(path_json):
+    if row["exit"] in (0, 3) and os.path.exists(path_json):
         with open(path_json) as fh:
             doc = json.load(fh)
         g = doc["goals"][0]
@@ -120,6 +125,10 @@ def bench_one(name: str, timeout_s: float, keep: str | None) -> dict:
             "refine_status": (g.get("refine") or {}).get("status"),
             "feasible_written": bool(g["feasible"]),
             "reference_T_s": g["reference"]["travel_time_s"] if g["reference"] else None,
+            "de": {k: g["de"].get(k) for k in (
+                "n_free_control_points", "n_samples", "margin_m", "n_seeds", "best_seed",
+                "best_seed_cost", "improvement_s", "improvement_fraction", "nearest_seed",
+                "travel_time_s")},
         })
         row["reference_ratio"] = (row["reference_T_s"] / t_lat
                                   if row["reference_T_s"] else None)
@@ -129,10 +138,21 @@ def bench_one(name: str, timeout_s: float, keep: str | None) -> dict:
     return row
 
 
+def _de_size(de: dict) -> str:
+    return f"{de.get('n_free_control_points')} / {de.get('n_samples')} / {de.get('n_seeds') or 0}"
+
+
+def _de_gain(de: dict) -> str:
+    if de.get("improvement_s") is None:
+        return "-"
+    return (f"{de['improvement_s']:.2f} s ({100 * de['improvement_fraction']:.3f} %), "
+            f"seed {de['nearest_seed']}")
+
+
 def markdown(rows: list[dict]) -> str:
     head = ("| chart | straight | wall | peak mem | " + " | ".join(STAGES)
             + " | T (s) | T / T_lat | feasible @ 2 m | refined | reference T / T_lat "
-              "| reference share |")
+              "| reference share | DE: ctrl / samples / seeds | DE gain on best seed | exit |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         if "T_s" not in r:
@@ -148,7 +168,8 @@ def markdown(rows: list[dict]) -> str:
             f"| {r['chart']} | {r['straight_km']:.1f} km | {r['wall_s']:.1f} s | "
             f"{r['peak_mb']:.0f} MB | {stages} | {r['T_s']:.1f} | {r['T_ratio']:.4f} | {feas} | "
             f"{'yes' if r['refined'] else 'no (' + str(r['refine_status']) + ')'} | "
-            f"{r['reference_ratio']:.4f} | {100 * ref_share:.0f} % |")
+            f"{r['reference_ratio']:.4f} | {100 * ref_share:.0f} % | {_de_size(r['de'])} | "
+            f"{_de_gain(r['de'])} | {r['exit']} |")
     return "\n".join(lines)
 
 
@@ -206,6 +227,8 @@ def main(argv=None) -> int:
     p.add_argument("--keep", default=None, metavar="DIR",
                    help="keep each run's output folder under DIR")
     p.add_argument("--timeout", type=float, default=900.0, help="per run, s (default 900)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="run the front door with --no-refine (the DE's path is the plan)")
     p.add_argument("--reference", action="store_true",
                    help="time the reference planner alone against whole-chart lattices")
     args = p.parse_args(argv)
@@ -216,7 +239,7 @@ def main(argv=None) -> int:
     rows = []
     for name in args.only or CHARTS:
         print(f"running {name} ...", file=sys.stderr, flush=True)
-        rows.append(bench_one(name, args.timeout, args.keep))
+        rows.append(bench_one(name, args.timeout, args.keep, refine=not args.no_refine))
     try:
         load = open("/proc/loadavg").read().split()[:3]
     except OSError:
