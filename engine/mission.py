@@ -373,8 +373,9 @@ def _goal_result(world, k, goal, ref, plan, ref_res) -> GoalResult:
 
     if ref_res is not None and ref_res.success:
         xyz_final, source = ref_res.xyz, "refined"
-    else:
-        xyz_final, source = plan.xyz, "de"
+    else:  # DE's spline at <= 2 m, as its own check judged it (the search samples'
+        # polyline would put each bend's turn into a corner)
+        xyz_final, source = plan.dense_xyz, "de"
     dense = densify(xyz_final, WAYPOINT_SPACING_M)
     ev = evaluate_path(world, dense)
     return GoalResult(index=k, goal=goal, xyz=dense, t=np.asarray(ev.t), evaluation=ev,

@@ -172,48 +172,56 @@ def fitness_section(case_name: str, rounds: int) -> None:
 
 def de_stage_section(plans: int) -> None:
     from engine.kernel import warm_up
-    from engine.planner import make_fitness, plan_path, seeded_control_points
-    from engine.reference import ReferencePlanner
+    from engine.mission import _references
+    from engine.planner import make_fitness, plan_path, seed_sampling, seeded_control_points
     from engine.scenario import build_world, load_scenario, scenario_grid
 
     warm_up()
     sc = load_scenario(ROOT / "tools" / "default_scenario.json")
     world = build_world(sc, scenario_grid(sc))
     start = np.asarray(sc.start, float)
-    refs = ReferencePlanner(world).plan_many(start, sc.goals)
+    refs = _references(world, start, [np.asarray(g, float) for g in sc.goals])
     print(f"\n## The DE stage as the user waits for it: plan_path (setup, search, check) on "
           f"the default scenario's goals, TaichiFitness vs the NumPy evaluator as the "
-          f"fitness, the same DE (medians of {plans} interleaved rounds; load average "
-          f"{_load()})")
-    print("| goal | samples, free ctrl | Taichi stage s (setup / search / check) | NumPy "
-          "stage s (setup / search / check) | stage: NumPy / Taichi | search: NumPy / "
+          f"fitness, the same DE, seeded with the reference route alone and with its "
+          f"alternatives too, as the front door does (medians of {plans} interleaved "
+          f"rounds; load average {_load()})")
+    print("| goal | seeds | samples, free ctrl | Taichi stage s (setup / search / check) | "
+          "NumPy stage s (setup / search / check) | stage: NumPy / Taichi | search: NumPy / "
           "Taichi | same path |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for k, (goal, ref) in enumerate(zip(sc.goals, refs), start=1):
         goal = np.asarray(goal, float)
-        n_free, _ = seeded_control_points(world, start, goal, sc.planner, [ref.xyz])
-        st = replace(sc.planner, control_points=n_free)
-        ours, base = [], []
-        for _ in range(plans):
-            ours.append(plan_path(world, start, goal, sc.planner, init=ref.xyz))
-            f_np = make_fitness(world, start, goal, st, kind="numpy")
-            t0 = time.perf_counter()
-            base.append(plan_path(world, start, goal, st, init=ref.xyz, fitness=f_np))
-            base[-1].timings_s["total"] = time.perf_counter() - t0  # with its fitness built
-        ratio = statistics.median(b.timings_s["total"] / a.timings_s["total"]
-                                  for a, b in zip(ours, base))
-        sratio = statistics.median(b.timings_s["search"] / a.timings_s["search"]
-                                   for a, b in zip(ours, base))
+        variants = [("reference", [ref.xyz])]
+        if ref.stats.get("alternatives"):
+            variants.append((f"reference + {len(ref.stats['alternatives'])} alternatives",
+                             [ref.xyz] + list(ref.stats["alternatives"])))
+        for label, init in variants:
+            ours, base = [], []
+            for _ in range(plans):
+                ours.append(plan_path(world, start, goal, sc.planner, init=init))
+                t0 = time.perf_counter()  # the NumPy stage: the same sizing, its fitness
+                n, margin = seed_sampling(world, start, goal, sc.planner, init)
+                n_free, _ = seeded_control_points(world, start, goal, sc.planner, init,
+                                                  margin_m=margin)
+                st = replace(sc.planner, control_points=n_free)
+                f_np = make_fitness(world, start, goal, st, n, margin_m=margin, kind="numpy")
+                base.append(plan_path(world, start, goal, st, init=init, fitness=f_np))
+                base[-1].timings_s["total"] = time.perf_counter() - t0
+            ratio = statistics.median(b.timings_s["total"] / a.timings_s["total"]
+                                      for a, b in zip(ours, base))
+            sratio = statistics.median(b.timings_s["search"] / a.timings_s["search"]
+                                       for a, b in zip(ours, base))
 
-        def cell(runs):
-            med = {key: statistics.median(r.timings_s[key] for r in runs)
-                   for key in ("total", "setup", "search", "check")}
-            return (f"{med['total']:.3f} ({med['setup']:.3f} / {med['search']:.3f} / "
-                    f"{med['check']:.3f})")
+            def cell(runs):
+                med = {key: statistics.median(r.timings_s[key] for r in runs)
+                       for key in ("total", "setup", "search", "check")}
+                return (f"{med['total']:.3f} ({med['setup']:.3f} / {med['search']:.3f} / "
+                        f"{med['check']:.3f})")
 
-        same = all(np.array_equal(a.ctrl, b.ctrl) for a, b in zip(ours, base))
-        print(f"| {k} | {ours[0].n_samples}, {n_free} | {cell(ours)} | {cell(base)} | "
-              f"{ratio:.1f}x | {sratio:.1f}x | {same} |")
+            same = all(np.array_equal(a.ctrl, b.ctrl) for a, b in zip(ours, base))
+            print(f"| {k} | {label} | {ours[0].n_samples}, {ours[0].ctrl.shape[0] - 2} | "
+                  f"{cell(ours)} | {cell(base)} | {ratio:.1f}x | {sratio:.1f}x | {same} |")
 
 
 def main(argv=None) -> int:

@@ -11,11 +11,12 @@ path sampled every 2 m:
 * travel time against ``engine.reference.reference_path`` (graph search in the current;
   it ignores moving obstacles), median over the seeds, within 3 %?
 
-with and without seeding one DE member from the reference route (least-squares fit of the
-control points). Unseeded runs use the paper's 5 free control points; seeded runs (the
-recommended path, ``PlannerSettings.seed_from_reference``) take the count
-``engine.planner.plan_path`` would choose with ``auto_control_points`` (more where the
-route winds; the "ctrl" columns). Usage::
+with and without seeding the DE from the reference route. Unseeded runs use the paper's 5
+free control points; seeded runs (the recommended path,
+``PlannerSettings.seed_from_reference``) are seeded as the front door seeds them: the
+reference route and its alternatives (``ReferencePlanner.plan_alternatives``), the
+search sized by ``engine.planner.plan_path`` (control points where the routes wind, the
+"ctrl" columns; samples along the longest route). Usage::
 
     python -m tools.quality_table [--seeds 5] [--iterations 200] [--only NAME]
         [--modes de,seeded] [--detour 1.0] [--time-stride 4]
@@ -181,9 +182,9 @@ def collision_free(world, dense_xyz) -> bool:
 
 def run_case(case: Case, seeds, iterations, log, *, detour=None, modes=("de", "seeded"),
              time_stride=None):
-    from engine.bspline import fit_free_ctrl
-    from engine.planner import (ROUTE_TOLERANCE, control_points_for_route, make_fitness,
-                                plan_path)
+    from engine.mission import N_ALTERNATIVES
+    from engine.planner import make_fitness, plan_path
+    from engine.reference import ReferencePlanner
     from engine.world import PlannerSettings
 
     t0 = time.perf_counter()
@@ -196,21 +197,27 @@ def run_case(case: Case, seeds, iterations, log, *, detour=None, modes=("de", "s
             row[label] = None
             continue
         n_free = case.control_points
-        if seeded:  # as plan_path's auto_control_points: more where the route winds
-            n_free = control_points_for_route(
-                ref.xyz, start, goal, n_free,
-                tol_m=ROUTE_TOLERANCE * world.vehicle.safety_distance_m)
         settings = PlannerSettings(iterations=iterations, control_points=n_free,
                                    seed_from_reference=seeded)
         if time_stride is not None:
             settings = replace(settings, time_stride=int(time_stride))
-        fit = make_fitness(world, start, goal, settings, **kw)
-        row["n_samples_" + label] = fit.S
-        guess = fit_free_ctrl(ref.xyz, start, goal, n_free)
+        if seeded:
+            # as the front door seeds it: the reference route and its alternatives, the
+            # search sized by plan_path (samples along the longest route, control
+            # points where the routes wind, engine.planner.seed_sampling)
+            fit = None
+            init = [ref.xyz] + [a.xyz for a in ReferencePlanner(world).plan_alternatives(
+                start, goal, N_ALTERNATIVES)[1:]]
+        else:
+            fit = make_fitness(world, start, goal, settings, **kw)
+            row["n_samples_" + label] = fit.S
+            init = None
         T, ok, feas, secs = [], [], [], []
         for sd in seeds:
             st = replace(settings, seed=sd, seed_from_reference=seeded)
-            r = plan_path(world, start, goal, st, fitness=fit, init=guess if seeded else None)
+            r = plan_path(world, start, goal, st, fitness=fit, init=init)
+            if seeded:
+                row["n_samples_" + label], n_free = r.n_samples, r.ctrl.shape[0] - 2
             T.append(r.evaluation.time_s)
             ok.append(collision_free(world, r.dense_xyz))
             feas.append(r.evaluation.feasible)
