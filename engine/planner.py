@@ -12,7 +12,8 @@ Contracts:
 * genome: the free control points flattened ``[x1, y1, z1, ...]`` (NED metres), x in
   [0, chart height], y in [0, chart width], z in [depth_min, depth_max]
   (:func:`search_bounds`);
-* samples: parameter-uniform, :func:`search_n_samples` -- the safety distance apart along
+* samples: parameter-uniform with finer ends (:func:`search_parameters`),
+  :func:`search_n_samples` -- the safety distance apart along
   a path :func:`sample_detour` times the start-goal distance, rounded up so that the
   timed-chord stride divides the steps;
 * search world: the fitness scores paths in :func:`search_world`, the world with the
@@ -37,7 +38,7 @@ from typing import Callable
 
 import numpy as np
 
-from engine.bspline import (clamped_basis, control_polygon, effective_order, fit_free_ctrl,
+from engine.bspline import (basis_at, clamped_basis, control_polygon, effective_order, fit_free_ctrl,
                             n_samples_for, spline_at, spline_samples)
 from engine.de import DEResult, minimize_de
 from engine.fitness import TaichiFitness, draw_static_radii
@@ -72,6 +73,14 @@ SEED_CLOUD = 0.1
 FULL_REPAIR_MAX_DIM = 60
 """Seeds with genomes up to this long are repaired on every component (the repair also
 shortens them); longer ones only where they break a constraint."""
+
+END_STEPS = 2
+"""The search samples each end step of a path this many times the stride more finely
+(:func:`search_parameters`)."""
+
+CHECK_TRIES = 8
+"""Members of the final population judged at the 2 m check, cheapest first, before the
+repaired seeds are (:func:`plan_path`, when DE's best breaks a hard limit there)."""
 
 MAX_FREE_CONTROL_POINTS = 400
 """The most free control points a route seed raises the search to (genome 3x that)."""
@@ -148,6 +157,31 @@ def check_settings(settings) -> None:
         raise InputError(f"planner time_stride must be >= 1, got {settings.time_stride}")
 
 
+def end_samples(n_samples: int, stride: int = 1) -> int:
+    """How many of ``n_samples`` :func:`search_parameters` puts inside the first and the
+    last step (each): ``END_STEPS`` x ``stride``, when the path has samples to spare
+    (at least 8 uniform steps left), else 0."""
+    e = END_STEPS * max(int(stride), 1)
+    return e if int(n_samples) - 2 * e >= 9 else 0
+
+
+def search_parameters(n_samples: int, stride: int = 1) -> np.ndarray:
+    """The spline parameters of the search's samples, (n_samples,) in [0, 1]: uniform,
+    except that the first and the last step each hold :func:`end_samples` more,
+    evenly. A clamped spline bends hardest at its ends when its first or last free
+    control point closes on the end point (a hook shorter than a sample step, which the
+    2 m check sees and uniform samples did not); ends sampled this finely show it to
+    the search. ``n_samples - 1`` stays a multiple of ``stride``."""
+    n = int(n_samples)
+    e = end_samples(n, stride)
+    if e == 0:
+        return np.linspace(0.0, 1.0, n)
+    u = np.linspace(0.0, 1.0, n - 2 * e)
+    head = np.linspace(0.0, u[1], e + 2)[1:-1]
+    tail = np.linspace(u[-2], 1.0, e + 2)[1:-1]
+    return np.concatenate([u[:1], head, u[1:-1], tail, u[-1:]])
+
+
 def search_margin_m(start, goal, n_samples: int, detour: float = SAMPLE_DETOUR) -> float:
     """Margin added to the safety distance and to every obstacle radius while searching:
     ``spacing / sqrt(2)``, the spacing that of ``n_samples`` samples along a path
@@ -210,9 +244,17 @@ def search_n_samples(world, start, goal, detour: float = SAMPLE_DETOUR,
                      stride: int = 1) -> int:
     """Samples per path during the search: the safety distance apart along a path
     ``detour`` times the start-goal distance (at least 32), rounded up so that
-    ``stride`` divides the number of steps (:func:`aligned_samples`)."""
+    ``stride`` divides the number of steps (:func:`aligned_samples`), plus the end
+    samples (:func:`with_end_samples`)."""
     n = n_samples_for(start, goal, world.vehicle.safety_distance_m, detour=detour)
-    return aligned_samples(n, stride)
+    return with_end_samples(aligned_samples(n, stride), stride)
+
+
+def with_end_samples(n_uniform: int, stride: int = 1) -> int:
+    """The sample count whose uniform part (:func:`search_parameters`) is
+    ``n_uniform``: that plus 2 :func:`end_samples`."""
+    e = END_STEPS * max(int(stride), 1)
+    return int(n_uniform) + (2 * e if int(n_uniform) >= 9 else 0)
 
 
 def aligned_samples(n: int, stride: int) -> int:
@@ -258,8 +300,9 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
         raise InputError(f"n_samples - 1 = {int(n_samples) - 1} must be a multiple of "
                          f"planner time_stride {stride} (try {aligned_samples(n_samples, stride)})")
     if margin_m is None:
-        margin_m = search_margin_m(start, goal, n_samples, detour)
-    basis = clamped_basis(n_ctrl, n_samples, settings.spline_order)
+        margin_m = search_margin_m(start, goal, n_samples - 2 * end_samples(n_samples, stride),
+                                   detour)
+    basis = basis_at(search_parameters(n_samples, stride), n_ctrl, settings.spline_order)
     # the sample spacing margin_m stands for, times the samples per timed chord
     sway = sway_margin_mps(world, stride * LIPSCHITZ * margin_m) if sway_margin else 0.0
     sworld = search_world(world, margin_m, sway)
@@ -506,12 +549,10 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
     order = effective_order(n_ctrl, settings.spline_order)
     n_samples = int(getattr(fitness, "S", None) or search_n_samples(
         world, start, goal, sample_detour(settings), int(settings.time_stride)))
-    ctrl = control_polygon(start, goal, result.x)
-    xyz = spline_at(np.linspace(0.0, 1.0, n_samples), ctrl, order)
-    dense = dense_samples(ctrl, order)
-    from engine.evaluate import evaluate_path
-
-    evaluation = evaluate_path(world, dense)
+    result, ctrl, dense, evaluation = _checked_best(world, start, goal, order, result,
+                                                    members, seed_costs)
+    xyz = spline_at(search_parameters(n_samples, int(getattr(fitness, "stride", 1))), ctrl,
+                    order)
     t_end = time.perf_counter()
     return PlanResult(
         ctrl=ctrl, xyz=xyz, dense_xyz=dense, evaluation=evaluation, de=result,
@@ -521,6 +562,39 @@ def plan_path(world, start, goal, settings, *, init=None, fitness=None,
         margin_m=float(getattr(fitness, "margin_m", 0.0)),
         stride=int(getattr(fitness, "stride", settings.time_stride)),
         seeds=seed_report(members, seed_costs, result))
+
+
+def _checked_best(world, start, goal, order, result, members, seed_costs):
+    """DE's best judged at <= :data:`DENSE_STEP_M` in the true world: (result, ctrl,
+    dense, evaluation). A bend tighter than the search's samples can resolve (a control
+    point pulled up to the goal, a hook between two samples) is only seen there; if the
+    best breaks a hard limit, the next members of the final population (cheapest first,
+    up to :data:`CHECK_TRIES`) and then the repaired seeds are judged, and the first that
+    passes is returned instead (``result`` then names it in its message and carries its
+    cost). None passing: DE's best, as it is."""
+    from dataclasses import replace as _replace
+
+    from engine.evaluate import evaluate_path
+
+    def judge(x):
+        ctrl = control_polygon(start, goal, x)
+        dense = dense_samples(ctrl, order)
+        return ctrl, dense, evaluate_path(world, dense)
+
+    best = judge(result.x)
+    if best[2].feasible or members is None:
+        return (result,) + best
+    order_pop = np.argsort(result.population_cost, kind="stable")[1:CHECK_TRIES]
+    tries = [(result.population[i], float(result.population_cost[i]),
+              f"member {int(r) + 1} of the final population") for r, i in enumerate(order_pop, 1)]
+    tries += [(members[i], float(seed_costs[i]), f"seed {i}")
+              for i in np.argsort(seed_costs, kind="stable")]
+    for x, cost, label in tries:
+        got = judge(x)
+        if got[2].feasible:
+            msg = f"{result.message}; DE's best broke a limit at the 2 m check: {label} kept"
+            return (_replace(result, x=np.array(x), fun=cost, message=msg),) + got
+    return (result,) + best
 
 
 def seed_report(members, seed_costs, result) -> dict | None:
@@ -561,15 +635,15 @@ def seed_sampling(world, start, goal, settings, seeds) -> tuple[int, float]:
     n_free = int(settings.control_points)
     routes = [s for s in seeds if s.shape[0] != n_free]
     if not routes:
-        return n, search_margin_m(start, goal, n, detour)
+        return n, search_margin_m(start, goal, n - 2 * end_samples(n, stride), detour)
     length = max(route_length_m(r) for r in routes)
     d_safe = world.vehicle.safety_distance_m
     want = int(np.ceil(length / max(d_safe, 1e-9))) + 1
     budget = 1 + stride * ((SAMPLE_BUDGET - 1) // stride)
-    n = max(n, min(aligned_samples(want, stride), budget))
+    n = max(n, min(with_end_samples(aligned_samples(want, stride), stride), budget))
     d = float(np.linalg.norm(np.asarray(goal, float) - np.asarray(start, float)))
     along = max(length, detour * d)
-    return n, along / (n - 1) / LIPSCHITZ
+    return n, along / (n - 1 - 2 * end_samples(n, stride)) / LIPSCHITZ
 
 
 def clear_route(world, route, target_m: float, *, step_m: float | None = None,
@@ -719,9 +793,9 @@ def violated_components(fitness, start, goal, x, order: int = 4, *, spread: int 
     n_free = x.size // 3
     ctrl = control_polygon(start, goal, x)
     k = effective_order(n_free + 2, order)
-    u = np.linspace(0.0, 1.0, int(S))
-    xyz = spline_at(u, ctrl, k)
     stride = int(getattr(fitness, "stride", 1))
+    u = search_parameters(int(S), stride)
+    xyz = spline_at(u, ctrl, k)
     ev = evaluate_path(world, xyz, stride=stride if (S - 1) % stride == 0 else 1)
     bad = np.zeros(int(S), bool)
     for a in ev.excess.values():

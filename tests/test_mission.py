@@ -65,6 +65,16 @@ def test_results_are_objects_and_the_document_is_plain_json(mission_and_events):
     assert back["schema_version"] == 1 and back["files"] == ["path.json"]
     assert [g["index"] for g in back["goals"]] == [1, 2]
     assert back["goals"][0]["waypoints"][0]["t"] == 0.0
+    # the "de" section: the search's size and how it did against its seeds
+    for g, gd in zip(mission.goals, back["goals"]):
+        de = gd["de"]
+        assert de["n_free_control_points"] == g.plan.ctrl.shape[0] - 2
+        assert de["n_samples"] == g.plan.n_samples
+        assert de["n_seeds"] == 1 + len(g.reference.stats["alternatives"])
+        assert len(de["seed_costs"]) == de["n_seeds"]
+        assert de["best_seed_cost"] == min(de["seed_costs"])
+        assert de["improvement_s"] == pytest.approx(de["best_seed_cost"] - de["best_cost"])
+        assert de["improvement_s"] >= 0.0 and 0 <= de["nearest_seed"] < de["n_seeds"]
 
 
 def test_grid_document_of_a_chart():

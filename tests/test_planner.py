@@ -173,8 +173,9 @@ def test_sway_margin_is_opt_in_and_bounded(world, taichi_arch):
 
 
 def test_sample_count_follows_seeding(world, taichi_arch):
-    from engine.planner import (SAMPLE_DETOUR, SAMPLE_DETOUR_SEEDED, sample_detour,
-                                search_margin_m, search_n_samples)
+    from engine.planner import (SAMPLE_DETOUR, SAMPLE_DETOUR_SEEDED, end_samples,
+                                sample_detour, search_margin_m, search_n_samples,
+                                search_parameters)
 
     seeded, paper = replace(SMALL, seed_from_reference=True), SMALL
     assert sample_detour(seeded) == SAMPLE_DETOUR_SEEDED < SAMPLE_DETOUR == sample_detour(paper)
@@ -183,15 +184,22 @@ def test_sample_count_follows_seeding(world, taichi_arch):
     n_p = search_n_samples(world, START, GOAL, sample_detour(paper), m)
     assert n_s < n_p
     assert (n_s - 1) % m == 0 and (n_p - 1) % m == 0  # whole timed chords
-    assert n_s - m < search_n_samples(world, START, GOAL, sample_detour(seeded)) <= n_s
+    # the uniform parts (without the finer ends, engine.planner.search_parameters)
+    u_s = n_s - 2 * end_samples(n_s, m)
+    u_1 = search_n_samples(world, START, GOAL, sample_detour(seeded))
+    u_1 -= 2 * end_samples(u_1, 1)
+    assert u_s - m < u_1 <= u_s
     # spacing along a path detour x the distance stays at the safety distance
     d = np.linalg.norm(GOAL - START)
-    assert SAMPLE_DETOUR * d / (n_p - 1) <= world.vehicle.safety_distance_m
+    assert SAMPLE_DETOUR * d / (n_p - 1 - 2 * end_samples(n_p, m)) <= world.vehicle.safety_distance_m
     f = make_fitness(world, START, GOAL, seeded)
     assert f.S == n_s and f.stride == m
     with pytest.raises(InputError, match="time_stride"):
         make_fitness(world, START, GOAL, seeded, n_samples=n_s + 1)
-    assert f.margin_m == pytest.approx(search_margin_m(START, GOAL, n_s, SAMPLE_DETOUR_SEEDED))
+    assert f.margin_m == pytest.approx(search_margin_m(START, GOAL, u_s, SAMPLE_DETOUR_SEEDED))
+    u = search_parameters(n_s, m)
+    assert u.shape == (n_s,) and u[0] == 0.0 and u[-1] == 1.0 and np.all(np.diff(u) > 0)
+    assert np.diff(u)[0] < np.diff(u)[n_s // 2] / 4  # the ends sampled more finely
 
 
 def test_early_stop_gives_the_same_search(world, fitness):
@@ -296,7 +304,7 @@ def test_clear_route_pushes_a_hugging_route_off_the_shore():
 
 
 def test_sample_budget_bounds_the_search_and_widens_the_margin():
-    from engine.planner import SAMPLE_BUDGET, search_margin_m, seed_sampling
+    from engine.planner import SAMPLE_BUDGET, end_samples, search_margin_m, seed_sampling
 
     world = _island_world()
     settings = PlannerSettings()
@@ -305,17 +313,18 @@ def test_sample_budget_bounds_the_search_and_widens_the_margin():
     length = np.linalg.norm(np.diff(short, axis=0), axis=1).sum()
     assert (n - 1) % settings.time_stride == 0
     assert n >= length / world.vehicle.safety_distance_m  # one per safety distance
-    assert margin == pytest.approx(length / (n - 1) / np.sqrt(2.0))
+    assert margin == pytest.approx(length / (n - 1 - 2 * end_samples(n, 4)) / np.sqrt(2.0))
     # a zig-zag 40x longer than the budget allows: capped, the margin grows to match
     zig = np.array([[100.0 + 800.0 * (k % 2), 100.0 + k, 10.0] for k in range(300)])
     n2, m2 = seed_sampling(world, zig[0], zig[-1], settings, [zig])
     assert n2 <= SAMPLE_BUDGET
     assert m2 > margin
     assert m2 == pytest.approx(np.linalg.norm(np.diff(zig, axis=0), axis=1).sum()
-                               / (n2 - 1) / np.sqrt(2.0))
+                               / (n2 - 1 - 2 * end_samples(n2, 4)) / np.sqrt(2.0))
     # without route seeds: the straight-line count and margin
     n3, m3 = seed_sampling(world, ISLAND_START, ISLAND_GOAL, settings, [])
-    assert m3 == pytest.approx(search_margin_m(ISLAND_START, ISLAND_GOAL, n3, 1.0))
+    assert m3 == pytest.approx(search_margin_m(ISLAND_START, ISLAND_GOAL,
+                                               n3 - 2 * end_samples(n3, 4), 1.0))
 
 
 def test_violated_components_are_the_control_points_near_the_violation(taichi_arch):
