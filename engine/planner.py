@@ -1,11 +1,15 @@
 """The DE path planner: a B-spline from ``start`` to ``goal`` searched with the paper's DE.
 
-:func:`plan_path` runs the search in stages: check the end points and settings; seed the
-initial population (routes fitted with :func:`engine.bspline.fit_free_ctrl`, control
-points raised where a route winds, each member repaired by :func:`repair_seed`); build
-the population fitness (:func:`make_fitness`: the Taichi kernel of ``engine.kernel``, no
-compile); run :func:`engine.de.minimize_de`; judge the best path densified to
-:data:`DENSE_STEP_M` with ``engine.evaluate.evaluate_path`` in the true world.
+:func:`plan_path` runs the search in stages: check the end points and settings; size the
+search to its seed routes (:func:`seed_sampling`: samples along the longest route, within
+a budget; :func:`seeded_control_points`: each route cleared off the shore, control points
+where it winds); build the population fitness (:func:`make_fitness`: the Taichi kernel of
+``engine.kernel``, no compile); fit each route once and repair it where it breaks a
+constraint (:func:`repair_seed`); fill the population with the seeds and a cloud around
+them (:func:`seeded_population`); run :func:`engine.de.minimize_de`; judge the best path
+densified to :data:`DENSE_STEP_M` with ``engine.evaluate.evaluate_path`` in the true
+world (:func:`_checked_best`) and report what the search gained on its seeds
+(:func:`seed_report`).
 
 Contracts:
 
