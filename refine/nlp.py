@@ -315,6 +315,7 @@ class _Guess:
     x0: np.ndarray
     lbx: np.ndarray
     ubx: np.ndarray
+    t0: float = 0.0  # time at the first sample (s): a window's entry time
 
 
 @dataclass
@@ -339,6 +340,7 @@ class _Rounds:
     ctrl: np.ndarray | None = None  # the last round's refined path
     xyz: np.ndarray | None = None
     evaluation: object = None
+    t0: float = 0.0  # time at the first sample (s): ``times`` are absolute, evaluations not
 
 
 @dataclass
@@ -465,13 +467,17 @@ class Refiner:
     def __init__(self, world, n_ctrl: int | None = None, n_samples: int | None = None, *,
                  order: int = 4, obstacle_layers: int | None = None, fine_factor: int = 4,
                  max_rounds: int = 3, margins: RefineMargins | None = None,
-                 ipopt_options: dict | None = None):
+                 ipopt_options: dict | None = None, fixed_ends: int = 1):
         self.world = world
+        if int(fixed_ends) < 1:
+            raise InputError(f"fixed_ends must be >= 1, got {fixed_ends}")
+        self.n_fixed = int(fixed_ends)
         self.order = int(order)
         self.n_ctrl = None if n_ctrl is None else int(n_ctrl)
         self.n_samples = None if n_samples is None else int(n_samples)
-        if self.n_ctrl is not None and self.n_ctrl < 3:
-            raise InputError(f"refinement needs n_ctrl >= 3 (one free point), got {n_ctrl}")
+        if self.n_ctrl is not None and self.n_ctrl < 2 * self.n_fixed + 1:
+            raise InputError(f"refinement needs n_ctrl >= {2 * self.n_fixed + 1} (one free "
+                             f"point), got {n_ctrl}")
         if self.n_samples is not None and self.n_samples < 4:
             raise InputError(f"refinement needs n_samples >= 4, got {n_samples}")
         if int(fine_factor) < 1:
@@ -496,10 +502,11 @@ class Refiner:
     # --- settings ---------------------------------------------------------------------
     @staticmethod
     def default_ipopt_options() -> dict:
-        """Quiet, fast Ipopt: no output, bounded iterations and CPU time, adaptive mu,
+        """Quiet, fast Ipopt: no output, bounded iterations (never CPU or wall time:
+        the same path gives the same result on a quiet or a busy machine), adaptive mu,
         warm start from the given point and multipliers (tools/bench_refine.py)."""
         return {
-            "print_level": 0, "sb": "yes", "max_iter": 200, "max_cpu_time": 3.0,
+            "print_level": 0, "sb": "yes", "max_iter": 200,
             "tol": 1e-6, "mu_strategy": "adaptive", "hessian_approximation": "exact",
             # start from the given point (DE's path, or the previous round's solution with
             # its multipliers) instead of Ipopt's own: halves the iterations here
@@ -523,6 +530,14 @@ class Refiner:
 
             return CurrentField.zeros(self.world.grid)
         return self.world.current
+
+    @property
+    def _n_fixed_samples(self) -> int:
+        """Samples at each end that no free control point moves: the start and goal of a
+        whole path; a window's two samples beyond its free points' support
+        (refine.windowed). Their land and obstacle rows stay off: the rest of the path is
+        not this program's to repair."""
+        return 1 if self.n_fixed == 1 else 2
 
     @property
     def n_fine(self) -> int:
@@ -559,15 +574,16 @@ class Refiner:
         t_build = time.perf_counter()
         self.n_ctrl, self.n_samples = int(n_ctrl), int(n_samples)
         n, S = self.n_ctrl, self.n_samples
-        n_free, nL = n - 2, self.n_layers
+        h, nL = self.n_fixed, self.n_layers
+        n_free = n - 2 * h
         V = float(self.world.vehicle.speed_mps)
         current = self._current()
         sc = self.scale_m
 
         # ---- parameters ----
         sym = _Sym()
-        p_start = ca.SX.sym("start", 3)
-        p_goal = ca.SX.sym("goal", 3)
+        p_start = ca.SX.sym("start", h, 3)  # the fixed control points at the start
+        p_goal = ca.SX.sym("goal", h, 3)  # and at the goal (h = fixed_ends)
         p_off = ca.SX.sym("offset", n_free, 3)  # initial guess of the free points
         p_Xref = ca.SX.sym("Xref", S, 3)  # initial guess of the samples
         p_B = ca.SX.sym("B", S, n)  # basis at the samples' spline parameters
@@ -579,17 +595,18 @@ class Refiner:
         sym.p_obs = ca.SX.sym("obs_margin", S, max(nL, 1))  # extra distance per row (m)
         sym.p_oj = ca.SX.sym("obs_j", S, max(nL, 1))  # obstacle watched by each row
         sym.p_oon = ca.SX.sym("obs_on", S, max(nL, 1))
+        p_t0 = ca.SX.sym("t0")  # time at the first sample (s): 0, or a window's entry
         params = [p_start, p_goal, p_off, p_Xref, p_B, p_T0, p_ds, sym.p_frac, sym.p_land,
-                  sym.p_lon, sym.p_obs, sym.p_oj, sym.p_oon]
+                  sym.p_lon, sym.p_obs, sym.p_oj, sym.p_oon, p_t0]
 
         # ---- decision variables: free control points, samples, times (all scaled) ----
         z = ca.SX.sym("z", n_free, 3)  # free = offset + sc z
         xi = ca.SX.sym("xi", S, 3)  # X = Xref + sc xi
         tau = ca.SX.sym("tau", S)  # t = T0 tau
         gam = ca.SX.sym("gamma", S - 1, 2)  # current at the midpoints, c = V gamma
-        ctrl = ca.vertcat(p_start.T, p_off + sc * z, p_goal.T)  # (n, 3)
+        ctrl = ca.vertcat(p_start, p_off + sc * z, p_goal)  # (n, 3)
         X = p_Xref + sc * xi
-        t = p_T0 * tau
+        t = p_t0 + p_T0 * tau
 
         # ---- segments: length, direction, current at the midpoint, ground speed ----
         d = X[1:, :] - X[:-1, :]
@@ -677,7 +694,8 @@ class Refiner:
         grid, d_safe = self.world.grid, self.world.vehicle.safety_distance_m
         clr = np.min([grid.clearance_at(p[:, :2]) for p in paths], axis=0)
         on = self._coarse_min(clr) < d_safe + self.margins.select_m
-        on[0] = on[-1] = False  # start and goal are fixed
+        k = self._n_fixed_samples
+        on[:k] = on[-k:] = False  # start and goal (a window's first and last two) are fixed
         return on.astype(float)
 
     def _obstacle_rows(self, paths: list, times: list):
@@ -697,7 +715,8 @@ class Refiner:
         near_gap = np.take_along_axis(gap, nearest, axis=1)
         oj[:, : self.n_layers] = nearest[:, : self.n_layers]
         oon[:, : self.n_layers] = near_gap[:, : self.n_layers] < self.margins.select_m
-        oon[0] = oon[-1] = 0.0
+        k = self._n_fixed_samples
+        oon[:k] = oon[-k:] = 0.0
         return oj, oon
 
     # --- solving ----------------------------------------------------------------------
@@ -756,6 +775,9 @@ class Refiner:
         Raises InputError for a malformed polygon; everything else (Ipopt failing, a
         slower or infeasible result) returns DE's path with ``success=False`` and why.
         """
+        if self.n_fixed != 1:
+            raise InputError("Refiner.solve refines a whole path (fixed_ends=1); a program "
+                             "with more fixed ends is a window's (refine.windowed)")
         ctrl_de = _check_ctrl(ctrl)
         self._setup(ctrl_de)
         de = self._judge_de(ctrl_de)
@@ -824,7 +846,8 @@ class Refiner:
                  if self.n_layers else np.ones(1))
         row_margin = state.obs_margin + guess.ds ** 2 / (8.0 * r_min[oj.astype(int)])
         p = self._pack(guess.start, guess.goal, guess.offset, guess.Xref, guess.B, guess.T0,
-                       guess.ds, state.frac, state.land_min, lon, row_margin, oj, oon)
+                       guess.ds, state.frac, state.land_min, lon, row_margin, oj, oon,
+                       guess.t0)
         prog = self._program
         args = {"x0": state.x0, "p": p, "lbx": guess.lbx, "ubx": guess.ubx,
                 "lbg": prog.lbg, "ubg": prog.ubg}
@@ -890,7 +913,7 @@ class Refiner:
             if wex.max(initial=0.0) > FEASIBILITY_TOL:
                 state.obs_margin += float(wex.max()) + self.margins.tighten_m
         state.paths.append(state.xyz)
-        state.times.append(ev.t)
+        state.times.append(np.asarray(ev.t) + state.t0)
 
     def _verdict(self, ctrl_de: np.ndarray, de: _Path, state: _Rounds) -> RefineResult:
         """The refined path if Ipopt converged and it is feasible and (when DE's was

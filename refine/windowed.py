@@ -1,0 +1,507 @@
+"""Refinement at any length: overlapping windows along one B-spline (issue 10 item 4).
+
+The whole-path program of :mod:`refine.nlp` has one set of samples for the whole route;
+at 3 km its samples are already 20-30 m apart (it caps them at 160), and at 10-25 km it is
+either too coarse to keep off land or too large to solve. Here the path is one clamped
+B-spline with many control points (DE's spline refitted exactly: its knots nest in the
+new ones), refined by a *receding horizon* over overlapping windows of ``free``
+consecutive control points, one after another from start to goal:
+
+* A window's program is the :class:`refine.nlp.Refiner` program (the same rows, the same
+  kinematics and tables) with ``fixed_ends = K + 1``: the K + 1 control points before and
+  after the window are parameters. Its samples run over the support of the free points
+  and two samples further on each side, equal in arc length. The spline is one spline, so
+  the path stays C^{K-2} (position, tangent and curvature for cubic) at the window's
+  joints by construction, and every row whose samples move -- the yaw rate at the two
+  samples outside the support included -- is in the program.
+* The window minimises its own travel time (the rest of the path is fixed), starting at
+  the time the vehicle enters it (``t0``, a parameter: obstacles and a time-varying
+  current are looked up at the time of passage).
+* A window's solution replaces its control points only if Ipopt converged and the
+  evaluator (on the window's sampling, 4x finer) finds it feasible and no slower -- or
+  the window's old path was infeasible and the new one is not. Else they are kept.
+* After a sweep the *whole* path is judged again by the evaluator on a sampling 4x finer
+  than the windows' spacing. If it still violates a hard limit, one more sweep (at most
+  ``passes`` in all) re-solves only the windows holding a violation, with tighter limit
+  fractions and margins.
+* The verdict is the whole-path one: the refined path if it is feasible and (when DE's
+  is) no slower; else DE's path with the reason.
+
+The work is bounded by counts only -- windows (fixed by the path), rounds per window,
+sweeps, Ipopt's ``max_iter`` -- never by CPU or wall time, so the same path gives the
+same result on a quiet or a busy machine. The window program is built once per world
+(its sizes do not depend on the path) and re-solved through its parameters.
+
+:class:`PathRefiner` is the front: the whole-path program where the path is short enough
+for it (at most :data:`WHOLE_MAX_SPACING` safety distances between its samples, and no
+more control points than a window has), windows otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import BSpline
+from scipy.sparse.linalg import spsolve
+
+from engine.bspline import clamped_knots, effective_order
+from refine.nlp import (FEASIBILITY_TOL, HARD_CONSTRAINTS, TIME_TOL_REL, RefineMargins,
+                        RefineResult, Refiner, _check_ctrl, _evaluate, _Guess, _IPOPT_SUCCESS,
+                        _Rounds, _violations, _worst, default_n_ctrl, program_n_samples)
+
+WHOLE_MAX_SPACING = 2.5
+"""The whole-path program is used while its samples (at most 160) are at most this many
+safety distances apart; a longer path goes to windows."""
+
+
+@dataclass(frozen=True)
+class WindowSettings:
+    """The windows' sizes and the sweeps' bounds (all counts: no time limit anywhere).
+
+    free: free control points per window.
+    step: windows start this many control points apart (overlap = free - step).
+    span_safety: target arc length of a knot span, in safety distances.
+    samples: program samples per window (the support and two more on each side).
+    max_rounds: solves per window at most (the first plus tightening rounds).
+    passes: sweeps at most: the first over every window, later ones only over windows
+        where the whole path's judgement found a violation.
+    max_iter: Ipopt iterations per window solve at most (a window that does not converge
+        keeps its points).
+    """
+
+    free: int = 12
+    step: int = 6
+    span_safety: float = 6.0
+    samples: int = 49
+    max_rounds: int = 2
+    passes: int = 2
+    max_iter: int = 60
+
+    def __post_init__(self):
+        if self.free < 2 or not 1 <= self.step <= self.free:
+            raise ValueError(f"need free >= 2 and 1 <= step <= free, got {self.free}, "
+                             f"{self.step}")
+        if self.samples < 8 or self.max_rounds < 1 or self.passes < 1:
+            raise ValueError("need samples >= 8, max_rounds >= 1, passes >= 1")
+        if not self.span_safety > 0:
+            raise ValueError(f"span_safety must be > 0, got {self.span_safety}")
+
+
+def _spline(ctrl: np.ndarray, knots: np.ndarray, k: int) -> BSpline:
+    return BSpline(knots, ctrl, k - 1, extrapolate=True)
+
+
+def _basis(u: np.ndarray, knots: np.ndarray, k: int, cols: np.ndarray) -> np.ndarray:
+    """Dense basis (len(u), len(cols)) of the global spline at ``u`` for columns ``cols``
+    (columns outside [0, n) are zero: padding)."""
+    n = knots.size - k
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    D = BSpline.design_matrix(u, knots, k - 1).tocsc()
+    out = np.zeros((u.size, cols.size))
+    ok = (cols >= 0) & (cols < n)
+    out[:, ok] = D[:, cols[ok]].toarray()
+    return out
+
+
+def _arc_table(spl: BSpline, u0: float, u1: float, n: int = 400):
+    u = np.linspace(u0, u1, n)
+    p = spl(u)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    return u, s
+
+
+def _equal_arc(spl: BSpline, u0: float, u1: float, m: int, n_dense: int = 400) -> np.ndarray:
+    """``m`` parameters in [u0, u1] equally spaced in arc length along ``spl``."""
+    u, s = _arc_table(spl, u0, u1, n_dense)
+    if not s[-1] > 0:
+        return np.linspace(u0, u1, m)
+    out = np.interp(np.linspace(0.0, s[-1], m), s, u)
+    out[0], out[-1] = u0, u1
+    return np.maximum.accumulate(out)
+
+
+def refit_nested(ctrl: np.ndarray, order: int, n_spans_min: int) -> np.ndarray:
+    """DE's control polygon refitted to at least ``n_spans_min`` knot spans.
+
+    When DE's spline has the full order, the new span count is a multiple of DE's, so its
+    uniform knots contain DE's and the refit (least squares at many samples, start and goal
+    fixed) reproduces DE's spline to rounding. Returns (n_new, 3).
+    """
+    n_de = ctrl.shape[0]
+    k_de = effective_order(n_de, order)
+    spans_de = n_de - k_de + 1
+    if k_de == order:
+        spans = spans_de * max(1, math.ceil(n_spans_min / spans_de))
+    else:
+        spans = max(n_spans_min, spans_de)
+    n_new = spans + order - 1
+    if n_new == n_de and k_de == order:
+        return ctrl.copy()
+    n_fit = max(8 * n_new, 400)
+    u = np.linspace(0.0, 1.0, n_fit)
+    target = _spline(ctrl, clamped_knots(n_de, order), k_de)(u)
+    knots = clamped_knots(n_new, order)
+    D = BSpline.design_matrix(u, knots, order - 1).tocsc()
+    inner = D[:, 1:-1]
+    rhs = target - D[:, [0]].toarray() * ctrl[0] - D[:, [-1]].toarray() * ctrl[-1]
+    free = spsolve((inner.T @ inner).tocsc(), inner.T @ rhs)
+    return np.vstack([ctrl[0], np.asarray(free).reshape(-1, 3), ctrl[-1]])
+
+
+def _shifted_world(world, t0: float):
+    """``world`` seen from time ``t0``: its obstacle tracks resampled at t0 + k dt (the
+    evaluator's times start at 0 on a window). Exact at the table's times when t0 is a
+    multiple of dt; the whole-path judgement uses the real world."""
+    tracks = world.obstacles
+    if tracks is None or tracks.n_obs == 0 or bool(np.all(tracks.is_static)) or t0 == 0.0:
+        return world
+    center, radius = tracks.at(t0 + tracks.dt_s * np.arange(tracks.n_t))
+    shifted = dataclasses.replace(tracks, center=np.moveaxis(center, 0, 1),
+                                  radius=np.moveaxis(radius, 0, 1))
+    return dataclasses.replace(world, obstacles=shifted)
+
+
+@dataclass
+class _Window:
+    """One window's place on the global spline."""
+
+    first: int  # index of its first free control point
+    cols: np.ndarray  # its program's control-point columns (global indices, padded)
+    u: np.ndarray  # (S,) its samples' parameters
+    u_lo: float
+    u_hi: float
+
+
+class WindowedRefiner:
+    """Refine a path of any length over overlapping windows (see the module docstring).
+
+    Args:
+        world: engine.world.World.
+        order: B-spline order K, as the search's.
+        windows: :class:`WindowSettings`.
+        margins: :class:`refine.nlp.RefineMargins` (the window program's).
+        fine_factor: the windows' and the whole path's verification sampling is this many
+            times finer than the program's.
+        ipopt_options, obstacle_layers: as :class:`refine.nlp.Refiner`'s.
+    """
+
+    def __init__(self, world, *, order: int = 4, windows: WindowSettings | None = None,
+                 margins: RefineMargins | None = None, fine_factor: int = 4,
+                 ipopt_options: dict | None = None, obstacle_layers: int | None = None):
+        self.world = world
+        self.order = int(order)
+        self.settings = windows or WindowSettings()
+        self.margins = margins or RefineMargins()
+        self.fine_factor = int(fine_factor)
+        h = self.order + 1
+        options = {"max_iter": self.settings.max_iter}
+        options.update(ipopt_options or {})
+        self.program = Refiner(world, self.settings.free + 2 * h, self.settings.samples,
+                               order=order, obstacle_layers=obstacle_layers,
+                               fine_factor=fine_factor, max_rounds=self.settings.max_rounds,
+                               margins=self.margins, ipopt_options=options, fixed_ends=h)
+
+    @property
+    def build_time_s(self) -> float:
+        return self.program.build_time_s
+
+    @property
+    def n_constraints(self) -> int:
+        return self.program.n_constraints
+
+    @property
+    def ipopt_options(self) -> dict:
+        return self.program.ipopt_options
+
+    def build(self) -> None:
+        """Build the window program (once; its sizes do not depend on the path)."""
+        self.program.build(self.program.n_ctrl, self.program.n_samples)
+
+    # --- the global spline --------------------------------------------------------------
+    def global_ctrl(self, ctrl_de: np.ndarray) -> np.ndarray:
+        """DE's polygon on the refinement's knots: spans of about ``span_safety`` safety
+        distances, at least enough for one window, nested in DE's (exact refit)."""
+        d_safe = max(float(self.world.vehicle.safety_distance_m), 1.0)
+        length = _length(ctrl_de, self.order)
+        spans = math.ceil(length / (self.settings.span_safety * d_safe))
+        spans = max(spans, self.settings.free + 3 - self.order)
+        return refit_nested(ctrl_de, self.order, spans)
+
+    def _judge(self, ctrl: np.ndarray):
+        """The whole path on its verification sampling: (u_fine, xyz, evaluation)."""
+        n = ctrl.shape[0]
+        knots = clamped_knots(n, self.order)
+        spl = _spline(ctrl, knots, self.order)
+        ds = self._spacing()
+        n_prog = max(int(math.ceil(_length(ctrl, self.order) / ds)) + 1, 4)
+        u = _equal_arc(spl, 0.0, 1.0, n_prog, n_dense=max(2000, 8 * n_prog))
+        u_fine = np.interp(np.arange(self.fine_factor * (n_prog - 1) + 1) / self.fine_factor,
+                           np.arange(n_prog), u)
+        xyz = spl(u_fine)
+        return u, u_fine, xyz, _evaluate(self.world, xyz)
+
+    def _spacing(self) -> float:
+        """The windows' mean sample spacing (m): their support's length over its samples."""
+        d_safe = max(float(self.world.vehicle.safety_distance_m), 1.0)
+        spans = self.settings.free + self.order - 1
+        return spans * self.settings.span_safety * d_safe / (self.settings.samples - 5)
+
+    def _windows(self, ctrl: np.ndarray) -> list[_Window]:
+        n, K, W, h = ctrl.shape[0], self.order, self.settings.free, self.order + 1
+        knots = clamped_knots(n, K)
+        last = n - 1 - W
+        firsts = list(range(1, last, self.settings.step)) + [last]
+        spl = _spline(ctrl, knots, K)
+        S = self.settings.samples
+        out = []
+        for a in dict.fromkeys(firsts):
+            cols = np.arange(a - h, a + W + h)
+            ua, ub = knots[a], knots[a + W - 1 + K]
+            # two samples beyond the support on each side, inside the spans whose points
+            # are the window's fixed ends
+            u_tab, s_tab = _arc_table(spl, knots[max(a - 2, 0)],
+                                      knots[min(a + W + K + 1, n + K - 1)], 800)
+            s_a, s_b = np.interp([ua, ub], u_tab, s_tab)
+            delta = (s_b - s_a) / (S - 5)
+            u_lo = float(np.interp(max(s_a - 2 * delta, 0.0), s_tab, u_tab))
+            u_hi = float(np.interp(min(s_b + 2 * delta, s_tab[-1]), s_tab, u_tab))
+            out.append(_Window(a, cols, _equal_arc(spl, u_lo, u_hi, S), u_lo, u_hi))
+        return out
+
+    # --- one window -----------------------------------------------------------------------
+    def _solve_window(self, ctrl: np.ndarray, win: _Window, t_entry: float, pass_no: int,
+                      log: list) -> tuple[np.ndarray | None, dict]:
+        """Solve one window; returns (its new free points or None to keep the old, info)."""
+        prog, K = self.program, self.order
+        n = ctrl.shape[0]
+        h, W = K + 1, self.settings.free
+        knots = clamped_knots(n, K)
+        pad = np.clip(win.cols, 0, n - 1)
+        ctrl_w = ctrl[pad]
+        B = _basis(win.u, knots, K, win.cols)
+        u_fine = prog.fine_parameters(win.u)
+        B_fine = _basis(u_fine, knots, K, win.cols)
+        world_w = _shifted_world(self.world, t_entry)
+        Xref = B @ ctrl_w
+        xyz_old = B_fine @ ctrl_w
+        ev_old = _evaluate(world_w, xyz_old)
+        t_ref = np.asarray(_evaluate(world_w, Xref).t, dtype=float)
+        T0 = max(float(t_ref[-1]), 1e-3)
+        ds = max(float(np.linalg.norm(np.diff(Xref, axis=0), axis=1).mean()), 1e-3)
+        offset = ctrl_w[h:-h]
+        lbx, ubx = prog._bounds(offset)
+        mid = 0.5 * (Xref[1:] + Xref[:-1])
+        c_ref = prog._current().sample(mid[:, :2], mid[:, 2], t_entry + t_ref[:-1])
+        V = float(self.world.vehicle.speed_mps)
+        x0 = np.concatenate([np.zeros(offset.size + 3 * prog.n_samples), t_ref / T0,
+                             (c_ref / V).ravel(order="F")])
+        guess = _Guess(ctrl_w[:h], ctrl_w[-h:], offset, B, Xref, T0, ds,
+                       np.clip(x0, lbx, ubx), lbx, ubx, t0=t_entry)
+        d_safe = self.world.vehicle.safety_distance_m
+        m = self.margins
+        tighter = pass_no - 1  # later sweeps start tighter
+        land_min = (d_safe + m.land_m + tighter * m.tighten_m
+                    + ds ** 2 / (8.0 * max(d_safe, 1.0)))
+        frac = np.full(3, max(m.limit_fraction - tighter * m.tighten_fraction, 0.5))
+        state = _Rounds(frac=frac, land_min=land_min,
+                        obs_margin=m.obstacle_m + tighter * m.tighten_m,
+                        paths=[xyz_old],
+                        times=[np.asarray(ev_old.t) + t_entry], x0=guess.x0, t0=t_entry)
+        old_viol = _violations(ev_old)
+        old_feasible = _worst(old_viol)[1] <= FEASIBILITY_TOL
+        bad = {}
+        for state.rounds in range(1, self.settings.max_rounds + 1):
+            x, p, lon, oon, oj = prog._solve_round(guess, state)
+            if state.status not in _IPOPT_SUCCESS:
+                break
+            state.ctrl = np.asarray(prog._program.ctrl_fn(x, p))
+            state.xyz = B_fine @ state.ctrl
+            state.evaluation = _evaluate(world_w, state.xyz)
+            viol = _violations(state.evaluation)
+            bad = {k: viol.get(k, 0.0) for k in HARD_CONSTRAINTS
+                   if viol.get(k, 0.0) > FEASIBILITY_TOL}
+            state.log[-1].update(time_s=float(state.evaluation.time_s), violated=dict(bad))
+            if not bad:
+                break
+            prog._tighten(bad, lon, oj, oon, state)
+            state.x0 = x
+        info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
+                "status": state.status, "iterations": state.iterations,
+                "solve_time_s": state.solve_time_s, "rounds": state.rounds,
+                "rows_on": state.n_on, "time_before_s": float(ev_old.time_s),
+                "feasible_before": old_feasible}
+        log.extend(dict(r, window=win.first, **{"pass": pass_no}) for r in state.log)
+        ok = state.status in _IPOPT_SUCCESS and state.evaluation is not None and not bad
+        if ok:
+            T_new = float(state.evaluation.time_s)
+            ok = (not old_feasible) or T_new <= float(ev_old.time_s) * (1 + TIME_TOL_REL)
+            info.update(time_after_s=T_new, times=np.asarray(state.evaluation.t) + t_entry,
+                        u_fine=u_fine)
+        info["accepted"] = bool(ok)
+        return (state.ctrl[h:h + W] if ok else None), info
+
+    # --- the sweeps ---------------------------------------------------------------------
+    def solve(self, ctrl) -> RefineResult:
+        """Refine DE's path given by its control polygon ``ctrl`` (n_de, 3), start and goal
+        included. Returns a :class:`refine.nlp.RefineResult` (``ctrl`` on the refinement's
+        knots when refined; ``rounds_log`` has one entry per window round, with its window
+        and sweep; ``rounds`` counts the window solves)."""
+        ctrl_de = _check_ctrl(ctrl)
+        self.build()
+        g = self.global_ctrl(ctrl_de)
+        u_de, u_fine_de, xyz_de, ev_de = self._judge(g)
+        viol_de = _violations(ev_de)
+        T_de = float(ev_de.time_s)
+        windows = self._windows(g)
+        log: list = []
+        tally = {"iterations": 0, "solve_time_s": 0.0, "solves": 0, "failed": [],
+                 "rows_on": [0, 0]}
+        cur, ev, u_gf = g.copy(), ev_de, u_fine_de
+        todo = windows
+        for pass_no in range(1, self.settings.passes + 1):
+            t_g = np.asarray(ev.t, dtype=float)
+            for win in todo:
+                t_entry = float(np.interp(win.u[0], u_gf, t_g))
+                new, info = self._solve_window(cur, win, t_entry, pass_no, log)
+                tally["iterations"] += info["iterations"]
+                tally["solve_time_s"] += info["solve_time_s"]
+                tally["solves"] += info["rounds"]
+                tally["rows_on"][0] += info["rows_on"][0]
+                tally["rows_on"][1] += info["rows_on"][1]
+                if info["status"] not in _IPOPT_SUCCESS:
+                    tally["failed"].append((win.first, info["status"]))
+                if new is None:
+                    continue
+                cur[win.first:win.first + self.settings.free] = new
+                # entry times of later windows: the window's new times inside it, later
+                # ones shifted by what it saved
+                t_end_old = float(np.interp(win.u[-1], u_gf, t_g))
+                inside = (u_gf >= win.u[0]) & (u_gf <= win.u[-1])
+                t_new = t_g.copy()
+                t_new[inside] = np.interp(u_gf[inside], info["u_fine"], info["times"])
+                t_new[u_gf > win.u[-1]] += float(info["times"][-1]) - t_end_old
+                t_g = t_new
+            u_p, u_gf, xyz, ev = self._judge(cur)
+            bad_u = _violating_parameters(ev, u_gf)
+            if bad_u.size == 0 or pass_no == self.settings.passes:
+                break
+            todo = [w for w in windows if np.any((bad_u >= w.u[0]) & (bad_u <= w.u[-1]))]
+        return self._verdict(ctrl_de, u_de, xyz_de, ev_de, viol_de, T_de, cur, u_p, xyz, ev,
+                             tally, log, len(windows), pass_no)
+
+    def _verdict(self, ctrl_de, u_de, xyz_de, ev_de, viol_de, T_de, ctrl, u, xyz, ev, tally,
+                 log, n_windows, passes) -> RefineResult:
+        viol = _violations(ev)
+        T_new = float(ev.time_s)
+        failed = tally["failed"]
+        status = "Solve_Succeeded" if not failed else failed[-1][1]
+        common = dict(status=status, iterations=tally["iterations"],
+                      solve_time_s=tally["solve_time_s"], time_before_s=T_de,
+                      max_violation_before=viol_de, rounds=tally["solves"],
+                      n_constraints=self.n_constraints, n_rows_on=tuple(tally["rows_on"]),
+                      rounds_log=log, evaluation_before=ev_de, time_after_s=T_new,
+                      max_violation_after=viol, evaluation_after=ev)
+        where = (f"{n_windows} windows, {passes} sweep(s)"
+                 + (f", Ipopt failed in {len(failed)} window solve(s)" if failed else ""))
+        de_feasible = _worst(viol_de)[1] <= FEASIBILITY_TOL
+        name, worst = _worst(viol)
+
+        def keep_de(why):
+            return RefineResult(ctrl=ctrl_de.copy(), xyz=xyz_de, success=False, message=why,
+                                u=u_de, **common)
+
+        if worst > FEASIBILITY_TOL:
+            return keep_de(f"refined path violates {name} by {worst:.3g} on the fine "
+                           f"sampling ({where}); DE's path kept")
+        if de_feasible and T_new > T_de * (1.0 + TIME_TOL_REL):
+            return keep_de(f"refined path is slower ({T_new:.3f} s > DE's {T_de:.3f} s; "
+                           f"{where}); DE's path kept")
+        if de_feasible:
+            msg = f"refined: travel time {T_de:.3f} s -> {T_new:.3f} s, no violation"
+        else:
+            dname, dworst = _worst(viol_de)
+            msg = (f"refined: repaired DE's path (it violated {dname} by {dworst:.3g}); "
+                   f"travel time {T_de:.3f} s -> {T_new:.3f} s")
+        return RefineResult(ctrl=ctrl, xyz=xyz, success=True, message=f"{msg} ({where})",
+                            u=u, **common)
+
+
+def _violating_parameters(ev, u_fine: np.ndarray) -> np.ndarray:
+    """Spline parameters of the fine samples where a hard constraint is violated."""
+    N = u_fine.size
+    idx = []
+    for name in HARD_CONSTRAINTS:
+        a = np.asarray(ev.excess.get(name, np.zeros(0)))
+        if a.ndim > 1:
+            a = a.max(axis=tuple(range(1, a.ndim)))
+        hits = np.nonzero(a > FEASIBILITY_TOL)[0]
+        if hits.size:
+            m = a.size
+            idx.append(np.rint(hits * (N - 1) / max(m - 1, 1)).astype(int))
+    if not idx:
+        return np.zeros(0)
+    return u_fine[np.unique(np.concatenate(idx))]
+
+
+def _length(ctrl: np.ndarray, order: int, n: int = 2000) -> float:
+    ctrl = np.asarray(ctrl, dtype=float)
+    k = effective_order(ctrl.shape[0], order)
+    xyz = _spline(ctrl, clamped_knots(ctrl.shape[0], order), k)(np.linspace(0, 1, n))
+    return float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
+
+
+class PathRefiner:
+    """The refinement for one world, at any path length: the whole-path program
+    (:class:`refine.nlp.Refiner`, as before) where the path is short enough for it, the
+    windows (:class:`WindowedRefiner`) otherwise. Both are built at most once.
+
+    Args:
+        world: engine.world.World.
+        n_ctrl, n_samples: the whole-path program's sizes (None: from the first path it
+            refines, as :class:`refine.nlp.Refiner`).
+        order: B-spline order.
+        windows: :class:`WindowSettings`.
+        refiner_kwargs: passed to both programs (margins, ipopt_options, ...).
+    """
+
+    def __init__(self, world, n_ctrl: int | None = None, n_samples: int | None = None, *,
+                 order: int = 4, windows: WindowSettings | None = None, **refiner_kwargs):
+        self.world = world
+        self.order = int(order)
+        self.whole = Refiner(world, n_ctrl, n_samples, order=order, **refiner_kwargs)
+        kw = {k: v for k, v in refiner_kwargs.items() if k not in ("max_rounds",)}
+        self.windowed = WindowedRefiner(world, order=order, windows=windows, **kw)
+
+    def uses_windows(self, ctrl) -> bool:
+        """True if the path of DE's polygon ``ctrl`` goes to the windows: its whole-path
+        program would space its samples more than WHOLE_MAX_SPACING safety distances
+        apart, or have more control points than a window."""
+        ctrl = _check_ctrl(ctrl)
+        return self.uses_windows_for(_length(ctrl, self.order), ctrl.shape[0])
+
+    def uses_windows_for(self, length_m: float, n_ctrl_de: int) -> bool:
+        d_safe = max(float(self.world.vehicle.safety_distance_m), 1.0)
+        n_samples = self.whole.n_samples or program_n_samples(length_m, d_safe)
+        n_ctrl = self.whole.n_ctrl or default_n_ctrl(n_ctrl_de, self.order)
+        spacing = length_m / max(n_samples - 1, 1)
+        return spacing > WHOLE_MAX_SPACING * d_safe or n_ctrl > self.windowed.program.n_ctrl
+
+    def build_for(self, length_m: float, n_ctrl_de: int) -> None:
+        """Build, ahead of the path, the program a path of this length would use."""
+        if self.uses_windows_for(length_m, n_ctrl_de):
+            self.windowed.build()
+        elif self.whole.n_ctrl is not None and self.whole.n_samples is not None:
+            self.whole.build(self.whole.n_ctrl, self.whole.n_samples)
+
+    @property
+    def build_time_s(self) -> float:
+        return self.whole.build_time_s + self.windowed.build_time_s
+
+    def solve(self, ctrl) -> RefineResult:
+        if self.uses_windows(ctrl):
+            return self.windowed.solve(ctrl)
+        return self.whole.solve(ctrl)
