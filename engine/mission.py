@@ -284,8 +284,11 @@ def _references(world, start, goals):
     return ReferencePlanner(world).plan_many(start, goals)
 
 
-def _program_size(world, start, goals, references, settings) -> tuple[int, int, int]:
-    """The refinement program for every goal: (control points, samples, spline order).
+def _program_size(world, start, goals, references, settings
+                  ) -> tuple[int, int, int, float]:
+    """The refinement for every goal: (control points, samples, spline order) of the
+    whole-path program, and the longest reference route (m), which says whether the
+    whole-path program or the windows (``refine.windowed.PathRefiner``) are built ahead.
     Control points: twice the knot spans of the first goal's DE spline (the count its
     search will use, ``engine.planner.seeded_control_points``); samples: about one per
     safety distance along the longest reference route (known before the search, so the
@@ -300,7 +303,7 @@ def _program_size(world, start, goals, references, settings) -> tuple[int, int, 
     longest = max(float(r.length_m) for r in references)
     return (default_n_ctrl(n_free + 2, settings.spline_order),
             program_n_samples(longest, world.vehicle.safety_distance_m),
-            int(settings.spline_order))
+            int(settings.spline_order), longest)
 
 
 def _plan_goal(stages, world, start, goal, ref, settings, k):
@@ -327,12 +330,13 @@ def _refine_note(r) -> str:
 
 
 class _LocalRefiner:
-    """The refinement run here: one program for every goal, each solved when asked."""
+    """The refinement run here: one refiner for every goal (the whole-path program or
+    the windows, each built once), each goal solved when asked."""
 
-    def __init__(self, world, n_ctrl, n_samples, order):
-        from refine.nlp import Refiner
+    def __init__(self, world, n_ctrl, n_samples, order, length_m):
+        from refine.windowed import PathRefiner
 
-        self.refiner = Refiner(world, n_ctrl, n_samples, order=order)
+        self.refiner = PathRefiner(world, n_ctrl, n_samples, order=order)
         self.pending = []
 
     def submit(self, k, ctrl):
@@ -415,8 +419,8 @@ class _Helper:
     def references(self, stages):
         return self._receive(stages, "reference")
 
-    def refiner(self, n_ctrl, n_samples, order) -> "_Helper":
-        self.conn.send(("refine", n_ctrl, n_samples, order))
+    def refiner(self, n_ctrl, n_samples, order, length_m) -> "_Helper":
+        self.conn.send(("refine", n_ctrl, n_samples, order, length_m))
         self.n_submitted = 0
         return self
 
@@ -466,19 +470,19 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool) -> None:
             send_timings()
             conn.send(("reference", refs))
         if refine:
-            import refine.nlp  # noqa: F401 - imported while the main process works
+            import refine.windowed  # noqa: F401 - imported while the main process works
         refiner = None
         while True:
             kind, *payload = conn.recv()
             if kind == "done":
                 return
             if kind == "refine":
-                n_ctrl, n_samples, order = payload
-                from refine.nlp import Refiner
+                n_ctrl, n_samples, order, length_m = payload
+                from refine.windowed import PathRefiner
 
                 t0 = time.perf_counter()
-                refiner = Refiner(world, n_ctrl, n_samples, order=order)
-                refiner.build(n_ctrl, n_samples)
+                refiner = PathRefiner(world, n_ctrl, n_samples, order=order)
+                refiner.build_for(length_m)
                 timings["refine"] = time.perf_counter() - t0
             elif kind == "solve":
                 k, ctrl = payload

@@ -91,6 +91,11 @@ any of them."""
 
 _IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
+LAND_SLACK_WEIGHT = 10.0
+"""A window's objective adds this x sum(slack) (travel time in units of its initial
+time, slack in units of scale_m): 1 m of land row left unmet costs 10 % of the window's
+time at 10 m cells, far more than any time the window can save."""
+
 
 @dataclass(frozen=True)
 class RefineMargins:
@@ -316,6 +321,8 @@ class _Guess:
     lbx: np.ndarray
     ubx: np.ndarray
     t0: float = 0.0  # time at the first sample (s): a window's entry time
+    row_mask: np.ndarray | None = None  # (S,) a window's: 1 where its points move a sample
+    land_cap: np.ndarray | None = None  # (S,) a window's: its samples' clearance (m)
 
 
 @dataclass
@@ -404,6 +411,8 @@ def _rows_yaw_rate(r, sym, add):
 def _rows_land(r, sym, add):
     """clearance(X_k) >= d_safe + margin where switched on (off: the constant 1)."""
     clr = clearance_function(r.world.grid).map(r.n_samples)(sym.X[:, :2].T).T
+    if sym.slack is not None:  # a window's rows are elastic (see Refiner.build)
+        clr = clr + r.scale_m * sym.slack
     add(sym.p_lon * (clr - sym.p_land) / r.scale_m + (1 - sym.p_lon), 0.0, np.inf, "land")
 
 
@@ -590,7 +599,7 @@ class Refiner:
         p_T0 = ca.SX.sym("T0")  # time scale: the initial guess's travel time
         p_ds = ca.SX.sym("ds")  # the initial guess's sample spacing (m)
         sym.p_frac = ca.SX.sym("frac", 3)  # fraction of the pitch, yaw-rate, sway limits
-        sym.p_land = ca.SX.sym("land_min")  # clearance required where a land row is on (m)
+        sym.p_land = ca.SX.sym("land_min", S)  # clearance required where a row is on (m)
         sym.p_lon = ca.SX.sym("land_on", S)  # 1: land row of sample k on, 0: off
         sym.p_obs = ca.SX.sym("obs_margin", S, max(nL, 1))  # extra distance per row (m)
         sym.p_oj = ca.SX.sym("obs_j", S, max(nL, 1))  # obstacle watched by each row
@@ -625,6 +634,13 @@ class Refiner:
 
         # ---- objective: travel time T = t_{S-1} (Eq. 11) ----
         objective = tau[-1]
+        # a window (fixed_ends > 1) has elastic land rows: clearance + slack >= required,
+        # slack >= 0 costing LAND_SLACK_WEIGHT x T0 per scale_m: a window whose samples
+        # cannot all be cleared (its neighbour's part of a repair) still converges, and
+        # the evaluator judges what it found
+        sym.slack = ca.SX.sym("slack", S) if self.n_fixed > 1 else None
+        if sym.slack is not None:
+            objective = objective + LAND_SLACK_WEIGHT * ca.sum1(sym.slack)
 
         g, lbg, ubg, names = [], [], [], []
 
@@ -653,6 +669,8 @@ class Refiner:
 
         # ---- solver ----
         x = ca.vertcat(ca.vec(z), ca.vec(xi), tau, ca.vec(gam))
+        if sym.slack is not None:
+            x = ca.vertcat(x, sym.slack)
         pv = ca.vertcat(*[ca.vec(q) for q in params])
         nlp = {"x": x, "p": pv, "f": objective, "g": ca.vertcat(*g)}
         opts = {"ipopt": dict(self.ipopt_options), "print_time": False,
@@ -733,11 +751,17 @@ class Refiner:
         S = self.n_samples
         lbx = np.concatenate([((lo - offset) / self.scale_m).ravel(order="F"),
                               np.full(3 * S, -np.inf), np.zeros(S),
-                              np.full(2 * (S - 1), -np.inf)])
+                              np.full(2 * (S - 1), -np.inf), np.zeros(self._n_slack)])
         ubx = np.concatenate([((hi - offset) / self.scale_m).ravel(order="F"),
                               np.full(3 * S, np.inf), [0.0], np.full(S - 1, np.inf),
-                              np.full(2 * (S - 1), np.inf)])
+                              np.full(2 * (S - 1), np.inf), np.full(self._n_slack, np.inf)])
         return lbx, ubx
+
+    @property
+    def _n_slack(self) -> int:
+        """Slack variables of the elastic land rows: one per sample in a window's
+        program, none in the whole-path program."""
+        return self.n_samples if self.n_fixed > 1 else 0
 
     def fine_parameters(self, u: np.ndarray) -> np.ndarray:
         """The verification sampling: each interval of the program's parameters ``u``
@@ -841,12 +865,19 @@ class Refiner:
         tally and multipliers. Returns (x, p, land rows on, obstacle rows on, watched)."""
         lon = self._land_rows(state.paths)
         oj, oon = self._obstacle_rows(state.paths, state.times)
+        land_min = state.land_min
+        if guess.row_mask is not None:  # a window: where its points barely move a sample,
+            # its land row asks only that the sample gets no nearer to land, and its
+            # obstacle rows are off (refine.windowed)
+            land_min = np.where(guess.row_mask > 0, land_min,
+                                np.minimum(land_min, guess.land_cap))
+            oon = oon * guess.row_mask[:, None]
         state.n_on = (int(lon.sum()), int(oon.sum()))
         r_min = (np.maximum(np.asarray(self.world.obstacles.radius).min(axis=1), 1.0)
                  if self.n_layers else np.ones(1))
         row_margin = state.obs_margin + guess.ds ** 2 / (8.0 * r_min[oj.astype(int)])
         p = self._pack(guess.start, guess.goal, guess.offset, guess.Xref, guess.B, guess.T0,
-                       guess.ds, state.frac, state.land_min, lon, row_margin, oj, oon,
+                       guess.ds, state.frac, land_min, lon, row_margin, oj, oon,
                        guess.t0)
         prog = self._program
         args = {"x0": state.x0, "p": p, "lbx": guess.lbx, "ubx": guess.ubx,

@@ -71,15 +71,18 @@ class WindowSettings:
         where the whole path's judgement found a violation.
     max_iter: Ipopt iterations per window solve at most (a window that does not converge
         keeps its points).
+    min_mobility: a window's land and obstacle rows are on only at samples its free points
+        move by at least this fraction of their own move.
     """
 
     free: int = 12
     step: int = 6
-    span_safety: float = 6.0
-    samples: int = 49
+    span_safety: float = 4.0
+    samples: int = 61
     max_rounds: int = 2
-    passes: int = 2
+    passes: int = 3
     max_iter: int = 60
+    min_mobility: float = 0.5
 
     def __post_init__(self):
         if self.free < 2 or not 1 <= self.step <= self.free:
@@ -150,6 +153,28 @@ def refit_nested(ctrl: np.ndarray, order: int, n_spans_min: int) -> np.ndarray:
     rhs = target - D[:, [0]].toarray() * ctrl[0] - D[:, [-1]].toarray() * ctrl[-1]
     free = spsolve((inner.T @ inner).tocsc(), inner.T @ rhs)
     return np.vstack([ctrl[0], np.asarray(free).reshape(-1, 3), ctrl[-1]])
+
+
+def route_ctrl(route, span_m: float, order: int = 4) -> np.ndarray:
+    """A control polygon whose clamped B-spline follows the polyline ``route`` (M, 3):
+    about one knot span per ``span_m`` (m) of route, least squares at points equally spaced
+    in arc length (parameter = arc-length fraction), start and goal fixed. Returns
+    (n_ctrl, 3). Used to start the refinement from a route (the reference route or a
+    lattice optimum) rather than from DE's spline (tools/bench_refine.py --charts)."""
+    route = np.asarray(route, dtype=float)
+    seg = np.linalg.norm(np.diff(route, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if not s[-1] > 0:
+        raise ValueError("route has zero length")
+    n = max(int(math.ceil(s[-1] / span_m)), 1) + order - 1
+    m = max(10 * n, 200)
+    sm = np.linspace(0.0, s[-1], m)
+    pts = np.column_stack([np.interp(sm, s, route[:, i]) for i in range(route.shape[1])])
+    D = BSpline.design_matrix(sm / s[-1], clamped_knots(n, order), order - 1).tocsc()
+    inner = D[:, 1:-1]
+    rhs = pts - D[:, [0]].toarray() * route[0] - D[:, [-1]].toarray() * route[-1]
+    free = spsolve((inner.T @ inner).tocsc(), inner.T @ rhs)
+    return np.vstack([route[0], np.asarray(free).reshape(-1, 3), route[-1]])
 
 
 def _shifted_world(world, t0: float):
@@ -298,9 +323,16 @@ class WindowedRefiner:
         c_ref = prog._current().sample(mid[:, :2], mid[:, 2], t_entry + t_ref[:-1])
         V = float(self.world.vehicle.speed_mps)
         x0 = np.concatenate([np.zeros(offset.size + 3 * prog.n_samples), t_ref / T0,
-                             (c_ref / V).ravel(order="F")])
+                             (c_ref / V).ravel(order="F"), np.zeros(prog._n_slack)])
+        # the window repairs land and obstacles only where its points can move a sample
+        # by at least half their own move (the first and last spans of the support move
+        # it by at most 1/6 for cubic: a violation there is the middle of the next
+        # window's); elsewhere a sample may get no nearer to land
+        mobility = B[:, h:h + W].sum(axis=1)
         guess = _Guess(ctrl_w[:h], ctrl_w[-h:], offset, B, Xref, T0, ds,
-                       np.clip(x0, lbx, ubx), lbx, ubx, t0=t_entry)
+                       np.clip(x0, lbx, ubx), lbx, ubx, t0=t_entry,
+                       row_mask=(mobility >= self.settings.min_mobility).astype(float),
+                       land_cap=self.world.grid.clearance_at(Xref[:, :2]))
         d_safe = self.world.vehicle.safety_distance_m
         m = self.margins
         tighter = pass_no - 1  # later sweeps start tighter
@@ -316,7 +348,7 @@ class WindowedRefiner:
         bad = {}
         for state.rounds in range(1, self.settings.max_rounds + 1):
             x, p, lon, oon, oj = prog._solve_round(guess, state)
-            if state.status not in _IPOPT_SUCCESS:
+            if not np.all(np.isfinite(x)):
                 break
             state.ctrl = np.asarray(prog._program.ctrl_fn(x, p))
             state.xyz = B_fine @ state.ctrl
@@ -325,8 +357,8 @@ class WindowedRefiner:
             bad = {k: viol.get(k, 0.0) for k in HARD_CONSTRAINTS
                    if viol.get(k, 0.0) > FEASIBILITY_TOL}
             state.log[-1].update(time_s=float(state.evaluation.time_s), violated=dict(bad))
-            if not bad:
-                break
+            if not bad or state.status not in _IPOPT_SUCCESS:
+                break  # (an unconverged iterate is judged too, but not tightened on)
             prog._tighten(bad, lon, oj, oon, state)
             state.x0 = x
         info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
@@ -335,10 +367,11 @@ class WindowedRefiner:
                 "rows_on": state.n_on, "time_before_s": float(ev_old.time_s),
                 "feasible_before": old_feasible}
         log.extend(dict(r, window=win.first, **{"pass": pass_no}) for r in state.log)
-        ok = state.status in _IPOPT_SUCCESS and state.evaluation is not None and not bad
+        ok = state.evaluation is not None
         if ok:
             T_new = float(state.evaluation.time_s)
-            ok = (not old_feasible) or T_new <= float(ev_old.time_s) * (1 + TIME_TOL_REL)
+            ok = _better(_violations(state.evaluation), T_new, old_viol,
+                         float(ev_old.time_s))
             info.update(time_after_s=T_new, times=np.asarray(state.evaluation.t) + t_entry,
                         u_fine=u_fine)
         info["accepted"] = bool(ok)
@@ -430,6 +463,20 @@ class WindowedRefiner:
                             u=u, **common)
 
 
+def _better(viol_new: dict, T_new: float, viol_old: dict, T_old: float) -> bool:
+    """A window's new path replaces its old one if no hard constraint's largest excess
+    grows, and either the excesses shrink or the time does not grow. (A window may keep an
+    old violation near its edges, where its points barely move the path: the overlapping
+    window repairs it.)"""
+    tol = FEASIBILITY_TOL
+    new = np.array([max(viol_new.get(k, 0.0), 0.0) for k in HARD_CONSTRAINTS])
+    old = np.array([max(viol_old.get(k, 0.0), 0.0) for k in HARD_CONSTRAINTS])
+    new, old = np.where(new > tol, new, 0.0), np.where(old > tol, old, 0.0)
+    if np.any(new > old + tol):
+        return False
+    return bool(new.sum() < old.sum() - tol or T_new <= T_old * (1.0 + TIME_TOL_REL))
+
+
 def _violating_parameters(ev, u_fine: np.ndarray) -> np.ndarray:
     """Spline parameters of the fine samples where a hard constraint is violated."""
     N = u_fine.size
@@ -483,14 +530,16 @@ class PathRefiner:
         ctrl = _check_ctrl(ctrl)
         return self.uses_windows_for(_length(ctrl, self.order), ctrl.shape[0])
 
-    def uses_windows_for(self, length_m: float, n_ctrl_de: int) -> bool:
+    def uses_windows_for(self, length_m: float, n_ctrl_de: int | None = None) -> bool:
+        """:meth:`uses_windows` for a path of ``length_m`` (m) whose DE polygon has
+        ``n_ctrl_de`` points (None: the whole-path program's n_ctrl, which must be set)."""
         d_safe = max(float(self.world.vehicle.safety_distance_m), 1.0)
         n_samples = self.whole.n_samples or program_n_samples(length_m, d_safe)
-        n_ctrl = self.whole.n_ctrl or default_n_ctrl(n_ctrl_de, self.order)
+        n_ctrl = self.whole.n_ctrl or default_n_ctrl(int(n_ctrl_de), self.order)
         spacing = length_m / max(n_samples - 1, 1)
         return spacing > WHOLE_MAX_SPACING * d_safe or n_ctrl > self.windowed.program.n_ctrl
 
-    def build_for(self, length_m: float, n_ctrl_de: int) -> None:
+    def build_for(self, length_m: float, n_ctrl_de: int | None = None) -> None:
         """Build, ahead of the path, the program a path of this length would use."""
         if self.uses_windows_for(length_m, n_ctrl_de):
             self.windowed.build()

@@ -12,6 +12,17 @@ Usage::
 
     python -m tools.bench_refine [--only NAME ...] [--seeds 1] [--iterations 200]
                                  [--markdown FILE]
+    python -m tools.bench_refine --charts [--only NAME ...] [--span 100] [--markdown FILE]
+
+``--charts`` is the refinement alone on the bench charts of issue 10 (tests/data/scale:
+Portland 500 px, Casco 1000 px, Stockholm 2000 px): each chart in a fresh process loads
+its scenario and world, plans the reference route (engine.reference), fits a spline to it
+(``refine.windowed.route_ctrl``, one knot span per ``--span`` m: a start that does not
+depend on DE), and refines that with ``refine.windowed.PathRefiner`` (the front door's
+refinement). It reports the start's T and worst violation, whether the refined path was
+used, T after, T against the stored lattice optimum, the windows, sweeps, window solves,
+Ipopt iterations, Ipopt time and the refine call's wall and CPU time (load average
+beside: timings on a shared machine are context; iterations are not).
 """
 
 from __future__ import annotations
@@ -107,14 +118,129 @@ def markdown(rows) -> str:
     return "\n".join(lines)
 
 
+SCALE_CHARTS = ("portland_500", "casco_1000", "stockholm_2000")
+
+
+def chart_row(name: str, span_m: float) -> dict:
+    """One bench chart's refinement (run in its own process by :func:`bench_charts`)."""
+    import json
+    import os
+    import resource
+
+    from engine.evaluate import densify, evaluate_path
+    from engine.mission import WAYPOINT_SPACING_M
+    from engine.reference import ReferencePlanner
+    from engine.scenario import build_world, load_scenario, scenario_grid
+    from refine.windowed import PathRefiner, route_ctrl
+
+    base = ROOT / "tests" / "data" / "scale"
+    sc = load_scenario(str(base / f"{name}.json"))
+    world = build_world(sc, scenario_grid(sc))
+    start = np.asarray(sc.start, float)
+    goal = np.asarray(sc.goals[0], float)
+    ref = ReferencePlanner(world).plan(start, goal)
+    ctrl = route_ctrl(ref.xyz, span_m)
+    refiner = PathRefiner(world)
+    windows = refiner.uses_windows(ctrl)
+    load0 = os.getloadavg()[0]
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    res = refiner.solve(ctrl)
+    wall = time.perf_counter() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+    ev = evaluate_path(world, densify(res.xyz, WAYPOINT_SPACING_M))
+    lattice = json.loads((base / f"{name}_lattice.json").read_text())
+    T_lat = float(lattice["goals"][0]["evaluated_time_s"])
+    name_v, worst_v = _worst(ev.max_violation)
+    de_name, de_worst = _worst(res.max_violation_before)
+    log = res.rounds_log
+    return {
+        "name": name, "length_km": float(ref.length_m) / 1000.0, "n_ctrl_start": len(ctrl),
+        "n_ctrl": int(res.ctrl.shape[0]), "windowed": bool(windows),
+        "windows": len({e.get("window") for e in log}) if windows else 1,
+        "sweeps": max((e.get("pass", 1) for e in log), default=1),
+        "solves": res.rounds, "iterations": res.iterations,
+        "T_start": res.time_before_s, "start_viol": (de_name, de_worst),
+        "success": bool(res.success), "T": float(ev.time_s), "T_lattice": T_lat,
+        "viol": (name_v, worst_v), "feasible": worst_v <= 1e-6, "message": res.message,
+        "ipopt_s": res.solve_time_s, "wall_s": wall,
+        "cpu_s": (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime),
+        "build_s": refiner.build_time_s, "load": (load0, os.getloadavg()[0]),
+    }
+
+
+def bench_charts(names, span_m: float) -> list[dict]:
+    """Each chart in a fresh process (python -m tools.bench_refine --chart-child)."""
+    import json
+    import subprocess
+
+    rows = []
+    for name in names:
+        cmd = [sys.executable, "-m", "tools.bench_refine", "--chart-child", name,
+               "--span", str(span_m)]
+        out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        if out.returncode != 0:
+            rows.append({"name": name, "error": out.stderr.strip().splitlines()[-1:]})
+        else:
+            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        r = rows[-1]
+        print(f"{name}: " + (str(r.get("error")) if "error" in r else
+              f"{r['message']} (wall {r['wall_s']:.1f} s)"), file=sys.stderr)
+    return rows
+
+
+def charts_markdown(rows) -> str:
+    head = ("| chart | route | start: ctrl, T (s), worst violation | refined? | T after (s) | "
+            "T / T_lattice | returned: worst violation (2 m) | ctrl / windows / sweeps / "
+            "solves | Ipopt iterations | Ipopt s | refine wall s | refine CPU s | "
+            "load avg |")
+    lines = [head, "|" + "---|" * 13]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['name']} | error: {r['error']} |" + " |" * 11)
+            continue
+        sv = "none" if r["start_viol"][1] <= 1e-6 else \
+            f"{r['start_viol'][0]} {r['start_viol'][1]:.3g}"
+        rv = "none" if r["feasible"] else f"{r['viol'][0]} {r['viol'][1]:.3g}"
+        lines.append(
+            f"| {r['name']} | {r['length_km']:.1f} km | {r['n_ctrl_start']}, "
+            f"{r['T_start']:.1f}, {sv} | {'yes' if r['success'] else 'no: ' + r['message']} "
+            f"| {r['T']:.1f} | {r['T'] / r['T_lattice']:.4f} | {rv} | {r['n_ctrl']} / "
+            f"{r['windows']} / {r['sweeps']} / {r['solves']} | {r['iterations']} | "
+            f"{r['ipopt_s']:.1f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
+            f"{r['load'][0]:.1f}-{r['load'][1]:.1f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--only", nargs="*", default=None, help="scenario names to run")
     ap.add_argument("--seeds", type=int, default=1, help="DE seeds per scenario (0..n-1)")
     ap.add_argument("--iterations", type=int, default=200, help="DE generations")
     ap.add_argument("--markdown", type=Path, default=None, help="also write the table here")
+    ap.add_argument("--charts", action="store_true",
+                    help="the refinement alone on the issue-10 bench charts")
+    ap.add_argument("--span", type=float, default=100.0,
+                    help="--charts: knot span (m) of the spline fitted to the reference")
+    ap.add_argument("--chart-child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
+    if args.chart_child:
+        import json
+
+        print(json.dumps(chart_row(args.chart_child, args.span)))
+        return 0
+    if args.charts:
+        names = [n for n in SCALE_CHARTS if not args.only or n in args.only]
+        cmd = "python -m tools.bench_refine " + " ".join(
+            argv if argv is not None else sys.argv[1:])
+        text = (f"`{cmd.strip()}` on {platform.processor() or platform.machine()}, "
+                f"Python {platform.python_version()}\n\n"
+                + charts_markdown(bench_charts(names, args.span)))
+        print(text)
+        if args.markdown:
+            args.markdown.write_text(text + "\n")
+        return 0
     from engine.backend import init_taichi
     from tools.quality_table import CASES
 

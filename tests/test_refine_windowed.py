@@ -1,0 +1,216 @@
+"""Windowed refinement (refine/windowed.py): long paths are refined window by window on one
+B-spline, the whole path is judged again, the result does not depend on how busy the
+machine is, and DE's path is kept (with the reason) when the refined one is no good."""
+
+import multiprocessing as mp
+import time
+
+import numpy as np
+import pytest
+
+from engine.bspline import clamped_basis, clamped_knots
+from engine.current import CurrentField, LambVortex
+from engine.evaluate import densify, evaluate_path
+from engine.mission import WAYPOINT_SPACING_M
+from engine.obstacles import MovingObstacle, ObstacleTracks, build_tracks
+from engine.world import Vehicle, World
+from maps.grid import OccupancyGrid
+from refine.nlp import FEASIBILITY_TOL, HARD_CONSTRAINTS, Refiner
+from refine.windowed import (PathRefiner, WindowedRefiner, WindowSettings, _shifted_world,
+                             refit_nested, route_ctrl)
+
+VEH = Vehicle()  # 3 m/s, 10 deg/s, 10 m safety distance
+# small windows keep the tests quick; the defaults are for real charts
+SMALL = WindowSettings(free=8, step=4, span_safety=4.0, samples=37)
+
+ISLANDS = ((600.0, 280.0), (1400.0, 330.0), (2200.0, 270.0))  # (y east, x north) centres
+
+
+def _strip():
+    """A 3 km x 600 m strip of water (x north 0-600, y east 0-3000), three islands of
+    100 x 100 m on the middle line."""
+    free = np.ones((60, 300), bool)
+    for yc, xc in ISLANDS:
+        r0 = 60 - int((xc + 50) / 10)
+        c0 = int((yc - 50) / 10)
+        free[r0:r0 + 10, c0:c0 + 10] = False
+    return OccupancyGrid(free, 10.0)
+
+
+def _route(n=1500):
+    """A route from (300, 50) to (300, 2950) bending north of every island (clear of them
+    by > 60 m), as a dense polyline."""
+    y = np.linspace(50.0, 2950.0, n)
+    x = 300.0 + sum(170.0 * np.exp(-((y - yc) / 260.0) ** 2) for yc, _ in ISLANDS)
+    return np.column_stack([x, y, np.full(n, 10.0)])
+
+
+def _worst(viol):
+    return max(viol.get(k, 0.0) for k in HARD_CONSTRAINTS)
+
+
+@pytest.fixture(scope="module")
+def strip_world():
+    grid = _strip()
+    current = CurrentField.from_vortices([LambVortex(150.0, 1000.0, 900.0, 200.0)], grid)
+    return World(grid, current, ObstacleTracks.empty(), VEH)
+
+
+@pytest.fixture(scope="module")
+def long_result(strip_world):
+    ctrl = route_ctrl(_route(), 150.0)
+    refiner = PathRefiner(strip_world, windows=SMALL)
+    return ctrl, refiner, refiner.solve(ctrl)
+
+
+# --- the global spline ----------------------------------------------------------------
+def test_nested_refit_reproduces_de_spline():
+    rng = np.random.default_rng(3)
+    ctrl = np.vstack([[0, 0, 5], rng.uniform(0, 900, (5, 3)), [1000, 1000, 20]])
+    new = refit_nested(ctrl, 4, 40)
+    spans = new.shape[0] - 3
+    assert spans >= 40 and spans % 4 == 0  # DE's 4 spans, nested
+    assert np.array_equal(new[0], ctrl[0]) and np.array_equal(new[-1], ctrl[-1])
+    assert np.allclose(clamped_basis(new.shape[0], 777) @ new,
+                       clamped_basis(ctrl.shape[0], 777) @ ctrl, atol=1e-7)
+
+
+def test_route_ctrl_follows_the_route():
+    route = _route()
+    ctrl = route_ctrl(route, 100.0)
+    assert np.array_equal(ctrl[0], route[0]) and np.array_equal(ctrl[-1], route[-1])
+    xyz = clamped_basis(ctrl.shape[0], 3000) @ ctrl
+    # every route point has a spline point within 1 m
+    d = np.min(np.linalg.norm(route[::10, None, :2] - xyz[None, :, :2], axis=2), axis=1)
+    assert d.max() < 1.0
+
+
+# --- refinement -------------------------------------------------------------------------
+def test_long_path_goes_to_windows_short_one_to_the_whole_program(strip_world):
+    refiner = PathRefiner(strip_world, windows=SMALL)
+    assert refiner.uses_windows(route_ctrl(_route(), 150.0))
+    short = np.array([[300.0, 50, 10], [300, 300, 10], [310, 600, 10], [300, 900, 10.0]])
+    assert not refiner.uses_windows(short)  # 0.9 km: samples 6 m apart in one program
+
+
+def test_windows_refine_a_long_path_and_the_whole_path_is_judged(strip_world, long_result):
+    ctrl, refiner, r = long_result
+    assert r.success, r.message
+    assert "windows" in r.message
+    windows = {e["window"] for e in r.rounds_log}
+    assert len(windows) >= 10  # the path is cut into many windows
+    # the returned path re-judged here, as the front door does: densified, whole
+    ev = evaluate_path(strip_world, densify(r.xyz, WAYPOINT_SPACING_M))
+    assert _worst(ev.max_violation) <= FEASIBILITY_TOL
+    if _worst(r.max_violation_before) <= FEASIBILITY_TOL:
+        assert r.time_after_s <= r.time_before_s * (1 + 1e-9)
+    assert r.time_after_s < r.time_before_s  # it did improve the route
+    assert np.allclose(r.ctrl[0], ctrl[0]) and np.allclose(r.ctrl[-1], ctrl[-1])
+    # one clamped spline: the returned samples lie on r.ctrl's spline (so the joints
+    # between windows are as smooth as the spline: C2 for cubic)
+    assert np.allclose(evaluate_path(strip_world, r.xyz).time_s, r.time_after_s)
+    assert r.iterations > 0 and r.rounds >= len(windows)
+
+
+def test_no_time_limit_and_the_same_result_on_a_busy_machine(strip_world, long_result):
+    """Work bounded by iterations only: no CPU- or wall-time option anywhere, and the
+    same path gives byte-identical results with the machine kept busy."""
+    ctrl, refiner, r = long_result
+    for opts in (Refiner.default_ipopt_options(), refiner.windowed.ipopt_options,
+                 refiner.whole.ipopt_options):
+        assert not any("time" in k for k in opts), opts  # max_cpu_time, max_wall_time
+        assert opts["max_iter"] > 0
+    ctx = mp.get_context("spawn")
+    stop = ctx.Event()
+    busy = [ctx.Process(target=_spin, args=(stop,), daemon=True) for _ in range(2)]
+    for p in busy:
+        p.start()
+    try:
+        time.sleep(0.5)
+        again = PathRefiner(strip_world, windows=SMALL).solve(ctrl)  # a fresh program
+    finally:
+        stop.set()
+        for p in busy:
+            p.join(timeout=10)
+    assert again.success == r.success and again.iterations == r.iterations
+    assert np.array_equal(again.ctrl, r.ctrl) and np.array_equal(again.xyz, r.xyz)
+    assert again.time_after_s == r.time_after_s
+
+
+def _spin(stop):
+    x = 0
+    while not stop.is_set():
+        for _ in range(10000):
+            x += 1
+
+
+def test_moving_obstacle_is_avoided_at_the_time_of_passage():
+    """A moving obstacle crosses the route where the vehicle passes it, ~900 s in: the
+    windows see it at their entry time and the refined path clears it."""
+    grid = _strip()
+    world0 = World(grid, CurrentField.zeros(grid), ObstacleTracks.empty(), VEH)
+    route = _route()
+    ev = evaluate_path(world0, route)
+    k = int(np.searchsorted(np.asarray(ev.t), 600.0))
+    x, y = route[k, :2]
+    # it moves north at 0.3 m/s and sits on the route at t = 600 s
+    obs = MovingObstacle(x - 0.3 * 600.0, y, 25.0, (0.3, 0.0), drifts_with_current=False)
+    tracks = build_tracks([], [obs], CurrentField.zeros(grid), 2000.0)
+    world = World(grid, CurrentField.zeros(grid), tracks, VEH)
+    ctrl = route_ctrl(route, 150.0)
+    r = PathRefiner(world, windows=SMALL).solve(ctrl)
+    assert r.max_violation_before["obstacle"] > 1.0  # the route runs into it
+    assert r.success, r.message
+    ev = evaluate_path(world, densify(r.xyz, WAYPOINT_SPACING_M))
+    assert ev.obstacle_max_violation.max() == 0.0 and _worst(ev.max_violation) <= 1e-6
+
+
+def test_shifted_world_sees_the_tracks_later():
+    grid = _strip()
+    obs = MovingObstacle(100.0, 100.0, 20.0, (0.5, 0.2), drifts_with_current=False)
+    tracks = build_tracks([], [obs], CurrentField.zeros(grid), 1000.0)
+    world = World(grid, CurrentField.zeros(grid), tracks, VEH)
+    t0 = 3 * tracks.dt_s
+    shifted = _shifted_world(world, t0).obstacles
+    t = tracks.dt_s * np.arange(tracks.n_t - 3)
+    for a, b in zip(shifted.at(t), tracks.at(t + t0)):
+        assert np.allclose(a, b)
+    assert _shifted_world(world, 0.0) is world
+
+
+def test_unrepairable_long_path_keeps_de_with_the_reason():
+    """A wall of land closes the strip: no path exists, so the refined one cannot be
+    feasible and DE's path comes back unchanged with why."""
+    grid = _strip()
+    free = grid.free.copy()
+    free[:, 150:153] = False
+    grid = OccupancyGrid(free, 10.0)
+    world = World(grid, CurrentField.zeros(grid), ObstacleTracks.empty(), VEH)
+    y = np.linspace(50.0, 2950.0, 400)
+    route = np.column_stack([np.full_like(y, 300.0), y, np.full_like(y, 10.0)])
+    ctrl = route_ctrl(route, 150.0)
+    refiner = PathRefiner(world, windows=SMALL)
+    assert refiner.uses_windows(ctrl)
+    r = refiner.solve(ctrl)
+    assert not r.success
+    assert np.array_equal(r.ctrl, ctrl)
+    assert "DE's path kept" in r.message and "violates" in r.message
+    assert evaluate_path(world, r.xyz).time_s == pytest.approx(r.time_before_s)
+
+
+def test_window_settings_are_checked():
+    with pytest.raises(ValueError):
+        WindowSettings(free=4, step=5)
+    with pytest.raises(ValueError):
+        WindowSettings(samples=4)
+
+
+def test_windows_cover_every_free_control_point(strip_world):
+    ctrl = WindowedRefiner(strip_world, windows=SMALL).global_ctrl(route_ctrl(_route(), 150.0))
+    wins = WindowedRefiner(strip_world, windows=SMALL)._windows(ctrl)
+    covered = np.zeros(ctrl.shape[0], bool)
+    for w in wins:
+        covered[w.first:w.first + SMALL.free] = True
+        knots = clamped_knots(ctrl.shape[0], 4)
+        assert w.u[0] <= knots[w.first] and w.u[-1] >= knots[w.first + SMALL.free + 3]
+    assert covered[1:-1].all() and not covered[0] and not covered[-1]
