@@ -73,6 +73,8 @@ class WindowSettings:
         keeps its points).
     min_mobility: a window's land and obstacle rows are on only at samples its free points
         move by at least this fraction of their own move.
+    verify_step_m: the whole path is judged, and returned, on samples at most this far
+        apart (m; and 4x finer than the windows' samples).
     """
 
     free: int = 12
@@ -83,6 +85,7 @@ class WindowSettings:
     passes: int = 3
     max_iter: int = 60
     min_mobility: float = 0.5
+    verify_step_m: float = 2.0
 
     def __post_init__(self):
         if self.free < 2 or not 1 <= self.step <= self.free:
@@ -257,15 +260,19 @@ class WindowedRefiner:
         return refit_nested(ctrl_de, self.order, spans)
 
     def _judge(self, ctrl: np.ndarray):
-        """The whole path on its verification sampling: (u_fine, xyz, evaluation)."""
+        """The whole path on its verification sampling, equal in arc length, 4x finer than
+        the windows' spacing and at most ``verify_step_m`` apart: (u of the windows'
+        spacing, u_fine, xyz, evaluation). The returned path is these samples, so a check
+        of it every 2 m (issue 10) judges the same polyline."""
         n = ctrl.shape[0]
         knots = clamped_knots(n, self.order)
         spl = _spline(ctrl, knots, self.order)
-        ds = self._spacing()
-        n_prog = max(int(math.ceil(_length(ctrl, self.order) / ds)) + 1, 4)
-        u = _equal_arc(spl, 0.0, 1.0, n_prog, n_dense=max(2000, 8 * n_prog))
-        u_fine = np.interp(np.arange(self.fine_factor * (n_prog - 1) + 1) / self.fine_factor,
-                           np.arange(n_prog), u)
+        length = _length(ctrl, self.order)
+        n_prog = max(int(math.ceil(length / self._spacing())) + 1, 4)
+        n_fine = max(self.fine_factor * (n_prog - 1) + 1,
+                     int(math.ceil(length / self.settings.verify_step_m)) + 1)
+        u_fine = _equal_arc(spl, 0.0, 1.0, n_fine, n_dense=max(4000, 2 * n_fine))
+        u = np.interp(np.linspace(0.0, n_fine - 1.0, n_prog), np.arange(n_fine), u_fine)
         xyz = spl(u_fine)
         return u, u_fine, xyz, _evaluate(self.world, xyz)
 
