@@ -21,9 +21,9 @@ consecutive control points, one after another from start to goal:
   evaluator (on the window's sampling, 4x finer) finds it feasible and no slower -- or
   the window's old path was infeasible and the new one is not. Else they are kept.
 * After a sweep the *whole* path is judged again by the evaluator on a sampling 4x finer
-  than the windows' spacing. If it still violates a hard limit, one more sweep (at most
-  ``passes`` in all) re-solves only the windows holding a violation, with tighter limit
-  fractions and margins.
+  than the windows' spacing (and at most 2 m apart). If it still violates a hard limit,
+  another sweep (at most ``passes`` in all) solves windows centred on the violations,
+  with tighter limit fractions.
 * The verdict is the whole-path one: the refined path if it is feasible and (when DE's
   is) no slower; else DE's path with the reason.
 
@@ -67,8 +67,8 @@ class WindowSettings:
     span_safety: target arc length of a knot span, in safety distances.
     samples: program samples per window (the support and two more on each side).
     max_rounds: solves per window at most (the first plus tightening rounds).
-    passes: sweeps at most: the first over every window, later ones only over windows
-        where the whole path's judgement found a violation.
+    passes: sweeps at most: the first over every window, later ones over windows
+        centred on the violations the whole path's judgement found.
     max_iter: Ipopt iterations per window solve at most (a window that does not converge
         keeps its points).
     min_mobility: a window's land and obstacle rows are on only at samples its free points
@@ -282,11 +282,14 @@ class WindowedRefiner:
         spans = self.settings.free + self.order - 1
         return spans * self.settings.span_safety * d_safe / (self.settings.samples - 5)
 
-    def _windows(self, ctrl: np.ndarray) -> list[_Window]:
+    def _windows(self, ctrl: np.ndarray, firsts=None) -> list[_Window]:
+        """The sweep's windows on ``ctrl``'s spline: every ``step`` control points from
+        the start, the last one ending at the goal (or those starting at ``firsts``)."""
         n, K, W, h = ctrl.shape[0], self.order, self.settings.free, self.order + 1
         knots = clamped_knots(n, K)
         last = n - 1 - W
-        firsts = list(range(1, last, self.settings.step)) + [last]
+        if firsts is None:
+            firsts = list(range(1, last, self.settings.step)) + [last]
         spl = _spline(ctrl, knots, K)
         S = self.settings.samples
         out = []
@@ -303,6 +306,22 @@ class WindowedRefiner:
             u_hi = float(np.interp(min(s_b + 2 * delta, s_tab[-1]), s_tab, u_tab))
             out.append(_Window(a, cols, _equal_arc(spl, u_lo, u_hi, S), u_lo, u_hi))
         return out
+
+    def _centred_firsts(self, ctrl: np.ndarray, bad_u: np.ndarray) -> list[int]:
+        """First control points of windows centred on the violations at parameters
+        ``bad_u`` (where the windows move the path most), one per cluster: a violation in
+        the middle half of a window already chosen gets no other."""
+        n, K, W = ctrl.shape[0], self.order, self.settings.free
+        knots = clamped_knots(n, K)
+        spans = np.unique(np.clip(np.searchsorted(knots, bad_u, side="right") - 1, K - 1,
+                                  n - 1))
+        n_support = W + K - 1  # spans of a window's support
+        firsts: list[int] = []
+        for sp in spans:
+            if firsts and sp <= firsts[-1] + (3 * n_support) // 4:
+                continue
+            firsts.append(int(np.clip(sp - n_support // 2, 1, n - 1 - W)))
+        return list(dict.fromkeys(firsts))
 
     # --- one window -----------------------------------------------------------------------
     def _solve_window(self, ctrl: np.ndarray, win: _Window, t_entry: float, pass_no: int,
@@ -342,8 +361,10 @@ class WindowedRefiner:
                        land_cap=self.world.grid.clearance_at(Xref[:, :2]))
         d_safe = self.world.vehicle.safety_distance_m
         m = self.margins
-        tighter = pass_no - 1  # later sweeps start tighter
-        land_min = (d_safe + m.land_m + tighter * m.tighten_m
+        # later sweeps start with tighter limit fractions (a window there is centred on
+        # what the last sweep left; land margins stay: the channels are narrow)
+        tighter = pass_no - 1
+        land_min = (d_safe + m.land_m
                     + ds ** 2 / (8.0 * max(d_safe, 1.0)))
         frac = np.full(3, max(m.limit_fraction - tighter * m.tighten_fraction, 0.5))
         state = _Rounds(frac=frac, land_min=land_min,
@@ -429,7 +450,7 @@ class WindowedRefiner:
             bad_u = _violating_parameters(ev, u_gf)
             if bad_u.size == 0 or pass_no == self.settings.passes:
                 break
-            todo = [w for w in windows if np.any((bad_u >= w.u[0]) & (bad_u <= w.u[-1]))]
+            todo = self._windows(cur, self._centred_firsts(cur, bad_u))
         return self._verdict(ctrl_de, u_de, xyz_de, ev_de, viol_de, T_de, cur, u_p, xyz, ev,
                              tally, log, len(windows), pass_no)
 
