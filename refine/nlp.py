@@ -91,6 +91,10 @@ any of them."""
 
 _IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
+POLYGON_FRACTION = 0.2
+"""A window's control polygon edges keep at least this projection on their initial
+direction (in units of the initial edge's length; see Refiner.build)."""
+
 LAND_SLACK_WEIGHT = 10.0
 """A window's objective adds this x sum(slack) (travel time in units of its initial
 time, slack in units of scale_m): 1 m of land row left unmet costs 10 % of the window's
@@ -323,6 +327,7 @@ class _Guess:
     t0: float = 0.0  # time at the first sample (s): a window's entry time
     row_mask: np.ndarray | None = None  # (S,) a window's: 1 where its points move a sample
     land_cap: np.ndarray | None = None  # (S,) a window's: its samples' clearance (m)
+    d0: np.ndarray | None = None  # (n - 1, 2) a window's: its initial polygon's edges
 
 
 @dataclass
@@ -661,6 +666,19 @@ class Refiner:
         # samples start equally spaced; where the spline's speed collapses, it can turn
         # on the spot between two samples, which the yaw rows would not see)
         add(sym.L2 / p_ds ** 2, self.margins.min_spacing_fraction ** 2, np.inf, "spacing")
+        if self.n_fixed > 1:
+            # a window: no edge of the control polygon turns back against the initial
+            # guess's, (P_i+1 - P_i) . d0_i >= POLYGON_FRACTION |d0_i|^2 horizontally. The
+            # spline's tangent on a span is a positive combination of K - 1 such edges, so
+            # it cannot reverse and loop between two samples (where the yaw rows do not
+            # look); with these windows pulling at land through their slack it otherwise
+            # does
+            p_d0 = ca.SX.sym("d0", n - 1, 2)
+            params.append(p_d0)
+            edge = ctrl[1:, :2] - ctrl[:-1, :2]
+            d0n2 = p_d0[:, 0] ** 2 + p_d0[:, 1] ** 2
+            add((edge[:, 0] * p_d0[:, 0] + edge[:, 1] * p_d0[:, 1] - POLYGON_FRACTION * d0n2)
+                / (sc * sc), 0.0, np.inf, "polygon")
 
         # ---- the constraint table's hard rows ----
         for row in C.CONSTRAINTS:
@@ -878,7 +896,7 @@ class Refiner:
         row_margin = state.obs_margin + guess.ds ** 2 / (8.0 * r_min[oj.astype(int)])
         p = self._pack(guess.start, guess.goal, guess.offset, guess.Xref, guess.B, guess.T0,
                        guess.ds, state.frac, land_min, lon, row_margin, oj, oon,
-                       guess.t0)
+                       guess.t0, *([] if guess.d0 is None else [guess.d0]))
         prog = self._program
         args = {"x0": state.x0, "p": p, "lbx": guess.lbx, "ubx": guess.ubx,
                 "lbg": prog.lbg, "ubg": prog.ubg}

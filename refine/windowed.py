@@ -81,7 +81,7 @@ class WindowSettings:
     step: int = 6
     span_safety: float = 4.0
     samples: int = 61
-    max_rounds: int = 2
+    max_rounds: int = 3
     passes: int = 3
     max_iter: int = 60
     min_mobility: float = 0.5
@@ -358,7 +358,8 @@ class WindowedRefiner:
         guess = _Guess(ctrl_w[:h], ctrl_w[-h:], offset, B, Xref, T0, ds,
                        np.clip(x0, lbx, ubx), lbx, ubx, t0=t_entry,
                        row_mask=(mobility >= self.settings.min_mobility).astype(float),
-                       land_cap=self.world.grid.clearance_at(Xref[:, :2]))
+                       land_cap=self.world.grid.clearance_at(Xref[:, :2]),
+                       d0=np.diff(ctrl_w[:, :2], axis=0))
         d_safe = self.world.vehicle.safety_distance_m
         m = self.margins
         # later sweeps start with tighter limit fractions (a window there is centred on
