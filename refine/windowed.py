@@ -270,7 +270,9 @@ class WindowedRefiner:
         length = _length(ctrl, self.order)
         n_prog = max(int(math.ceil(length / self._spacing())) + 1, 4)
         n_fine = max(self.fine_factor * (n_prog - 1) + 1,
-                     int(math.ceil(length / self.settings.verify_step_m)) + 1)
+                     # 5 % to spare: no chord a hair over the step (a 2 m check would
+                     # split it, and a split chord doubles the polyline's turn rate)
+                     int(math.ceil(length / (0.95 * self.settings.verify_step_m))) + 1)
         u_fine = _equal_arc(spl, 0.0, 1.0, n_fine, n_dense=max(4000, 2 * n_fine))
         u = np.interp(np.linspace(0.0, n_fine - 1.0, n_prog), np.arange(n_fine), u_fine)
         xyz = spl(u_fine)
