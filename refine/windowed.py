@@ -80,7 +80,7 @@ class WindowSettings:
     free: int = 12
     step: int = 6
     span_safety: float = 4.0
-    samples: int = 61
+    samples: int = 91
     max_rounds: int = 3
     passes: int = 3
     max_iter: int = 60
