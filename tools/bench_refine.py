@@ -85,15 +85,26 @@ def run_case(case, seed: int, iterations: int) -> dict:
     }
 
 
+def _table_head(head: str) -> list[str]:
+    return [head, "|" + "---|" * (head.count("|") - 1)]
+
+
+def _error_row(lines: list[str], r: dict) -> bool:
+    """Append a row that failed (its error across the table); True if it did."""
+    if "error" not in r:
+        return False
+    lines.append(f"| {r['name']} | {r['error']} |" + " |" * (lines[0].count("|") - 3))
+    return True
+
+
 def markdown(rows) -> str:
     head = ("| scenario | chart, distance, current | ctrl / samples / rows (on: land, obst.) | "
             "DE T (s) | DE worst violation | refined? | Ipopt status | iter / rounds | "
             "T returned (s) | T / DE | returned: worst violation (4x finer) | "
             "Ipopt s | build s | refine call s | re-solve s | DE search s |")
-    lines = [head, "|" + "---|" * 16]
+    lines = _table_head(head)
     for r in rows:
-        if "error" in r:
-            lines.append(f"| {r['name']} | {r['error']} |" + " |" * 14)
+        if _error_row(lines, r):
             continue
         dv = "none" if r["de_viol"][1] <= 1e-6 else f"{r['de_viol'][0]} {r['de_viol'][1]:.3g}"
         rv = "none" if r["feasible"] else f"{r['viol'][0]} {r['viol'][1]:.3g}"
@@ -194,10 +205,9 @@ def charts_markdown(rows) -> str:
             "T / T_lattice | returned: worst violation (2 m) | ctrl / windows / sweeps / "
             "solves | Ipopt iterations | Ipopt s | refine wall s | refine CPU s | "
             "load avg |")
-    lines = [head, "|" + "---|" * 13]
+    lines = _table_head(head)
     for r in rows:
-        if "error" in r:
-            lines.append(f"| {r['name']} | error: {r['error']} |" + " |" * 11)
+        if _error_row(lines, r):
             continue
         sv = "none" if r["start_viol"][1] <= 1e-6 else \
             f"{r['start_viol'][0]} {r['start_viol'][1]:.3g}"
