@@ -340,6 +340,14 @@ class WindowedRefiner:
         B_fine = _basis(u_fine, knots, K, win.cols)
         world_w = _shifted_world(self.world, t_entry)
         Xref = B @ ctrl_w
+        if np.linalg.norm(np.diff(Xref, axis=0), axis=1).min() < 1e-6:
+            # samples on top of each other (the spline stands still: coincident control
+            # points): the rows' times divide by zero; the window keeps its points
+            info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
+                    "status": "degenerate_window", "iterations": 0, "solve_time_s": 0.0,
+                    "rounds": 0, "rows_on": (0, 0), "accepted": False}
+            log.append(dict(info))
+            return None, info
         xyz_old = B_fine @ ctrl_w
         ev_old = _evaluate(world_w, xyz_old)
         t_ref = np.asarray(_evaluate(world_w, Xref).t, dtype=float)
@@ -470,7 +478,7 @@ class WindowedRefiner:
                       rounds_log=log, evaluation_before=ev_de, time_after_s=T_new,
                       max_violation_after=viol, evaluation_after=ev)
         where = (f"{n_windows} windows, {passes} sweep(s)"
-                 + (f", Ipopt failed in {len(failed)} window solve(s)" if failed else ""))
+                 + (f", {len(failed)} window solve(s) not converged" if failed else ""))
         de_feasible = _worst(viol_de)[1] <= FEASIBILITY_TOL
         name, worst = _worst(viol)
 

@@ -214,3 +214,15 @@ def test_windows_cover_every_free_control_point(strip_world):
         knots = clamped_knots(ctrl.shape[0], 4)
         assert w.u[0] <= knots[w.first] and w.u[-1] >= knots[w.first + SMALL.free + 3]
     assert covered[1:-1].all() and not covered[0] and not covered[-1]
+
+
+def test_a_spline_that_stands_still_is_refined_around(strip_world):
+    """Coincident control points (a DE polygon can have them) make windows whose samples
+    sit on top of each other: those windows keep their points, the rest are refined."""
+    ctrl = route_ctrl(_route(), 150.0)
+    ctrl = np.vstack([ctrl[:10], np.repeat(ctrl[10:11], 12, axis=0), ctrl[11:]])
+    r = WindowedRefiner(strip_world, windows=SMALL).solve(ctrl)
+    assert any(e["status"] == "degenerate_window" for e in r.rounds_log)
+    assert np.all(np.isfinite(r.xyz))
+    if not r.success:
+        assert "DE's path kept" in r.message and np.array_equal(r.ctrl, ctrl)
