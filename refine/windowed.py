@@ -75,6 +75,8 @@ class WindowSettings:
         move by at least this fraction of their own move.
     verify_step_m: the whole path is judged, and returned, on samples at most this far
         apart (m; and 4x finer than the windows' samples).
+    max_repair_m: a path whose land excess (m into the safety distance) is larger is not
+        refined: DE's path is kept at once, with the reason.
     """
 
     free: int = 12
@@ -86,6 +88,7 @@ class WindowSettings:
     max_iter: int = 60
     min_mobility: float = 0.5
     verify_step_m: float = 2.0
+    max_repair_m: float = 80.0
 
     def __post_init__(self):
         if self.free < 2 or not 1 <= self.step <= self.free:
@@ -429,6 +432,18 @@ class WindowedRefiner:
         viol_de = _violations(ev_de)
         T_de = float(ev_de.time_s)
         windows = self._windows(g)
+        deep = float(viol_de.get("land", 0.0))
+        if deep > self.settings.max_repair_m:
+            # the windows smooth and repair DE's route, they do not look for another:
+            # each moves its points at most trust_m, so a path this deep in land cannot
+            # come out, and trying costs every window's iterations for nothing
+            return RefineResult(
+                ctrl=ctrl_de.copy(), xyz=xyz_de, success=False, status="not_run",
+                iterations=0, solve_time_s=0.0, time_before_s=T_de, time_after_s=float("nan"),
+                max_violation_before=viol_de, max_violation_after={},
+                message=(f"DE's path runs {deep:.0f} m into land, more than the windows "
+                         f"repair ({self.settings.max_repair_m:.0f} m); DE's path kept"),
+                n_constraints=self.n_constraints, evaluation_before=ev_de, u=u_de)
         log: list = []
         tally = {"iterations": 0, "solve_time_s": 0.0, "solves": 0, "failed": [],
                  "rows_on": [0, 0]}

@@ -226,3 +226,18 @@ def test_a_spline_that_stands_still_is_refined_around(strip_world):
     assert np.all(np.isfinite(r.xyz))
     if not r.success:
         assert "DE's path kept" in r.message and np.array_equal(r.ctrl, ctrl)
+
+
+def test_a_path_deep_in_land_is_kept_at_once():
+    """A route through the middle of a 600 m island: 310 m into land, far beyond what
+    windows moving their points 40 m each can repair: DE's path, the reason, no solve."""
+    free = np.ones((60, 300), bool)
+    free[:, 120:180] = False
+    grid = OccupancyGrid(free, 10.0)
+    world = World(grid, CurrentField.zeros(grid), ObstacleTracks.empty(), VEH)
+    y = np.linspace(50.0, 2950.0, 400)
+    ctrl = route_ctrl(np.column_stack([np.full_like(y, 300.0), y, np.full_like(y, 10.0)]),
+                      150.0)
+    r = WindowedRefiner(world, windows=SMALL).solve(ctrl)
+    assert not r.success and r.iterations == 0 and np.array_equal(r.ctrl, ctrl)
+    assert "into land" in r.message and "DE's path kept" in r.message
