@@ -91,6 +91,15 @@ any of them."""
 
 _IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
+POLYGON_FRACTION = 0.2
+"""A window's control polygon edges keep at least this projection on their initial
+direction (in units of the initial edge's length; see Refiner.build)."""
+
+LAND_SLACK_WEIGHT = 10.0
+"""A window's objective adds this x sum(slack) (travel time in units of its initial
+time, slack in units of scale_m): 1 m of land row left unmet costs 10 % of the window's
+time at 10 m cells, far more than any time the window can save."""
+
 
 @dataclass(frozen=True)
 class RefineMargins:
@@ -315,6 +324,10 @@ class _Guess:
     x0: np.ndarray
     lbx: np.ndarray
     ubx: np.ndarray
+    t0: float = 0.0  # time at the first sample (s): a window's entry time
+    row_mask: np.ndarray | None = None  # (S,) a window's: 1 where its points move a sample
+    land_cap: np.ndarray | None = None  # (S,) a window's: its samples' clearance (m)
+    d0: np.ndarray | None = None  # (n - 1, 2) a window's: its initial polygon's edges
 
 
 @dataclass
@@ -339,6 +352,7 @@ class _Rounds:
     ctrl: np.ndarray | None = None  # the last round's refined path
     xyz: np.ndarray | None = None
     evaluation: object = None
+    t0: float = 0.0  # time at the first sample (s): ``times`` are absolute, evaluations not
 
 
 @dataclass
@@ -402,6 +416,8 @@ def _rows_yaw_rate(r, sym, add):
 def _rows_land(r, sym, add):
     """clearance(X_k) >= d_safe + margin where switched on (off: the constant 1)."""
     clr = clearance_function(r.world.grid).map(r.n_samples)(sym.X[:, :2].T).T
+    if sym.slack is not None:  # a window's rows are elastic (see Refiner.build)
+        clr = clr + r.scale_m * sym.slack
     add(sym.p_lon * (clr - sym.p_land) / r.scale_m + (1 - sym.p_lon), 0.0, np.inf, "land")
 
 
@@ -465,13 +481,17 @@ class Refiner:
     def __init__(self, world, n_ctrl: int | None = None, n_samples: int | None = None, *,
                  order: int = 4, obstacle_layers: int | None = None, fine_factor: int = 4,
                  max_rounds: int = 3, margins: RefineMargins | None = None,
-                 ipopt_options: dict | None = None):
+                 ipopt_options: dict | None = None, fixed_ends: int = 1):
         self.world = world
+        if int(fixed_ends) < 1:
+            raise InputError(f"fixed_ends must be >= 1, got {fixed_ends}")
+        self.n_fixed = int(fixed_ends)
         self.order = int(order)
         self.n_ctrl = None if n_ctrl is None else int(n_ctrl)
         self.n_samples = None if n_samples is None else int(n_samples)
-        if self.n_ctrl is not None and self.n_ctrl < 3:
-            raise InputError(f"refinement needs n_ctrl >= 3 (one free point), got {n_ctrl}")
+        if self.n_ctrl is not None and self.n_ctrl < 2 * self.n_fixed + 1:
+            raise InputError(f"refinement needs n_ctrl >= {2 * self.n_fixed + 1} (one free "
+                             f"point), got {n_ctrl}")
         if self.n_samples is not None and self.n_samples < 4:
             raise InputError(f"refinement needs n_samples >= 4, got {n_samples}")
         if int(fine_factor) < 1:
@@ -496,10 +516,11 @@ class Refiner:
     # --- settings ---------------------------------------------------------------------
     @staticmethod
     def default_ipopt_options() -> dict:
-        """Quiet, fast Ipopt: no output, bounded iterations and CPU time, adaptive mu,
+        """Quiet, fast Ipopt: no output, bounded iterations (never CPU or wall time:
+        the same path gives the same result on a quiet or a busy machine), adaptive mu,
         warm start from the given point and multipliers (tools/bench_refine.py)."""
         return {
-            "print_level": 0, "sb": "yes", "max_iter": 200, "max_cpu_time": 3.0,
+            "print_level": 0, "sb": "yes", "max_iter": 200,
             "tol": 1e-6, "mu_strategy": "adaptive", "hessian_approximation": "exact",
             # start from the given point (DE's path, or the previous round's solution with
             # its multipliers) instead of Ipopt's own: halves the iterations here
@@ -523,6 +544,14 @@ class Refiner:
 
             return CurrentField.zeros(self.world.grid)
         return self.world.current
+
+    @property
+    def _n_fixed_samples(self) -> int:
+        """Samples at each end that no free control point moves: the start and goal of a
+        whole path; a window's two samples beyond its free points' support
+        (refine.windowed). Their land and obstacle rows stay off: the rest of the path is
+        not this program's to repair."""
+        return 1 if self.n_fixed == 1 else 2
 
     @property
     def n_fine(self) -> int:
@@ -559,37 +588,39 @@ class Refiner:
         t_build = time.perf_counter()
         self.n_ctrl, self.n_samples = int(n_ctrl), int(n_samples)
         n, S = self.n_ctrl, self.n_samples
-        n_free, nL = n - 2, self.n_layers
+        h, nL = self.n_fixed, self.n_layers
+        n_free = n - 2 * h
         V = float(self.world.vehicle.speed_mps)
         current = self._current()
         sc = self.scale_m
 
         # ---- parameters ----
         sym = _Sym()
-        p_start = ca.SX.sym("start", 3)
-        p_goal = ca.SX.sym("goal", 3)
+        p_start = ca.SX.sym("start", h, 3)  # the fixed control points at the start
+        p_goal = ca.SX.sym("goal", h, 3)  # and at the goal (h = fixed_ends)
         p_off = ca.SX.sym("offset", n_free, 3)  # initial guess of the free points
         p_Xref = ca.SX.sym("Xref", S, 3)  # initial guess of the samples
         p_B = ca.SX.sym("B", S, n)  # basis at the samples' spline parameters
         p_T0 = ca.SX.sym("T0")  # time scale: the initial guess's travel time
         p_ds = ca.SX.sym("ds")  # the initial guess's sample spacing (m)
         sym.p_frac = ca.SX.sym("frac", 3)  # fraction of the pitch, yaw-rate, sway limits
-        sym.p_land = ca.SX.sym("land_min")  # clearance required where a land row is on (m)
+        sym.p_land = ca.SX.sym("land_min", S)  # clearance required where a row is on (m)
         sym.p_lon = ca.SX.sym("land_on", S)  # 1: land row of sample k on, 0: off
         sym.p_obs = ca.SX.sym("obs_margin", S, max(nL, 1))  # extra distance per row (m)
         sym.p_oj = ca.SX.sym("obs_j", S, max(nL, 1))  # obstacle watched by each row
         sym.p_oon = ca.SX.sym("obs_on", S, max(nL, 1))
+        p_t0 = ca.SX.sym("t0")  # time at the first sample (s): 0, or a window's entry
         params = [p_start, p_goal, p_off, p_Xref, p_B, p_T0, p_ds, sym.p_frac, sym.p_land,
-                  sym.p_lon, sym.p_obs, sym.p_oj, sym.p_oon]
+                  sym.p_lon, sym.p_obs, sym.p_oj, sym.p_oon, p_t0]
 
         # ---- decision variables: free control points, samples, times (all scaled) ----
         z = ca.SX.sym("z", n_free, 3)  # free = offset + sc z
         xi = ca.SX.sym("xi", S, 3)  # X = Xref + sc xi
         tau = ca.SX.sym("tau", S)  # t = T0 tau
         gam = ca.SX.sym("gamma", S - 1, 2)  # current at the midpoints, c = V gamma
-        ctrl = ca.vertcat(p_start.T, p_off + sc * z, p_goal.T)  # (n, 3)
+        ctrl = ca.vertcat(p_start, p_off + sc * z, p_goal)  # (n, 3)
         X = p_Xref + sc * xi
-        t = p_T0 * tau
+        t = p_t0 + p_T0 * tau
 
         # ---- segments: length, direction, current at the midpoint, ground speed ----
         d = X[1:, :] - X[:-1, :]
@@ -608,6 +639,13 @@ class Refiner:
 
         # ---- objective: travel time T = t_{S-1} (Eq. 11) ----
         objective = tau[-1]
+        # a window (fixed_ends > 1) has elastic land rows: clearance + slack >= required,
+        # slack >= 0 costing LAND_SLACK_WEIGHT x T0 per scale_m: a window whose samples
+        # cannot all be cleared (its neighbour's part of a repair) still converges, and
+        # the evaluator judges what it found
+        sym.slack = ca.SX.sym("slack", S) if self.n_fixed > 1 else None
+        if sym.slack is not None:
+            objective = objective + LAND_SLACK_WEIGHT * ca.sum1(sym.slack)
 
         g, lbg, ubg, names = [], [], [], []
 
@@ -628,6 +666,19 @@ class Refiner:
         # samples start equally spaced; where the spline's speed collapses, it can turn
         # on the spot between two samples, which the yaw rows would not see)
         add(sym.L2 / p_ds ** 2, self.margins.min_spacing_fraction ** 2, np.inf, "spacing")
+        if self.n_fixed > 1:
+            # a window: no edge of the control polygon turns back against the initial
+            # guess's, (P_i+1 - P_i) . d0_i >= POLYGON_FRACTION |d0_i|^2 horizontally. The
+            # spline's tangent on a span is a positive combination of K - 1 such edges, so
+            # it cannot reverse and loop between two samples (where the yaw rows do not
+            # look); with these windows pulling at land through their slack it otherwise
+            # does
+            p_d0 = ca.SX.sym("d0", n - 1, 2)
+            params.append(p_d0)
+            edge = ctrl[1:, :2] - ctrl[:-1, :2]
+            d0n2 = p_d0[:, 0] ** 2 + p_d0[:, 1] ** 2
+            add((edge[:, 0] * p_d0[:, 0] + edge[:, 1] * p_d0[:, 1] - POLYGON_FRACTION * d0n2)
+                / (sc * sc), 0.0, np.inf, "polygon")
 
         # ---- the constraint table's hard rows ----
         for row in C.CONSTRAINTS:
@@ -636,6 +687,8 @@ class Refiner:
 
         # ---- solver ----
         x = ca.vertcat(ca.vec(z), ca.vec(xi), tau, ca.vec(gam))
+        if sym.slack is not None:
+            x = ca.vertcat(x, sym.slack)
         pv = ca.vertcat(*[ca.vec(q) for q in params])
         nlp = {"x": x, "p": pv, "f": objective, "g": ca.vertcat(*g)}
         opts = {"ipopt": dict(self.ipopt_options), "print_time": False,
@@ -677,7 +730,8 @@ class Refiner:
         grid, d_safe = self.world.grid, self.world.vehicle.safety_distance_m
         clr = np.min([grid.clearance_at(p[:, :2]) for p in paths], axis=0)
         on = self._coarse_min(clr) < d_safe + self.margins.select_m
-        on[0] = on[-1] = False  # start and goal are fixed
+        k = self._n_fixed_samples
+        on[:k] = on[-k:] = False  # start and goal (a window's first and last two) are fixed
         return on.astype(float)
 
     def _obstacle_rows(self, paths: list, times: list):
@@ -697,7 +751,8 @@ class Refiner:
         near_gap = np.take_along_axis(gap, nearest, axis=1)
         oj[:, : self.n_layers] = nearest[:, : self.n_layers]
         oon[:, : self.n_layers] = near_gap[:, : self.n_layers] < self.margins.select_m
-        oon[0] = oon[-1] = 0.0
+        k = self._n_fixed_samples
+        oon[:k] = oon[-k:] = 0.0
         return oj, oon
 
     # --- solving ----------------------------------------------------------------------
@@ -714,11 +769,17 @@ class Refiner:
         S = self.n_samples
         lbx = np.concatenate([((lo - offset) / self.scale_m).ravel(order="F"),
                               np.full(3 * S, -np.inf), np.zeros(S),
-                              np.full(2 * (S - 1), -np.inf)])
+                              np.full(2 * (S - 1), -np.inf), np.zeros(self._n_slack)])
         ubx = np.concatenate([((hi - offset) / self.scale_m).ravel(order="F"),
                               np.full(3 * S, np.inf), [0.0], np.full(S - 1, np.inf),
-                              np.full(2 * (S - 1), np.inf)])
+                              np.full(2 * (S - 1), np.inf), np.full(self._n_slack, np.inf)])
         return lbx, ubx
+
+    @property
+    def _n_slack(self) -> int:
+        """Slack variables of the elastic land rows: one per sample in a window's
+        program, none in the whole-path program."""
+        return self.n_samples if self.n_fixed > 1 else 0
 
     def fine_parameters(self, u: np.ndarray) -> np.ndarray:
         """The verification sampling: each interval of the program's parameters ``u``
@@ -756,6 +817,9 @@ class Refiner:
         Raises InputError for a malformed polygon; everything else (Ipopt failing, a
         slower or infeasible result) returns DE's path with ``success=False`` and why.
         """
+        if self.n_fixed != 1:
+            raise InputError("Refiner.solve refines a whole path (fixed_ends=1); a program "
+                             "with more fixed ends is a window's (refine.windowed)")
         ctrl_de = _check_ctrl(ctrl)
         self._setup(ctrl_de)
         de = self._judge_de(ctrl_de)
@@ -819,12 +883,20 @@ class Refiner:
         tally and multipliers. Returns (x, p, land rows on, obstacle rows on, watched)."""
         lon = self._land_rows(state.paths)
         oj, oon = self._obstacle_rows(state.paths, state.times)
+        land_min = state.land_min
+        if guess.row_mask is not None:  # a window: where its points barely move a sample,
+            # its land row asks only that the sample gets no nearer to land, and its
+            # obstacle rows are off (refine.windowed)
+            land_min = np.where(guess.row_mask > 0, land_min,
+                                np.minimum(land_min, guess.land_cap))
+            oon = oon * guess.row_mask[:, None]
         state.n_on = (int(lon.sum()), int(oon.sum()))
         r_min = (np.maximum(np.asarray(self.world.obstacles.radius).min(axis=1), 1.0)
                  if self.n_layers else np.ones(1))
         row_margin = state.obs_margin + guess.ds ** 2 / (8.0 * r_min[oj.astype(int)])
         p = self._pack(guess.start, guess.goal, guess.offset, guess.Xref, guess.B, guess.T0,
-                       guess.ds, state.frac, state.land_min, lon, row_margin, oj, oon)
+                       guess.ds, state.frac, land_min, lon, row_margin, oj, oon,
+                       guess.t0, *([] if guess.d0 is None else [guess.d0]))
         prog = self._program
         args = {"x0": state.x0, "p": p, "lbx": guess.lbx, "ubx": guess.ubx,
                 "lbg": prog.lbg, "ubg": prog.ubg}
@@ -890,7 +962,7 @@ class Refiner:
             if wex.max(initial=0.0) > FEASIBILITY_TOL:
                 state.obs_margin += float(wex.max()) + self.margins.tighten_m
         state.paths.append(state.xyz)
-        state.times.append(ev.t)
+        state.times.append(np.asarray(ev.t) + state.t0)
 
     def _verdict(self, ctrl_de: np.ndarray, de: _Path, state: _Rounds) -> RefineResult:
         """The refined path if Ipopt converged and it is feasible and (when DE's was
