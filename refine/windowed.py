@@ -57,6 +57,24 @@ WHOLE_MAX_SPACING = 2.5
 """The whole-path program is used while its samples (at most 160) are at most this many
 safety distances apart; a longer path goes to windows."""
 
+EXPORT_HEADROOM = {"pitch_max_rad": -math.radians(0.1), "yaw_rate_max_rad_s": -1.0e-3,
+                   "sway_max_mps": -1.0e-3, "depth_min_m": 0.01, "depth_max_m": -0.01,
+                   "safety_distance_m": 0.01}
+"""How far inside each hard limit the refinement aims (added to the vehicle's limit; not
+the surge limits: the vehicle flies at V = surge_max through the water): its
+path is written as waypoints rounded to the millimetre (path.csv) or to 1e-9 degrees,
+and on 2 m legs that rounding alone moves a pitch by up to ~0.03 deg; a path refined onto
+the limit itself would then fail the export's check (exit 3)."""
+
+
+def with_headroom(world):
+    """``world`` with the vehicle's hard limits moved inside by :data:`EXPORT_HEADROOM`
+    (the world the refinement optimises and judges in; the mission judges its result
+    again in the true world)."""
+    veh = world.vehicle
+    changes = {k: getattr(veh, k) + d for k, d in EXPORT_HEADROOM.items()}
+    return dataclasses.replace(world, vehicle=dataclasses.replace(veh, **changes))
+
 
 @dataclass(frozen=True)
 class WindowSettings:
@@ -571,6 +589,7 @@ class PathRefiner:
 
     def __init__(self, world, n_ctrl: int | None = None, n_samples: int | None = None, *,
                  order: int = 4, windows: WindowSettings | None = None, **refiner_kwargs):
+        world = with_headroom(world)
         self.world = world
         self.order = int(order)
         self.whole = Refiner(world, n_ctrl, n_samples, order=order, **refiner_kwargs)

@@ -241,3 +241,28 @@ def test_a_path_deep_in_land_is_kept_at_once():
     r = WindowedRefiner(world, windows=SMALL).solve(ctrl)
     assert not r.success and r.iterations == 0 and np.array_equal(r.ctrl, ctrl)
     assert "into land" in r.message and "DE's path kept" in r.message
+
+
+def test_the_refinement_aims_inside_the_hard_limits_so_rounded_exports_keep_them(strip_world):
+    """A path refined onto a limit would fail the export's check once its waypoints are
+    rounded to the millimetre (2 m legs: ~0.03 deg of pitch); the refinement's world has
+    its limits moved inside by EXPORT_HEADROOM, the surge limits excepted (the vehicle
+    flies at V = surge_max), and the whole-path and windowed programs both use it."""
+    import math
+
+    from refine.windowed import EXPORT_HEADROOM, with_headroom
+
+    veh = strip_world.vehicle
+    inner = with_headroom(strip_world).vehicle
+    assert inner.pitch_max_rad == pytest.approx(veh.pitch_max_rad - math.radians(0.1))
+    assert inner.depth_max_m < veh.depth_max_m and inner.depth_min_m > veh.depth_min_m
+    assert inner.yaw_rate_max_rad_s < veh.yaw_rate_max_rad_s
+    assert inner.sway_max_mps < veh.sway_max_mps
+    assert inner.safety_distance_m > veh.safety_distance_m
+    assert (inner.surge_max_mps, inner.surge_min_mps) == (veh.surge_max_mps, veh.surge_min_mps)
+    assert "surge_max_mps" not in EXPORT_HEADROOM
+    # 0.1 deg covers a millimetre of rounding at each end of a 1.9 m leg
+    assert math.degrees(math.atan(0.002 / 1.9)) < 0.1
+    r = PathRefiner(strip_world, order=4)
+    for world in (r.world, r.whole.world, r.windowed.world):
+        assert world.vehicle == inner
