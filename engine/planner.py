@@ -86,13 +86,20 @@ CHECK_TRIES = 8
 """Members of the final population judged at the 2 m check, cheapest first, before the
 repaired seeds are (:func:`plan_path`, when DE's best breaks a hard limit there)."""
 
+CHECK_SLOWER = 0.02
+"""A fallback for DE's best at the 2 m check may take at most this fraction more time."""
+
 MAX_FREE_CONTROL_POINTS = 400
 """The most free control points a route seed raises the search to (genome 3x that)."""
 
-SEED_TOLERANCE = 1.0
+SEED_TOLERANCE = 2.0
 """``auto_control_points`` for the search's seeds: each cleared route is followed within
-this many safety distances (:func:`seeded_control_points`; measured on the bench charts,
-2.0 left fits up to 4 m into land at 24 km, 0.5 doubled the control points for 0.1 %)."""
+this many safety distances (:func:`seeded_control_points`; the same as
+:data:`ROUTE_TOLERANCE`). On the bench charts 1.0 and 2.0 end equally near the lattice
+optimum (2.0's fits may dip ~4 m into the safety distance at 24 km, which the repair and
+the search remove), 2.0 with about half the control points; on the default run 2.0 is
+0.3 % faster (1099.3 s against 1102.5 s, goal 1); 0.5 doubled the control points for
+0.1 %."""
 
 LIPSCHITZ = float(np.sqrt(2.0))
 """Bound on how fast clearance falls along a path, m per m (docs/model.md: the bilinear
@@ -577,8 +584,9 @@ def _checked_best(world, start, goal, order, result, members, seed_costs):
     point pulled up to the goal, a hook between two samples) is only seen there; if the
     best breaks a hard limit, the next members of the final population (cheapest first,
     up to :data:`CHECK_TRIES`) and then the repaired seeds are judged, and the first that
-    passes is returned instead (``result`` then names it in its message and carries its
-    cost). None passing: DE's best, as it is."""
+    passes and is at most :data:`CHECK_SLOWER` slower than the best is returned instead
+    (``result`` then names it in its message and carries its cost). None passing: DE's
+    best, as it is (the refinement's to repair)."""
     from dataclasses import replace as _replace
 
     from engine.evaluate import evaluate_path
@@ -596,9 +604,13 @@ def _checked_best(world, start, goal, order, result, members, seed_costs):
               f"member {int(r) + 1} of the final population") for r, i in enumerate(order_pop, 1)]
     tries += [(members[i], float(seed_costs[i]), f"seed {i}")
               for i in np.argsort(seed_costs, kind="stable")]
+    # nearly as fast as DE's best: a much slower fallback would hide a path the refinement
+    # can repair (a dive under an adverse current a degree over the pitch limit: the flat
+    # seed is three times slower)
+    slowest = float(best[2].time_s) * (1.0 + CHECK_SLOWER)
     for x, cost, label in tries:
         got = judge(x)
-        if got[2].feasible:
+        if got[2].feasible and float(got[2].time_s) <= slowest:
             msg = f"{result.message}; DE's best broke a limit at the 2 m check: {label} kept"
             return (_replace(result, x=np.array(x), fun=cost, message=msg),) + got
     return (result,) + best
@@ -820,6 +832,15 @@ def violated_components(fitness, start, goal, x, order: int = 4, *, spread: int 
     return np.array([3 * j + d for j in free for d in range(3)], int)
 
 
+UNIFORM_FRACTION = 0.5
+"""Of a seeded search's population beyond its seeds, this fraction is drawn uniformly
+within the bounds, as the paper draws all of it; the rest is the cloud around the seeds.
+The seed routes are horizontal (the reference planner works at the start's depth) and the
+cloud stays near them: with a cloud alone the search never found the dive to slack water
+below an adverse current (tests/test_ocean_mustshow.py), and with a quarter of the cloud
+flown at other depths it dived but ended 10 % slow."""
+
+
 def seeded_population(members, costs, bounds, population: int, spread_m: float,
                       rng: np.random.Generator) -> np.ndarray:
     """The initial population of a seeded search: the seeds first (in the given order),
@@ -831,7 +852,9 @@ def seeded_population(members, costs, bounds, population: int, spread_m: float,
     uniform member never comes near a seed's cost and its differences (Eq. 7) are
     chart-sized, so DE returned its seed unchanged. Around the seeds, its differences
     are the seeds' own scale and it searches their neighbourhood (and, with several
-    seeds, each route's)."""
+    seeds, each route's). The last :data:`UNIFORM_FRACTION` of the members after the seeds
+    are the paper's, uniform within ``bounds`` (what the seeds' neighbourhood does not
+    hold: another depth, another corridor)."""
     members = np.atleast_2d(np.asarray(members, float))
     m, D = members.shape
     P = int(population)
@@ -841,6 +864,10 @@ def seeded_population(members, costs, bounds, population: int, spread_m: float,
     sigma = np.where(np.arange(D) % 3 == 2, 0.2, 1.0) * SEED_CLOUD * float(spread_m)
     base = members[order[np.arange(P - m) % m]]
     cloud = base + rng.standard_normal((P - m, D)) * sigma
+    k = int(round(UNIFORM_FRACTION * (P - m)))
+    if k > 0:
+        cloud[P - m - k:] = bounds[:, 0] + rng.uniform(0.0, 1.0, (k, D)) * (
+            bounds[:, 1] - bounds[:, 0])
     cloud = np.clip(cloud, bounds[:, 0], bounds[:, 1])
     return np.vstack([members, cloud])
 

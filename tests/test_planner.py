@@ -246,10 +246,13 @@ def _sides(world):
     return alts, north[0], south[0]
 
 
-def test_alternative_seed_finds_the_other_side_of_the_island(taichi_arch):
+def test_alternative_seed_finds_the_other_side_of_the_island(taichi_arch, monkeypatch):
     """A moving obstacle (which the reference planner does not see) parks in the north
-    passage. Seeded with the north route alone the search cannot get past it; seeded
-    with the alternatives too it takes the south side, feasible, and says so."""
+    passage. Seeded with the north route alone and a population all around it (no
+    uniform members) the search cannot get past it; seeded with the alternatives too it
+    takes the south side, feasible, and says so; and the default population (half of it
+    the paper's uniform members) finds the south side even from the north route alone."""
+    import engine.planner as planner
     from engine.obstacles import MovingObstacle, build_tracks
 
     open_world = _island_world()
@@ -257,6 +260,9 @@ def test_alternative_seed_finds_the_other_side_of_the_island(taichi_arch):
     assert alts[0] is north  # the reference's first choice is the north side
     blocker = MovingObstacle(850.0, 600.0, 170.0, (0.0, 0.0), growth=0.0)
     world = _island_world(build_tracks([], [blocker], None, 2000.0))
+    default = plan_path(world, ISLAND_START, ISLAND_GOAL, SEEDED, init=north.xyz)
+    assert default.evaluation.feasible and default.dense_xyz[:, 0].min() < 300.0
+    monkeypatch.setattr(planner, "UNIFORM_FRACTION", 0.0)
     only_north = plan_path(world, ISLAND_START, ISLAND_GOAL, SEEDED, init=north.xyz)
     assert not only_north.evaluation.feasible  # stuck behind the obstacle
     both = plan_path(world, ISLAND_START, ISLAND_GOAL, SEEDED, init=[a.xyz for a in alts])
