@@ -332,12 +332,25 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
 
 
 def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
-    """The spline of ``ctrl`` sampled parameter-uniformly with no gap above ``step_m``."""
+    """The spline of ``ctrl`` sampled at (nearly) equal arc length, no gap above
+    ``step_m``: (M, 3), the end points included.
+
+    Parameter-uniform samples crowd where the curve slows (control points bunched by the
+    search), down to centimetres apart; a waypoint list of such legs turns millimetre
+    rounding (an export's lat/lon) into degrees of heading, and the yaw-rate check fails on
+    what is a smooth path. So the arc length is tabulated on a parameter-uniform sampling
+    four times finer than the control polygon needs and the samples are placed by it."""
     ctrl = np.asarray(ctrl, float)
     poly = np.linalg.norm(np.diff(ctrl, axis=0), axis=1).sum()  # >= the curve's length
-    n = max(int(np.ceil(poly / step_m)) + 1, 2)
+    n_fine = max(4 * int(np.ceil(poly / step_m)) + 1, 2)
+    u = np.linspace(0.0, 1.0, n_fine)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(
+        np.diff(spline_at(u, ctrl, order), axis=0), axis=1))])
+    if arc[-1] <= 0.0:
+        return spline_at(np.array([0.0, 1.0]), ctrl, order)
+    n = max(int(np.ceil(arc[-1] / (0.95 * step_m))), 1) + 1
     for _ in range(6):
-        xyz = spline_at(np.linspace(0.0, 1.0, n), ctrl, order)
+        xyz = spline_at(np.interp(np.linspace(0.0, arc[-1], n), arc, u), ctrl, order)
         gap = np.linalg.norm(np.diff(xyz, axis=0), axis=1).max()
         if gap <= step_m:
             return xyz
