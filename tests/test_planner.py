@@ -355,3 +355,18 @@ def test_violated_components_are_the_control_points_near_the_violation(taichi_ar
     clear = fit_free_ctrl(np.array([ISLAND_START, [900.0, 300.0, 10.0], [900.0, 900.0, 10.0],
                                     ISLAND_GOAL]), ISLAND_START, ISLAND_GOAL, 20).reshape(-1)
     assert violated_components(fit, ISLAND_START, ISLAND_GOAL, clear).size == 0
+
+
+def test_dense_samples_are_equal_in_arc_length_where_the_spline_slows():
+    """Control points bunched (as the search leaves them) slow the spline; its dense
+    samples must still be about DENSE_STEP_M apart, never centimetres (a waypoint list of
+    such legs turns an export's millimetre rounding into degrees of heading)."""
+    from engine.planner import DENSE_STEP_M, dense_samples
+
+    ctrl = np.array([[0, 0, 10], [100, 0, 10], [100.2, 0.1, 10], [100.3, 0.1, 10],
+                     [100.4, 0.2, 10], [200, 50, 10], [300, 50, 10]], float)
+    xyz = dense_samples(ctrl, 4)
+    gaps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    assert gaps.max() <= DENSE_STEP_M
+    assert gaps.min() >= 0.8 * DENSE_STEP_M
+    np.testing.assert_allclose(xyz[[0, -1]], ctrl[[0, -1]])
