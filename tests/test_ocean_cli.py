@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from tools import plan_from_chart
+from test_cli import run as _run  # the front door in-process: (code, stdout, stderr)
 
 ROOT = Path(__file__).resolve().parent.parent
 CHART = ROOT / "maps" / "charts" / "benoits_cove.png"
@@ -25,12 +25,6 @@ def _scenario(tmp_path, **over) -> Path:
     p = tmp_path / "scenario.json"
     p.write_text(json.dumps(sc))
     return p
-
-
-def _run(argv, capsys):
-    code = plan_from_chart.main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_currents_and_depart_reach_path_json(tmp_path, capsys, taichi_arch):
