@@ -466,20 +466,6 @@ class _Helper:
         self.conn.close()
 
 
-def _receive_while_parent_lives(conn):
-    """The next message from the main process; SystemExit once it has gone (a SIGTERM
-    ends it at once, and a forked helper holds both ends of the pipe, so no EOF would come:
-    without this the helper would wait for ever, holding the caller's stdout and stderr)."""
-    import multiprocessing as mp
-    import os
-
-    parent, ppid = mp.parent_process(), os.getppid()
-    while not conn.poll(0.25):
-        if os.getppid() != ppid or (parent is not None and not parent.is_alive()):
-            raise SystemExit(0)
-    return conn.recv()
-
-
 def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None) -> None:
     """The helper process: the chart and the world, sent back (and the reference routes
     if ``reference``); then, if asked, the refinement program built and each goal
@@ -517,7 +503,7 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             import refine.windowed  # noqa: F401 - imported while the main process works
         refiner = None
         while True:
-            kind, *payload = _receive_while_parent_lives(conn)
+            kind, *payload = conn.recv()
             if kind == "done":
                 return
             if kind == "refine":
@@ -534,7 +520,7 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
                                  note=_refine_note)
                 send_timings()
                 conn.send(("refined", k, res))
-    except (SystemExit, BrokenPipeError, ConnectionResetError, EOFError):
+    except (BrokenPipeError, ConnectionResetError, EOFError):
         return  # the main process has gone: nobody to tell
     except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
         try:
