@@ -9,10 +9,12 @@ every size, issue 13), only this module changes.
 One compiled fitness kernel per process serves the mission plan and every replan: a
 ``TaichiFitness`` (``engine.planner.make_fitness``) built once for a *template* world with
 the scenario's chart, forecast current, vehicle and obstacle count, and obstacle tables
-of a fixed shape (n_obs, n_t) whose rows all count as moving (so the kernel reads them
-from its table field at run time instead of baking static centres in as constants) and
-whose speed bound is ``speed_bound_mps`` (the kernel's lookup skipping is compiled for a
-top rate at which an obstacle's gap can close). A replan then changes only run-time data:
+of a fixed shape (n_obs, n_t) whose rows all count as moving. Since issue 13 the kernel's
+sizes and its obstacle skip bound (the top rate at which a gap can close) are run-time
+data, taken from each table by ``set_obstacles``; the template and the caps
+(:meth:`PlannerAdapter.cap`) remain from the compiled kernel and are no longer needed for
+correctness, only to keep every replan's tables the mission plan's shape. A replan changes
+only run-time data:
 the path's end points and the obstacle table, through ``TaichiFitness.set_endpoints``
 and ``set_obstacles`` (:meth:`PlannerAdapter._load`).
 The sample count S and the control-point count K stay those of the mission plan: the
@@ -80,7 +82,7 @@ class PlannerAdapter:
         settings: the scenario's ``PlannerSettings`` (the mission plan's search).
         speed_cap_mps, growth_cap_mps: the largest speed of an obstacle's centre and the
             largest growth rate of its radius in the tables given to :meth:`replan`
-            (tables are capped to them, :meth:`cap`); the kernel is compiled for their
+            (tables are capped to them, :meth:`cap`); the template world is built for their
             sum.
         horizon_factor: the replans' obstacle tables cover this many times the
             reference route's travel time from the replan on (the trial's time limit).
