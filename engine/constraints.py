@@ -59,14 +59,17 @@ class Constraint:
         """(lower, upper) as numbers for ``vehicle``; -inf / inf where unbounded."""
         return _limit(self.lower, vehicle, -math.inf), _limit(self.upper, vehicle, math.inf)
 
-    def excess(self, q, vehicle) -> np.ndarray:
+    def excess(self, q, vehicle, upper=None) -> np.ndarray:
         """The excess of quantity ``q`` (any shape) under this row's limits: same shape,
-        >= 0."""
+        >= 0. ``upper``: an upper bound per element of ``q`` replacing the row's (the
+        depth row's seafloor limit, ``engine.seafloor``); None: the row's."""
         q = np.asarray(q, dtype=float)
         out = np.zeros_like(q)
         if self.lower is not None:
             out = np.maximum(0.0, _limit(self.lower, vehicle, 0.0) - q)
-        if self.upper is not None:
+        if upper is not None:
+            out = out + np.maximum(0.0, q - np.asarray(upper, dtype=float))
+        elif self.upper is not None:
             out = out + np.maximum(0.0, q - _limit(self.upper, vehicle, 0.0))
         return out
 
@@ -80,7 +83,9 @@ def _limit(limit, vehicle, default: float) -> float:
 
 
 CONSTRAINTS: tuple[Constraint, ...] = (
-    Constraint("depth", "sample", "depth z (m)", "depth_min_m", "depth_max_m", 10.0, "m"),
+    Constraint("depth", "sample", "depth z (m); with a bathymetry the upper limit is the "
+               "seafloor's, min(depth_max, seafloor - bottom clearance) (engine.seafloor)",
+               "depth_min_m", "depth_max_m", 10.0, "m"),
     Constraint("surge", "segment", "surge u, water-referenced (m/s)", "surge_min_mps",
                "surge_max_mps", 100.0, "m/s"),
     Constraint("sway", "segment", "|sway v|, water-referenced (m/s)", None, "sway_max_mps",

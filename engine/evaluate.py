@@ -233,6 +233,11 @@ def obstacle_intrusions(obstacles, xyz, t, static_radii=None) -> np.ndarray:
     return np.maximum(0.0, orad - dist)
 
 
+def world_seafloor(world):
+    """The world's seafloor depth limit (``engine.seafloor.DepthLimitField``) or None."""
+    return getattr(world, "seafloor", None)
+
+
 def evaluate_paths(world, xyz, *, stride: int = 1, static_radii=None) -> PathBatch:
     """Judge the polylines ``xyz`` (P, N, 3) (or one (N, 3)) in ``world``
     (engine.world.World): a :class:`PathBatch`.
@@ -248,6 +253,9 @@ def evaluate_paths(world, xyz, *, stride: int = 1, static_radii=None) -> PathBat
     sample-to-sample headings, each segment taking 1/m of its chord's time (docs/model.md,
     "Timed chords"). The search scores paths so (``PlannerSettings.time_stride``); the
     final check uses m = 1. ``static_radii``: see :func:`obstacle_intrusions`.
+
+    With a seafloor (``world.seafloor``) the depth row's upper limit at each sample is
+    the seafloor's, ``world.seafloor.at(x, y)`` (already <= depth_max; docs/model.md).
 
     Raises ValueError for a malformed or non-finite path or a stride that does not divide
     N - 1.
@@ -278,7 +286,11 @@ def evaluate_paths(world, xyz, *, stride: int = 1, static_radii=None) -> PathBat
         "obstacle": intrusion.sum(axis=-1),
         "current": np.where(k["flyable"], 0.0, k["L"]),
     }
-    excess = {c.name: c.excess(quantity[c.name], veh) for c in C.CONSTRAINTS}
+    # a per-sample upper bound replacing a row's: the seafloor's depth limit
+    upper = {} if world_seafloor(world) is None else {
+        "depth": world.seafloor.at(xyz[..., :2])}
+    excess = {c.name: c.excess(quantity[c.name], veh, upper.get(c.name))
+              for c in C.CONSTRAINTS}
     hits = np.zeros(xyz.shape[:2], dtype=bool)
     for c in C.CONSTRAINTS:
         if c.hit:

@@ -183,6 +183,17 @@ def world_parameters(world) -> dict:
         lo, hi = row.bounds(veh)
         fp[K.FP.LIMITS + 3 * k: K.FP.LIMITS + 3 * k + 3] = (
             max(lo, -K.NO_LIMIT), min(hi, K.NO_LIMIT), wts.of(row.name))
+    # the seafloor's depth limit (rows H.. of the clearance table), and the shallowest
+    # upper depth limit anywhere (the kernel's convex-hull shortcut)
+    floor = getattr(world, "seafloor", None)
+    fp[K.FP.Z_SAFE] = fp[K.FP.LIMITS + 3 * C.INDEX["depth"] + 1]
+    if floor is not None:
+        if floor.shape != grid.shape:
+            raise ValueError(f"the seafloor's limit {floor.shape} is not on the chart's "
+                             f"cells {grid.shape}")
+        fp[K.FP.Z_SAFE] = min(fp[K.FP.Z_SAFE], floor.shallowest_m)
+        clr = np.ascontiguousarray(np.concatenate([clr, floor.limit_north_up]),
+                                   dtype=np.float64)
     n_obs, n_t = int(obs.n_obs), int(obs.n_t)
     # the kernel's table: static obstacles (constant rows) first, then the moving ones
     const = np.array([bool(np.all(obs.center[j] == obs.center[j, :1])
@@ -211,7 +222,8 @@ def world_parameters(world) -> dict:
     fp = np.concatenate([fp, np.asarray(times, float), np.asarray(depths, float)])
     H, W = grid.shape
     sizes = {"H": H, "W": W, "NX": nx, "NY": ny, "N_OBS": n_obs,
-             "N_STATIC": int(const.sum()), "N_T": n_t, "CNT": nt, "CNZ": nz}
+             "N_STATIC": int(const.sum()), "N_T": n_t, "CNT": nt, "CNZ": nz,
+             "FLOOR": int(floor is not None)}
     return {"fp": fp, "clr": clr, "cur": current, "otab": otab, "order": order,
             "sizes": sizes}
 

@@ -62,15 +62,19 @@ class _Layout:
 
 FP = _Layout("V", "SLOW_V", "CLR_X0", "INV_RES", "KX", "KY", "KMAX", "LAND_SKIP",
              "CUR_X0", "CUR_Y0", "INV_CDX", "INV_CDY", "INV_ODT", "OBS_SPEED", "TAN_PITCH",
-             "W_HIT", "TOP_SPEED", "LIMITS")
-"""Float parameters; from ``LIMITS`` on, (lower, upper, weight) of every table row."""
+             "W_HIT", "TOP_SPEED", "Z_SAFE", "LIMITS")
+"""Float parameters; ``Z_SAFE`` the shallowest upper depth limit anywhere (depth_max, or
+the seafloor's shallowest node); from ``LIMITS`` on, (lower, upper, weight) of every
+table row."""
 
 IP = _Layout("S", "K", "M", "N_CHORDS", "BAND", "H", "W", "NX", "NY", "N_OBS", "N_STATIC",
-             "N_T", "CNT", "CNZ")
+             "N_T", "CNT", "CNZ", "FLOOR")
 """Integer parameters: samples, control points, samples per timed chord, chords, chart
 rows/cols, current nodes along x/y, obstacles (the static ones first in the table),
 obstacle table times, the current's times and depths (1 and 1: steady, depth-uniform; the
-axes then follow the N_FP float parameters in ``fp``: times, then depths)."""
+axes then follow the N_FP float parameters in ``fp``: times, then depths), and whether a
+seafloor depth limit follows the clearance in ``clr`` (1) or depth_max holds everywhere
+(0)."""
 
 N_FP = FP.LIMITS + 3 * len(C.CONSTRAINTS)
 
@@ -122,6 +126,8 @@ def population_cost_kernel():
       :func:`engine.fitness.path_parameters`);
     * reach (n_chords, wr), rfirst (n_chords,): the banded chord-reach weights;
     * clr (H, W): the clearance field, row i ascending north (node x = (i + 0.5) res);
+      with a seafloor (``ip[IP.FLOOR]`` = 1) (2 H, W): rows H.. are the seafloor's depth
+      limit on the same nodes (``engine.seafloor.DepthLimitField.limit_north_up``);
     * cur (nt nz nx, ny) of (u_north, v_east) vectors: the current's nodes, time- and
       depth-major (a steady, depth-uniform field: (nx, ny));
     * otab (n_obs, n_t, 3): obstacle x, y, R at t_k = k dt, the static (constant) rows
@@ -181,6 +187,15 @@ def _build():
         i0, i1, a = cell(x, fp[FP.CLR_X0], fp[FP.INV_RES], ip[IP.H])
         j0, j1, b = cell(y, fp[FP.CLR_X0], fp[FP.INV_RES], ip[IP.W])
         return lerp2(clr[i0, j0], clr[i0, j1], clr[i1, j0], clr[i1, j1], a, b)
+
+    @ti.func
+    def floor_at(clr: tmpl, fp: tmpl, ip: tmpl, x, y):
+        """The seafloor's bilinear depth limit at (x, y): rows H.. of ``clr``, the
+        clearance's nodes (DepthLimitField.at)."""
+        H = ip[IP.H]
+        i0, i1, a = cell(x, fp[FP.CLR_X0], fp[FP.INV_RES], H)
+        j0, j1, b = cell(y, fp[FP.CLR_X0], fp[FP.INV_RES], ip[IP.W])
+        return lerp2(clr[H + i0, j0], clr[H + i0, j1], clr[H + i1, j0], clr[H + i1, j1], a, b)
 
     @ti.func
     def axis_at(fp: tmpl, base, n, q):
@@ -390,7 +405,12 @@ def _build():
         limit. Returns (penalty, hit 0/1, clb, sgap, mgap)."""
         acc = 0.0
         if not inside:
-            acc = excess(fp, DEPTH, z)
+            if ip[IP.FLOOR]:  # the upper limit is the seafloor's here (<= depth_max)
+                acc = fp[FP.LIMITS + 3 * DEPTH + 2] * (
+                    ti.max(0.0, fp[FP.LIMITS + 3 * DEPTH] - z)
+                    + ti.max(0.0, z - floor_at(clr, fp, ip, x, y)))
+            else:
+                acc = excess(fp, DEPTH, z)
         hit = 0
         if clb <= fp[FP.LAND_SKIP]:
             c_here = clearance_at(clr, fp, ip, x, y)
@@ -445,14 +465,15 @@ def _build():
         inv_m = 1.0 / m
         thr = bound[p] * (1.0 + 1e-9) + 1e-9  # stop once the cost so far is above this
         # |dx| + |dy| of each control-polygon leg; whether every control point lies in
-        # the depth limits (then the whole spline does: the convex hull)
+        # the depth limits (then the whole spline does: the convex hull), the upper one
+        # the shallowest anywhere (Z_SAFE: depth_max, or the seafloor's shallowest node)
         inside = 1
         for k in range(K):
             if k + 1 < K:
                 legs[p, k] = (ti.abs(ctrl[p, k + 1, 0] - ctrl[p, k, 0])
                               + ti.abs(ctrl[p, k + 1, 1] - ctrl[p, k, 1]))
             if (ctrl[p, k, 2] < fp[FP.LIMITS + 3 * DEPTH]
-                    or ctrl[p, k, 2] > fp[FP.LIMITS + 3 * DEPTH + 1]):
+                    or ctrl[p, k, 2] > fp[FP.Z_SAFE]):
                 inside = 0
         tot = 0.0  # penalty
         nh = 0  # samples with land or obstacle excess
@@ -610,7 +631,7 @@ def _dummy_args(serial: bool = True):
     P, K, S = 2, 4, 5
     ip = np.zeros(IP.size, dtype=np.int32)
     for name, v in dict(S=S, K=K, M=4, N_CHORDS=1, BAND=4, H=2, W=2, NX=2, NY=2, N_OBS=0,
-                        N_STATIC=0, N_T=1, CNT=1, CNZ=1).items():
+                        N_STATIC=0, N_T=1, CNT=1, CNZ=1, FLOOR=0).items():
         ip[getattr(IP, name)] = v
     fp = np.zeros(N_FP + 2)
     fp[FP.V] = fp[FP.INV_RES] = fp[FP.INV_CDX] = fp[FP.INV_CDY] = fp[FP.INV_ODT] = 1.0

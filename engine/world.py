@@ -29,6 +29,7 @@ class Vehicle:
     depth_min_m: float = 1.0  # z >= this
     depth_max_m: float = 100.0  # z <= this
     safety_distance_m: float = 10.0  # clearance from land >= this
+    bottom_clearance_m: float = 5.0  # z <= seafloor - this, where a bathymetry is given
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,6 +46,9 @@ class World:
             (``ocean.Forecast.metadata()`` + the scenario's "depth"), or None.
         depart: the departure time (UTC ISO string), or None when unknown; the current's
             and the obstacles' times are seconds from it.
+        seafloor: the deepest allowed depth at every point (``engine.seafloor.
+            DepthLimitField``: min(depth_max, seafloor - bottom clearance), conservative)
+            from a bathymetry file, or None: then ``vehicle.depth_max_m`` everywhere.
     """
 
     grid: OccupancyGrid
@@ -54,6 +58,16 @@ class World:
     weights: PenaltyWeights = field(default_factory=PenaltyWeights)
     forecast: dict | None = None
     depart: str | None = None
+    seafloor: "object" = None  # engine.seafloor.DepthLimitField or None
+
+    def depth_limit_at(self, xy):
+        """The deepest allowed depth at (x, y) (..., 2) -> (...): the seafloor's limit, or
+        ``vehicle.depth_max_m`` without a bathymetry."""
+        import numpy as np
+
+        if self.seafloor is None:
+            return np.full(np.shape(xy)[:-1], float(self.vehicle.depth_max_m))
+        return self.seafloor.at(xy)
 
 
 @dataclass(frozen=True)

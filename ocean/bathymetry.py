@@ -65,6 +65,10 @@ class Bathymetry:
         depth_m: (H, W) float64 seafloor depth (m, positive down, >= 0) at the cell centres,
             row 0 the north edge (the layout of ``grid.free``); 0 on land and where the file
             has no value.
+        cell_min_depth_m: (H, W) the shallowest seafloor over each cell: the file's
+            bilinear surface at the cell's centre, corners, edge crossings of the file's
+            grid lines and the file nodes inside it (``engine.seafloor``); None: not read
+            (then :attr:`cell_min_m` is ``depth_m``).
         variable: the variable (NetCDF) or "band 1" (GeoTIFF) read.
         positive: "up" (elevations) or "down" (depths): how the file writes its values.
         n_missing: file nodes without a value used near the chart (read as depth 0).
@@ -77,6 +81,7 @@ class Bathymetry:
     positive: str
     n_missing: int = 0
     layout: dict = field(default_factory=dict)
+    cell_min_depth_m: np.ndarray | None = None
 
     def __post_init__(self):
         d = np.ascontiguousarray(np.asarray(self.depth_m, dtype=np.float64))
@@ -84,6 +89,19 @@ class Bathymetry:
             raise ValueError("depth_m must be a finite, non-negative (H, W) array")
         d.setflags(write=False)
         object.__setattr__(self, "depth_m", d)
+        if self.cell_min_depth_m is not None:
+            c = np.ascontiguousarray(np.asarray(self.cell_min_depth_m, dtype=np.float64))
+            if c.shape != d.shape or not np.isfinite(c).all() or (c < 0).any():
+                raise ValueError("cell_min_depth_m must be a finite, non-negative (H, W) "
+                                 "array")
+            c.setflags(write=False)
+            object.__setattr__(self, "cell_min_depth_m", c)
+
+    @property
+    def cell_min_m(self) -> np.ndarray:
+        """(H, W) the shallowest seafloor of each cell (rows north to south):
+        :attr:`cell_min_depth_m`, else the centres' :attr:`depth_m`."""
+        return self.depth_m if self.cell_min_depth_m is None else self.cell_min_depth_m
 
     @property
     def depth_north_up(self) -> np.ndarray:
@@ -182,8 +200,10 @@ def _to_depth(values: np.ndarray, sign: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _cell_latlon(grid) -> np.ndarray:
-    """(H*W, 2) lat/lon of the chart's cell centres, rows north to south."""
-    return cell_latlon(grid).reshape(-1, 2)
+    """(H*W + (H+1)*(W+1), 2) lat/lon of the chart's cell centres, then of its cell
+    corners, rows north to south."""
+    return np.concatenate([cell_latlon(grid).reshape(-1, 2),
+                           cell_latlon(grid, corners=True).reshape(-1, 2)])
 
 
 def _read_netcdf(path, grid, variable, positive):
@@ -310,10 +330,30 @@ def read_bathymetry(path, grid, variable: str | None = None,
     for di in (0, 1):
         for dj in (0, 1):
             used[i0 + di, j0 + dj] = True
-    cells = np.asarray(cut.interpolate(depth)).reshape(grid.shape)
+    H, W = grid.shape
+    points = np.asarray(cut.interpolate(depth))
+    cells = np.maximum(points[:H * W].reshape(H, W), 0.0)
     layout["positive"] = sign
-    return Bathymetry(source=path, depth_m=np.maximum(cells, 0.0), variable=name,
-                      positive=sign, n_missing=int((missing & used).sum()), layout=layout)
+    return Bathymetry(source=path, depth_m=cells, variable=name,
+                      positive=sign, n_missing=int((missing & used).sum()), layout=layout,
+                      cell_min_depth_m=_cell_min(grid, cut, depth, cells))
+
+
+def _cell_min(grid, cut, depth, cells) -> np.ndarray:
+    """(H, W) the shallowest seafloor over each chart cell (``engine.seafloor``): the
+    surface at the centre, the corners and the edges' grid-line crossings, and the file
+    nodes inside the cell."""
+    from engine.seafloor import cell_seafloor, surface_cell_min
+
+    H, W = grid.shape
+    fi = np.asarray(cut.fi[H * W:], float).reshape(H + 1, W + 1)
+    fj = np.asarray(cut.fj[H * W:], float).reshape(H + 1, W + 1)
+    edges = surface_cell_min(depth, fi, fj)
+    lat, lon = np.meshgrid(cut.lat, cut.lon, indexing="ij")
+    lon = np.where(lon > 180.0, lon - 360.0, lon)
+    xy = grid.latlon_to_xy(np.stack([lat.ravel(), lon.ravel()], axis=-1))
+    out = cell_seafloor(np.minimum(cells, edges), None, grid.xy_to_rc(xy), depth.ravel())
+    return np.maximum(out, 0.0)
 
 
 __all__ = ["Bathymetry", "DepthLimits", "read_bathymetry", "depth_limits",

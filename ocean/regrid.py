@@ -277,11 +277,15 @@ error is 5e-9 deg of latitude (0.6 mm; tested), while the georeference costs ~2.
 point (10 s for a 2000 x 2000 chart)."""
 
 
-def cell_latlon(grid, step: int = LATTICE_STEP) -> np.ndarray:
+def cell_latlon(grid, step: int = LATTICE_STEP, *, corners: bool = False) -> np.ndarray:
     """(H, W, 2) lat/lon of the chart's cell centres (rows north to south, as
     ``grid.free``): ``grid.xy_to_latlon`` at every ``step``-th row and column (and the
-    last), bilinear in (row, col) between."""
+    last), bilinear in (row, col) between. ``corners=True``: the (H + 1, W + 1) cell
+    corners instead (corner (r, c) at x = (H - r) res, y = c res)."""
     H, W = grid.shape
+    off = 0.0
+    if corners:
+        H, W, off = H + 1, W + 1, 0.5
 
     def lattice(n):
         idx = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
@@ -294,7 +298,7 @@ def cell_latlon(grid, step: int = LATTICE_STEP) -> np.ndarray:
     ri, rk, rk1, rw = lattice(H)
     ci, ck, ck1, cw = lattice(W)
     rc = np.stack(np.meshgrid(ri, ci, indexing="ij"), axis=-1)
-    ll = grid.xy_to_latlon(grid.rc_to_xy(rc.reshape(-1, 2))).reshape(ri.size, ci.size, 2)
+    ll = grid.xy_to_latlon(grid.rc_to_xy(rc.reshape(-1, 2) - off)).reshape(ri.size, ci.size, 2)
     a, b = rw[:, None, None], cw[None, :, None]
     top = ll[rk][:, ck] + b * (ll[rk][:, ck1] - ll[rk][:, ck])
     bot = ll[rk1][:, ck] + b * (ll[rk1][:, ck1] - ll[rk1][:, ck])
