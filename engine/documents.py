@@ -129,6 +129,23 @@ def current_document(world, goals) -> dict:
     return doc
 
 
+def bathymetry_document(world, goals) -> dict | None:
+    """path.json's "bathymetry" section (issue 12), or None without a seafloor: the file,
+    its variable and sign, the bottom clearance, how many water cells it closed, and for
+    each goal the least margin between the seafloor's limit and the path's depth (m)."""
+    floor = getattr(world, "seafloor", None)
+    if floor is None:
+        return None
+    doc = dict(floor.source)
+    doc["rule"] = ("deepest allowed depth = min(depth_max, seafloor - bottom_clearance), "
+                   "the seafloor the shallowest over each cell, 3x3 min-filtered, bilinear "
+                   "between cell centres")
+    doc["min_margin_m"] = {
+        str(int(g.index)): float(np.min(floor.at(np.asarray(g.xyz)[:, :2])
+                                        - np.asarray(g.xyz)[:, 2])) for g in goals}
+    return doc
+
+
 def de_seed_section(plan) -> dict:
     """The "de" section's search size and seed keys for an ``engine.planner.PlanResult``:
     "n_free_control_points", "n_samples", "margin_m", and (seeded searches) "n_seeds",
@@ -225,6 +242,9 @@ def mission_document(mission, files=(), *, checks=None, exports=None, manifest=N
         "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
         "files": list(files),
     }
+    bathy = bathymetry_document(mission.world, mission.goals)
+    if bathy is not None:
+        doc["bathymetry"] = bathy
     window = getattr(mission, "departure_window", None)  # set by --depart-window
     if window is not None:
         doc["departure_window"] = window

@@ -147,6 +147,9 @@ def _detail(name, amount, value, veh, extra) -> str:
         return (f"{amount:.2f} m inside {kind} obstacle {j} (collision radius "
                 f"{radius:.1f} m at that time)")
     if name == "depth":
+        if extra is not None and veh is not None and value > extra:
+            return (f"depth {value:.2f} m below the seafloor's limit {extra:.2f} m there "
+                    f"(seafloor - {veh.bottom_clearance_m:g} m bottom clearance)")
         lim = "" if veh is None else f" outside [{veh.depth_min_m:g}, {veh.depth_max_m:g}] m"
         return f"depth {value:.2f} m{lim}"
     if name == "current":
@@ -212,9 +215,11 @@ def _locate(xyz, t, excess: dict, values: dict, seg_ends, yaw_at, world, obstacl
             p, tt = xyz[k], t[k]
         if name == "obstacle":
             extra = obstacle_info(k)
+        if name == "depth" and getattr(world, "seafloor", None) is not None:
+            extra = float(world.seafloor.at(np.asarray(p[:2], float)))  # the seafloor's limit
         value = values.get(name)
         value = float(value[i]) if value is not None else amount
-        obst = extra[0] if extra is not None else None
+        obst = extra[0] if name == "obstacle" and extra is not None else None
         out.append(Violation(constraint=name, x=float(p[0]), y=float(p[1]), z=float(p[2]),
                              t=float(tt), amount=amount, unit=_UNITS[name],
                              detail=_detail(name, amount, value, veh, extra), index=i,

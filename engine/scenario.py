@@ -52,12 +52,13 @@ VEHICLE_KEYS = {
     "depth_min": ("depth_min_m", 1.0),
     "depth_max": ("depth_max_m", 1.0),
     "safety_distance": ("safety_distance_m", 1.0),
+    "bottom_clearance": ("bottom_clearance_m", 1.0),
 }
 CLOSED_LOOP_KEYS = ("uncertainty", "sensor", "replan", "simulation")
 """Top-level sections read by the closed-loop tools (sim.config, tools/campaign.py,
 docs/closed_loop.md); the planner keeps them as given and otherwise ignores them."""
 TOP_KEYS = ("chart", "start", "goal", "goals", "vehicle", "current", "obstacles", "planner",
-            "weights", "name", "description", "positions_latlon", "depart",
+            "weights", "name", "description", "positions_latlon", "depart", "bathymetry",
             *CLOSED_LOOP_KEYS)
 
 # --- the resource budget and physical bounds (docs/scenario.md, "Limits") -----------------
@@ -180,6 +181,9 @@ VEHICLE_SPEC = {
     "safety_distance": Spec("number", "clearance kept from land, m",
                             lo=LIMITS["safety_distance_m"][0],
                             hi=LIMITS["safety_distance_m"][1], unit="m"),
+    "bottom_clearance": Spec("number", "clearance kept above the seafloor where a "
+                             "bathymetry file is given, m", lo=0.0, hi=LIMITS["depth_m"],
+                             unit="m"),
 }
 for _k, (_attr, _factor) in VEHICLE_KEYS.items():  # defaults: the library's, in file units
     VEHICLE_SPEC[_k] = replace(VEHICLE_SPEC[_k], default=getattr(_VEH, _attr) / _factor)
@@ -368,6 +372,9 @@ class Scenario:
             path) or a number (one layer, m)}, or None.
         depart: the departure time, "YYYY-MM-DDTHH:MM:SSZ" (None: the forecast's first
             time, or unknown without a forecast).
+        bathymetry: a seafloor file (issue 12): {"file": Path, "variable": NAME or None,
+            "positive": "up"/"down" or None}, or None (no seafloor: depth_max holds
+            everywhere).
         static, moving: explicit obstacles (or GeoPoints, until resolved).
         obstacles_random: settings of random obstacles, or None.
         k_sigma, obstacle_dt_s, horizon_s, growth_per_current: obstacle-table settings
@@ -397,6 +404,7 @@ class Scenario:
     current_random: dict | None = None
     current_file: dict | None = None
     depart: str | None = None
+    bathymetry: dict | None = None
     static: tuple = ()
     moving: tuple = ()
     obstacles_random: dict | None = None
@@ -481,6 +489,10 @@ class ResolvedScenario:
         out["obstacles"] = obs
         if sc.depart is not None:
             out["depart"] = sc.depart
+        if sc.bathymetry is not None:
+            out["bathymetry"] = {"file": str(Path(sc.bathymetry["file"]).resolve()),
+                                 **{k: sc.bathymetry[k] for k in ("variable", "positive")
+                                    if sc.bathymetry[k] is not None}}
         pl = {f.name: getattr(sc.planner, f.name) for f in fields(sc.planner)}
         pl["F"] = list(pl["F"])
         out["planner"] = pl
@@ -764,6 +776,8 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
     vortices, uniform, rand_cur, cur_file = _parse_current(ck, data.get("current", {}),
                                                            base_dir)
     depart = _parse_depart(ck, data["depart"]) if "depart" in data else None
+    bathymetry = (_parse_bathymetry(ck, data["bathymetry"], base_dir)
+                  if "bathymetry" in data else None)
     obs = _parse_obstacles(ck, data.get("obstacles", []))
     name = data.get("name", "")
     if not isinstance(name, str):
@@ -783,7 +797,7 @@ def parse_scenario(data: dict, base_dir=".", *, source: str = "<dict>",
     return Scenario(source=source, chart=chart, start=start, goals=goals, vehicle=vehicle,
                     weights=weights, planner=planner, vortices=vortices,
                     current_uniform=uniform, current_random=rand_cur, current_file=cur_file,
-                    depart=depart, name=name, cli=cli,
+                    depart=depart, bathymetry=bathymetry, name=name, cli=cli,
                     positions_latlon=given, closed_loop=closed, **obs)
 
 
@@ -921,6 +935,31 @@ def _parse_depart(ck: _Checker, value) -> str:
         return format_utc(parse_utc(value))
     except InputError:
         ck.fail(f"depart {value!r} is not an ISO 8601 UTC time (e.g. 2026-12-16T06:00:00Z)")
+
+
+def _parse_bathymetry(ck: _Checker, b, base_dir) -> dict:
+    """The "bathymetry" section (issue 12, docs/scenario.md): {"file": PATH (relative to
+    the scenario file), "variable": NAME, "positive": "up" | "down"}."""
+    if not isinstance(b, dict):
+        ck.fail(f"bathymetry must be an object {{\"file\": PATH}} (a GEBCO-style NetCDF or "
+                f"a GeoTIFF seafloor), got {ck._show(b)}")
+    ck.table(b, "bathymetry", ("file", "variable", "positive"))
+    f = b.get("file")
+    if not isinstance(f, str) or not f.strip():
+        ck.fail(f"bathymetry.file must be the path of a seafloor file (GEBCO-style NetCDF or "
+                f"GeoTIFF, relative to the scenario file), got {ck._show(f)}")
+    path = Path(f)
+    if not path.is_absolute():
+        path = Path(base_dir) / path
+    variable = b.get("variable")
+    if variable is not None and (not isinstance(variable, str) or not variable):
+        ck.fail(f"bathymetry.variable must be the file's variable name, got "
+                f"{ck._show(variable)}")
+    positive = b.get("positive")
+    if positive is not None and positive not in ("up", "down"):
+        ck.fail(f"bathymetry.positive must be \"up\" (elevations, negative below sea "
+                f"level) or \"down\" (depths), got {ck._show(positive)}")
+    return {"file": path, "variable": variable, "positive": positive}
 
 
 def _parse_current_file(ck: _Checker, c, base_dir) -> dict:
@@ -1297,6 +1336,63 @@ def forecast_current(scenario: Scenario, grid) -> tuple:
     return field, meta
 
 
+def scenario_seafloor(scenario: Scenario, grid) -> tuple:
+    """The scenario's bathymetry read onto the chart (``ocean.read_bathymetry``): (the
+    ``engine.seafloor.DepthLimitField``, the grid with the cells too shallow for any
+    allowed depth made land). Raises ``ocean.DataFileError`` (one line) for a file that
+    cannot be used, ScenarioError where the seafloor leaves no water."""
+    from engine.seafloor import grid_with_shallows_as_land, seafloor_limits
+    from ocean.bathymetry import read_bathymetry  # lazy: xarray is heavy
+
+    b = scenario.bathymetry
+    veh = scenario.vehicle
+    bathy = read_bathymetry(b["file"], grid, b["variable"], b["positive"])
+    source = {"file": str(Path(b["file"]).resolve()), "variable": bathy.variable,
+              "positive": bathy.positive, "bottom_clearance_m": veh.bottom_clearance_m,
+              "n_missing": bathy.n_missing, "layout": bathy.layout}
+    floor, closed = seafloor_limits(bathy.cell_min_m, grid.meters_per_pixel,
+                                    veh.depth_min_m, veh.depth_max_m,
+                                    veh.bottom_clearance_m, source)
+    new = grid_with_shallows_as_land(grid, closed)
+    water = bathy.cell_min_m[grid.free]
+    floor.source.update({  # what path.json records (engine.documents)
+        "cells_closed": int((closed & grid.free).sum()),
+        "seafloor_range_m": [round(float(water.min(initial=0.0)), 3),
+                             round(float(water.max(initial=0.0)), 3)]})
+    if not new.free.any():
+        raise ScenarioError(f"{scenario.where('bathymetry')}: the seafloor leaves no water "
+                            f"deep enough for vehicle.depth_min {veh.depth_min_m:g} m + "
+                            f"vehicle.bottom_clearance {veh.bottom_clearance_m:g} m")
+    return floor, new
+
+
+def check_seafloor_endpoints(floor, start, goals, labels, vehicle) -> None:
+    """A start or goal deeper than the seafloor's limit where it lies (the limit every
+    backend uses, ``DepthLimitField.at``), or in a cell the seafloor closes, is bad input:
+    ScenarioError naming it."""
+    s_label, g_labels = labels
+    for p, label in ((start, s_label), *zip(goals, g_labels)):
+        p = np.asarray(p, dtype=float)
+        lim = float(floor.at(p[:2]))
+        if p[2] > lim + 1e-9:
+            H, W = floor.shape
+            res = floor.meters_per_pixel
+            r = min(max(int(np.floor(H - p[0] / res)), 0), H - 1)
+            c = min(max(int(np.floor(p[1] / res)), 0), W - 1)
+            sea = float(floor.seafloor_m[r, c])
+            shown = "[" + ", ".join(f"{v:g}" for v in p) + "]"
+            if sea - floor.bottom_clearance_m < vehicle.depth_min_m:
+                raise ScenarioError(
+                    f"{label} {shown} is over a seafloor of {sea:.1f} m (pixel row {r}, col "
+                    f"{c}), too shallow for vehicle.depth_min {vehicle.depth_min_m:g} m + "
+                    f"vehicle.bottom_clearance {floor.bottom_clearance_m:g} m")
+            raise ScenarioError(
+                f"{label} {shown} has depth z = {p[2]:g}, below the seafloor's limit there, "
+                f"{lim:.1f} m (seafloor {sea:.1f} m - vehicle.bottom_clearance "
+                f"{floor.bottom_clearance_m:g} m, the shallowest nearby): give a shallower "
+                f"depth")
+
+
 def _check_current_speed(scenario: Scenario, current, grid) -> None:
     _, _, ut, vt = current.table
     speed = np.hypot(ut, vt).max(axis=(0, 1))
@@ -1399,6 +1495,11 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
     else:
         current = CurrentField.zeros(grid)
     _check_current_speed(scenario, current, grid)
+    seafloor = None
+    if scenario.bathymetry is not None:
+        seafloor, grid = scenario_seafloor(scenario, grid)
+        check_seafloor_endpoints(seafloor, scenario.start, scenario.goals, labels,
+                                 scenario.vehicle)
     centres = grid.rc_to_xy(np.argwhere(grid.free))
     water_speed = np.hypot(*current.sample(centres).T)
     if water_speed.size and water_speed.min() >= V:
@@ -1414,7 +1515,8 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
                           growth_per_current=scenario.growth_per_current)
     world = World(grid=grid, current=current, obstacles=tracks, vehicle=scenario.vehicle,
                   weights=scenario.weights, forecast=forecast, depart=(
-                      forecast["depart"] if forecast is not None else scenario.depart))
+                      forecast["depart"] if forecast is not None else scenario.depart),
+                  seafloor=seafloor)
     check_endpoints(world, scenario.start, scenario.goals, labels=labels, error=ScenarioError)
     return world
 

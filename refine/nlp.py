@@ -372,9 +372,28 @@ class _Sym:
     """The program's symbolic path, shared by the constraint rows (:data:`ROWS`)."""
 
 
+SEAFLOOR_MARGIN_M = 0.5
+"""Depth kept above the seafloor's limit at the program's samples (m): what the path and
+the bilinear limit may do between them (the evaluator judges the fine sampling)."""
+
+
 def _rows_depth(r, sym, add):
     """Depth: bounds on the control points' z (the convex hull keeps every sample in),
-    set in :meth:`Refiner._bounds`; no rows."""
+    set in :meth:`Refiner._bounds`; with a seafloor (``world.seafloor``, issue 12) also
+    z_k <= limit(x_k, y_k) - SEAFLOOR_MARGIN_M at every sample, the limit the evaluator's
+    (``DepthLimitField.at``) as a casadi.interpolant of its nodes (Fortran order)."""
+    floor = getattr(r.world, "seafloor", None)
+    if floor is None:
+        return
+    from engine.frame import cell_centre_axes
+    from refine.interpolants import grid_interpolant
+
+    a = cell_centre_axes(r.world.grid)
+    lim = grid_interpolant("seafloor", a.x0, a.dx, a.y0, a.dy,
+                           np.asarray(floor.limit_north_up)).map(r.n_samples)
+    X = sym.X
+    add((lim(X[:, :2].T).T - X[:, 2] - SEAFLOOR_MARGIN_M) / r.scale_m, 0.0, np.inf,
+        "seafloor")
 
 
 def _rows_surge(r, sym, add):

@@ -81,7 +81,8 @@ def parse_latlon_point(text: str, what: str) -> dict:
 
 CLI_FIELDS = {"chart.image": "IMAGE", "chart.meters_per_pixel": "--meters-per-pixel",
               "start": "--start", "goals": "--goal", "planner.seed": "--seed",
-              "current": "--currents", "current.file": "--currents", "depart": "--depart"}
+              "current": "--currents", "current.file": "--currents", "depart": "--depart",
+              "bathymetry": "--bathymetry"}
 """Scenario fields the command line may set -> the option named in their errors."""
 
 
@@ -148,6 +149,18 @@ def apply_overrides(data: dict, args) -> dict:
             data["current"]["depth"] = depth
     if getattr(args, "depart", None) is not None:
         data["depart"] = args.depart
+    bathymetry = getattr(args, "bathymetry", None)
+    if bathymetry is not None:
+        if not str(bathymetry).strip():
+            raise InputError("--bathymetry is empty: give a seafloor file (GEBCO-style "
+                             "NetCDF or GeoTIFF)")
+        path = Path(bathymetry)
+        if not path.is_file():
+            raise InputError(f"--bathymetry {bathymetry}: no such file")
+        old = data.get("bathymetry")
+        keep = {k: old[k] for k in ("variable", "positive")
+                if isinstance(old, dict) and k in old}
+        data["bathymetry"] = {"file": str(path.resolve()), **keep}
     return data
 
 
@@ -226,7 +239,8 @@ def data_cli(args) -> dict:
              "planner.seed": getattr(args, "seed", None),
              "current": getattr(args, "currents", None),
              "current.file": getattr(args, "currents", None),
-             "depart": getattr(args, "depart", None)}
+             "depart": getattr(args, "depart", None),
+             "bathymetry": getattr(args, "bathymetry", None)}
     out = {k: CLI_FIELDS[k] for k, v in given.items() if v is not None}
     if getattr(args, "start_latlon", None) is not None:
         out["start"] = "--start-latlon"

@@ -6,6 +6,7 @@ Planning mode (the default)::
         [--goal x,y,z ...] [--goal-latlon LAT,LON,DEPTH ...] [--meters-per-pixel M]
         [--seed N] [--out DIR] [--export moos,ros,kml,gpx,geojson,qgc|all|none]
         [--arch auto|cpu|cuda|vulkan] [--no-refine] [--no-figures] [-v|-q] [--version]
+        [--currents FILE] [--depart ISO] [--bathymetry FILE]
 
 With no arguments it plans on the bundled Benoit's Cove chart with the bundled default
 scenario (tools/default_scenario.json) and writes to ./plan_output. Command-line values
@@ -153,6 +154,10 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--currents", default=None, metavar="FILE",
                    help="a CF NetCDF current forecast (CMEMS, HYCOM, ...) to plan through, "
                         "in time and depth (overrides the scenario's current; docs/data.md)")
+    p.add_argument("--bathymetry", default=None, metavar="FILE",
+                   help="a seafloor (GEBCO-style NetCDF elevation, or a GeoTIFF): the path "
+                        "keeps vehicle.bottom_clearance above it and shallows become land "
+                        "(overrides the scenario's bathymetry; docs/data.md)")
     p.add_argument("--depart", default=None, metavar="ISO",
                    help="departure time, ISO 8601 UTC, e.g. 2026-12-16T06:00:00Z (default: "
                         "the scenario's, else the forecast's first time)")
@@ -246,6 +251,7 @@ def run_grid_only(args) -> int:
         ("--goal", args.goal is not None), ("--goal-latlon", args.goal_latlon is not None),
         ("--export", args.export is not None), ("--arch", args.arch is not None),
         ("--currents", args.currents is not None), ("--depart", args.depart is not None),
+        ("--bathymetry", args.bathymetry is not None),
         ("--depart-window", args.depart_window is not None),
         ("--no-refine", args.no_refine), ("--no-figures", args.no_figures),
         ("--allow-infeasible", args.allow_infeasible)) if given]
