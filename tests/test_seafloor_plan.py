@@ -247,3 +247,16 @@ def test_front_door_bad_bathymetry_exits_2_with_one_line(tmp_path, capsys, case,
     lines = err.strip().splitlines()
     assert len(lines) == 1 and part in lines[0], err
     assert not out.exists()
+
+
+MAIN_DEFAULT_TIMES_S = (1099.2629310838427, 431.5525289123575)
+"""The default run's goal travel times on main before the seafloor (7bcc0c6, path.json of
+``python tools/plan_from_chart.py --no-figures``)."""
+
+
+def test_without_a_bathymetry_the_default_run_is_unchanged(taichi_arch):
+    from engine.scenario import load_scenario
+
+    m = plan_mission(load_scenario(ROOT / "tools" / "default_scenario.json"))
+    assert m.world.seafloor is None
+    assert [g.travel_time_s for g in m.goals] == list(MAIN_DEFAULT_TIMES_S)
