@@ -210,6 +210,21 @@ def scenario_schema() -> dict:
         "depart": {"type": "string", "minLength": 1,
                    "description": "departure time, ISO 8601 UTC (e.g. 2026-12-16T06:00:00Z; "
                                   "default: the forecast's first time)"},
+        "bathymetry": {
+            "type": "object", "additionalProperties": False, "required": ["file"],
+            "description": "a seafloor (issue 12; docs/data.md): the path keeps "
+                           "vehicle.bottom_clearance above it and cells too shallow become "
+                           "land",
+            "properties": {
+                "file": {"type": "string", "minLength": 1,
+                         "description": "GEBCO-style NetCDF (elevation in lat/lon) or a "
+                                        "lon/lat GeoTIFF, relative to the scenario file"},
+                "variable": {"type": "string", "minLength": 1,
+                             "description": "the file's variable (default: found by name "
+                                            "or standard_name)"},
+                "positive": {"enum": ["up", "down"],
+                             "description": "'up': elevations (negative below sea level), "
+                                            "'down': depths (default: from the file)"}}},
         "positions_latlon": {"type": "object", "additionalProperties": latlon_given,
                              "description": "written by the planner: the lat/lon of positions "
                                             "given that way (informational; the NED values "
