@@ -16,11 +16,14 @@ never initialises it; the caller initialises Taichi with ``engine.backend.init_t
 """
 
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 _SERIES_Q = 1.0e-8
+
+LAMB_PEAK = 0.6382
+"""A Lamb vortex's largest speed is 0.63817 G / (2 pi d) (at r = 1.1209 d): rounded up."""
 """Below this q = r^2/d^2 the factor (1 - exp(-q))/q is taken from its series 1 - q/2."""
 
 
@@ -33,12 +36,15 @@ class LambVortex:
         strength: circulation G in m^2/s; G > 0 turns counter-clockwise on the chart
             (north up).
         radius: core radius d in metres (> 0); the speed peaks near r = 1.12 d.
+        velocity: (v_north, v_east) m/s: the centre drifts, at (x, y) + velocity t at
+            time t (s from departure); (0, 0): still.
     """
 
     x: float
     y: float
     strength: float
     radius: float
+    velocity: tuple = (0.0, 0.0)
 
     def __post_init__(self):
         for name in ("x", "y", "strength", "radius"):
@@ -48,9 +54,20 @@ class LambVortex:
             object.__setattr__(self, name, float(value))
         if self.radius <= 0:
             raise ValueError(f"vortex radius must be > 0 m, got {self.radius}")
+        vel = tuple(float(c) for c in self.velocity)
+        if len(vel) != 2 or not np.all(np.isfinite(vel)):
+            raise ValueError(f"vortex velocity must be two finite numbers, got {self.velocity}")
+        object.__setattr__(self, "velocity", vel)
+
+    @property
+    def drifts(self) -> bool:
+        return self.velocity != (0.0, 0.0)
 
     def to_dict(self) -> dict:
-        return {"x": self.x, "y": self.y, "strength": self.strength, "radius": self.radius}
+        out = {"x": self.x, "y": self.y, "strength": self.strength, "radius": self.radius}
+        if self.drifts:
+            out["velocity"] = list(self.velocity)
+        return out
 
 
 def _vortex_array(vortices) -> np.ndarray:
@@ -186,6 +203,7 @@ class CurrentField:
     depths_m: np.ndarray | None = None
     u_table: np.ndarray | None = None
     v_table: np.ndarray | None = None
+    drifting: np.ndarray | None = None
 
     def __post_init__(self):
         u = np.ascontiguousarray(np.asarray(self.u_north, dtype=float))
@@ -207,6 +225,13 @@ class CurrentField:
         v.setflags(write=False)
         object.__setattr__(self, "u_north", u)
         object.__setattr__(self, "v_east", v)
+        if self.drifting is not None:
+            dr = np.array(np.asarray(self.drifting, dtype=float).reshape(-1, 6))
+            if not np.isfinite(dr).all() or (dr[:, 3] <= 0).any():
+                raise ValueError("drifting vortices must be finite rows x, y, G, d > 0, "
+                                 "v_north, v_east")
+            dr.setflags(write=False)
+            object.__setattr__(self, "drifting", dr if dr.shape[0] else None)
         if self.u_table is None and self.v_table is None:
             if self.times_s is not None or self.depths_m is not None:
                 raise ValueError("times_s/depths_m need u_table and v_table")
@@ -254,8 +279,15 @@ class CurrentField:
     # --- time and depth -------------------------------------------------------------------
     @property
     def steady(self) -> bool:
-        """True when the field does not change in time."""
-        return self.times_s is None or self.times_s.size == 1
+        """True when the field does not change in time (no time table, no drifting
+        vortex)."""
+        return (self.times_s is None or self.times_s.size == 1) and self.drifting is None
+
+    @property
+    def table_varying(self) -> bool:
+        """True when the node table changes in time or depth (a forecast table); the
+        drifting vortices aside."""
+        return not (self.times_s is None or self.times_s.size == 1) or self.layered
 
     @property
     def layered(self) -> bool:
@@ -264,8 +296,23 @@ class CurrentField:
 
     @property
     def varying(self) -> bool:
-        """True when the field changes in time or depth (a forecast table)."""
+        """True when the field changes in time or depth (a forecast table, or a drifting
+        vortex)."""
         return not self.steady or self.layered
+
+    def drift_at(self, xy, t=None) -> np.ndarray:
+        """The drifting vortices' current at points ``xy`` (..., 2), time ``t`` (s,
+        broadcastable; None: 0): :func:`lamb_velocity` about the centres c_k + v_k t."""
+        xy = np.asarray(xy, dtype=float)
+        out = np.zeros(xy.shape[:-1] + (2,))
+        if self.drifting is None:
+            return out
+        t = np.broadcast_to(np.asarray(0.0 if t is None else t, dtype=float), xy.shape[:-1])
+        for x0, y0, g, d, vn, ve in self.drifting:
+            # the vortex's frame: the still vortex at (x0, y0) seen from xy - v t
+            rel = np.stack([xy[..., 0] - vn * t, xy[..., 1] - ve * t], axis=-1)
+            out += lamb_velocity(rel, np.array([[x0, y0, g, d]]))
+        return out
 
     @property
     def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -284,7 +331,8 @@ class CurrentField:
 
     def layer(self, t=0.0, z=None) -> tuple[np.ndarray, np.ndarray]:
         """(u_north, v_east), each (nx, ny), at time ``t`` (s) and depth ``z`` (m; None:
-        the top layer): linear in each between records/layers, clamped."""
+        the top layer): linear in each between records/layers, clamped; the drifting
+        vortices where they are at ``t``, at the nodes."""
         ts, zs, ut, vt = self.table
         kt, wt = axis_weights(ts, 0.0 if t is None else float(t))
         kz, wz = axis_weights(zs, zs[0] if z is None else float(z))
@@ -295,6 +343,9 @@ class CurrentField:
             early = f[kt, kz] + wz * (f[kt, kz1] - f[kt, kz])
             late = f[kt1, kz] + wz * (f[kt1, kz1] - f[kt1, kz])
             out.append(early + wt * (late - early))
+        if self.drifting is not None:
+            c = self.drift_at(self.node_xy, 0.0 if t is None else float(t))
+            out = [out[0] + c[..., 0], out[1] + c[..., 1]]
         return out[0], out[1]
 
     def at(self, t=0.0, z=None) -> "CurrentField":
@@ -315,17 +366,26 @@ class CurrentField:
         kz1 = min(kz + 1, zs.size - 1)
         u = ut[:, kz] + wz * (ut[:, kz1] - ut[:, kz])
         v = vt[:, kz] + wz * (vt[:, kz1] - vt[:, kz])
-        return CurrentField.from_table(self.x0, self.y0, self.dx, self.dy, u[:, None],
-                                       v[:, None], ts, np.array([float(z)]))
+        return replace(CurrentField.from_table(self.x0, self.y0, self.dx, self.dy, u[:, None],
+                                               v[:, None], ts, np.array([float(z)])),
+                       drifting=self.drifting)
 
     def shifted(self, dt_s: float) -> "CurrentField":
         """The same forecast for a departure ``dt_s`` seconds later (its time axis moved
         back by dt_s); steady fields are returned as they are."""
         if self.steady:
             return self
-        ts, zs, ut, vt = self.table
-        return CurrentField.from_table(self.x0, self.y0, self.dx, self.dy, ut, vt,
-                                       ts - float(dt_s), zs)
+        out = self
+        if self.u_table is not None:
+            ts, zs, ut, vt = self.table
+            out = CurrentField.from_table(self.x0, self.y0, self.dx, self.dy, ut, vt,
+                                          ts - float(dt_s), zs)
+        if self.drifting is not None:  # the centres where they are dt_s later
+            d = self.drifting.copy()
+            d[:, 0] += d[:, 4] * float(dt_s)
+            d[:, 1] += d[:, 5] * float(dt_s)
+            out = replace(out, drifting=d)
+        return out
 
     # --- constructors -----------------------------------------------------------------
     @staticmethod
@@ -338,7 +398,9 @@ class CurrentField:
 
     @classmethod
     def from_vortices(cls, vortices, grid, *, method: str = "numpy") -> "CurrentField":
-        """Sum of Lamb vortices sampled at the chart's cell centres.
+        """Sum of Lamb vortices sampled at the chart's cell centres; a drifting one
+        (``LambVortex.velocity`` not zero) is kept analytic in :attr:`drifting` (its
+        centre moves: every backend evaluates it where it is at the time of passage).
 
         Args:
             vortices: sequence of :class:`LambVortex` (or an (n, 4) array).
@@ -350,6 +412,14 @@ class CurrentField:
         xs = x0 + dx * np.arange(nx)
         ys = y0 + dy * np.arange(ny)
         nodes = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+        if not isinstance(vortices, np.ndarray):
+            vortices = list(vortices)
+            moving = [v for v in vortices if getattr(v, "drifts", False)]
+            if moving:
+                still = cls.from_vortices([v for v in vortices if not v.drifts], grid,
+                                          method=method)
+                return replace(still, drifting=np.array(
+                    [[v.x, v.y, v.strength, v.radius, *v.velocity] for v in moving]))
         if method == "numpy":
             vel = lamb_velocity(nodes, vortices)
         elif method == "taichi":
@@ -392,9 +462,12 @@ class CurrentField:
     def max_speed(self) -> float:
         """Largest speed at any node, time and depth (m/s); interpolation never exceeds
         it."""
-        if self.u_table is not None:
-            return float(np.hypot(self.u_table, self.v_table).max())
-        return float(self.speed.max())
+        top = (float(np.hypot(self.u_table, self.v_table).max()) if self.u_table is not None
+               else float(self.speed.max()))
+        if self.drifting is not None:  # a Lamb vortex's peak: 0.6382 G / (2 pi d) < this
+            top += float(np.sum(LAMB_PEAK * np.abs(self.drifting[:, 2])
+                                / (2.0 * np.pi * self.drifting[:, 3])))
+        return top
 
     def sample(self, xy, z=None, t=None) -> np.ndarray:
         """The current at points ``xy`` (..., 2) at depths ``z`` and times ``t`` ->
@@ -414,8 +487,11 @@ class CurrentField:
         the 16 corners: trilinear in (x, y, t), linear in z.
         """
         xy = np.asarray(xy, dtype=float)
-        if not self.varying:
-            return self._bilinear(xy[..., 0], xy[..., 1])
+        if not self.table_varying:
+            out = self._bilinear(xy[..., 0], xy[..., 1])
+            if self.drifting is not None:
+                out = out + self.drift_at(xy, t)
+            return out
         shape = xy.shape[:-1]
         ts, zs, ut, vt = self.table
         t = np.broadcast_to(np.asarray(0.0 if t is None else t, dtype=float), shape)
@@ -435,6 +511,8 @@ class CurrentField:
                                         + a * (1 - b) * f[tk, zk, i1, j0]
                                         + a * b * f[tk, zk, i1, j1])
             out[..., k] = acc
+        if self.drifting is not None:
+            out = out + self.drift_at(xy, t)
         return out
 
     def _weights(self, x, y):

@@ -219,11 +219,14 @@ def world_parameters(world) -> dict:
     nt, nz, nx, ny = ut.shape
     current = np.ascontiguousarray(np.stack([ut, vt], axis=-1).reshape(nt * nz * nx, ny, 2),
                                    dtype=np.float64)
-    fp = np.concatenate([fp, np.asarray(times, float), np.asarray(depths, float)])
+    drift = getattr(cur, "drifting", None)
+    drift = np.zeros((0, 6)) if drift is None else np.asarray(drift, float)
+    fp = np.concatenate([fp, np.asarray(times, float), np.asarray(depths, float),
+                         drift.ravel()])
     H, W = grid.shape
     sizes = {"H": H, "W": W, "NX": nx, "NY": ny, "N_OBS": n_obs,
              "N_STATIC": int(const.sum()), "N_T": n_t, "CNT": nt, "CNZ": nz,
-             "FLOOR": int(floor is not None)}
+             "FLOOR": int(floor is not None), "N_DRIFT": int(drift.shape[0])}
     return {"fp": fp, "clr": clr, "cur": current, "otab": otab, "order": order,
             "sizes": sizes}
 

@@ -68,13 +68,14 @@ the seafloor's shallowest node); from ``LIMITS`` on, (lower, upper, weight) of e
 table row."""
 
 IP = _Layout("S", "K", "M", "N_CHORDS", "BAND", "H", "W", "NX", "NY", "N_OBS", "N_STATIC",
-             "N_T", "CNT", "CNZ", "FLOOR")
+             "N_T", "CNT", "CNZ", "FLOOR", "N_DRIFT")
 """Integer parameters: samples, control points, samples per timed chord, chords, chart
 rows/cols, current nodes along x/y, obstacles (the static ones first in the table),
 obstacle table times, the current's times and depths (1 and 1: steady, depth-uniform; the
 axes then follow the N_FP float parameters in ``fp``: times, then depths), and whether a
 seafloor depth limit follows the clearance in ``clr`` (1) or depth_max holds everywhere
-(0)."""
+(0), and the drifting vortices (their rows x, y, G, d, v_north, v_east follow the current's
+axes in ``fp``)."""
 
 N_FP = FP.LIMITS + 3 * len(C.CONSTRAINTS)
 
@@ -246,6 +247,20 @@ def _build():
             c11 = lerp2(cur[r11 + i0, j0], cur[r11 + i0, j1], cur[r11 + i1, j0],
                         cur[r11 + i1, j1], a, b)
             c = lerp2(c00, c01, c10, c11, wt, wz)
+        # the drifting vortices, analytic, where they are at t (engine.current.lamb_velocity)
+        base = N_FP + nt + nz
+        for k in range(ip[IP.N_DRIFT]):
+            r = base + 6 * k
+            ddx = x - (fp[r] + fp[r + 4] * t)
+            ddy = y - (fp[r + 1] + fp[r + 5] * t)
+            d2 = fp[r + 3] * fp[r + 3]
+            q = (ddx * ddx + ddy * ddy) / d2
+            factor = 1.0 - 0.5 * q
+            if q >= 1.0e-8:
+                factor = (1.0 - ti.exp(-q)) / q
+            kk = fp[r + 2] / (2.0 * ti.math.pi * d2) * factor
+            c[0] += kk * ddy
+            c[1] -= kk * ddx
         return c[0], c[1]
 
     vec3 = ti.types.vector(3, f64)
@@ -631,7 +646,7 @@ def _dummy_args(serial: bool = True):
     P, K, S = 2, 4, 5
     ip = np.zeros(IP.size, dtype=np.int32)
     for name, v in dict(S=S, K=K, M=4, N_CHORDS=1, BAND=4, H=2, W=2, NX=2, NY=2, N_OBS=0,
-                        N_STATIC=0, N_T=1, CNT=1, CNZ=1, FLOOR=0).items():
+                        N_STATIC=0, N_T=1, CNT=1, CNZ=1, FLOOR=0, N_DRIFT=0).items():
         ip[getattr(IP, name)] = v
     fp = np.zeros(N_FP + 2)
     fp[FP.V] = fp[FP.INV_RES] = fp[FP.INV_CDX] = fp[FP.INV_CDY] = fp[FP.INV_ODT] = 1.0

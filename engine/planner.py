@@ -222,7 +222,11 @@ def current_gradient_bound(current) -> float:
         None, None, current.u_north, current.v_east)
     gu = np.hypot(axis(u, current.dx, -2), axis(u, current.dy, -1))
     gv = np.hypot(axis(v, current.dx, -2), axis(v, current.dy, -1))
-    return float(np.hypot(gu, gv))
+    g = float(np.hypot(gu, gv))
+    drift = getattr(current, "drifting", None)
+    if drift is not None:  # a Lamb vortex's gradient peaks at its core: G / (2 pi d^2)
+        g += float(np.sum(np.abs(drift[:, 2]) / (2.0 * np.pi * drift[:, 3] ** 2))) * 1.01
+    return g
 
 
 def sway_margin_mps(world, spacing_m: float) -> float:

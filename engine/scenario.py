@@ -233,6 +233,8 @@ VORTEX_SPEC = {
                      unit="m^2/s"),
     "radius": Spec("number", "core radius d, m", required=True, positive=True,
                    lo=LIMITS["vortex_radius_m"][0], hi=LIMITS["vortex_radius_m"][1], unit="m"),
+    "velocity": Spec("speed", "drift of the centre [v_north, v_east], m/s: at time t the "
+                              "centre is at (x, y) + velocity t", default=(0.0, 0.0)),
 }
 
 OBSTACLES_SPEC = {

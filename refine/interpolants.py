@@ -15,6 +15,8 @@ clamps, so the argument is clamped (``fmin``/``fmax``) before the lookup.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import casadi as ca
 import numpy as np
 
@@ -95,7 +97,23 @@ def current_function(field) -> ca.Function:
     refinement's one current lookup. A steady, depth-uniform field is bilinear in xy (z
     and t do not enter the value); a forecast table (``field.varying``) is linear in x, y,
     z and t (:func:`table_interpolant`)."""
-    if getattr(field, "varying", False):
+    drift = getattr(field, "drifting", None)
+    if drift is not None:  # drifting Lamb vortices (issue 12): analytic, where they are at t
+        base = current_function(replace(field, drifting=None))
+        xy = ca.SX.sym("xy", 2)
+        z = ca.SX.sym("z")
+        t = ca.SX.sym("t")
+        c = base(xy, z, t)
+        for x0, y0, g, d, vn, ve in np.asarray(drift, float):
+            dx = xy[0] - (x0 + vn * t)
+            dy = xy[1] - (y0 + ve * t)
+            q = (dx * dx + dy * dy) / (d * d)
+            factor = ca.if_else(q < 1e-8, 1.0 - 0.5 * q,
+                                (1.0 - ca.exp(-q)) / ca.fmax(q, 1e-8))
+            k = g / (2.0 * np.pi * d * d) * factor
+            c = c + ca.vertcat(k * dy, -k * dx)
+        return ca.Function("current", [xy, z, t], [c], ["xy", "z", "t"], ["c"])
+    if getattr(field, "table_varying", getattr(field, "varying", False)):
         _, _, ut, vt = field.table
         fu = table_interpolant("u_north", field, ut)
         fv = table_interpolant("v_east", field, vt)
