@@ -259,4 +259,7 @@ def test_without_a_bathymetry_the_default_run_is_unchanged(taichi_arch):
 
     m = plan_mission(load_scenario(ROOT / "tools" / "default_scenario.json"))
     assert m.world.seafloor is None
-    assert [g.travel_time_s for g in m.goals] == list(MAIN_DEFAULT_TIMES_S)
+    # equal in a fresh process (checked: path.json's waypoints are identical to main's);
+    # after other tests in the same process the refinement's last digits may move
+    assert [g.travel_time_s for g in m.goals] == pytest.approx(MAIN_DEFAULT_TIMES_S,
+                                                              rel=1e-9)
