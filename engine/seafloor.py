@@ -139,41 +139,49 @@ def _bilinear(v: np.ndarray, fi, fj) -> np.ndarray:
     return south + ti * (north - south)
 
 
-def _edge_min(v, a0, b0, a1, b1) -> np.ndarray:
-    """The lowest value of the file's surface at the ends of each chart-cell edge (a0, b0)
-    -> (a1, b1) (fractional node indices) and where it crosses the file's grid lines
-    (where the bilinear surface has its kinks along the edge)."""
-    out = np.minimum(_bilinear(v, a0, b0), _bilinear(v, a1, b1))
+def _edge_min(v, a0, b0, a1, b1, e0, e1) -> np.ndarray:
+    """The lowest value of the file's surface along each chart-cell edge (a0, b0) ->
+    (a1, b1) (fractional node indices; e0, e1 the values at its ends): the ends and
+    where it crosses the file's grid lines (the bilinear surface's kinks along the edge),
+    the crossings evaluated only on the edges that have one."""
+    out = np.minimum(e0, e1)
+    flat = out.reshape(-1)
+    a0, b0, a1, b1 = (np.asarray(q, float).reshape(-1) for q in (a0, b0, a1, b1))
     for p0, p1 in ((a0, a1), (b0, b1)):
         lo, hi = np.minimum(p0, p1), np.maximum(p0, p1)
         base = np.floor(lo)
         n = (np.floor(hi) - base).astype(np.int64)
-        span = np.where(p1 != p0, p1 - p0, 1.0)
         for m in range(int(n.max(initial=0))):
             k = base + 1 + m
-            ok = (m < n) & (k > lo)
-            t = np.clip((k - p0) / span, 0.0, 1.0)
-            val = _bilinear(v, a0 + t * (a1 - a0), b0 + t * (b1 - b0))
-            out = np.where(ok, np.minimum(out, val), out)
+            idx = np.flatnonzero((m < n) & (k > lo))
+            if not idx.size:
+                continue
+            t = np.clip((k[idx] - p0[idx]) / (p1[idx] - p0[idx]), 0.0, 1.0)
+            val = _bilinear(v, a0[idx] + t * (a1[idx] - a0[idx]),
+                            b0[idx] + t * (b1[idx] - b0[idx]))
+            flat[idx] = np.minimum(flat[idx], val)
     return out
 
 
-def surface_cell_min(values, fi, fj) -> np.ndarray:
+def surface_cell_min(values, fi, fj, corner_m=None) -> np.ndarray:
     """(H, W) the lowest value over each chart cell of a file's bilinear surface.
 
     ``values`` (n1, n2): the file's nodes; ``fi``, ``fj`` (H + 1, W + 1): the fractional
-    node indices of the chart cells' corners (rows north to south). A bilinear surface
-    over a cell is lowest on the cell's boundary, at a corner or where an edge crosses one
-    of the file's grid lines (its kinks), or at a file node inside the cell (add those
-    with :func:`cell_seafloor`): the corners and crossings are taken here. Exact for edges
-    along the file's axes; a chart rotated against the file (meridian convergence) leaves
-    the curvature of the bilinear term along an edge, of the order of the twist times the
+    node indices of the chart cells' corners (rows north to south); ``corner_m`` the
+    surface's values there if already known. A bilinear surface over a cell is lowest on
+    the cell's boundary, at a corner or where an edge crosses one of the file's grid
+    lines (its kinks), or at a file node inside the cell (add those with
+    :func:`cell_seafloor`): the corners and crossings are taken here. Exact for edges along
+    the file's axes; a chart rotated against the file (meridian convergence) leaves the
+    curvature of the bilinear term along an edge, of the order of the twist times the
     rotation: negligible over one chart cell.
     """
     v = np.asarray(values, dtype=float)
     fi, fj = np.asarray(fi, float), np.asarray(fj, float)
-    horiz = _edge_min(v, fi[:, :-1], fj[:, :-1], fi[:, 1:], fj[:, 1:])  # (H + 1, W)
-    vert = _edge_min(v, fi[:-1], fj[:-1], fi[1:], fj[1:])  # (H, W + 1)
+    c = _bilinear(v, fi, fj) if corner_m is None else np.asarray(corner_m, float)
+    horiz = _edge_min(v, fi[:, :-1], fj[:, :-1], fi[:, 1:], fj[:, 1:],
+                      c[:, :-1], c[:, 1:])  # (H + 1, W)
+    vert = _edge_min(v, fi[:-1], fj[:-1], fi[1:], fj[1:], c[:-1], c[1:])  # (H, W + 1)
     return np.minimum.reduce([horiz[:-1], horiz[1:], vert[:, :-1], vert[:, 1:]])
 
 

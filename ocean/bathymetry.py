@@ -336,10 +336,11 @@ def read_bathymetry(path, grid, variable: str | None = None,
     layout["positive"] = sign
     return Bathymetry(source=path, depth_m=cells, variable=name,
                       positive=sign, n_missing=int((missing & used).sum()), layout=layout,
-                      cell_min_depth_m=_cell_min(grid, cut, depth, cells))
+                      cell_min_depth_m=_cell_min(grid, cut, depth, cells,
+                                                 points[H * W:].reshape(H + 1, W + 1)))
 
 
-def _cell_min(grid, cut, depth, cells) -> np.ndarray:
+def _cell_min(grid, cut, depth, cells, corners) -> np.ndarray:
     """(H, W) the shallowest seafloor over each chart cell (``engine.seafloor``): the
     surface at the centre, the corners and the edges' grid-line crossings, and the file
     nodes inside the cell."""
@@ -348,7 +349,7 @@ def _cell_min(grid, cut, depth, cells) -> np.ndarray:
     H, W = grid.shape
     fi = np.asarray(cut.fi[H * W:], float).reshape(H + 1, W + 1)
     fj = np.asarray(cut.fj[H * W:], float).reshape(H + 1, W + 1)
-    edges = surface_cell_min(depth, fi, fj)
+    edges = surface_cell_min(depth, fi, fj, corners)
     lat, lon = np.meshgrid(cut.lat, cut.lon, indexing="ij")
     lon = np.where(lon > 180.0, lon - 360.0, lon)
     xy = grid.latlon_to_xy(np.stack([lat.ravel(), lon.ravel()], axis=-1))
