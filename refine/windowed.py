@@ -95,6 +95,12 @@ class WindowSettings:
         apart (m; and 4x finer than the windows' samples).
     max_repair_m: a path whose land excess (m into the safety distance) is larger is not
         refined: DE's path is kept at once, with the reason.
+    skip_gain_rel: a window whose path is feasible (judged on its fine sampling, in the
+        world with EXPORT_HEADROOM) and whose predicted gain
+        (:meth:`WindowedRefiner.predicted_gain`, the quadratic model of its travel time
+        in its free points) is at most this fraction of its travel time keeps its points
+        without a solve. 1e-4 is Ipopt's own ``acceptable_obj_change_tol``: a solve stops
+        once T changes by less than that. 0: every window is solved.
     """
 
     free: int = 12
@@ -107,6 +113,7 @@ class WindowSettings:
     min_mobility: float = 0.5
     verify_step_m: float = 2.0
     max_repair_m: float = 80.0
+    skip_gain_rel: float = 1.0e-4
 
     def __post_init__(self):
         if self.free < 2 or not 1 <= self.step <= self.free:
@@ -114,6 +121,8 @@ class WindowSettings:
                              f"{self.step}")
         if self.samples < 8 or self.max_rounds < 1 or self.passes < 1:
             raise ValueError("need samples >= 8, max_rounds >= 1, passes >= 1")
+        if not self.skip_gain_rel >= 0:
+            raise ValueError(f"skip_gain_rel must be >= 0, got {self.skip_gain_rel}")
         if not self.span_safety > 0:
             raise ValueError(f"span_safety must be > 0, got {self.span_safety}")
 
@@ -249,6 +258,7 @@ class WindowedRefiner:
         h = self.order + 1
         options = {"max_iter": self.settings.max_iter}
         options.update(ipopt_options or {})
+        self._gain_fn = None
         self.program = Refiner(world, self.settings.free + 2 * h, self.settings.samples,
                                order=order, obstacle_layers=obstacle_layers,
                                fine_factor=fine_factor, max_rounds=self.settings.max_rounds,
@@ -267,8 +277,73 @@ class WindowedRefiner:
         return self.program.ipopt_options
 
     def build(self) -> None:
-        """Build the window program (once; its sizes do not depend on the path)."""
+        """Build the window program and its gain model (once; their sizes do not depend
+        on the path)."""
         self.program.build(self.program.n_ctrl, self.program.n_samples)
+        if self._gain_fn is None:
+            self._gain_fn = self._build_gain_model()
+
+    def _build_gain_model(self):
+        """``(X_a (3, m), X_b (3, m), t (1, m)) -> (dt, grad (6, m), hess (6, 6 m))``: each
+        of m segments' time from X_a to X_b -- the program's kinematics: the current at
+        the midpoint at time t (the old path's time of passage), s = c.e + sqrt(V^2 -
+        |c x e|^2) -- with its gradient and Hessian in (X_a, X_b), for m = the window's
+        S - 1 segments (:meth:`predicted_gain` chains them to the free points)."""
+        import casadi as ca
+
+        from refine.interpolants import current_function
+
+        cur = current_function(self.program._current())
+        V = float(self.world.vehicle.speed_mps)
+        xa, xb, t = ca.SX.sym("xa", 3), ca.SX.sym("xb", 3), ca.SX.sym("t")
+        d = xb - xa
+        L = ca.sqrt(ca.sumsqr(d) + 1e-12)
+        mid = 0.5 * (xa + xb)
+        c = cur(mid[:2], mid[2], t)
+        ce = (c[0] * d[0] + c[1] * d[1]) / L
+        u2 = V * V - (c[0] ** 2 + c[1] ** 2 - ce ** 2)
+        dt = L / (ce + ca.sqrt(ca.fmax(u2, 1e-6 * V * V)))
+        v = ca.vertcat(xa, xb)
+        H, g = ca.hessian(dt, v)
+        seg = ca.Function("segment_time", [xa, xb, t], [dt, g, H])
+        return seg.map(self.settings.samples - 1)
+
+    def predicted_gain(self, ctrl_w: np.ndarray, B: np.ndarray, t_seg) -> float:
+        """The most a window's free points could save (s), by the quadratic model of its
+        travel time T (no row: the rows only take gain away) in the eigen-directions of
+        its Hessian H: a direction with slope p = |v' grad T| and curvature lam > 0 whose
+        Newton step p / lam stays within ``trust_m`` gains p^2 / (2 lam); any other (flat,
+        negative curvature, or a step beyond the trust region) the model's decrease at
+        the trust radius, p R - lam R^2 / 2. Summed over the directions. Moving control
+        points along the path only re-parametrises it (p and lam ~ 0: nothing gained).
+        On the bench charts this is within 10 % above what Ipopt found on windows whose
+        Newton step is inside the trust region, and above it on the others
+        (docs/performance.md). ``ctrl_w`` the window's program control points (fixed
+        ends included), ``B`` its basis at the program samples, ``t_seg`` the times its
+        S - 1 segments start (s; a time-varying current is looked up then: the model
+        leaves out how a step would shift them)."""
+        h, W = self.order + 1, self.settings.free
+        X = B @ ctrl_w
+        m = X.shape[0] - 1
+        _, g, H = self._gain_fn(X[:-1].T, X[1:].T, np.asarray(t_seg, dtype=float)[None, :m])
+        g = np.asarray(g)  # (6, m): d dt_k / d(X_k, X_k+1)
+        H = np.asarray(H).reshape(6, m, 6).transpose(1, 0, 2)  # (m, 6, 6)
+        Bf = B[:, h:h + W]  # the samples' basis in the free points
+        # J[k]: d(X_k, X_k+1) / d(free points, row-major (W, 3)), (m, 6, 3 W)
+        eye = np.eye(3)
+        J = np.concatenate([np.einsum("kj,cd->kcjd", Bf[:-1], eye),
+                            np.einsum("kj,cd->kcjd", Bf[1:], eye)], axis=1).reshape(m, 6, 3 * W)
+        g = np.einsum("pk,kpi->i", g, J)
+        H = J.reshape(6 * m, 3 * W).T @ (H @ J).reshape(6 * m, 3 * W)
+        lam, vec = np.linalg.eigh(0.5 * (H + H.T))
+        p = np.abs(vec.T @ g)
+        R = self.margins.trust_m
+        # per eigen-direction, the model's largest decrease p a - lam a^2 / 2 on |a| <= R
+        inside = (lam > 0) & (p <= lam * R)
+        per = np.where(inside, 0.5 * p * p / np.where(inside, lam, 1.0),
+                       p * R - 0.5 * lam * R * R)
+        gain = float(per.sum())
+        return gain
 
     # --- the global spline --------------------------------------------------------------
     def global_ctrl(self, ctrl_de: np.ndarray) -> np.ndarray:
@@ -371,7 +446,23 @@ class WindowedRefiner:
             return None, info
         xyz_old = B_fine @ ctrl_w
         ev_old = _evaluate(world_w, xyz_old)
+        old_viol = _violations(ev_old)
+        old_feasible = _worst(old_viol)[1] <= FEASIBILITY_TOL
+        T_old = float(ev_old.time_s)
         t_ref = np.asarray(_evaluate(world_w, Xref).t, dtype=float)
+        skip_rel = self.settings.skip_gain_rel
+        if old_feasible and skip_rel > 0:
+            gain = self.predicted_gain(ctrl_w, B, t_entry + t_ref[:-1])
+            if gain <= skip_rel * T_old:
+                # feasible, and no step of its points could save more than this: the
+                # window keeps its points, bit for bit, without a solve
+                info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
+                        "status": "skipped_stationary", "iterations": 0,
+                        "solve_time_s": 0.0, "rounds": 0, "rows_on": (0, 0),
+                        "accepted": False, "time_before_s": T_old,
+                        "feasible_before": True, "predicted_gain_s": gain}
+                log.append(dict(info))
+                return None, info
         T0 = max(float(t_ref[-1]), 1e-3)
         ds = max(float(np.linalg.norm(np.diff(Xref, axis=0), axis=1).mean()), 1e-3)
         offset = ctrl_w[h:-h]
@@ -403,8 +494,6 @@ class WindowedRefiner:
                         obs_margin=m.obstacle_m + tighter * m.tighten_m,
                         paths=[xyz_old],
                         times=[np.asarray(ev_old.t) + t_entry], x0=guess.x0, t0=t_entry)
-        old_viol = _violations(ev_old)
-        old_feasible = _worst(old_viol)[1] <= FEASIBILITY_TOL
         bad = {}
         for state.rounds in range(1, self.settings.max_rounds + 1):
             x, p, lon, oon, oj = prog._solve_round(guess, state)
@@ -445,6 +534,15 @@ class WindowedRefiner:
         and sweep; ``rounds`` counts the window solves)."""
         ctrl_de = _check_ctrl(ctrl)
         self.build()
+        from threadpoolctl import threadpool_limits
+
+        # NumPy's BLAS on one thread: the window's matrices are tiny (91 x 22), so a pool
+        # only spins (2-core machine: CPU 1.3x the wall time with it, 1.0x without), and
+        # its summation order would make the path depend on the machine's core count
+        with threadpool_limits(1, user_api="blas"):
+            return self._solve(ctrl_de)
+
+    def _solve(self, ctrl_de: np.ndarray) -> RefineResult:
         g = self.global_ctrl(ctrl_de)
         u_de, u_fine_de, xyz_de, ev_de = self._judge(g)
         viol_de = _violations(ev_de)
@@ -463,7 +561,7 @@ class WindowedRefiner:
                          f"repair ({self.settings.max_repair_m:.0f} m); DE's path kept"),
                 n_constraints=self.n_constraints, evaluation_before=ev_de, u=u_de)
         log: list = []
-        tally = {"iterations": 0, "solve_time_s": 0.0, "solves": 0, "failed": [],
+        tally = {"iterations": 0, "solve_time_s": 0.0, "solves": 0, "failed": [], "skipped": 0,
                  "rows_on": [0, 0]}
         cur, ev, u_gf = g.copy(), ev_de, u_fine_de
         todo = windows
@@ -477,7 +575,9 @@ class WindowedRefiner:
                 tally["solves"] += info["rounds"]
                 tally["rows_on"][0] += info["rows_on"][0]
                 tally["rows_on"][1] += info["rows_on"][1]
-                if info["status"] not in _IPOPT_SUCCESS:
+                if info["status"] == "skipped_stationary":
+                    tally["skipped"] += 1
+                elif info["status"] not in _IPOPT_SUCCESS:
                     tally["failed"].append((win.first, info["status"]))
                 if new is None:
                     continue
@@ -511,6 +611,8 @@ class WindowedRefiner:
                       rounds_log=log, evaluation_before=ev_de, time_after_s=T_new,
                       max_violation_after=viol, evaluation_after=ev)
         where = (f"{n_windows} windows, {passes} sweep(s)"
+                 + (f", {tally['skipped']} kept unsolved (cannot gain)"
+                    if tally["skipped"] else "")
                  + (f", {len(failed)} window solve(s) not converged" if failed else ""))
         de_feasible = _worst(viol_de)[1] <= FEASIBILITY_TOL
         name, worst = _worst(viol)
