@@ -422,9 +422,34 @@ class WindowedRefiner:
         return list(dict.fromkeys(firsts))
 
     # --- one window -----------------------------------------------------------------------
+    def _checker(self, win: _Window, knots: np.ndarray, u_check, t_check: float):
+        """``(window control points, violations on the window's sampling) -> the largest
+        excess of those and of the path judged at ``u_check``` (see :meth:`_solve_window`;
+        the identity without such parameters)."""
+        if u_check is None or np.asarray(u_check).size < 2:
+            return lambda ctrl_w, viol: viol
+        B = _basis(np.asarray(u_check, dtype=float), knots, self.order, win.cols)
+        world_c = _shifted_world(self.world, t_check)
+
+        def check(ctrl_w, viol):
+            other = _violations(_evaluate(world_c, B @ ctrl_w))
+            return {k: max(viol.get(k, 0.0), other.get(k, 0.0))
+                    for k in set(viol) | set(other)}
+
+        return check
+
     def _solve_window(self, ctrl: np.ndarray, win: _Window, t_entry: float, pass_no: int,
-                      log: list) -> tuple[np.ndarray | None, dict]:
-        """Solve one window; returns (its new free points or None to keep the old, info)."""
+                      log: list, u_check=None, t_check: float = 0.0
+                      ) -> tuple[np.ndarray | None, dict]:
+        """Solve one window; returns (its new free points or None to keep the old, info).
+
+        ``u_check``: the whole path's verification parameters inside the window (its last
+        judgement's), first passed at ``t_check`` (s). The window is judged on them as
+        well as on its own fine sampling -- the largest excess of the two, for its
+        feasibility, its rounds and whether its points change -- so that a violation the
+        whole path's judgement saw between the window's own samples is not a feasible
+        window to it (without this a later sweep's window centred on a 2 mm violation
+        found itself feasible, and kept it)."""
         prog, K = self.program, self.order
         n = ctrl.shape[0]
         h, W = K + 1, self.settings.free
@@ -446,7 +471,8 @@ class WindowedRefiner:
             return None, info
         xyz_old = B_fine @ ctrl_w
         ev_old = _evaluate(world_w, xyz_old)
-        old_viol = _violations(ev_old)
+        check = self._checker(win, knots, u_check, t_check)
+        old_viol = check(ctrl_w, _violations(ev_old))
         old_feasible = _worst(old_viol)[1] <= FEASIBILITY_TOL
         T_old = float(ev_old.time_s)
         t_ref = np.asarray(_evaluate(world_w, Xref).t, dtype=float)
@@ -502,13 +528,17 @@ class WindowedRefiner:
             state.ctrl = np.asarray(prog._program.ctrl_fn(x, p))
             state.xyz = B_fine @ state.ctrl
             state.evaluation = _evaluate(world_w, state.xyz)
-            viol = _violations(state.evaluation)
+            own = _violations(state.evaluation)
+            viol = state.viol = check(state.ctrl, own)
             bad = {k: viol.get(k, 0.0) for k in HARD_CONSTRAINTS
                    if viol.get(k, 0.0) > FEASIBILITY_TOL}
             state.log[-1].update(time_s=float(state.evaluation.time_s), violated=dict(bad))
             if not bad or state.status not in _IPOPT_SUCCESS:
                 break  # (an unconverged iterate is judged too, but not tightened on)
             prog._tighten(bad, lon, oj, oon, state)
+            if bad.get("land", 0.0) > max(own.get("land", 0.0), FEASIBILITY_TOL):
+                # only the whole path's samples saw it: more margin everywhere
+                state.land_min += bad["land"] + self.margins.tighten_m
             state.x0 = x
         info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
                 "status": state.status, "iterations": state.iterations,
@@ -519,8 +549,7 @@ class WindowedRefiner:
         ok = state.evaluation is not None
         if ok:
             T_new = float(state.evaluation.time_s)
-            ok = _better(_violations(state.evaluation), T_new, old_viol,
-                         float(ev_old.time_s))
+            ok = _better(state.viol, T_new, old_viol, float(ev_old.time_s))
             info.update(time_after_s=T_new, times=np.asarray(state.evaluation.t) + t_entry,
                         u_fine=u_fine)
         info["accepted"] = bool(ok)
@@ -569,7 +598,10 @@ class WindowedRefiner:
             t_g = np.asarray(ev.t, dtype=float)
             for win in todo:
                 t_entry = float(np.interp(win.u[0], u_gf, t_g))
-                new, info = self._solve_window(cur, win, t_entry, pass_no, log)
+                inside = (u_gf > win.u_lo) & (u_gf < win.u_hi)
+                new, info = self._solve_window(
+                    cur, win, t_entry, pass_no, log, u_check=u_gf[inside],
+                    t_check=float(t_g[inside][0]) if inside.any() else 0.0)
                 tally["iterations"] += info["iterations"]
                 tally["solve_time_s"] += info["solve_time_s"]
                 tally["solves"] += info["rounds"]
