@@ -81,7 +81,12 @@ class WindowSettings:
     """The windows' sizes and the sweeps' bounds (all counts: no time limit anywhere).
 
     free: free control points per window.
-    step: windows start this many control points apart (overlap = free - step).
+    step: windows start this many control points apart (overlap = free - step). 12: no
+        overlap -- the path is one spline, so it stays C2 at a joint either way, and
+        every row whose samples a window moves is in its program; what a window leaves
+        near its ends (where its points barely move the path) the next sweep's windows,
+        centred there, repair. Half the solves of step 6 on the bench charts for
+        T / T_lattice 1.0013 / 1.0013 / 1.0011 against 1.0034 / 1.0008 / 1.0010.
     span_safety: target arc length of a knot span, in safety distances.
     samples: program samples per window (the support and two more on each side).
     max_rounds: solves per window at most (the first plus tightening rounds).
@@ -104,7 +109,7 @@ class WindowSettings:
     """
 
     free: int = 12
-    step: int = 6
+    step: int = 12
     span_safety: float = 4.0
     samples: int = 91
     max_rounds: int = 3
