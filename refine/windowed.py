@@ -264,14 +264,24 @@ class WindowedRefiner:
         options = {"max_iter": self.settings.max_iter}
         options.update(ipopt_options or {})
         self._gain_fn = None
-        self.program = Refiner(world, self.settings.free + 2 * h, self.settings.samples,
-                               order=order, obstacle_layers=obstacle_layers,
-                               fine_factor=fine_factor, max_rounds=self.settings.max_rounds,
-                               margins=self.margins, ipopt_options=options, fixed_ends=h)
+
+        def program(layers):
+            return Refiner(world, self.settings.free + 2 * h, self.settings.samples,
+                           order=order, obstacle_layers=layers, fine_factor=fine_factor,
+                           max_rounds=self.settings.max_rounds, margins=self.margins,
+                           ipopt_options=options, fixed_ends=h)
+
+        self.program = program(obstacle_layers)
+        # the same program without obstacle rows, for windows far from every obstacle's
+        # track (obstacle rows are half a window's derivative work: 2 layers x 91
+        # samples x 3 interpolants; see _program_for)
+        self.program_clear = program(0) if self.program.n_layers else self.program
+        self._track_bounds = _track_circles(world.obstacles) if self.program.n_layers else None
 
     @property
     def build_time_s(self) -> float:
-        return self.program.build_time_s
+        return self.program.build_time_s + (
+            self.program_clear.build_time_s if self.program_clear is not self.program else 0.0)
 
     @property
     def n_constraints(self) -> int:
@@ -285,6 +295,7 @@ class WindowedRefiner:
         """Build the window program and its gain model (once; their sizes do not depend
         on the path)."""
         self.program.build(self.program.n_ctrl, self.program.n_samples)
+        self.program_clear.build(self.program.n_ctrl, self.program.n_samples)
         if self._gain_fn is None:
             self._gain_fn = self._build_gain_model()
 
@@ -427,6 +438,24 @@ class WindowedRefiner:
         return list(dict.fromkeys(firsts))
 
     # --- one window -----------------------------------------------------------------------
+    def _program_for(self, xyz: np.ndarray) -> Refiner:
+        """The program for a window whose path is sampled at ``xyz`` (its fine samples):
+        the one without obstacle rows if every sample is further than ``select_m`` plus
+        the samples' spacing from a circle holding each obstacle at every time
+        (:func:`_track_circles`; the obstacle itself when static). No round of the full program would
+        switch a row on there, and none could bind: a sample moves at most sqrt(2)
+        trust_m < select_m (RefineMargins.select_m). The evaluator judges obstacles
+        either way."""
+        if self._track_bounds is None:
+            return self.program
+        centre, reach = self._track_bounds
+        spacing = float(np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1).max(initial=0.0))
+        gap = np.hypot(xyz[:, None, 0] - centre[None, :, 0],
+                       xyz[:, None, 1] - centre[None, :, 1]) - reach[None, :]
+        if gap.min() > self.margins.select_m + spacing:
+            return self.program_clear
+        return self.program
+
     def _checker(self, win: _Window, knots: np.ndarray, u_check, t_check: float):
         """``(window control points, violations on the window's sampling) -> the largest
         excess of those and of the path judged at ``u_check``` (see :meth:`_solve_window`;
@@ -475,6 +504,7 @@ class WindowedRefiner:
             log.append(dict(info))
             return None, info
         xyz_old = B_fine @ ctrl_w
+        prog = self._program_for(xyz_old)
         ev_old = _evaluate(world_w, xyz_old)
         check = self._checker(win, knots, u_check, t_check)
         old_viol = check(ctrl_w, _violations(ev_old))
@@ -672,6 +702,19 @@ class WindowedRefiner:
                    f"travel time {T_de:.3f} s -> {T_new:.3f} s")
         return RefineResult(ctrl=ctrl, xyz=xyz, success=True, message=f"{msg} ({where})",
                             u=u, **common)
+
+
+def _track_circles(tracks):
+    """Per obstacle, a circle holding it at every time: (centre (n_obs, 2), reach (n_obs,))
+    -- the track's mean position, and the largest distance from it to a table position
+    plus the radius then. Between table times centre and radius are linear in t, so
+    |c(t) - mean| + R(t) is convex there and at most its value at one of the two ends;
+    before the first and after the last time they are held."""
+    center = np.asarray(tracks.center, dtype=float)  # (n_obs, n_t, 2)
+    radius = np.asarray(tracks.radius, dtype=float)  # (n_obs, n_t)
+    mean = center.mean(axis=1)
+    reach = (np.linalg.norm(center - mean[:, None, :], axis=2) + radius).max(axis=1)
+    return mean, reach
 
 
 def _better(viol_new: dict, T_new: float, viol_old: dict, T_old: float) -> bool:
