@@ -89,12 +89,35 @@ def table_interpolant(name: str, field, values: np.ndarray) -> ca.Function:
     return ca.Function(name, [xy, z, t], [lut(arg)], ["xy", "z", "t"], [name])
 
 
+_CACHE: list = []
+_CACHE_SIZE = 4
+
+
+def _shared(kind: str, obj, make) -> ca.Function:
+    """The function ``make()`` for field ``obj``, built once while ``obj`` is among the
+    last few fields asked for (it is held here, so its id cannot be reused). A 2000 px
+    chart's clearance table takes ~1 s to become an interpolant and its current ~1.5 s
+    (4 M values each, load ~2): the refinement's programs (the whole path's, a window's
+    with and without obstacle rows) and its gain model share them."""
+    for k, o, f in _CACHE:
+        if k == kind and o is obj:
+            return f
+    f = make()
+    _CACHE.append((kind, obj, f))
+    del _CACHE[:-_CACHE_SIZE]
+    return f
+
+
 def current_function(field) -> ca.Function:
     """``c(xy (2,), z, t) -> (u_north, v_east) (2,)`` (m/s) from an
     ``engine.current.CurrentField``: its ``sample(xy, z, t)`` as a CasADi function, the
     refinement's one current lookup. A steady, depth-uniform field is bilinear in xy (z
     and t do not enter the value); a forecast table (``field.varying``) is linear in x, y,
-    z and t (:func:`table_interpolant`)."""
+    z and t (:func:`table_interpolant`). Built once per field (:func:`_shared`)."""
+    return _shared("current", field, lambda: _current_function(field))
+
+
+def _current_function(field) -> ca.Function:
     if getattr(field, "varying", False):
         _, _, ut, vt = field.table
         fu = table_interpolant("u_north", field, ut)
@@ -116,7 +139,11 @@ def current_function(field) -> ca.Function:
 def clearance_function(grid) -> ca.Function:
     """``clearance(xy (2,)) -> m`` from a ``maps.grid.OccupancyGrid``: its cell centres as
     nodes (``engine.frame.cell_centre_axes``), rows ascending north
-    (``clearance_north_up``)."""
+    (``clearance_north_up``). Built once per grid (:func:`_shared`)."""
+    return _shared("clearance", grid, lambda: _clearance_function(grid))
+
+
+def _clearance_function(grid) -> ca.Function:
     from engine.frame import cell_centre_axes
 
     a = cell_centre_axes(grid)
