@@ -4,6 +4,7 @@ machine is, and DE's path is kept (with the reason) when the refined one is no g
 
 import multiprocessing as mp
 import time
+from dataclasses import replace as dataclasses_replace
 
 import numpy as np
 import pytest
@@ -16,8 +17,8 @@ from engine.obstacles import MovingObstacle, ObstacleTracks, build_tracks
 from engine.world import Vehicle, World
 from maps.grid import OccupancyGrid
 from refine.nlp import FEASIBILITY_TOL, HARD_CONSTRAINTS, Refiner
-from refine.windowed import (PathRefiner, WindowedRefiner, WindowSettings, _shifted_world,
-                             refit_nested, route_ctrl)
+from refine.windowed import (PathRefiner, WindowedRefiner, WindowSettings, _basis,
+                             _shifted_world, refit_nested, route_ctrl)
 
 VEH = Vehicle()  # 3 m/s, 10 deg/s, 10 m safety distance
 # small windows keep the tests quick; the defaults are for real charts
@@ -266,3 +267,133 @@ def test_the_refinement_aims_inside_the_hard_limits_so_rounded_exports_keep_them
     r = PathRefiner(strip_world, order=4)
     for world in (r.world, r.whole.world, r.windowed.world):
         assert world.vehicle == inner
+
+
+# --- what makes the windows fast (refinefast) ------------------------------------------
+def _still_world():
+    grid = _strip()
+    return World(grid, CurrentField.zeros(grid), ObstacleTracks.empty(), VEH)
+
+
+def _straight(bump_m=0.0, n=600):
+    """A straight route 100 m north of the islands' line (clear of them by > 130 m), with
+    a smooth sideways bump of ``bump_m`` centred at y = 1500 m."""
+    y = np.linspace(50.0, 2950.0, n)
+    x = 100.0 + bump_m * np.exp(-((y - 1500.0) / 120.0) ** 2)
+    return np.column_stack([x, y, np.full(n, 10.0)])
+
+
+def test_a_window_that_cannot_gain_keeps_its_points_bit_for_bit_without_a_solve():
+    """A straight path in still water is optimal: every window is feasible and its
+    predicted gain ~0, so no window is solved and the spline comes back unchanged."""
+    world = _still_world()
+    settings = dataclasses_replace(SMALL, step=SMALL.free)
+    refiner = WindowedRefiner(world, windows=settings)
+    ctrl = route_ctrl(_straight(), 150.0)
+    r = refiner.solve(ctrl)
+    assert r.success, r.message
+    assert r.iterations == 0 and r.rounds == 0
+    assert all(e["status"] == "skipped_stationary" for e in r.rounds_log)
+    assert "kept unsolved (cannot gain)" in r.message
+    assert np.array_equal(r.ctrl, refiner.global_ctrl(ctrl))
+
+
+def test_the_predicted_gain_is_what_a_solve_finds_and_no_less():
+    """A 12 m sideways bump in still water: the windows on the bump are predicted to
+    gain about what their solve then gains (and never less); the windows away from it
+    are skipped and keep their points bit for bit; the bump is smoothed out."""
+    world = _still_world()
+    settings = dataclasses_replace(SMALL, step=SMALL.free)
+    ctrl = route_ctrl(_straight(12.0), 150.0)
+    solved = WindowedRefiner(world, windows=dataclasses_replace(settings, skip_gain_rel=0.0))
+    solved.build()
+    g = solved.global_ctrl(ctrl)
+    knots = clamped_knots(g.shape[0], 4)
+    _, u_fine, _, ev = solved._judge(g)
+    checked = 0
+    for win in solved._windows(g):
+        B = _basis(win.u, knots, 4, win.cols)
+        ctrl_w = g[np.clip(win.cols, 0, g.shape[0] - 1)]
+        t_entry = float(np.interp(win.u[0], u_fine, np.asarray(ev.t)))
+        t_seg = t_entry + np.asarray(evaluate_path(world, B @ ctrl_w).t)[:-1]
+        predicted = solved.predicted_gain(ctrl_w, B, t_seg)
+        _, info = solved._solve_window(g, win, t_entry, 1, [])
+        assert info["feasible_before"]
+        gain = info["time_before_s"] - info["time_after_s"]
+        assert gain <= 1.05 * predicted + 1e-6, (win.first, gain, predicted)
+        if predicted > 1e-3:  # on the bump: the model is local and good
+            assert gain >= 0.5 * predicted, (win.first, gain, predicted)
+            checked += 1
+    assert checked >= 1
+    fast = WindowedRefiner(world, windows=settings)
+    r = fast.solve(ctrl)
+    assert r.success, r.message
+    skipped = [e["window"] for e in r.rounds_log if e["status"] == "skipped_stationary"]
+    solved_w = {e["window"] for e in r.rounds_log} - set(skipped)
+    assert skipped and solved_w
+    for first in skipped:  # windows do not overlap (step = free)
+        sl = slice(first, first + settings.free)
+        assert np.array_equal(r.ctrl[sl], g[sl])
+    assert r.time_after_s < r.time_before_s - 1e-3  # it gained
+    xyz = clamped_basis(r.ctrl.shape[0], 3000) @ r.ctrl
+    # the bump shrinks (one sweep of windows that do not overlap: the windows either
+    # side of a joint each move it only partly there)
+    assert np.abs(xyz[:, 0] - 100.0).max() < 10.0
+
+
+def test_window_settings_check_the_skip_fraction():
+    with pytest.raises(ValueError):
+        WindowSettings(skip_gain_rel=-1e-4)
+    assert WindowSettings().skip_gain_rel > 0
+
+
+def test_windows_far_from_obstacles_use_the_program_without_obstacle_rows():
+    """One static obstacle near y = 1500: windows there get the program with obstacle
+    rows, windows 1 km away the one without; the refined path clears the obstacle."""
+    from engine.obstacles import StaticObstacle
+
+    grid = _strip()
+    obs = StaticObstacle(100.0, 1500.0, 30.0, 0.0)
+    tracks = build_tracks([obs], [], CurrentField.zeros(grid), 2000.0)
+    world = World(grid, CurrentField.zeros(grid), tracks, VEH)
+    refiner = WindowedRefiner(world, windows=SMALL)
+    assert refiner.program.n_layers == 1 and refiner.program_clear.n_layers == 0
+    near = _straight()[(np.abs(_straight()[:, 1] - 1500.0) < 200.0)]
+    far = _straight()[(np.abs(_straight()[:, 1] - 2500.0) < 200.0)]
+    assert refiner._program_for(near) is refiner.program
+    assert refiner._program_for(far) is refiner.program_clear
+    r = PathRefiner(world, windows=SMALL).solve(route_ctrl(_straight(), 150.0))
+    assert r.max_violation_before["obstacle"] > 1.0  # the straight route runs through it
+    assert r.success, r.message
+    ev = evaluate_path(world, densify(r.xyz, WAYPOINT_SPACING_M))
+    assert _worst(ev.max_violation) <= FEASIBILITY_TOL
+
+
+def test_track_circles_hold_a_moving_obstacle_at_every_time():
+    from refine.windowed import _track_circles
+
+    grid = _strip()
+    obs = MovingObstacle(100.0, 100.0, 20.0, (0.5, 0.2), drifts_with_current=False)
+    tracks = build_tracks([], [obs], CurrentField.zeros(grid), 1000.0)
+    centre, reach = _track_circles(tracks)
+    c, rad = tracks.at(np.linspace(-50.0, 1200.0, 2001))  # between table times too
+    assert np.all(np.linalg.norm(c - centre[None], axis=-1) + rad <= reach[None] + 1e-9)
+
+
+def test_a_window_is_judged_on_the_whole_paths_samples_inside_it_too():
+    """The whole path's verification samples inside a window count for it: a violation
+    there is the window's, even where its own sampling misses it."""
+    grid = _strip()
+    free = grid.free.copy()
+    free[:, 150:153] = False  # a 30 m wall across the strip at y = 1500-1530
+    world = World(OccupancyGrid(free, 10.0), CurrentField.zeros(grid),
+                  ObstacleTracks.empty(), VEH)
+    refiner = WindowedRefiner(world, windows=SMALL)
+    g = refiner.global_ctrl(route_ctrl(_straight(), 150.0))
+    knots = clamped_knots(g.shape[0], 4)
+    win = next(w for w in refiner._windows(g) if w.u_lo < 0.5 < w.u_hi)
+    ctrl_w = g[np.clip(win.cols, 0, g.shape[0] - 1)]
+    assert refiner._checker(win, knots, None, 0.0)(ctrl_w, {"land": 0.0}) == {"land": 0.0}
+    u_check = np.linspace(win.u_lo, win.u_hi, 200)[1:-1]
+    merged = refiner._checker(win, knots, u_check, 0.0)(ctrl_w, {"land": 0.0})
+    assert merged["land"] > 10.0  # it crosses the wall: 10 m safety distance and more
