@@ -1,11 +1,12 @@
-"""Refinement at any length: overlapping windows along one B-spline (issue 10 item 4).
+"""Refinement at any length: windows along one B-spline (issue 10 item 4).
 
 The whole-path program of :mod:`refine.nlp` has one set of samples for the whole route;
 at 3 km its samples are already 20-30 m apart (it caps them at 160), and at 10-25 km it is
 either too coarse to keep off land or too large to solve. Here the path is one clamped
 B-spline with many control points (DE's spline refitted exactly: its knots nest in the
-new ones), refined by a *receding horizon* over overlapping windows of ``free``
-consecutive control points, one after another from start to goal:
+new ones), refined by a *receding horizon* over windows of ``free`` consecutive control
+points, ``step`` apart (by default side by side, no overlap), one after another from
+start to goal:
 
 * A window's program is the :class:`refine.nlp.Refiner` program (the same rows, the same
   kinematics and tables) with ``fixed_ends = K + 1``: the K + 1 control points before and
@@ -17,9 +18,16 @@ consecutive control points, one after another from start to goal:
 * The window minimises its own travel time (the rest of the path is fixed), starting at
   the time the vehicle enters it (``t0``, a parameter: obstacles and a time-varying
   current are looked up at the time of passage).
+* A window that cannot gain is not solved: if its path is feasible and the quadratic
+  model of its travel time in its free points predicts a gain of at most
+  ``skip_gain_rel`` (1e-4) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
+  its points bit for bit. A window whose samples keep well away from every obstacle's
+  track is solved by the same program built without obstacle rows
+  (:meth:`WindowedRefiner._program_for`).
 * A window's solution replaces its control points only if Ipopt converged and the
-  evaluator (on the window's sampling, 4x finer) finds it feasible and no slower -- or
-  the window's old path was infeasible and the new one is not. Else they are kept.
+  evaluator -- on the window's sampling, 4x finer, and on the whole path's last
+  verification samples inside it -- finds it feasible and no slower, or the window's
+  old path was infeasible and the new one's excesses are smaller. Else they are kept.
 * After a sweep the *whole* path is judged again by the evaluator on a sampling 4x finer
   than the windows' spacing (and at most 2 m apart). If it still violates a hard limit,
   another sweep (at most ``passes`` in all) solves windows centred on the violations,
@@ -29,8 +37,10 @@ consecutive control points, one after another from start to goal:
 
 The work is bounded by counts only -- windows (fixed by the path), rounds per window,
 sweeps, Ipopt's ``max_iter`` -- never by CPU or wall time, so the same path gives the
-same result on a quiet or a busy machine. The window program is built once per world
-(its sizes do not depend on the path) and re-solved through its parameters.
+same result on a quiet or a busy machine (NumPy's BLAS runs on one thread meanwhile, so
+not on how many cores it has either). The window programs are built once per world
+(their sizes do not depend on the path; they share the chart's interpolants) and
+re-solved through their parameters.
 
 :class:`PathRefiner` is the front: the whole-path program where the path is short enough
 for it (at most :data:`WHOLE_MAX_SPACING` safety distances between its samples, and no
