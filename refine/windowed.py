@@ -286,12 +286,14 @@ class WindowedRefiner:
         # track (obstacle rows are half a window's derivative work: 2 layers x 91
         # samples x 3 interpolants; see _program_for)
         self.program_clear = program(0) if self.program.n_layers else self.program
-        self._track_bounds = _track_circles(world.obstacles) if self.program.n_layers else None
+        self._track_bounds = (_track_circles(world.obstacles) if self.program.n_layers
+                              else None)
 
     @property
     def build_time_s(self) -> float:
+        clear = self.program_clear
         return self.program.build_time_s + (
-            self.program_clear.build_time_s if self.program_clear is not self.program else 0.0)
+            clear.build_time_s if clear is not self.program else 0.0)
 
     @property
     def n_constraints(self) -> int:
@@ -358,7 +360,8 @@ class WindowedRefiner:
         # J[k]: d(X_k, X_k+1) / d(free points, row-major (W, 3)), (m, 6, 3 W)
         eye = np.eye(3)
         J = np.concatenate([np.einsum("kj,cd->kcjd", Bf[:-1], eye),
-                            np.einsum("kj,cd->kcjd", Bf[1:], eye)], axis=1).reshape(m, 6, 3 * W)
+                            np.einsum("kj,cd->kcjd", Bf[1:], eye)], axis=1)
+        J = J.reshape(m, 6, 3 * W)
         g = np.einsum("pk,kpi->i", g, J)
         H = J.reshape(6 * m, 3 * W).T @ (H @ J).reshape(6 * m, 3 * W)
         lam, vec = np.linalg.eigh(0.5 * (H + H.T))
@@ -368,8 +371,7 @@ class WindowedRefiner:
         inside = (lam > 0) & (p <= lam * R)
         per = np.where(inside, 0.5 * p * p / np.where(inside, lam, 1.0),
                        p * R - 0.5 * lam * R * R)
-        gain = float(per.sum())
-        return gain
+        return float(per.sum())
 
     # --- the global spline --------------------------------------------------------------
     def global_ctrl(self, ctrl_de: np.ndarray) -> np.ndarray:
@@ -452,10 +454,10 @@ class WindowedRefiner:
         """The program for a window whose path is sampled at ``xyz`` (its fine samples):
         the one without obstacle rows if every sample is further than ``select_m`` plus
         the samples' spacing from a circle holding each obstacle at every time
-        (:func:`_track_circles`; the obstacle itself when static). No round of the full program would
-        switch a row on there, and none could bind: a sample moves at most sqrt(2)
-        trust_m < select_m (RefineMargins.select_m). The evaluator judges obstacles
-        either way."""
+        (:func:`_track_circles`; the obstacle itself when static). No round of the full
+        program would switch a row on there, and none could bind: a sample moves at
+        most sqrt(2) trust_m < select_m (RefineMargins.select_m). The evaluator judges
+        obstacles either way."""
         if self._track_bounds is None:
             return self.program
         centre, reach = self._track_bounds
@@ -525,8 +527,8 @@ class WindowedRefiner:
         if old_feasible and skip_rel > 0:
             gain = self.predicted_gain(ctrl_w, B, t_entry + t_ref[:-1])
             if gain <= skip_rel * T_old:
-                # feasible, and no step of its points could save more than this: the
-                # window keeps its points, bit for bit, without a solve
+                # feasible, and the model says no step of its points saves more than
+                # this: the window keeps its points, bit for bit, without a solve
                 info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
                         "status": "skipped_stationary", "iterations": 0,
                         "solve_time_s": 0.0, "rounds": 0, "rows_on": (0, 0),
@@ -635,8 +637,8 @@ class WindowedRefiner:
                          f"repair ({self.settings.max_repair_m:.0f} m); DE's path kept"),
                 n_constraints=self.n_constraints, evaluation_before=ev_de, u=u_de)
         log: list = []
-        tally = {"iterations": 0, "solve_time_s": 0.0, "solves": 0, "failed": [], "skipped": 0,
-                 "rows_on": [0, 0]}
+        tally = {"iterations": 0, "solve_time_s": 0.0, "solves": 0, "failed": [],
+                 "skipped": 0, "rows_on": [0, 0]}
         cur, ev, u_gf = g.copy(), ev_de, u_fine_de
         todo = windows
         for pass_no in range(1, self.settings.passes + 1):
