@@ -465,6 +465,7 @@ class WindowedRefiner:
         gap = np.hypot(xyz[:, None, 0] - centre[None, :, 0],
                        xyz[:, None, 1] - centre[None, :, 1]) - reach[None, :]
         if gap.min() > self.margins.select_m + spacing:
+            self.program_clear.build(self.program.n_ctrl, self.program.n_samples)
             return self.program_clear
         return self.program
 
@@ -716,17 +717,28 @@ class WindowedRefiner:
                             u=u, **common)
 
 
-def _track_circles(tracks):
-    """Per obstacle, a circle holding it at every time: (centre (n_obs, 2), reach (n_obs,))
-    -- the track's mean position, and the largest distance from it to a table position
-    plus the radius then. Between table times centre and radius are linear in t, so
+def _track_circles(tracks, pieces: int = 32):
+    """Circles that hold every obstacle at every time: (centres (m, 2), reaches (m,)).
+
+    Each obstacle's track is cut into at most ``pieces`` runs of consecutive table times
+    (neighbouring runs share their end time); a run's circle has the run's mean position
+    as centre and, as reach, the largest distance from it to a table position of the run
+    plus the radius then. Between two table times centre and radius are linear in t, so
     |c(t) - mean| + R(t) is convex there and at most its value at one of the two ends;
-    before the first and after the last time they are held."""
+    before the first and after the last time they are held. A static obstacle is its own
+    circle; a moving one is a chain of circles along its path (time is left out: a
+    window near the path at any time counts as near)."""
     center = np.asarray(tracks.center, dtype=float)  # (n_obs, n_t, 2)
     radius = np.asarray(tracks.radius, dtype=float)  # (n_obs, n_t)
-    mean = center.mean(axis=1)
-    reach = (np.linalg.norm(center - mean[:, None, :], axis=2) + radius).max(axis=1)
-    return mean, reach
+    n_t = center.shape[1]
+    edges = np.unique(np.linspace(0, n_t - 1, min(pieces, max(n_t - 1, 1)) + 1).astype(int))
+    centres, reaches = [], []
+    for lo, hi in zip(edges[:-1], edges[1:]) if edges.size > 1 else [(0, 0)]:
+        c, r = center[:, lo:hi + 1], radius[:, lo:hi + 1]
+        mean = c.mean(axis=1)
+        centres.append(mean)
+        reaches.append((np.linalg.norm(c - mean[:, None, :], axis=2) + r).max(axis=1))
+    return np.concatenate(centres), np.concatenate(reaches)
 
 
 def _better(viol_new: dict, T_new: float, viol_old: dict, T_old: float) -> bool:

@@ -376,8 +376,14 @@ def test_track_circles_hold_a_moving_obstacle_at_every_time():
     obs = MovingObstacle(100.0, 100.0, 20.0, (0.5, 0.2), drifts_with_current=False)
     tracks = build_tracks([], [obs], CurrentField.zeros(grid), 1000.0)
     centre, reach = _track_circles(tracks)
+    assert centre.shape[0] > 1 and reach.max() < 0.5 * np.hypot(500.0, 200.0)  # a chain
     c, rad = tracks.at(np.linspace(-50.0, 1200.0, 2001))  # between table times too
-    assert np.all(np.linalg.norm(c - centre[None], axis=-1) + rad <= reach[None] + 1e-9)
+    # at every time some circle holds the obstacle
+    held = np.linalg.norm(c[:, 0, None, :] - centre[None], axis=-1) + rad[:, 0, None] \
+        <= reach[None] + 1e-9
+    assert held.any(axis=1).all()
+    one, _ = _track_circles(build_tracks([], [obs], CurrentField.zeros(grid), 0.0))
+    assert one.shape == (1, 2)  # a single table time: one circle
 
 
 def test_a_window_is_judged_on_the_whole_paths_samples_inside_it_too():
