@@ -1,11 +1,12 @@
-"""Refinement at any length: overlapping windows along one B-spline (issue 10 item 4).
+"""Refinement at any length: windows along one B-spline (issue 10 item 4).
 
 The whole-path program of :mod:`refine.nlp` has one set of samples for the whole route;
 at 3 km its samples are already 20-30 m apart (it caps them at 160), and at 10-25 km it is
 either too coarse to keep off land or too large to solve. Here the path is one clamped
 B-spline with many control points (DE's spline refitted exactly: its knots nest in the
-new ones), refined by a *receding horizon* over overlapping windows of ``free``
-consecutive control points, one after another from start to goal:
+new ones), refined by a *receding horizon* over windows of ``free`` consecutive control
+points, ``step`` apart (by default side by side, no overlap), one after another from
+start to goal:
 
 * A window's program is the :class:`refine.nlp.Refiner` program (the same rows, the same
   kinematics and tables) with ``fixed_ends = K + 1``: the K + 1 control points before and
@@ -17,9 +18,16 @@ consecutive control points, one after another from start to goal:
 * The window minimises its own travel time (the rest of the path is fixed), starting at
   the time the vehicle enters it (``t0``, a parameter: obstacles and a time-varying
   current are looked up at the time of passage).
+* A window that cannot gain is not solved: if its path is feasible and the quadratic
+  model of its travel time in its free points predicts a gain of at most
+  ``skip_gain_rel`` (1e-4) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
+  its points bit for bit. A window whose samples keep well away from every obstacle's
+  track is solved by the same program built without obstacle rows
+  (:meth:`WindowedRefiner._program_for`).
 * A window's solution replaces its control points only if Ipopt converged and the
-  evaluator (on the window's sampling, 4x finer) finds it feasible and no slower -- or
-  the window's old path was infeasible and the new one is not. Else they are kept.
+  evaluator -- on the window's sampling, 4x finer, and on the whole path's last
+  verification samples inside it -- finds it feasible and no slower, or the window's
+  old path was infeasible and the new one's excesses are smaller. Else they are kept.
 * After a sweep the *whole* path is judged again by the evaluator on a sampling 4x finer
   than the windows' spacing (and at most 2 m apart). If it still violates a hard limit,
   another sweep (at most ``passes`` in all) solves windows centred on the violations,
@@ -29,8 +37,10 @@ consecutive control points, one after another from start to goal:
 
 The work is bounded by counts only -- windows (fixed by the path), rounds per window,
 sweeps, Ipopt's ``max_iter`` -- never by CPU or wall time, so the same path gives the
-same result on a quiet or a busy machine. The window program is built once per world
-(its sizes do not depend on the path) and re-solved through its parameters.
+same result on a quiet or a busy machine (NumPy's BLAS runs on one thread meanwhile, so
+not on how many cores it has either). The window programs are built once per world
+(their sizes do not depend on the path; they share the chart's interpolants) and
+re-solved through their parameters.
 
 :class:`PathRefiner` is the front: the whole-path program where the path is short enough
 for it (at most :data:`WHOLE_MAX_SPACING` safety distances between its samples, and no
@@ -81,7 +91,12 @@ class WindowSettings:
     """The windows' sizes and the sweeps' bounds (all counts: no time limit anywhere).
 
     free: free control points per window.
-    step: windows start this many control points apart (overlap = free - step).
+    step: windows start this many control points apart (overlap = free - step). 12: no
+        overlap -- the path is one spline, so it stays C2 at a joint either way, and
+        every row whose samples a window moves is in its program; what a window leaves
+        near its ends (where its points barely move the path) the next sweep's windows,
+        centred there, repair. Half the solves of step 6 on the bench charts for
+        T / T_lattice 1.0013 / 1.0013 / 1.0011 against 1.0034 / 1.0008 / 1.0010.
     span_safety: target arc length of a knot span, in safety distances.
     samples: program samples per window (the support and two more on each side).
     max_rounds: solves per window at most (the first plus tightening rounds).
@@ -95,10 +110,16 @@ class WindowSettings:
         apart (m; and 4x finer than the windows' samples).
     max_repair_m: a path whose land excess (m into the safety distance) is larger is not
         refined: DE's path is kept at once, with the reason.
+    skip_gain_rel: a window whose path is feasible (judged on its fine sampling, in the
+        world with EXPORT_HEADROOM) and whose predicted gain
+        (:meth:`WindowedRefiner.predicted_gain`, the quadratic model of its travel time
+        in its free points) is at most this fraction of its travel time keeps its points
+        without a solve. 1e-4 is Ipopt's own ``acceptable_obj_change_tol``: a solve stops
+        once T changes by less than that. 0: every window is solved.
     """
 
     free: int = 12
-    step: int = 6
+    step: int = 12
     span_safety: float = 4.0
     samples: int = 91
     max_rounds: int = 3
@@ -107,6 +128,7 @@ class WindowSettings:
     min_mobility: float = 0.5
     verify_step_m: float = 2.0
     max_repair_m: float = 80.0
+    skip_gain_rel: float = 1.0e-4
 
     def __post_init__(self):
         if self.free < 2 or not 1 <= self.step <= self.free:
@@ -114,6 +136,8 @@ class WindowSettings:
                              f"{self.step}")
         if self.samples < 8 or self.max_rounds < 1 or self.passes < 1:
             raise ValueError("need samples >= 8, max_rounds >= 1, passes >= 1")
+        if not self.skip_gain_rel >= 0:
+            raise ValueError(f"skip_gain_rel must be >= 0, got {self.skip_gain_rel}")
         if not self.span_safety > 0:
             raise ValueError(f"span_safety must be > 0, got {self.span_safety}")
 
@@ -249,14 +273,27 @@ class WindowedRefiner:
         h = self.order + 1
         options = {"max_iter": self.settings.max_iter}
         options.update(ipopt_options or {})
-        self.program = Refiner(world, self.settings.free + 2 * h, self.settings.samples,
-                               order=order, obstacle_layers=obstacle_layers,
-                               fine_factor=fine_factor, max_rounds=self.settings.max_rounds,
-                               margins=self.margins, ipopt_options=options, fixed_ends=h)
+        self._gain_fn = None
+
+        def program(layers):
+            return Refiner(world, self.settings.free + 2 * h, self.settings.samples,
+                           order=order, obstacle_layers=layers, fine_factor=fine_factor,
+                           max_rounds=self.settings.max_rounds, margins=self.margins,
+                           ipopt_options=options, fixed_ends=h)
+
+        self.program = program(obstacle_layers)
+        # the same program without obstacle rows, for windows far from every obstacle's
+        # track (obstacle rows are half a window's derivative work: 2 layers x 91
+        # samples x 3 interpolants; see _program_for)
+        self.program_clear = program(0) if self.program.n_layers else self.program
+        self._track_bounds = (_track_circles(world.obstacles) if self.program.n_layers
+                              else None)
 
     @property
     def build_time_s(self) -> float:
-        return self.program.build_time_s
+        clear = self.program_clear
+        return self.program.build_time_s + (
+            clear.build_time_s if clear is not self.program else 0.0)
 
     @property
     def n_constraints(self) -> int:
@@ -267,8 +304,74 @@ class WindowedRefiner:
         return self.program.ipopt_options
 
     def build(self) -> None:
-        """Build the window program (once; its sizes do not depend on the path)."""
+        """Build the window program and its gain model (once; their sizes do not depend
+        on the path)."""
         self.program.build(self.program.n_ctrl, self.program.n_samples)
+        self.program_clear.build(self.program.n_ctrl, self.program.n_samples)
+        if self._gain_fn is None:
+            self._gain_fn = self._build_gain_model()
+
+    def _build_gain_model(self):
+        """``(X_a (3, m), X_b (3, m), t (1, m)) -> (dt, grad (6, m), hess (6, 6 m))``: each
+        of m segments' time from X_a to X_b -- the program's kinematics: the current at
+        the midpoint at time t (the old path's time of passage), s = c.e + sqrt(V^2 -
+        |c x e|^2) -- with its gradient and Hessian in (X_a, X_b), for m = the window's
+        S - 1 segments (:meth:`predicted_gain` chains them to the free points)."""
+        import casadi as ca
+
+        from refine.interpolants import current_function
+
+        cur = current_function(self.program._current())
+        V = float(self.world.vehicle.speed_mps)
+        xa, xb, t = ca.SX.sym("xa", 3), ca.SX.sym("xb", 3), ca.SX.sym("t")
+        d = xb - xa
+        L = ca.sqrt(ca.sumsqr(d) + 1e-12)
+        mid = 0.5 * (xa + xb)
+        c = cur(mid[:2], mid[2], t)
+        ce = (c[0] * d[0] + c[1] * d[1]) / L
+        u2 = V * V - (c[0] ** 2 + c[1] ** 2 - ce ** 2)
+        dt = L / (ce + ca.sqrt(ca.fmax(u2, 1e-6 * V * V)))
+        v = ca.vertcat(xa, xb)
+        H, g = ca.hessian(dt, v)
+        seg = ca.Function("segment_time", [xa, xb, t], [dt, g, H])
+        return seg.map(self.settings.samples - 1)
+
+    def predicted_gain(self, ctrl_w: np.ndarray, B: np.ndarray, t_seg) -> float:
+        """The most a window's free points could save (s), by the quadratic model of its
+        travel time T (no row: the rows only take gain away) in the eigen-directions of
+        its Hessian H: a direction with slope p = |v' grad T| and curvature lam > 0 whose
+        Newton step p / lam stays within ``trust_m`` gains p^2 / (2 lam); any other (flat,
+        negative curvature, or a step beyond the trust region) the model's decrease at
+        the trust radius, p R - lam R^2 / 2. Summed over the directions. Moving control
+        points along the path only re-parametrises it (p and lam ~ 0: nothing gained).
+        On the bench charts this is within 10 % above what Ipopt found on windows whose
+        Newton step is inside the trust region, and above it on the others
+        (docs/performance.md). ``ctrl_w`` the window's program control points (fixed
+        ends included), ``B`` its basis at the program samples, ``t_seg`` the times its
+        S - 1 segments start (s; a time-varying current is looked up then: the model
+        leaves out how a step would shift them)."""
+        h, W = self.order + 1, self.settings.free
+        X = B @ ctrl_w
+        m = X.shape[0] - 1
+        _, g, H = self._gain_fn(X[:-1].T, X[1:].T, np.asarray(t_seg, dtype=float)[None, :m])
+        g = np.asarray(g)  # (6, m): d dt_k / d(X_k, X_k+1)
+        H = np.asarray(H).reshape(6, m, 6).transpose(1, 0, 2)  # (m, 6, 6)
+        Bf = B[:, h:h + W]  # the samples' basis in the free points
+        # J[k]: d(X_k, X_k+1) / d(free points, row-major (W, 3)), (m, 6, 3 W)
+        eye = np.eye(3)
+        J = np.concatenate([np.einsum("kj,cd->kcjd", Bf[:-1], eye),
+                            np.einsum("kj,cd->kcjd", Bf[1:], eye)], axis=1)
+        J = J.reshape(m, 6, 3 * W)
+        g = np.einsum("pk,kpi->i", g, J)
+        H = J.reshape(6 * m, 3 * W).T @ (H @ J).reshape(6 * m, 3 * W)
+        lam, vec = np.linalg.eigh(0.5 * (H + H.T))
+        p = np.abs(vec.T @ g)
+        R = self.margins.trust_m
+        # per eigen-direction, the model's largest decrease p a - lam a^2 / 2 on |a| <= R
+        inside = (lam > 0) & (p <= lam * R)
+        per = np.where(inside, 0.5 * p * p / np.where(inside, lam, 1.0),
+                       p * R - 0.5 * lam * R * R)
+        return float(per.sum())
 
     # --- the global spline --------------------------------------------------------------
     def global_ctrl(self, ctrl_de: np.ndarray) -> np.ndarray:
@@ -347,9 +450,53 @@ class WindowedRefiner:
         return list(dict.fromkeys(firsts))
 
     # --- one window -----------------------------------------------------------------------
+    def _program_for(self, xyz: np.ndarray) -> Refiner:
+        """The program for a window whose path is sampled at ``xyz`` (its fine samples):
+        the one without obstacle rows if every sample is further than ``select_m`` plus
+        the samples' spacing from a circle holding each obstacle at every time
+        (:func:`_track_circles`; the obstacle itself when static). No round of the full
+        program would switch a row on there, and none could bind: a sample moves at
+        most sqrt(2) trust_m < select_m (RefineMargins.select_m). The evaluator judges
+        obstacles either way."""
+        if self._track_bounds is None:
+            return self.program
+        centre, reach = self._track_bounds
+        spacing = float(np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1).max(initial=0.0))
+        gap = np.hypot(xyz[:, None, 0] - centre[None, :, 0],
+                       xyz[:, None, 1] - centre[None, :, 1]) - reach[None, :]
+        if gap.min() > self.margins.select_m + spacing:
+            self.program_clear.build(self.program.n_ctrl, self.program.n_samples)
+            return self.program_clear
+        return self.program
+
+    def _checker(self, win: _Window, knots: np.ndarray, u_check, t_check: float):
+        """``(window control points, violations on the window's sampling) -> the largest
+        excess of those and of the path judged at ``u_check``` (see :meth:`_solve_window`;
+        the identity without such parameters)."""
+        if u_check is None or np.asarray(u_check).size < 2:
+            return lambda ctrl_w, viol: viol
+        B = _basis(np.asarray(u_check, dtype=float), knots, self.order, win.cols)
+        world_c = _shifted_world(self.world, t_check)
+
+        def check(ctrl_w, viol):
+            other = _violations(_evaluate(world_c, B @ ctrl_w))
+            return {k: max(viol.get(k, 0.0), other.get(k, 0.0))
+                    for k in set(viol) | set(other)}
+
+        return check
+
     def _solve_window(self, ctrl: np.ndarray, win: _Window, t_entry: float, pass_no: int,
-                      log: list) -> tuple[np.ndarray | None, dict]:
-        """Solve one window; returns (its new free points or None to keep the old, info)."""
+                      log: list, u_check=None, t_check: float = 0.0
+                      ) -> tuple[np.ndarray | None, dict]:
+        """Solve one window; returns (its new free points or None to keep the old, info).
+
+        ``u_check``: the whole path's verification parameters inside the window (its last
+        judgement's), first passed at ``t_check`` (s). The window is judged on them as
+        well as on its own fine sampling -- the largest excess of the two, for its
+        feasibility, its rounds and whether its points change -- so that a violation the
+        whole path's judgement saw between the window's own samples is not a feasible
+        window to it (without this a later sweep's window centred on a 2 mm violation
+        found itself feasible, and kept it)."""
         prog, K = self.program, self.order
         n = ctrl.shape[0]
         h, W = K + 1, self.settings.free
@@ -370,8 +517,26 @@ class WindowedRefiner:
             log.append(dict(info))
             return None, info
         xyz_old = B_fine @ ctrl_w
+        prog = self._program_for(xyz_old)
         ev_old = _evaluate(world_w, xyz_old)
+        check = self._checker(win, knots, u_check, t_check)
+        old_viol = check(ctrl_w, _violations(ev_old))
+        old_feasible = _worst(old_viol)[1] <= FEASIBILITY_TOL
+        T_old = float(ev_old.time_s)
         t_ref = np.asarray(_evaluate(world_w, Xref).t, dtype=float)
+        skip_rel = self.settings.skip_gain_rel
+        if old_feasible and skip_rel > 0:
+            gain = self.predicted_gain(ctrl_w, B, t_entry + t_ref[:-1])
+            if gain <= skip_rel * T_old:
+                # feasible, and the model says no step of its points saves more than
+                # this: the window keeps its points, bit for bit, without a solve
+                info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
+                        "status": "skipped_stationary", "iterations": 0,
+                        "solve_time_s": 0.0, "rounds": 0, "rows_on": (0, 0),
+                        "accepted": False, "time_before_s": T_old,
+                        "feasible_before": True, "predicted_gain_s": gain}
+                log.append(dict(info))
+                return None, info
         T0 = max(float(t_ref[-1]), 1e-3)
         ds = max(float(np.linalg.norm(np.diff(Xref, axis=0), axis=1).mean()), 1e-3)
         offset = ctrl_w[h:-h]
@@ -403,8 +568,6 @@ class WindowedRefiner:
                         obs_margin=m.obstacle_m + tighter * m.tighten_m,
                         paths=[xyz_old],
                         times=[np.asarray(ev_old.t) + t_entry], x0=guess.x0, t0=t_entry)
-        old_viol = _violations(ev_old)
-        old_feasible = _worst(old_viol)[1] <= FEASIBILITY_TOL
         bad = {}
         for state.rounds in range(1, self.settings.max_rounds + 1):
             x, p, lon, oon, oj = prog._solve_round(guess, state)
@@ -413,13 +576,17 @@ class WindowedRefiner:
             state.ctrl = np.asarray(prog._program.ctrl_fn(x, p))
             state.xyz = B_fine @ state.ctrl
             state.evaluation = _evaluate(world_w, state.xyz)
-            viol = _violations(state.evaluation)
+            own = _violations(state.evaluation)
+            viol = state.viol = check(state.ctrl, own)
             bad = {k: viol.get(k, 0.0) for k in HARD_CONSTRAINTS
                    if viol.get(k, 0.0) > FEASIBILITY_TOL}
             state.log[-1].update(time_s=float(state.evaluation.time_s), violated=dict(bad))
             if not bad or state.status not in _IPOPT_SUCCESS:
                 break  # (an unconverged iterate is judged too, but not tightened on)
             prog._tighten(bad, lon, oj, oon, state)
+            if bad.get("land", 0.0) > max(own.get("land", 0.0), FEASIBILITY_TOL):
+                # only the whole path's samples saw it: more margin everywhere
+                state.land_min += bad["land"] + self.margins.tighten_m
             state.x0 = x
         info = {"window": win.first, "pass": pass_no, "t_entry_s": t_entry,
                 "status": state.status, "iterations": state.iterations,
@@ -430,8 +597,7 @@ class WindowedRefiner:
         ok = state.evaluation is not None
         if ok:
             T_new = float(state.evaluation.time_s)
-            ok = _better(_violations(state.evaluation), T_new, old_viol,
-                         float(ev_old.time_s))
+            ok = _better(state.viol, T_new, old_viol, float(ev_old.time_s))
             info.update(time_after_s=T_new, times=np.asarray(state.evaluation.t) + t_entry,
                         u_fine=u_fine)
         info["accepted"] = bool(ok)
@@ -445,6 +611,15 @@ class WindowedRefiner:
         and sweep; ``rounds`` counts the window solves)."""
         ctrl_de = _check_ctrl(ctrl)
         self.build()
+        from threadpoolctl import threadpool_limits
+
+        # NumPy's BLAS on one thread: the window's matrices are tiny (91 x 22), so a pool
+        # only spins (2-core machine: CPU 1.3x the wall time with it, 1.0x without), and
+        # its summation order would make the path depend on the machine's core count
+        with threadpool_limits(1, user_api="blas"):
+            return self._solve(ctrl_de)
+
+    def _solve(self, ctrl_de: np.ndarray) -> RefineResult:
         g = self.global_ctrl(ctrl_de)
         u_de, u_fine_de, xyz_de, ev_de = self._judge(g)
         viol_de = _violations(ev_de)
@@ -464,20 +639,25 @@ class WindowedRefiner:
                 n_constraints=self.n_constraints, evaluation_before=ev_de, u=u_de)
         log: list = []
         tally = {"iterations": 0, "solve_time_s": 0.0, "solves": 0, "failed": [],
-                 "rows_on": [0, 0]}
+                 "skipped": 0, "rows_on": [0, 0]}
         cur, ev, u_gf = g.copy(), ev_de, u_fine_de
         todo = windows
         for pass_no in range(1, self.settings.passes + 1):
             t_g = np.asarray(ev.t, dtype=float)
             for win in todo:
                 t_entry = float(np.interp(win.u[0], u_gf, t_g))
-                new, info = self._solve_window(cur, win, t_entry, pass_no, log)
+                inside = (u_gf > win.u_lo) & (u_gf < win.u_hi)
+                new, info = self._solve_window(
+                    cur, win, t_entry, pass_no, log, u_check=u_gf[inside],
+                    t_check=float(t_g[inside][0]) if inside.any() else 0.0)
                 tally["iterations"] += info["iterations"]
                 tally["solve_time_s"] += info["solve_time_s"]
                 tally["solves"] += info["rounds"]
                 tally["rows_on"][0] += info["rows_on"][0]
                 tally["rows_on"][1] += info["rows_on"][1]
-                if info["status"] not in _IPOPT_SUCCESS:
+                if info["status"] == "skipped_stationary":
+                    tally["skipped"] += 1
+                elif info["status"] not in _IPOPT_SUCCESS:
                     tally["failed"].append((win.first, info["status"]))
                 if new is None:
                     continue
@@ -511,6 +691,8 @@ class WindowedRefiner:
                       rounds_log=log, evaluation_before=ev_de, time_after_s=T_new,
                       max_violation_after=viol, evaluation_after=ev)
         where = (f"{n_windows} windows, {passes} sweep(s)"
+                 + (f", {tally['skipped']} kept unsolved (cannot gain)"
+                    if tally["skipped"] else "")
                  + (f", {len(failed)} window solve(s) not converged" if failed else ""))
         de_feasible = _worst(viol_de)[1] <= FEASIBILITY_TOL
         name, worst = _worst(viol)
@@ -533,6 +715,30 @@ class WindowedRefiner:
                    f"travel time {T_de:.3f} s -> {T_new:.3f} s")
         return RefineResult(ctrl=ctrl, xyz=xyz, success=True, message=f"{msg} ({where})",
                             u=u, **common)
+
+
+def _track_circles(tracks, pieces: int = 32):
+    """Circles that hold every obstacle at every time: (centres (m, 2), reaches (m,)).
+
+    Each obstacle's track is cut into at most ``pieces`` runs of consecutive table times
+    (neighbouring runs share their end time); a run's circle has the run's mean position
+    as centre and, as reach, the largest distance from it to a table position of the run
+    plus the radius then. Between two table times centre and radius are linear in t, so
+    |c(t) - mean| + R(t) is convex there and at most its value at one of the two ends;
+    before the first and after the last time they are held. A static obstacle is its own
+    circle; a moving one is a chain of circles along its path (time is left out: a
+    window near the path at any time counts as near)."""
+    center = np.asarray(tracks.center, dtype=float)  # (n_obs, n_t, 2)
+    radius = np.asarray(tracks.radius, dtype=float)  # (n_obs, n_t)
+    n_t = center.shape[1]
+    edges = np.unique(np.linspace(0, n_t - 1, min(pieces, max(n_t - 1, 1)) + 1).astype(int))
+    centres, reaches = [], []
+    for lo, hi in zip(edges[:-1], edges[1:]) if edges.size > 1 else [(0, 0)]:
+        c, r = center[:, lo:hi + 1], radius[:, lo:hi + 1]
+        mean = c.mean(axis=1)
+        centres.append(mean)
+        reaches.append((np.linalg.norm(c - mean[:, None, :], axis=2) + r).max(axis=1))
+    return np.concatenate(centres), np.concatenate(reaches)
 
 
 def _better(viol_new: dict, T_new: float, viol_old: dict, T_old: float) -> bool:
