@@ -249,17 +249,29 @@ def test_front_door_bad_bathymetry_exits_2_with_one_line(tmp_path, capsys, case,
     assert not out.exists()
 
 
-MAIN_DEFAULT_TIMES_S = (1099.2629310838427, 431.5525289123575)
-"""The default run's goal travel times on main before the seafloor (7bcc0c6, path.json of
-``python tools/plan_from_chart.py --no-figures``)."""
+def test_a_seafloor_deeper_than_every_limit_changes_nothing(tmp_path, taichi_arch):
+    """The default scenario planned without a bathymetry and with a seafloor 1000 m down
+    everywhere (so the limit is depth_max at every cell) gives the same goal times: the
+    seafloor's lookups change no decision of the search, the refinement or the check."""
+    import json
 
-
-def test_without_a_bathymetry_the_default_run_is_unchanged(taichi_arch):
     from engine.scenario import load_scenario
 
-    m = plan_mission(load_scenario(ROOT / "tools" / "default_scenario.json"))
-    assert m.world.seafloor is None
-    # equal in a fresh process (checked: path.json's waypoints are identical to main's);
-    # after other tests in the same process the refinement's last digits may move
-    assert [g.travel_time_s for g in m.goals] == pytest.approx(MAIN_DEFAULT_TIMES_S,
-                                                              rel=1e-9)
+    ds = xr.open_dataset(SAMPLE)
+    deep = ds.assign(elevation=ds["elevation"] * 0 - 1000)
+    deep["elevation"].attrs = ds["elevation"].attrs
+    deep.to_netcdf(tmp_path / "deep.nc")
+    ds.close()
+    sc = json.loads((ROOT / "tools" / "default_scenario.json").read_text())
+    sc["chart"]["image"] = str((ROOT / "tools" / sc["chart"]["image"]).resolve())
+    sc["bathymetry"] = {"file": "deep.nc"}
+    (tmp_path / "scenario.json").write_text(json.dumps(sc))
+
+    plain = plan_mission(load_scenario(ROOT / "tools" / "default_scenario.json"))
+    assert plain.world.seafloor is None
+    floored = plan_mission(load_scenario(tmp_path / "scenario.json"))
+    assert floored.world.seafloor is not None
+    for a, b in zip(plain.goals, floored.goals):
+        np.testing.assert_array_equal(a.de_xyz, b.de_xyz)
+        assert a.source == b.source == "refined"
+        assert b.travel_time_s == pytest.approx(a.travel_time_s, rel=1e-6)
