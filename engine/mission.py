@@ -173,7 +173,8 @@ def default_workers() -> int:
 
 
 def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=None,
-                 grid=None, workers: int | None = None, while_waiting=None) -> MissionResult:
+                 grid=None, workers: int | None = None, while_waiting=None,
+                 while_refining=None) -> MissionResult:
     """Plan every goal of a scenario.
 
     Args:
@@ -186,6 +187,12 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
             stage here (default :func:`default_workers`); the results are the same.
         while_waiting: optional callable run once while this process would otherwise
             wait for the helper (e.g. importing what the caller needs next).
+        while_refining: optional callable run once after the last goal's DE, before the
+            refinement's results are waited for (without refinement: before the final
+            evaluation), with the mission so far: a :class:`MissionResult` with its
+            scenario, world and resolved content but no goals yet (e.g. to start drawing
+            what shows no path). It must not keep this process busy long (start a
+            process); what it returns is ignored.
 
     Returns:
         :class:`MissionResult`; the same scenario (seeds included) gives the same paths.
@@ -206,13 +213,15 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
         helper = _Helper.start(scenario, grid, refine,
                                reference=not is_cached("cpu" if arch == "auto" else arch))
     try:
-        return _plan(scenario, arch, refine, grid, stages, helper, while_waiting)
+        return _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
+                     while_refining)
     finally:
         if helper is not None:
             helper.close()
 
 
-def _plan(scenario, arch, refine, grid, stages, helper, while_waiting) -> MissionResult:
+def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
+          while_refining=None) -> MissionResult:
     from engine.kernel import compile_in_background
     from engine.scenario import scenario_grid
 
@@ -245,6 +254,15 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting) -> Missio
     # reachable, or raises UnreachableError naming it, before the search starts)
     if helper is not None and helper.reference:
         (references,) = helper.references(stages)
+    elif helper is not None and len(goals) > 1:
+        # every goal's alternatives are searched in the helper, one goal after the other,
+        # while this process runs the main search of them all; goal 1's are waited for
+        # here, the others' before their goal's DE
+        helper.request_alternatives()
+        references = stages.run("reference", "reference",
+                                lambda: _references(world, start, goals,
+                                                    alternatives=helper.alternatives(stages),
+                                                    wanted=1))
     else:
         references = stages.run("reference", "reference",
                                 lambda: _references(world, start, goals))
@@ -253,12 +271,18 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting) -> Missio
         refiner = helper.refiner(*size) if helper is not None else _LocalRefiner(world, *size)
     plans = []
     for k, (goal, ref) in enumerate(zip(goals, references), start=1):
+        if "alternatives" not in ref.stats:  # from the helper (a wait, if any, counted
+            t0 = time.perf_counter()         # as the reference planner's)
+            _attach_alternatives(ref, next(references.pending))
+            stages.timings["reference"] += time.perf_counter() - t0
         plans.append(_plan_goal(stages, world, start, goal, ref, settings, k))
         if refine:
             refiner.submit(k, plans[-1].ctrl)
-    refined = refiner.results(stages) if refine else [None] * len(plans)
     result = MissionResult(scenario=scenario, world=world, resolved=resolved.to_dict(),
                            timings_s=stages.timings, backend=backend)
+    if while_refining is not None:
+        while_refining(result)
+    refined = refiner.results(stages) if refine else [None] * len(plans)
     result.goals = stages.run("evaluate", "evaluate", lambda: [
         _goal_result(world, k, goal, ref, plan, ref_res)
         for k, (goal, ref, plan, ref_res) in enumerate(zip(goals, references, plans, refined),
@@ -283,25 +307,60 @@ N_ALTERNATIVES = 4
 one of ``ReferencePlanner.plan_alternatives``' other routes (other sides of islands)."""
 
 
-def _references(world, start, goals, n_routes: int = N_ALTERNATIVES):
+def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
+                alternatives=None, wanted: int | None = None):
     """The reference route of every goal (one search), each with its alternatives'
     routes in ``stats["alternatives"]`` ((M, 3) arrays, fastest first; the DE's other
-    seeds). With one goal the alternatives' search is the main one too."""
+    seeds). With one goal the alternatives' search is the main one too.
+
+    ``alternatives``: an iterator of the goals' alternatives, in goal order, each as
+    :func:`_alternatives` gives it, searched elsewhere (the helper process) while this
+    process runs the main search; ``wanted``: how many goals' to take from it now (the
+    rest wait in the returned list's ``pending``, an iterator, for
+    :func:`_attach_alternatives`). The routes are the same either way."""
     from engine.reference import ReferencePlanner
 
     planner = ReferencePlanner(world)
+    if alternatives is not None:
+        refs = _RouteList(planner.plan_many(start, goals))
+        refs.pending = alternatives
+        for ref in refs[:len(refs) if wanted is None else wanted]:
+            _attach_alternatives(ref, next(alternatives))
+        return refs
     if len(goals) == 1 and n_routes > 1:
         main, *alts = planner.plan_alternatives(start, goals[0], n_routes)
         refs = [main]
-        routes = [alts]
+        routes = [_route_arrays(alts)]
     else:
         refs = planner.plan_many(start, goals)
-        routes = [planner.plan_alternatives(start, g, n_routes)[1:] if n_routes > 1 else []
-                  for g in goals]
+        routes = [_alternatives(planner, start, g, n_routes) for g in goals]
     for ref, alts in zip(refs, routes):
-        ref.stats["alternatives"] = [a.xyz for a in alts]
-        ref.stats["alternative_times_s"] = [float(a.time_s) for a in alts]
+        _attach_alternatives(ref, alts)
     return refs
+
+
+class _RouteList(list):
+    """The reference routes, with ``pending``: the alternatives still to come."""
+
+    pending = iter(())
+
+
+def _route_arrays(results) -> tuple[list, list]:
+    return [r.xyz for r in results], [float(r.time_s) for r in results]
+
+
+def _alternatives(planner, start, goal, n_routes: int = N_ALTERNATIVES) -> tuple[list, list]:
+    """The routes of ``goal`` other than its reference route, as (xyz arrays, travel
+    times): ``plan_alternatives`` without its first."""
+    if n_routes <= 1:
+        return [], []
+    return _route_arrays(planner.plan_alternatives(start, goal, n_routes)[1:])
+
+
+def _attach_alternatives(ref, alternatives) -> None:
+    xyz, times = alternatives
+    ref.stats["alternatives"] = list(xyz)
+    ref.stats["alternative_times_s"] = list(times)
 
 
 def _program_size(world, start, goals, references, settings
@@ -443,6 +502,20 @@ class _Helper:
     def references(self, stages):
         return self._receive(stages, "reference")
 
+    def request_alternatives(self) -> None:
+        """Ask for every goal's alternative routes (:func:`_alternatives`)."""
+        self.conn.send(("alternatives",))
+
+    def alternatives(self, stages):
+        """An iterator of the goals' alternatives, in goal order, each received when
+        asked for."""
+        k = 0
+        while True:
+            k += 1
+            got, routes = self._receive(stages, "alternatives")
+            assert got == k, (got, k)
+            yield routes
+
     def refiner(self, n_ctrl, n_samples, order, length_m) -> "_Helper":
         self.conn.send(("refine", n_ctrl, n_samples, order, length_m))
         self.n_submitted = 0
@@ -506,7 +579,15 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             kind, *payload = conn.recv()
             if kind == "done":
                 return
-            if kind == "refine":
+            if kind == "alternatives":
+                from engine.reference import ReferencePlanner
+
+                start = np.asarray(scenario.start, float)
+                planner = ReferencePlanner(world)
+                for k, goal in enumerate(scenario.goals, start=1):
+                    conn.send(("alternatives", k,
+                               _alternatives(planner, start, np.asarray(goal, float))))
+            elif kind == "refine":
                 n_ctrl, n_samples, order, length_m = payload
                 from refine.windowed import PathRefiner
 

@@ -665,37 +665,158 @@ def draw_departures(mission):
     return fig
 
 
+BEFORE_PATHS = ("fig1_chart.png",)
+"""The figures that show no goal's result (the chart, its grid and clearance): they can be
+drawn (:class:`PreDrawn`) while the paths are still being planned."""
+
+
 def _draw(mission, names, out_dir):
     for name in names:
         _save(FIGURES[name](mission), os.path.join(out_dir, name))
 
 
-def write_figures(mission, out_dir, *, jobs: int = 2) -> list[str]:
+def _png_bytes(mission, name) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    _save(FIGURES[name](mission), buf)
+    return buf.getvalue()
+
+
+def _fork_context():
+    import multiprocessing as mp
+
+    return mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+
+
+class PreDrawn:
+    """Figures drawn ahead, in a forked child, into memory (no file is written until
+    :class:`FigureJob` writes them into the output folder).
+
+    ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_PATHS`:
+    ``world`` and ``scenario``, no goals). Without fork nothing is drawn ahead (the
+    figures are then drawn with the others). :meth:`collect` returns {name: PNG bytes}
+    and raises RuntimeError if the child failed; :meth:`close` ends a child not
+    collected.
+    """
+
+    def __init__(self, mission, names=BEFORE_PATHS):
+        self.names = tuple(names)
+        self.process = self.conn = None
+        self._got = None
+        ctx = _fork_context()
+        if ctx is None or not self.names:
+            self._got = {}
+            return
+        here, there = ctx.Pipe(duplex=False)
+        self.process = ctx.Process(target=self._child, args=(mission, self.names, here, there),
+                                   daemon=True, name="auv-plan-figures")
+        self.process.start()
+        there.close()
+        self.conn = here
+
+    @staticmethod
+    def _child(mission, names, ours, conn):
+        ours.close()
+        try:
+            conn.send({name: _png_bytes(mission, name) for name in names})
+        except BaseException as exc:  # noqa: BLE001 - said in the parent
+            conn.send(f"{type(exc).__name__}: {exc}")
+        finally:
+            conn.close()
+
+    def collect(self) -> dict:
+        if self._got is None:
+            try:
+                got = self.conn.recv()
+            except EOFError:
+                got = f"the drawing process ended (exit {self.process.exitcode})"
+            self.close()
+            if not isinstance(got, dict):
+                raise RuntimeError(f"drawing figures {list(self.names)} failed: {got}")
+            self._got = got
+        return self._got
+
+    def close(self) -> None:
+        if self.process is not None:
+            self.conn.close()
+            self.process.join(timeout=5)
+            if self.process.is_alive():
+                self.process.kill()
+                self.process.join()
+            self.process = None
+
+
+class FigureJob:
+    """Every figure into ``out_dir``, started now and finished by :meth:`finish` (which
+    returns the file names written): with ``jobs`` > 1 on a system with fork, a forked
+    child draws about half of them from the start while this process does other work
+    (writing the other files) and then, in :meth:`finish`, draws the rest. ``drawn``: a
+    :class:`PreDrawn` whose figures are written as they are instead of drawn again.
+    :meth:`close` ends the child if :meth:`finish` is not reached (an error in between).
+    """
+
+    def __init__(self, mission, out_dir, *, jobs: int = 2, drawn: PreDrawn | None = None):
+        self.mission, self.out_dir, self.drawn = mission, out_dir, drawn
+        ready = set(drawn.names) if drawn is not None else set()
+        todo = [n for n in FIGURES if n not in ready]
+        self.names = list(FIGURES)
+        ctx = _fork_context() if jobs > 1 else None
+        self.child = None
+        if ctx is not None and len(todo) > 1:
+            # about half the drawing time each (Fig. 1 is the slowest, Fig. 4 the quickest)
+            theirs = ([n for i, n in enumerate(todo) if i in (0, 3, 5)] if not ready else
+                      [n for n in todo if n in ("fig2_current.png", "fig3_scenario.png",
+                                                "fig4_3d.png")] or todo[::2])
+            self.ours = [n for n in todo if n not in theirs]
+            self.theirs = theirs
+            self.child = ctx.Process(target=_draw, args=(mission, theirs, out_dir), daemon=True,
+                                     name="auv-plan-figures")
+            self.child.start()
+        else:
+            self.ours, self.theirs = todo, []
+
+    def finish(self) -> list[str]:
+        try:
+            if self.drawn is not None:
+                for name, png in self.drawn.collect().items():
+                    with open(os.path.join(self.out_dir, name), "wb") as fh:
+                        fh.write(png)
+            _draw(self.mission, self.ours, self.out_dir)
+        except BaseException:
+            self.close(kill=True)
+            raise
+        self.close()
+        names = list(self.names)
+        fig = draw_departures(self.mission)  # only with --depart-window
+        if fig is not None:
+            _save(fig, os.path.join(self.out_dir, "fig7_departures.png"))
+            names.append("fig7_departures.png")
+        return names
+
+    def close(self, kill: bool = False) -> None:
+        """Wait for the child (raising RuntimeError if it failed), or with ``kill`` (this
+        process is leaving on an error) end it."""
+        child, self.child = self.child, None
+        if self.drawn is not None:
+            self.drawn.close()
+        if child is None:
+            return
+        if kill:
+            child.kill()
+            child.join()
+            return
+        child.join()
+        if child.exitcode != 0:
+            raise RuntimeError(f"drawing figures {self.theirs} failed (exit {child.exitcode})")
+
+
+def write_figures(mission, out_dir, *, jobs: int = 2, drawn: PreDrawn | None = None
+                  ) -> list[str]:
     """Draw every figure into out_dir; returns the file names written.
 
-    With ``jobs`` > 1 on a system with fork, a forked child draws every other figure
-    while this process draws the rest (the plotting is single-threaded and CPU-bound).
+    With ``jobs`` > 1 on a system with fork, a forked child draws about half the figures
+    while this process draws the rest (the plotting is single-threaded and CPU-bound);
+    ``drawn``: figures already drawn (:class:`PreDrawn`), written as they are.
     """
-    names = list(FIGURES)
-    if jobs > 1 and hasattr(os, "fork"):
-        import multiprocessing as mp
-
-        # about half the drawing time each (Fig. 1 is the slowest, Fig. 4 the quickest)
-        theirs = [n for i, n in enumerate(names) if i in (0, 3, 5)]
-        ours = [n for n in names if n not in theirs]
-        ctx = mp.get_context("fork")
-        child = ctx.Process(target=_draw, args=(mission, theirs, out_dir), daemon=True)
-        child.start()
-        try:
-            _draw(mission, ours, out_dir)
-        finally:
-            child.join()
-        if child.exitcode != 0:
-            raise RuntimeError(f"drawing figures {theirs} failed (exit {child.exitcode})")
-    else:
-        _draw(mission, names, out_dir)
-    fig = draw_departures(mission)  # only with --depart-window
-    if fig is not None:
-        _save(fig, os.path.join(out_dir, "fig7_departures.png"))
-        names.append("fig7_departures.png")
-    return names
+    return FigureJob(mission, out_dir, jobs=jobs, drawn=drawn).finish()

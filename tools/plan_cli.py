@@ -589,9 +589,51 @@ def _goal_name(stem: str, index: int, ext: str) -> str:
     return f"{stem}{ext}" if index == 1 else f"{stem}_goal{index}{ext}"
 
 
+class _Figures:
+    """The figures' job (``tools.figures.FigureJob``) in write_mission, timed and
+    reported as the "figures" stage."""
+
+    def __init__(self, mission, out_dir, drawn, progress):
+        from engine.mission import Progress
+        from tools.figures import FigureJob
+
+        self.mission, self.progress, self.Progress = mission, progress, Progress
+        if progress is not None:
+            progress(Progress("figures"))
+        t0 = time.perf_counter()
+        self.job = FigureJob(mission, out_dir, drawn=drawn)
+        self.seconds = time.perf_counter() - t0
+
+    def finish(self) -> list[str]:
+        t0 = time.perf_counter()
+        names = self.job.finish()
+        self.seconds += time.perf_counter() - t0
+        self.mission.timings_s["figures"] = self.seconds
+        if self.progress is not None:
+            self.progress(self.Progress("figures", done=1, note=f"{len(names)} files",
+                                        finished=True, seconds=self.seconds))
+        return names
+
+
+@contextlib.contextmanager
+def _figures_started(mission, out_dir, figures: bool, drawn, progress):
+    """The figures begun (None without them); their drawing process ended on an error."""
+    if not figures:
+        if drawn is not None:
+            drawn.close()
+        yield None
+        return
+    fig = _Figures(mission, out_dir, drawn, progress)
+    try:
+        yield fig
+    except BaseException:
+        fig.job.close(kill=True)
+        raise
+
+
 def write_mission(mission, out_dir, *, figures=True, checks=None,
                   allow_infeasible: bool = False, formats=None, departure=None,
-                  progress=None) -> list[str]:
+                  progress=None, drawn=None) -> list[str]:
     """Write every output into a staging folder, then move it into out_dir.
 
     ``checks``: the final checks (default: :func:`final_checks`). A goal that fails its
@@ -603,7 +645,11 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
     exports (GPX, KML, ROS stamps), or None. The path exports (CSV, GeoJSON) are re-checked
     as their readers get them back; every waypoint export (QGC, MOOS, ROS, KML, GPX) comes
     from ``engine.safety.checked_waypoints`` with that export's own round trip. Returns
-    the file names written.
+    the file names written. ``drawn``: figures drawn ahead (``tools.figures.PreDrawn``).
+
+    The figures are started first: a forked child draws about half of them while this
+    process writes the other files (``timings_s["figures"]``: the seconds this process
+    spent on the figures, not those of the files written meanwhile).
     """
     from tools.exports import Route
     from tools.exports.gpx import gpx_roundtrip, gpx_text
@@ -623,7 +669,8 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
         None if formats is None else tuple(formats), grid.georef is not None,
         chart="the chart" if chart is None else f"the chart {Path(chart).name}")
     out_dir = Path(out_dir).resolve()
-    with staged(out_dir) as tmp:
+    with staged(out_dir) as tmp, _figures_started(mission, tmp, figures, drawn,
+                                                  progress) as job:
         ok = [g for g in mission.goals if checks[g.index].feasible]
         files = ["path.json"]
         exports: dict = {g.index: {} for g in mission.goals}
@@ -698,20 +745,8 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
                 routes = [Route(cw.xyz, cw.t, f"goal {g.index}") for g in ok
                           for cw in [waypoints(g, name, "latlon9", roundtrip)]]
                 put(name, write(routes, grid, departure=departure))
-        if figures:
-            from engine.mission import Progress
-
-            if progress is not None:
-                progress(Progress("figures"))
-            t0 = time.perf_counter()
-            from tools.figures import write_figures
-
-            n_before = len(files)
-            files += write_figures(mission, tmp)
-            mission.timings_s["figures"] = time.perf_counter() - t0
-            if progress is not None:
-                progress(Progress("figures", done=1, note=f"{len(files) - n_before} files",
-                                  finished=True, seconds=mission.timings_s["figures"]))
+        if job is not None:
+            files += job.finish()
         man = manifest(tmp, files, "path.json")
         doc = mission.document(files, checks=checks, exports=exports, manifest=man)
         doc["export_formats"] = {"written": list(formats), "left_out": skipped}

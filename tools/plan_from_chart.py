@@ -346,11 +346,19 @@ def run_plan(args) -> int:
     progress, finish = plan_cli.make_progress(quiet=args.quiet, verbose=args.verbose,
                                               n_goals=len(scenario.goals),
                                               n_generations=scenario.planner.iterations)
+    drawn = []  # the figures that show no path, drawn while the refinement runs
+
+    def predraw(so_far):
+        from tools.figures import PreDrawn
+
+        drawn.append(PreDrawn(so_far))
+
     try:
         # the figures' imports (matplotlib) while the planner waits for its helper
         prefetch = None if args.no_figures else (lambda: __import__("tools.figures"))
         mission = plan_mission(scenario, arch=args.arch or "cpu", refine=not args.no_refine,
-                               progress=progress, while_waiting=prefetch)
+                               progress=progress, while_waiting=prefetch,
+                               while_refining=None if args.no_figures else predraw)
         if window is not None:  # path.json's "departure_window" (engine.documents)
             mission.departure_window = window
         # the final check: no infeasible path is handed out (issue 10, item 1)
@@ -361,8 +369,11 @@ def run_plan(args) -> int:
         files = plan_cli.write_mission(mission, out_dir, figures=not args.no_figures,
                                        checks=checks, allow_infeasible=args.allow_infeasible,
                                        formats=requested, progress=progress,
-                                       departure=getattr(mission.world, "depart", None))
+                                       departure=getattr(mission.world, "depart", None),
+                                       drawn=drawn[0] if drawn else None)
     finally:
+        for job in drawn:
+            job.close()
         finish()
     if not args.quiet:
         for line in plan_cli.summary_lines(mission):
