@@ -675,6 +675,19 @@ def _draw(mission, names, out_dir):
         _save(FIGURES[name](mission), os.path.join(out_dir, name))
 
 
+def _default_signals() -> None:
+    """In a forked child: SIGINT and SIGTERM end it (not the parent's handlers)."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+
+
+def _draw_in_child(mission, names, out_dir):
+    _default_signals()
+    _draw(mission, names, out_dir)
+
+
 def _png_bytes(mission, name) -> bytes:
     import io
 
@@ -717,11 +730,16 @@ class PreDrawn:
 
     @staticmethod
     def _child(mission, names, ours, conn):
+        _default_signals()
         ours.close()
         try:
-            conn.send({name: _png_bytes(mission, name) for name in names})
-        except BaseException as exc:  # noqa: BLE001 - said in the parent
-            conn.send(f"{type(exc).__name__}: {exc}")
+            got = {name: _png_bytes(mission, name) for name in names}
+        except Exception as exc:  # noqa: BLE001 - said in the parent
+            got = f"{type(exc).__name__}: {exc}"
+        try:
+            conn.send(got)
+        except OSError:
+            pass  # the parent has gone on without them
         finally:
             conn.close()
 
@@ -731,14 +749,17 @@ class PreDrawn:
                 got = self.conn.recv()
             except EOFError:
                 got = f"the drawing process ended (exit {self.process.exitcode})"
+            self._got = got if isinstance(got, dict) else {}
             self.close()
             if not isinstance(got, dict):
                 raise RuntimeError(f"drawing figures {list(self.names)} failed: {got}")
-            self._got = got
         return self._got
 
     def close(self) -> None:
+        """End the child: it is done once collected, else no longer wanted."""
         if self.process is not None:
+            if self._got is None:
+                self.process.kill()
             self.conn.close()
             self.process.join(timeout=5)
             if self.process.is_alive():
@@ -770,7 +791,8 @@ class FigureJob:
                                                 "fig4_3d.png")] or todo[::2])
             self.ours = [n for n in todo if n not in theirs]
             self.theirs = theirs
-            self.child = ctx.Process(target=_draw, args=(mission, theirs, out_dir), daemon=True,
+            self.child = ctx.Process(target=_draw_in_child, args=(mission, theirs, out_dir),
+                                     daemon=True,
                                      name="auv-plan-figures")
             self.child.start()
         else:
