@@ -359,21 +359,33 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
 
 
 def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
-                      step_m: float = DENSE_STEP_M, free=None) -> float:
+                      step_m: float = DENSE_STEP_M, free=None, sampled=None) -> float:
     """How far the least-squares spline fit of ``n_free`` free control points strays from
     a route: the horizontal Hausdorff distance (m) between the route and the fitted
-    curve, both sampled every ``step_m``. ``free``: the fit, if already made."""
+    curve, both sampled every ``step_m``. ``free``: the fit, if already made;
+    ``sampled``: the route's :func:`route_samples` for ``step_m``, if already made."""
     from scipy.spatial import cKDTree
 
     route = np.asarray(route, dtype=float)
     if free is None:
         free = fit_free_ctrl(route, start, goal, int(n_free), order)
     curve = dense_samples(control_polygon(start, goal, free), order, step_m)[:, :2]
+    pts, tree = route_samples(route, step_m) if sampled is None else sampled
+    return float(max(cKDTree(curve).query(pts)[0].max(), tree.query(curve)[0].max()))
+
+
+def route_samples(route, step_m: float = DENSE_STEP_M):
+    """The route (M, 3) sampled every ``step_m`` along its horizontal length, (Q, 2),
+    and a ``scipy.spatial.cKDTree`` of those points: what :func:`route_deviation_m`
+    measures a fit against (made once for the several fits of :func:`fit_route`)."""
+    from scipy.spatial import cKDTree
+
+    route = np.asarray(route, dtype=float)
     seg = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     q = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step_m)) + 1, 2))
     pts = np.stack([np.interp(q, s, route[:, 0]), np.interp(q, s, route[:, 1])], axis=1)
-    return float(max(cKDTree(curve).query(pts)[0].max(), cKDTree(pts).query(curve)[0].max()))
+    return pts, cKDTree(pts)
 
 
 def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
@@ -398,11 +410,13 @@ def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
         n_max = max_control_points(route, tol_m, n_min)
     n_max = max(int(n_max), n_min)
     tried = {}
+    sampled = route_samples(route)
 
     def dev(n):
         if n not in tried:
             free = fit_free_ctrl(route, start, goal, n, order)
-            tried[n] = (route_deviation_m(route, start, goal, n, order, free=free), free)
+            tried[n] = (route_deviation_m(route, start, goal, n, order, free=free,
+                                          sampled=sampled), free)
         return tried[n][0]
 
     lo, hi = n_min, n_min
