@@ -189,10 +189,10 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
             wait for the helper (e.g. importing what the caller needs next).
         while_refining: optional callable run once after the last goal's DE, before the
             refinement's results are waited for (without refinement: before the final
-            evaluation), with the mission so far: a :class:`MissionResult` with its
-            scenario, world and resolved content but no goals yet (e.g. to start drawing
-            what shows no path). It must not keep this process busy long (start a
-            process); what it returns is ignored.
+            evaluation), with the mission as DE planned it: a :class:`MissionResult`
+            whose goals hold DE's paths (source "de"), before any refinement (e.g. to
+            start drawing what the refinement does not change). It must not keep this
+            process busy long (start a process); what it returns is ignored.
 
     Returns:
         :class:`MissionResult`; the same scenario (seeds included) gives the same paths.
@@ -281,7 +281,11 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
     result = MissionResult(scenario=scenario, world=world, resolved=resolved.to_dict(),
                            timings_s=stages.timings, backend=backend)
     if while_refining is not None:
-        while_refining(result)
+        so_far = MissionResult(scenario=scenario, world=world, resolved=result.resolved,
+                               timings_s=dict(stages.timings), backend=backend)
+        so_far.goals = [_goal_result(world, k, goal, ref, plan, None) for k, (goal, ref, plan)
+                        in enumerate(zip(goals, references, plans), start=1)]
+        while_refining(so_far)
     refined = refiner.results(stages) if refine else [None] * len(plans)
     result.goals = stages.run("evaluate", "evaluate", lambda: [
         _goal_result(world, k, goal, ref, plan, ref_res)

@@ -66,6 +66,31 @@ def test_write_figures_writes_every_png(mission, tmp_path):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, n
 
 
+def test_figures_drawn_ahead_are_the_figures_drawn_at_the_end(mission, tmp_path):
+    """PreDrawn (a forked child, into memory) gives the same PNG bytes as drawing them
+    here, and write_figures with them writes the same files as without."""
+    ahead = figures.PreDrawn(mission)
+    got = ahead.collect()
+    assert sorted(got) == sorted(figures.BEFORE_REFINEMENT)
+    for name, png in got.items():
+        assert png == figures._png_bytes(mission, name), name
+    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
+    plain.mkdir()
+    with_ahead.mkdir()
+    names = figures.write_figures(mission, plain)
+    assert figures.write_figures(mission, with_ahead, drawn=ahead) == names
+    for n in names:
+        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+
+
+def test_figures_drawn_ahead_and_not_wanted_end_quietly(mission, capfd):
+    ahead = figures.PreDrawn(mission)
+    process = ahead.process
+    ahead.close()  # before collecting: the run stopped (an error, a signal)
+    assert ahead.process is None and not process.is_alive()
+    assert "Traceback" not in capfd.readouterr().err
+
+
 def test_graticule_labels_are_degrees_minutes_at_their_latlon(mission, close_all):
     fig = figures.draw_current(mission)
     ax = fig.axes[0]

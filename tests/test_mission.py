@@ -93,13 +93,29 @@ def test_a_helper_process_gives_the_same_mission(mission_and_events):
     serial, serial_events = mission_and_events
     events = []
     waited = []
+    so_far = []
     two = plan_mission(parse_scenario(SCENARIO, ROOT), progress=events.append, workers=2,
-                       while_waiting=lambda: waited.append(1))
+                       while_waiting=lambda: waited.append(1), while_refining=so_far.append)
     assert waited == [1]
     for a, b in zip(serial.goals, two.goals):
         np.testing.assert_array_equal(a.xyz, b.xyz)
         np.testing.assert_array_equal(a.plan.ctrl, b.plan.ctrl)
         assert a.source == b.source and a.travel_time_s == b.travel_time_s
+        # the alternatives' routes (searched in the helper with two goals) are the same
+        alts_a, alts_b = (g.reference.stats["alternatives"] for g in (a, b))
+        assert len(alts_a) == len(alts_b)
+        for p, q in zip(alts_a, alts_b):
+            np.testing.assert_array_equal(p, q)
+        assert (a.reference.stats["alternative_times_s"]
+                == b.reference.stats["alternative_times_s"])
+    # while_refining: once, with the mission as DE planned it (DE's paths, its results)
+    assert len(so_far) == 1
+    (before,) = so_far
+    assert [g.index for g in before.goals] == [g.index for g in two.goals]
+    for g, final in zip(before.goals, two.goals):
+        assert g.source == "de" and g.refine is None and g.de is final.de
+        np.testing.assert_array_equal(g.de_xyz, final.de_xyz)
+        assert g.travel_time_s == pytest.approx(final.plan.evaluation.time_s, rel=1e-6)
     assert sorted((e.stage, e.goal) for e in events if e.finished) == sorted(
         (e.stage, e.goal) for e in serial_events if e.finished)
     assert set(two.timings_s) == set(serial.timings_s)

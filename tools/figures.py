@@ -665,9 +665,10 @@ def draw_departures(mission):
     return fig
 
 
-BEFORE_PATHS = ("fig1_chart.png",)
-"""The figures that show no goal's result (the chart, its grid and clearance): they can be
-drawn (:class:`PreDrawn`) while the paths are still being planned."""
+BEFORE_REFINEMENT = ("fig1_chart.png", "fig5_convergence.png")
+"""The figures that the refinement does not change (the chart, its grid and clearance; the
+DE's convergence against the reference route): they can be drawn (:class:`PreDrawn`) from
+the mission as DE planned it while the refinement runs."""
 
 
 def _draw(mission, names, out_dir):
@@ -706,14 +707,15 @@ class PreDrawn:
     """Figures drawn ahead, in a forked child, into memory (no file is written until
     :class:`FigureJob` writes them into the output folder).
 
-    ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_PATHS`:
-    ``world`` and ``scenario``, no goals). Without fork nothing is drawn ahead (the
+    ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_REFINEMENT`:
+    ``world``, ``scenario`` and per goal ``de`` and ``reference``: the mission before its
+    refinement will do). Without fork nothing is drawn ahead (the
     figures are then drawn with the others). :meth:`collect` returns {name: PNG bytes}
     and raises RuntimeError if the child failed; :meth:`close` ends a child not
     collected.
     """
 
-    def __init__(self, mission, names=BEFORE_PATHS):
+    def __init__(self, mission, names=BEFORE_REFINEMENT):
         self.names = tuple(names)
         self.process = self.conn = None
         self._got = None

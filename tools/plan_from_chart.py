@@ -346,7 +346,7 @@ def run_plan(args) -> int:
     progress, finish = plan_cli.make_progress(quiet=args.quiet, verbose=args.verbose,
                                               n_goals=len(scenario.goals),
                                               n_generations=scenario.planner.iterations)
-    drawn = []  # the figures that show no path, drawn while the refinement runs
+    drawn = []  # the figures the refinement does not change, drawn while it runs
 
     def predraw(so_far):
         from tools.figures import PreDrawn
