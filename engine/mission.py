@@ -12,10 +12,14 @@ cache), "reference" (one graph search for every goal), "de" (per goal, per gener
 
 Independent work overlaps (``workers=2``, the default on a machine with two or more
 CPUs): a helper process loads the chart and builds the world while this one starts
-Taichi and readies the kernel, then builds the refinement's program while this one runs
-the reference planner and DE, and refines each goal as its DE plan arrives. (Threads
-would not overlap: Taichi and CasADi hold the interpreter lock while they compile.) With
-``workers=1`` everything runs here, one stage after the other, with the same results.
+Taichi and readies the kernel; with several goals it searches each goal's alternative
+routes while this one runs the main search of them all (the same routes as one process
+finds); it builds the refinement's program while this one runs DE, and refines each goal
+as its DE plan arrives. (Threads would not overlap: Taichi and CasADi hold the
+interpreter lock while they compile.) With ``workers=1`` everything runs here, one stage
+after the other, with the same results. ``timings_s`` holds each stage's wall-clock
+seconds where it ran ("reference": this process's search and its wait for goal 1's
+alternatives), so with a helper their sum exceeds the wall time.
 """
 
 from __future__ import annotations
