@@ -234,6 +234,7 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
         # the helper loads the chart and builds the world while Taichi starts here
         backend, how = stages.run("kernel", "kernel", lambda: _kernel_stage(arch, None),
                                   note=lambda r: r[1])
+        _import_ahead()
         if while_waiting is not None:
             while_waiting()
         grid, resolved, world = helper.world(stages)
@@ -296,6 +297,18 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
         for k, (goal, ref, plan, ref_res) in enumerate(zip(goals, references, plans, refined),
                                                       start=1)])
     return result
+
+
+def _import_ahead() -> None:
+    """Import what the reference planner and DE need here (SciPy's graph, image and
+    spatial modules among them: ~0.8 s) while the helper still loads the chart, not at
+    the start of those stages."""
+    import scipy.spatial  # noqa: F401 - the seeds' fit (engine.planner.route_deviation_m)
+
+    import engine.evaluate  # noqa: F401
+    import engine.fitness  # noqa: F401
+    import engine.planner  # noqa: F401
+    import engine.reference  # noqa: F401
 
 
 def _grid_note(g) -> str:
