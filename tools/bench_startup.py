@@ -14,7 +14,8 @@ Each round runs, one after the other in fresh subprocesses:
   before/after ratio in the same run.
 
 Ratios are medians of the per-round ratios against the floor of the same round (the
-machine is shared; the load average is printed). Usage::
+machine is shared; the load average is printed); the medians of the warm runs' stage
+times (path.json ``timings_s``) follow the table. Usage::
 
     python -m tools.bench_startup [--rounds 3] [--also DIR]
 """
@@ -22,6 +23,7 @@ machine is shared; the load average is printed). Usage::
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import statistics
@@ -50,12 +52,26 @@ def _timed(cmd, cwd, env) -> float:
     return dt
 
 
-def _run(checkout: Path, out: Path, cache: Path) -> float:
+def _run(checkout: Path, out: Path, cache: Path, stages: list | None = None) -> float:
+    """One default run of ``checkout`` into ``out``: its wall time; ``stages``: gets
+    the run's path.json ``timings_s`` appended."""
     env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=str(cache))
     env.pop("PYTHONPATH", None)
     shutil.rmtree(out, ignore_errors=True)
-    return _timed([sys.executable, "tools/plan_from_chart.py", "--out", str(out), "-q"],
-                  checkout, env)
+    dt = _timed([sys.executable, "tools/plan_from_chart.py", "--out", str(out), "-q"],
+                checkout, env)
+    if stages is not None:
+        with open(out / "path.json") as fh:
+            stages.append(json.load(fh).get("timings_s", {}))
+    return dt
+
+
+def _stage_line(name: str, timings: list) -> str:
+    """Median seconds per stage over the runs (path.json timings_s: where each stage ran,
+    overlapping stages both counted)."""
+    keys = [k for k in timings[0] if all(k in t for t in timings)] if timings else []
+    return f"{name}: " + ", ".join(
+        f"{k} {statistics.median(t[k] for t in timings):.2f}" for k in keys)
 
 
 def main(argv=None) -> int:
@@ -74,15 +90,17 @@ def main(argv=None) -> int:
         if args.also:
             _run(args.also, tmp / "out_other", other)
         rows = {"floor": [], "bare": [], "warm": [], "cold": [], "also": []}
+        stages = {"warm": [], "also": []}
         loads = []
         for r in range(args.rounds):
             loads.append(os.getloadavg()[0])
             rows["floor"].append(_timed([sys.executable, "-c", FLOOR_IMPORTS], tmp, env))
             rows["bare"].append(_timed([sys.executable, "-c", BARE_IMPORTS], tmp, env))
-            rows["warm"].append(_run(ROOT, tmp / "out", warm))
+            rows["warm"].append(_run(ROOT, tmp / "out", warm, stages["warm"]))
             rows["cold"].append(_run(ROOT, tmp / "out", tmp / f"cache_empty_{r}"))
             if args.also:
-                rows["also"].append(_run(args.also, tmp / "out_other", other))
+                rows["also"].append(_run(args.also, tmp / "out_other", other,
+                                         stages["also"]))
             print(f"round {r + 1}: floor {rows['floor'][-1]:.2f} s, warm {rows['warm'][-1]:.2f} s, "
                   f"first run {rows['cold'][-1]:.2f} s"
                   + (f", {args.also} warm {rows['also'][-1]:.2f} s" if args.also else "")
@@ -103,6 +121,12 @@ def main(argv=None) -> int:
     for name, key in table:
         runs = ", ".join(f"{x:.2f}" for x in rows[key])
         print(f"| {name} | {statistics.median(rows[key]):.2f} | {runs} | {ratio(key):.2f}x |")
+    print()
+    print("Stage times, median s (path.json timings_s of the warm runs; the stages in the "
+          "helper process overlap those here):")
+    print("- " + _stage_line("this checkout", stages["warm"]))
+    if args.also:
+        print("- " + _stage_line(str(args.also), stages["also"]))
     return 0
 
 
