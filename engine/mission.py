@@ -534,7 +534,8 @@ class _Helper:
         while True:
             k += 1
             got, routes = self._receive(stages, "alternatives")
-            assert got == k, (got, k)
+            if got != k:
+                raise HelperError(f"the helper sent goal {got}'s alternatives for goal {k}'s")
             yield routes
 
     def refiner(self, n_ctrl, n_samples, order, length_m) -> "_Helper":
