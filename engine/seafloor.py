@@ -75,19 +75,9 @@ class DepthLimitField:
         """The deepest allowed depth at (x, y), shape (..., 2) -> (...): bilinear between
         the cell centres, the edge value held outside (``OccupancyGrid.clearance_at``'s
         rule, to the same arithmetic)."""
-        xy = np.asarray(xy, dtype=float)
-        H, W = self.shape
-        res = self.meters_per_pixel
-        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
-        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), max(H - 2, 0))
-        j0 = np.minimum(np.floor(fj).astype(np.int64), max(W - 2, 0))
-        i1 = np.minimum(i0 + 1, H - 1)
-        j1 = np.minimum(j0 + 1, W - 1)
-        ti, tj = fi - i0, fj - j0
-        f = self.limit_north_up
-        return ((1 - ti) * (1 - tj) * f[i0, j0] + (1 - ti) * tj * f[i0, j1]
-                + ti * (1 - tj) * f[i1, j0] + ti * tj * f[i1, j1])
+        from maps.grid import cell_centre_bilinear
+
+        return cell_centre_bilinear(self.limit_north_up, self.meters_per_pixel, xy)
 
     def cell_limit_at(self, xy) -> np.ndarray:
         """The unfiltered limit of the cell holding (x, y) (clamped to the chart)."""

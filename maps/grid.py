@@ -355,20 +355,7 @@ class OccupancyGrid:
         Cell centres are the nodes; outside the outermost centres the edge value is held
         (clamped).
         """
-        xy = np.asarray(xy, dtype=float)
-        H, W = self.shape
-        res = self.meters_per_pixel
-        # continuous index along x (north, ascending) and y (east)
-        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
-        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), max(H - 2, 0))
-        j0 = np.minimum(np.floor(fj).astype(np.int64), max(W - 2, 0))
-        i1 = np.minimum(i0 + 1, H - 1)
-        j1 = np.minimum(j0 + 1, W - 1)
-        ti, tj = fi - i0, fj - j0
-        f = self.clearance_north_up
-        return ((1 - ti) * (1 - tj) * f[i0, j0] + (1 - ti) * tj * f[i0, j1]
-                + ti * (1 - tj) * f[i1, j0] + ti * tj * f[i1, j1])
+        return cell_centre_bilinear(self.clearance_north_up, self.meters_per_pixel, xy)
 
     @property
     def clearance_north_up(self) -> np.ndarray:
@@ -387,3 +374,24 @@ class OccupancyGrid:
         if self.georef is None:
             raise ValueError("chart is not georeferenced (no world file or GeoTIFF tags)")
         return self.georef.latlon_to_xy(latlon)
+
+
+def cell_centre_bilinear(f_north_up: np.ndarray, res: float, xy) -> np.ndarray:
+    """Bilinear interpolation at (x, y), shape (..., 2) -> (...), of a per-cell table
+    ``f_north_up`` (H, W) whose row i ascends north: node (i, j) at the cell centre
+    x = (i + 0.5) res, y = (j + 0.5) res (NED metres). Outside the outermost centres the
+    edge value is held (clamped). The one lookup behind ``OccupancyGrid.clearance_at`` and
+    the seafloor's ``DepthLimitField.at``."""
+    xy = np.asarray(xy, dtype=float)
+    H, W = f_north_up.shape
+    # continuous index along x (north, ascending) and y (east)
+    fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
+    fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
+    i0 = np.minimum(np.floor(fi).astype(np.int64), max(H - 2, 0))
+    j0 = np.minimum(np.floor(fj).astype(np.int64), max(W - 2, 0))
+    i1 = np.minimum(i0 + 1, H - 1)
+    j1 = np.minimum(j0 + 1, W - 1)
+    ti, tj = fi - i0, fj - j0
+    f = f_north_up
+    return ((1 - ti) * (1 - tj) * f[i0, j0] + (1 - ti) * tj * f[i0, j1]
+            + ti * (1 - tj) * f[i1, j0] + ti * tj * f[i1, j1])
