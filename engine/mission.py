@@ -272,8 +272,12 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
         references = stages.run("reference", "reference",
                                 lambda: _references(world, start, goals))
     if refine:
-        size = _program_size(world, start, goals, references, settings)
-        refiner = helper.refiner(*size) if helper is not None else _LocalRefiner(world, *size)
+        # the program's size needs the first goal's seeded control points (a spline fit of
+        # its reference route: ~1 s at 24 km), so the helper works it out itself
+        route, longest = references[0].xyz, max(float(r.length_m) for r in references)
+        refiner = (helper.refiner(start, goals[0], route, longest) if helper is not None
+                   else _LocalRefiner(world, *_program_size(world, start, goals[0], route,
+                                                            longest, settings)))
     plans = []
     for k, (goal, ref) in enumerate(zip(goals, references), start=1):
         if "alternatives" not in ref.stats:  # from the helper (a wait, if any, counted
@@ -384,26 +388,25 @@ def _attach_alternatives(ref, alternatives) -> None:
     ref.stats["alternative_times_s"] = list(times)
 
 
-def _program_size(world, start, goals, references, settings
+def _program_size(world, start, goal, route, longest, settings
                   ) -> tuple[int, int, int, float]:
     """The refinement for every goal: (control points, samples, spline order) of the
     whole-path program, and the longest reference route (m), which says whether the
     whole-path program or the windows (``refine.windowed.PathRefiner``) are built ahead.
     Control points: twice the knot spans of the first goal's DE spline (the count its
-    search will use, ``engine.planner.seeded_control_points``); samples: about one per
-    safety distance along the longest reference route (known before the search, so the
-    program can be built while it runs)."""
+    search will use, ``engine.planner.seeded_control_points`` of its reference ``route``
+    (N, 3) from ``start`` to ``goal``); samples: about one per safety distance along the
+    ``longest`` reference route (m; known before the search, so the program can be built
+    while it runs)."""
     from engine.planner import seeded_control_points
     from refine.nlp import default_n_ctrl, program_n_samples
 
     n_free = int(settings.control_points)
     if settings.seed_from_reference:
-        n_free, _ = seeded_control_points(world, start, goals[0], settings,
-                                          [references[0].xyz])
-    longest = max(float(r.length_m) for r in references)
+        n_free, _ = seeded_control_points(world, start, goal, settings, [route])
     return (default_n_ctrl(n_free + 2, settings.spline_order),
             program_n_samples(longest, world.vehicle.safety_distance_m),
-            int(settings.spline_order), longest)
+            int(settings.spline_order), float(longest))
 
 
 def _plan_goal(stages, world, start, goal, ref, settings, k):
@@ -538,8 +541,10 @@ class _Helper:
                 raise HelperError(f"the helper sent goal {got}'s alternatives for goal {k}'s")
             yield routes
 
-    def refiner(self, n_ctrl, n_samples, order, length_m) -> "_Helper":
-        self.conn.send(("refine", n_ctrl, n_samples, order, length_m))
+    def refiner(self, start, goal, route, longest) -> "_Helper":
+        """The helper sizes (:func:`_program_size`) and builds the refinement's program."""
+        self.conn.send(("refine", np.asarray(start, float), np.asarray(goal, float),
+                        np.asarray(route, float), float(longest)))
         self.n_submitted = 0
         return self
 
@@ -610,10 +615,11 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
                     conn.send(("alternatives", k,
                                _alternatives(planner, start, np.asarray(goal, float))))
             elif kind == "refine":
-                n_ctrl, n_samples, order, length_m = payload
                 from refine.windowed import PathRefiner
 
                 t0 = time.perf_counter()
+                n_ctrl, n_samples, order, length_m = _program_size(world, *payload,
+                                                                   scenario.planner)
                 refiner = PathRefiner(world, n_ctrl, n_samples, order=order)
                 refiner.build_for(length_m)
                 timings["refine"] = time.perf_counter() - t0
