@@ -21,10 +21,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 _SERIES_Q = 1.0e-8
+"""Below this q = r^2/d^2 the factor (1 - exp(-q))/q is taken from its series 1 - q/2."""
 
 LAMB_PEAK = 0.6382
 """A Lamb vortex's largest speed is 0.63817 G / (2 pi d) (at r = 1.1209 d): rounded up."""
-"""Below this q = r^2/d^2 the factor (1 - exp(-q))/q is taken from its series 1 - q/2."""
 
 
 @dataclass(frozen=True)

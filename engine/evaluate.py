@@ -233,11 +233,6 @@ def obstacle_intrusions(obstacles, xyz, t, static_radii=None) -> np.ndarray:
     return np.maximum(0.0, orad - dist)
 
 
-def world_seafloor(world):
-    """The world's seafloor depth limit (``engine.seafloor.DepthLimitField``) or None."""
-    return getattr(world, "seafloor", None)
-
-
 def evaluate_paths(world, xyz, *, stride: int = 1, static_radii=None) -> PathBatch:
     """Judge the polylines ``xyz`` (P, N, 3) (or one (N, 3)) in ``world``
     (engine.world.World): a :class:`PathBatch`.
@@ -287,8 +282,8 @@ def evaluate_paths(world, xyz, *, stride: int = 1, static_radii=None) -> PathBat
         "current": np.where(k["flyable"], 0.0, k["L"]),
     }
     # a per-sample upper bound replacing a row's: the seafloor's depth limit
-    upper = {} if world_seafloor(world) is None else {
-        "depth": world.seafloor.at(xyz[..., :2])}
+    floor = getattr(world, "seafloor", None)
+    upper = {} if floor is None else {"depth": floor.at(xyz[..., :2])}
     excess = {c.name: c.excess(quantity[c.name], veh, upper.get(c.name))
               for c in C.CONSTRAINTS}
     hits = np.zeros(xyz.shape[:2], dtype=bool)

@@ -939,6 +939,15 @@ def _parse_depart(ck: _Checker, value) -> str:
         ck.fail(f"depart {value!r} is not an ISO 8601 UTC time (e.g. 2026-12-16T06:00:00Z)")
 
 
+def _file_path(ck: _Checker, value, key: str, what: str, base_dir) -> Path:
+    """A data file named in the scenario: a non-empty string, relative to the scenario
+    file's folder unless absolute (``ck.fail`` names ``key`` and ``what`` otherwise)."""
+    if not isinstance(value, str) or not value.strip():
+        ck.fail(f"{key} must be the path of {what}, got {ck._show(value)}")
+    path = Path(value)
+    return path if path.is_absolute() else Path(base_dir) / path
+
+
 def _parse_bathymetry(ck: _Checker, b, base_dir) -> dict:
     """The "bathymetry" section (issue 12, docs/scenario.md): {"file": PATH (relative to
     the scenario file), "variable": NAME, "positive": "up" | "down"}."""
@@ -946,13 +955,8 @@ def _parse_bathymetry(ck: _Checker, b, base_dir) -> dict:
         ck.fail(f"bathymetry must be an object {{\"file\": PATH}} (a GEBCO-style NetCDF or "
                 f"a GeoTIFF seafloor), got {ck._show(b)}")
     ck.table(b, "bathymetry", ("file", "variable", "positive"))
-    f = b.get("file")
-    if not isinstance(f, str) or not f.strip():
-        ck.fail(f"bathymetry.file must be the path of a seafloor file (GEBCO-style NetCDF or "
-                f"GeoTIFF, relative to the scenario file), got {ck._show(f)}")
-    path = Path(f)
-    if not path.is_absolute():
-        path = Path(base_dir) / path
+    path = _file_path(ck, b.get("file"), "bathymetry.file", "a seafloor file (GEBCO-style "
+                      "NetCDF or GeoTIFF, relative to the scenario file)", base_dir)
     variable = b.get("variable")
     if variable is not None and (not isinstance(variable, str) or not variable):
         ck.fail(f"bathymetry.variable must be the file's variable name, got "
@@ -966,13 +970,8 @@ def _parse_bathymetry(ck: _Checker, b, base_dir) -> dict:
 
 def _parse_current_file(ck: _Checker, c, base_dir) -> dict:
     """The forecast-file form of the current section (issue 12, docs/scenario.md)."""
-    f = c["file"]
-    if not isinstance(f, str) or not f.strip():
-        ck.fail(f"current.file must be the path of a NetCDF forecast (relative to the "
-                f"scenario file), got {ck._show(f)}")
-    path = Path(f)
-    if not path.is_absolute():
-        path = Path(base_dir) / path
+    path = _file_path(ck, c["file"], "current.file", "a NetCDF forecast (relative to the "
+                      "scenario file)", base_dir)
     variables = c.get("variables")
     if variables is not None:
         if (not isinstance(variables, dict) or set(variables) != {"east", "north"}
@@ -1377,10 +1376,7 @@ def check_seafloor_endpoints(floor, start, goals, labels, vehicle) -> None:
         p = np.asarray(p, dtype=float)
         lim = float(floor.at(p[:2]))
         if p[2] > lim + 1e-9:
-            H, W = floor.shape
-            res = floor.meters_per_pixel
-            r = min(max(int(np.floor(H - p[0] / res)), 0), H - 1)
-            c = min(max(int(np.floor(p[1] / res)), 0), W - 1)
+            r, c = (int(v) for v in floor.cell_rc(p[:2]))
             sea = float(floor.seafloor_m[r, c])
             shown = "[" + ", ".join(f"{v:g}" for v in p) + "]"
             if sea - floor.bottom_clearance_m < vehicle.depth_min_m:

@@ -4,8 +4,9 @@ A bathymetry file (``ocean.read_bathymetry``) gives the seafloor depth at each c
 cell's centre and corners. From it :func:`seafloor_limits` makes
 
 * the per-cell limit ``min(depth_max, seafloor - bottom_clearance)``, the seafloor taken
-  as the shallowest of the cell's centre and four corners (the file's bilinear surface
-  over a cell is lowest at a corner when the file is coarser than the chart);
+  as the shallowest point of the file's bilinear surface over the cell: its corners, where
+  its edges cross the file's grid lines and the file's nodes inside it
+  (:func:`surface_cell_min`, :func:`cell_seafloor`);
 * a 3 x 3 minimum filter of that (:class:`DepthLimitField`'s nodes): the limit is then
   interpolated bilinearly between cell centres, like the clearance, and a point's
   bilinear stencil (the four centres around it) lies within the 3 x 3 neighbourhood of
@@ -40,8 +41,8 @@ class DepthLimitField:
         meters_per_pixel: the chart's cell size.
         cell_limit_m: (H, W) the unfiltered per-cell limit, rows north to south (as
             ``grid.free``): min(depth_max, shallowest seafloor of the cell - clearance).
-        seafloor_m: (H, W) the shallowest seafloor depth of each cell (centre and corners),
-            rows north to south.
+        seafloor_m: (H, W) the shallowest seafloor depth of each cell (of the file's
+            surface over it), rows north to south.
         bottom_clearance_m: the clearance kept above the seafloor.
         source: what path.json records about the file (a dict).
     """
@@ -79,14 +80,20 @@ class DepthLimitField:
 
         return cell_centre_bilinear(self.limit_north_up, self.meters_per_pixel, xy)
 
+    def cell_rc(self, xy) -> np.ndarray:
+        """(..., 2) integer (row, col) of the cell holding (x, y), clamped to the chart
+        (rows north to south, as ``cell_limit_m`` and ``seafloor_m``)."""
+        from maps.grid import cell_index
+
+        H, W = self.cell_limit_m.shape
+        rc = cell_index(xy, H, self.meters_per_pixel)
+        return np.stack([np.clip(rc[..., 0], 0, H - 1), np.clip(rc[..., 1], 0, W - 1)],
+                        axis=-1)
+
     def cell_limit_at(self, xy) -> np.ndarray:
         """The unfiltered limit of the cell holding (x, y) (clamped to the chart)."""
-        xy = np.asarray(xy, dtype=float)
-        H, W = self.cell_limit_m.shape
-        res = self.meters_per_pixel
-        r = np.clip(np.floor(H - xy[..., 0] / res).astype(np.int64), 0, H - 1)
-        c = np.clip(np.floor(xy[..., 1] / res).astype(np.int64), 0, W - 1)
-        return self.cell_limit_m[r, c]
+        rc = self.cell_rc(xy)
+        return self.cell_limit_m[rc[..., 0], rc[..., 1]]
 
 
 def cell_seafloor(centre_m, corner_m=None, node_rc=None, node_m=None) -> np.ndarray:

@@ -60,15 +60,6 @@ class World:
     depart: str | None = None
     seafloor: "object" = None  # engine.seafloor.DepthLimitField or None
 
-    def depth_limit_at(self, xy):
-        """The deepest allowed depth at (x, y) (..., 2) -> (...): the seafloor's limit, or
-        ``vehicle.depth_max_m`` without a bathymetry."""
-        import numpy as np
-
-        if self.seafloor is None:
-            return np.full(np.shape(xy)[:-1], float(self.vehicle.depth_max_m))
-        return self.seafloor.at(xy)
-
 
 @dataclass(frozen=True)
 class PlannerSettings:

@@ -327,12 +327,7 @@ class OccupancyGrid:
 
         Points outside the chart give indices outside [0, H) x [0, W); see :meth:`contains`.
         """
-        xy = np.asarray(xy, dtype=float)
-        H = self.shape[0]
-        res = self.meters_per_pixel
-        r = np.floor(H - xy[..., 0] / res).astype(np.int64)
-        c = np.floor(xy[..., 1] / res).astype(np.int64)
-        return np.stack([r, c], axis=-1)
+        return cell_index(xy, self.shape[0], self.meters_per_pixel)
 
     def contains(self, xy) -> np.ndarray:
         """True where (x, y) lies on the chart (closed extent)."""
@@ -375,6 +370,16 @@ class OccupancyGrid:
             raise ValueError("chart is not georeferenced (no world file or GeoTIFF tags)")
         return self.georef.latlon_to_xy(latlon)
 
+
+def cell_index(xy, n_rows: int, res: float) -> np.ndarray:
+    """NED (x, y), shape (..., 2), to the integer (row, col) of the cell holding it on a
+    chart of ``n_rows`` rows of ``res`` m (rows north to south); outside the chart the
+    indices fall outside it. ``OccupancyGrid.xy_to_rc`` and the seafloor's per-cell
+    tables use this."""
+    xy = np.asarray(xy, dtype=float)
+    r = np.floor(n_rows - xy[..., 0] / res).astype(np.int64)
+    c = np.floor(xy[..., 1] / res).astype(np.int64)
+    return np.stack([r, c], axis=-1)
 
 def cell_centre_bilinear(f_north_up: np.ndarray, res: float, xy) -> np.ndarray:
     """Bilinear interpolation at (x, y), shape (..., 2) -> (...), of a per-cell table
