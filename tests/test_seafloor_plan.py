@@ -166,20 +166,15 @@ def test_a_start_below_the_seafloor_is_bad_input(tmp_path):
 
 # --- the front door ---------------------------------------------------------------------
 ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
-CHART = ROOT / "maps" / "charts" / "benoits_cove.png"
 SAMPLE = ROOT / "ocean" / "data" / "benoits_cove_bathymetry.nc"
-SMALL = {"population": 16, "iterations": 6, "control_points": 4, "seed": 1}
 
 
 def _chart_scenario(tmp_path, **over):
-    import json
+    """test_ocean_cli's small scenario on the bundled chart, its goal at 12 m (the sample
+    seafloor allows 12.7 m there)."""
+    from test_ocean_cli import _scenario
 
-    sc = {"chart": {"image": str(CHART)}, "start": [2095.0, 305.0, 10.0],
-          "goals": [[2245.0, 1605.0, 12.0]], "planner": dict(SMALL)}
-    sc.update(over)
-    p = tmp_path / "scenario.json"
-    p.write_text(json.dumps(sc))
-    return p
+    return _scenario(tmp_path, **{"goals": [[2245.0, 1605.0, 12.0]], **over})
 
 
 def test_front_door_with_a_bathymetry_file(tmp_path, capsys, taichi_arch):
