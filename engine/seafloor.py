@@ -123,17 +123,10 @@ def cell_seafloor(centre_m, corner_m=None, node_rc=None, node_m=None) -> np.ndar
 
 def _bilinear(v: np.ndarray, fi, fj) -> np.ndarray:
     """Bilinear value of the node table ``v`` (n1, n2) at fractional indices (fi, fj),
-    clamped to the table (``ocean.regrid.HorizontalCut.interpolate``'s arithmetic)."""
-    n1, n2 = v.shape
-    fi = np.clip(fi, 0.0, n1 - 1.0)
-    fj = np.clip(fj, 0.0, n2 - 1.0)
-    i0 = np.minimum(np.floor(fi).astype(np.int64), max(n1 - 2, 0))
-    j0 = np.minimum(np.floor(fj).astype(np.int64), max(n2 - 2, 0))
-    i1, j1 = np.minimum(i0 + 1, n1 - 1), np.minimum(j0 + 1, n2 - 1)
-    ti, tj = fi - i0, fj - j0
-    south = v[i0, j0] + tj * (v[i0, j1] - v[i0, j0])
-    north = v[i1, j0] + tj * (v[i1, j1] - v[i1, j0])
-    return south + ti * (north - south)
+    clamped to the table: the reader's arithmetic (``ocean.regrid.node_bilinear``)."""
+    from ocean.regrid import node_bilinear
+
+    return node_bilinear(v, fi, fj)
 
 
 def _edge_min(v, a0, b0, a1, b1, e0, e1) -> np.ndarray:

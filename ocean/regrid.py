@@ -155,16 +155,25 @@ class HorizontalCut:
 
     def interpolate(self, values) -> np.ndarray:
         """Bilinear in (lat, lon) at the chart points: (..., nlat, nlon) -> (..., n_points)."""
-        nlat, nlon = self.lat.size, self.lon.size
-        i0 = np.minimum(np.floor(self.fi).astype(np.int64), nlat - 2)
-        j0 = np.minimum(np.floor(self.fj).astype(np.int64), nlon - 2)
-        ti, tj = self.fi - i0, self.fj - j0
-        v = np.asarray(values, dtype=np.float64)
-        # nested lerps a + t (b - a): the same bilinear value, and exact where the four
-        # nodes are equal (a uniform file reads back bit for bit)
-        south = v[..., i0, j0] + tj * (v[..., i0, j0 + 1] - v[..., i0, j0])
-        north = v[..., i0 + 1, j0] + tj * (v[..., i0 + 1, j0 + 1] - v[..., i0 + 1, j0])
-        return south + ti * (north - south)
+        return node_bilinear(values, self.fi, self.fj)
+
+
+def node_bilinear(values, fi, fj) -> np.ndarray:
+    """Bilinear value of a node table ``values`` (..., n1, n2) at fractional node indices
+    (``fi``, ``fj``), clamped to the table: (...,) + fi.shape. Nested lerps a + t (b - a):
+    the same bilinear value, and exact where the four nodes are equal (a uniform file reads
+    back bit for bit)."""
+    v = np.asarray(values, dtype=np.float64)
+    n1, n2 = v.shape[-2:]
+    fi = np.clip(np.asarray(fi, dtype=float), 0.0, n1 - 1.0)
+    fj = np.clip(np.asarray(fj, dtype=float), 0.0, n2 - 1.0)
+    i0 = np.minimum(np.floor(fi).astype(np.int64), max(n1 - 2, 0))
+    j0 = np.minimum(np.floor(fj).astype(np.int64), max(n2 - 2, 0))
+    i1, j1 = np.minimum(i0 + 1, n1 - 1), np.minimum(j0 + 1, n2 - 1)
+    ti, tj = fi - i0, fj - j0
+    south = v[..., i0, j0] + tj * (v[..., i0, j1] - v[..., i0, j0])
+    north = v[..., i1, j0] + tj * (v[..., i1, j1] - v[..., i1, j0])
+    return south + ti * (north - south)
 
 
 def _index_for(orig: np.ndarray):
