@@ -200,6 +200,19 @@ def spline_at(u, ctrl, order: int = 4) -> np.ndarray:
     return out
 
 
+def spline_at_fast(u, ctrl, order: int = 4) -> np.ndarray:
+    """:func:`spline_at` by SciPy's compiled evaluator (``scipy.interpolate.BSpline`` on
+    the same clamped knots): the same points to rounding (~1e-15 relative, not bit for
+    bit), several times faster on long curves. For measurements whose value is only
+    compared (a fit's deviation from its route), not for the path itself."""
+    from scipy.interpolate import BSpline
+
+    ctrl = np.asarray(ctrl, dtype=float)
+    u = np.atleast_1d(np.asarray(u, dtype=float))
+    k = effective_order(ctrl.shape[0], order)
+    return BSpline(clamped_knots(ctrl.shape[0], order), ctrl, k - 1, extrapolate=False)(u)
+
+
 def _least_squares_free(u, target, start, goal, n_ctrl: int, order: int) -> np.ndarray:
     """The free control points (n_ctrl - 2, 3) minimising sum |B(u) ctrl - target|^2 with
     the end points fixed: the banded normal equations (a ridge of 1e-12 of their scale

@@ -307,6 +307,7 @@ def _import_ahead() -> None:
     """Import what the reference planner and DE need here (SciPy's graph, image and
     spatial modules among them: ~0.8 s) while the helper still loads the chart, not at
     the start of those stages."""
+    import scipy.interpolate  # noqa: F401 - the fit's deviation (engine.bspline.spline_at_fast)
     import scipy.spatial  # noqa: F401 - the seeds' fit (engine.planner.route_deviation_m)
 
     import engine.evaluate  # noqa: F401

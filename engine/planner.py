@@ -43,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from engine.bspline import (basis_at, clamped_basis, control_polygon, effective_order, fit_free_ctrl,
-                            n_samples_for, spline_at, spline_samples)
+                            n_samples_for, spline_at, spline_at_fast, spline_samples)
 from engine.de import DEResult, minimize_de
 from engine.fitness import TaichiFitness, draw_static_radii
 from engine.safety import check_endpoints
@@ -335,7 +335,8 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
     return fit
 
 
-def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
+def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M, *,
+                  evaluate: Callable | None = None) -> np.ndarray:
     """The spline of ``ctrl`` sampled at (nearly) equal arc length, no gap above
     ``step_m``: (M, 3), the end points included.
 
@@ -343,18 +344,23 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
     search), down to centimetres apart; a waypoint list of such legs turns millimetre
     rounding (an export's lat/lon) into degrees of heading, and the yaw-rate check fails on
     what is a smooth path. So the arc length is tabulated on a parameter-uniform sampling
-    four times finer than the control polygon needs and the samples are placed by it."""
+    four times finer than the control polygon needs and the samples are placed by it.
+
+    ``evaluate(u, ctrl, order) -> (m, 3)``: the spline evaluator (default
+    ``engine.bspline.spline_at``; :func:`route_deviation_m` passes SciPy's, the same
+    points to ~1e-12 m, several times faster)."""
+    spline_at_ = spline_at if evaluate is None else evaluate
     ctrl = np.asarray(ctrl, float)
     poly = np.linalg.norm(np.diff(ctrl, axis=0), axis=1).sum()  # >= the curve's length
     n_fine = max(4 * int(np.ceil(poly / step_m)) + 1, 2)
     u = np.linspace(0.0, 1.0, n_fine)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(
-        np.diff(spline_at(u, ctrl, order), axis=0), axis=1))])
+        np.diff(spline_at_(u, ctrl, order), axis=0), axis=1))])
     if arc[-1] <= 0.0:
-        return spline_at(np.array([0.0, 1.0]), ctrl, order)
+        return spline_at_(np.array([0.0, 1.0]), ctrl, order)
     n = max(int(np.ceil(arc[-1] / (0.95 * step_m))), 1) + 1
     for _ in range(6):
-        xyz = spline_at(np.interp(np.linspace(0.0, arc[-1], n), arc, u), ctrl, order)
+        xyz = spline_at_(np.interp(np.linspace(0.0, arc[-1], n), arc, u), ctrl, order)
         gap = np.linalg.norm(np.diff(xyz, axis=0), axis=1).max()
         if gap <= step_m:
             return xyz
@@ -363,19 +369,30 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
 
 
 def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
-                      step_m: float = DENSE_STEP_M, free=None, sampled=None) -> float:
+                      step_m: float = DENSE_STEP_M, free=None, sampled=None,
+                      bound: float | None = None) -> float:
     """How far the least-squares spline fit of ``n_free`` free control points strays from
     a route: the horizontal Hausdorff distance (m) between the route and the fitted
     curve, both sampled every ``step_m``. ``free``: the fit, if already made;
-    ``sampled``: the route's :func:`route_samples` for ``step_m``, if already made."""
+    ``sampled``: the route's :func:`route_samples` for ``step_m``, if already made.
+
+    ``bound``: where some point of the curve is further than ``bound`` from the route,
+    the furthest such distance is returned without the other direction (a lower bound
+    of the deviation, above ``bound``: enough to tell that the fit is not within it).
+    The curve is sampled with :func:`engine.bspline.spline_at_fast` (SciPy's evaluator:
+    the same points to ~1e-12 m)."""
     from scipy.spatial import cKDTree
 
     route = np.asarray(route, dtype=float)
     if free is None:
         free = fit_free_ctrl(route, start, goal, int(n_free), order)
-    curve = dense_samples(control_polygon(start, goal, free), order, step_m)[:, :2]
+    curve = dense_samples(control_polygon(start, goal, free), order, step_m,
+                          evaluate=spline_at_fast)[:, :2]
     pts, tree = route_samples(route, step_m) if sampled is None else sampled
-    return float(max(cKDTree(curve).query(pts)[0].max(), tree.query(curve)[0].max()))
+    off = float(tree.query(curve)[0].max())  # curve -> route: the route's tree is made
+    if bound is not None and off > bound:
+        return off
+    return float(max(cKDTree(curve).query(pts)[0].max(), off))
 
 
 def route_samples(route, step_m: float = DENSE_STEP_M):
@@ -413,14 +430,14 @@ def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
     if n_max is None:
         n_max = max_control_points(route, tol_m, n_min)
     n_max = max(int(n_max), n_min)
-    tried = {}
+    tried = {}  # n -> (deviation, or a lower bound of it above tol_m; the fit)
     sampled = route_samples(route)
 
-    def dev(n):
+    def dev(n):  # only compared with tol_m, so a fit found outside it stops there
         if n not in tried:
             free = fit_free_ctrl(route, start, goal, n, order)
             tried[n] = (route_deviation_m(route, start, goal, n, order, free=free,
-                                          sampled=sampled), free)
+                                          sampled=sampled, bound=tol_m), free)
         return tried[n][0]
 
     lo, hi = n_min, n_min
@@ -434,8 +451,9 @@ def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
             else:
                 lo = mid
         n = lo if dev(lo) <= tol_m else hi
-    else:
-        n = min(tried, key=lambda m: tried[m][0])
+    else:  # none within tol_m: the closest, by its whole deviation
+        n = min(tried, key=lambda m: route_deviation_m(route, start, goal, m, order,
+                                                       free=tried[m][1], sampled=sampled))
     return n, tried[n][1]
 
 

@@ -127,3 +127,15 @@ def test_fit_free_ctrl_follows_a_long_winding_route():
     from scipy.spatial import cKDTree
 
     assert cKDTree(curve).query(route)[0].max() < 2.0
+
+
+@pytest.mark.parametrize("n_ctrl,order", [(163, 4), (7, 4), (7, 3), (3, 4), (2, 4), (5, 2)])
+def test_spline_at_fast_matches_spline_at(n_ctrl, order):
+    from engine.bspline import spline_at, spline_at_fast
+
+    rng = np.random.default_rng(n_ctrl + order)
+    ctrl = rng.normal(size=(n_ctrl, 3)) * 1000.0
+    u = np.concatenate([np.linspace(0.0, 1.0, 2001), rng.uniform(0.0, 1.0, 100)])
+    got, want = spline_at_fast(u, ctrl, order), spline_at(u, ctrl, order)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(got[[0, 2000]], ctrl[[0, -1]])  # clamped ends, exactly

@@ -370,3 +370,71 @@ def test_dense_samples_are_equal_in_arc_length_where_the_spline_slows():
     assert gaps.max() <= DENSE_STEP_M
     assert gaps.min() >= 0.8 * DENSE_STEP_M
     np.testing.assert_allclose(xyz[[0, -1]], ctrl[[0, -1]])
+
+
+def _fit_route_unbounded(route, a, b, n_min, tol_m, n_max):
+    """fit_route's count search as it was before the bounded deviation: every fit's
+    whole Hausdorff deviation, by engine.bspline.spline_at."""
+    from scipy.spatial import cKDTree
+
+    from engine.bspline import control_polygon
+    from engine.planner import dense_samples, route_samples
+
+    tried, (pts, tree) = {}, route_samples(route)
+
+    def dev(n):
+        if n not in tried:
+            curve = dense_samples(control_polygon(a, b, fit_free_ctrl(route, a, b, n)), 4)
+            tried[n] = max(cKDTree(curve[:, :2]).query(pts)[0].max(),
+                           tree.query(curve[:, :2])[0].max())
+        return tried[n]
+
+    lo = hi = n_min
+    while dev(hi) > tol_m and hi < n_max:
+        lo, hi = hi, min(2 * hi, n_max)
+    if dev(hi) <= tol_m:
+        while hi - lo > 1 and dev(lo) > tol_m:
+            mid = (lo + hi) // 2
+            if dev(mid) <= tol_m:
+                hi = mid
+            else:
+                lo = mid
+        return lo if dev(lo) <= tol_m else hi
+    return min(tried, key=tried.get)
+
+
+def test_route_deviation_bound_only_stops_a_fit_outside_it():
+    from engine.planner import fit_free_ctrl, route_deviation_m, route_samples
+
+    t = np.linspace(0.0, 1.0, 10)
+    zig = np.stack([100 + 800 * t, 300 + 300 * (np.arange(10) % 2), 10 + 0 * t], axis=1)
+    a, b = zig[0], zig[-1]
+    sampled = route_samples(zig)
+    for n in (3, 5, 8, 12, 20, 40):
+        free = fit_free_ctrl(zig, a, b, n)
+        whole = route_deviation_m(zig, a, b, n, free=free, sampled=sampled)
+        for bound in (1.0, 10.0, 40.0, 1e6):
+            got = route_deviation_m(zig, a, b, n, free=free, sampled=sampled, bound=bound)
+            # the same verdict; within the bound the whole value, outside a lower bound
+            assert (got <= bound) == (whole <= bound)
+            assert got == whole if whole <= bound else bound < got <= whole + 1e-12
+
+
+@pytest.mark.parametrize("legs,width,tol", [(9, 300.0, 40.0), (30, 120.0, 15.0),
+                                            (60, 40.0, 8.0)])
+def test_fit_route_picks_the_count_the_unbounded_search_picks(legs, width, tol):
+    from engine.planner import fit_route, max_control_points
+
+    rng = np.random.default_rng(legs)
+    t = np.linspace(0.0, 1.0, legs + 1)
+    zig = np.stack([100 + 40.0 * legs * t,
+                    300 + width * (np.arange(legs + 1) % 2) + rng.uniform(0, 20, legs + 1),
+                    10 + 0 * t], axis=1)
+    a, b = zig[0], zig[-1]
+    n_max = max_control_points(zig, tol, 5)
+    n, free = fit_route(zig, a, b, 5, tol_m=tol)
+    assert n == _fit_route_unbounded(zig, a, b, 5, tol, n_max)
+    np.testing.assert_array_equal(free, fit_free_ctrl(zig, a, b, n))
+    # none within reach (a tiny n_max): the closest of those tried, by its whole deviation
+    n2, _ = fit_route(zig, a, b, 2, tol_m=0.01, n_max=6)
+    assert n2 == _fit_route_unbounded(zig, a, b, 2, 0.01, 6)
