@@ -377,8 +377,9 @@ def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
     ``sampled``: the route's :func:`route_samples` for ``step_m``, if already made.
 
     ``bound``: where some point of the curve is further than ``bound`` from the route,
-    the furthest such distance is returned without the other direction (a lower bound
-    of the deviation, above ``bound``: enough to tell that the fit is not within it).
+    such a distance is returned without the rest (every eighth curve point is measured
+    first, then the others; a lower bound of the deviation, above ``bound``: enough to
+    tell that the fit is not within it).
     The curve is sampled with :func:`engine.bspline.spline_at_fast` (SciPy's evaluator:
     the same points to ~1e-12 m)."""
     from scipy.spatial import cKDTree
@@ -389,6 +390,10 @@ def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
     curve = dense_samples(control_polygon(start, goal, free), order, step_m,
                           evaluate=spline_at_fast)[:, :2]
     pts, tree = route_samples(route, step_m) if sampled is None else sampled
+    if bound is not None:  # a fit off its route is usually off it for many points
+        off = float(tree.query(curve[::8])[0].max())
+        if off > bound:
+            return off
     off = float(tree.query(curve)[0].max())  # curve -> route: the route's tree is made
     if bound is not None and off > bound:
         return off
@@ -410,7 +415,7 @@ def route_samples(route, step_m: float = DENSE_STEP_M):
 
 
 def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
-              n_max: int | None = None) -> tuple[int, np.ndarray]:
+              n_max: int | None = None, fits: dict | None = None) -> tuple[int, np.ndarray]:
     """The fewest free control points, from ``n_min`` up to ``n_max``, whose spline fit
     follows ``route`` within ``tol_m`` (:func:`route_deviation_m`), the closest-fitting
     count tried if none does, and that fit: (n_free, (n_free, 3) control points).
@@ -425,6 +430,8 @@ def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
     member then starts off the fast route and the search settles on a slower one.
     :func:`plan_path` uses this with ``tol_m`` = :data:`ROUTE_TOLERANCE` x the safety
     distance when it seeds from a route (``auto_control_points``).
+
+    ``fits``: a dict that receives every count tried -> its fit (n, 3), to reuse them.
     """
     n_min = max(int(n_min), 1)
     if n_max is None:
@@ -454,6 +461,8 @@ def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
     else:  # none within tol_m: the closest, by its whole deviation
         n = min(tried, key=lambda m: route_deviation_m(route, start, goal, m, order,
                                                        free=tried[m][1], sampled=sampled))
+    if fits is not None:
+        fits.update((m, f) for m, (_, f) in tried.items())
     return n, tried[n][1]
 
 
@@ -781,19 +790,19 @@ def seeded_control_points(world, start, goal, settings, seeds, *,
         margin_m = seed_sampling(world, start, goal, settings, seeds)[1]
     routes = {k: clear_route(world, s, d_safe + margin_m + tol)
               for k, s in enumerate(seeds) if s.shape[0] != n_free}
-    fits = {}
+    tried = {k: {} for k in routes}  # route -> {count: its fit} (the same fits as made anew)
     if settings.auto_control_points:
         n_lo = n_free
         for k, r in routes.items():  # later routes start from the count found so far
-            n, free = fit_route(r, start, goal, n_lo, tol_m=tol, order=settings.spline_order)
-            fits[k] = (n, free)
+            n, _ = fit_route(r, start, goal, n_lo, tol_m=tol, order=settings.spline_order,
+                             fits=tried[k])
             n_lo = max(n_lo, n)
-        n_free = max([n for n, _ in fits.values()] + [n_free])
+        n_free = n_lo
     out = {}
     for k, r in routes.items():
-        n, free = fits.get(k, (None, None))
-        out[k] = free if n == n_free else fit_free_ctrl(r, start, goal, n_free,
-                                                        settings.spline_order)
+        free = tried[k].get(n_free)
+        out[k] = free if free is not None else fit_free_ctrl(r, start, goal, n_free,
+                                                             settings.spline_order)
     return n_free, out
 
 
