@@ -659,14 +659,15 @@ def _dummy_args(serial: bool = True):
 
 
 
-def warm_up() -> float:
-    """Compile (or load from the offline cache) the kernel's serial form now, on a tiny
-    problem; Taichi must be initialised. Returns the seconds it took."""
+def warm_up(serial: bool = True) -> float:
+    """Compile (or load from the offline cache) the kernel's serial form (``serial=False``:
+    its parallel form) now, on a tiny problem; Taichi must be initialised. Returns the
+    seconds it took."""
     import os
     import time
 
     t0 = time.perf_counter()
-    population_cost_kernel()(*_dummy_args())
+    population_cost_kernel()(*_dummy_args(serial))
     try:
         os.makedirs(cache_dir(), exist_ok=True)
         with open(_marker(_arch()), "w") as fh:

@@ -235,6 +235,8 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
         backend, how = stages.run("kernel", "kernel", lambda: _kernel_stage(arch, None),
                                   note=lambda r: r[1])
         _import_ahead()
+        from engine.planner import prepare_search
+        prepare_search(scenario)  # the search's kernel form too, where it will run over threads
         if while_waiting is not None:
             while_waiting()
         grid, resolved, world = helper.world(stages)
@@ -307,7 +309,6 @@ def _import_ahead() -> None:
     """Import what the reference planner and DE need here (SciPy's graph, image and
     spatial modules among them: ~0.8 s) while the helper still loads the chart, not at
     the start of those stages."""
-    import scipy.interpolate  # noqa: F401 - the fit's deviation (engine.bspline.spline_at_fast)
     import scipy.spatial  # noqa: F401 - the seeds' fit (engine.planner.route_deviation_m)
 
     import engine.evaluate  # noqa: F401

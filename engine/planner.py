@@ -156,6 +156,48 @@ def _ensure_taichi():
         pass
 
 
+def surely_parallel(scenario) -> bool:
+    """Whether the search of some goal of ``scenario`` (engine.scenario.Scenario) will
+    run its population over the threads (``TaichiFitness.runs_parallel``, the default
+    rule), told before the chart is loaded: a GPU always; on the CPU, when the population
+    times the fewest samples any of its searches can have (one per safety distance along
+    the straight start-goal line, :func:`engine.bspline.n_samples_for` with no detour)
+    reaches ``engine.fitness.AUTO_PARALLEL_WORK``. False where the positions are not NED
+    metres yet (latitude/longitude) or Taichi is not started."""
+    from engine.backend import current_arch
+    from engine.fitness import AUTO_PARALLEL_WORK
+
+    try:
+        arch = current_arch()
+        start = np.asarray(scenario.start, dtype=float).reshape(3)
+        goals = [np.asarray(g, dtype=float).reshape(3) for g in scenario.goals]
+    except (TypeError, ValueError, RuntimeError):
+        return False
+    if arch != "cpu":
+        return True
+    d_safe = float(scenario.vehicle.safety_distance_m)
+    fewest = max(n_samples_for(start, g, d_safe, detour=1.0) for g in goals)
+    return int(scenario.planner.population) * fewest >= AUTO_PARALLEL_WORK
+
+
+def prepare_search(scenario) -> bool:
+    """Load now what :func:`plan_path` will need for ``scenario``, for a caller that
+    would otherwise wait (``engine.mission`` while its helper loads the chart): SciPy's
+    B-spline module (the seeds' fits, :func:`route_deviation_m`) and, where the search
+    will surely use it (:func:`surely_parallel`), the kernel's parallel form
+    (``engine.kernel.warm_up(serial=False)``; Taichi must be started), which otherwise
+    loads on the search's first launch (0.35-0.75 s at 24 km). Returns whether that
+    form was loaded. Nothing it does changes a result."""
+    import scipy.interpolate  # noqa: F401 - engine.bspline.spline_at_fast
+
+    if not surely_parallel(scenario):
+        return False
+    from engine.kernel import warm_up
+
+    warm_up(serial=False)
+    return True
+
+
 def check_settings(settings) -> None:
     """InputError naming the setting where ``settings`` (PlannerSettings) cannot be
     searched with."""

@@ -438,3 +438,47 @@ def test_fit_route_picks_the_count_the_unbounded_search_picks(legs, width, tol):
     # none within reach (a tiny n_max): the closest of those tried, by its whole deviation
     n2, _ = fit_route(zig, a, b, 2, tol_m=0.01, n_max=6)
     assert n2 == _fit_route_unbounded(zig, a, b, 2, 0.01, 6)
+
+
+def test_surely_parallel_tells_a_long_search_before_the_chart_is_loaded():
+    from engine.fitness import AUTO_PARALLEL_WORK
+    from engine.planner import _ensure_taichi, prepare_search, surely_parallel
+    from engine.scenario import parse_scenario
+
+    _ensure_taichi()
+
+    def scenario(goal, population=100, start=(100, 100, 10)):
+        return parse_scenario({"start": start, "goal": goal, "vehicle": {"safety_distance": 10.0},
+                               "planner": {"population": population}})
+
+    # 100 members x 2001 samples (20 km / 10 m + 1) >= AUTO_PARALLEL_WORK; 2 km: 201 x 100 < it
+    assert 100 * 2001 >= AUTO_PARALLEL_WORK > 100 * 201
+    assert surely_parallel(scenario([20100, 100, 10]))
+    assert not surely_parallel(scenario([2100, 100, 10]))
+    assert not surely_parallel(scenario([20100, 100, 10], population=10))
+    # latitude/longitude positions are not on the chart yet: nothing is told (nor loaded)
+    geo = scenario([20100, 100, 10], start={"lat": 49.0, "lon": -58.1, "depth": 10})
+    assert not surely_parallel(geo) and not prepare_search(geo)
+    assert not prepare_search(scenario([2100, 100, 10]))
+    assert prepare_search(scenario([20100, 100, 10]))  # loads the parallel form
+
+
+def test_prepare_search_loads_the_form_the_search_launches():
+    from engine.bspline import clamped_basis
+    from engine.fitness import TaichiFitness
+    from engine.kernel import population_cost_kernel
+    from engine.planner import _ensure_taichi, prepare_search
+    from engine.scenario import parse_scenario
+
+    _ensure_taichi()
+    world = _world()
+    X = np.random.default_rng(0).uniform(200, 800, (6, 15))
+    ser = TaichiFitness(world, START, GOAL, clamped_basis(7, 65), parallel=False)
+    want = ser(X)[0]  # the serial form is there
+    assert prepare_search(parse_scenario({"start": [100, 100, 10], "goal": [20100, 100, 10],
+                                          "planner": {"population": 100}}))
+    compiled = population_cost_kernel()._primal.compiled_kernels
+    n_forms = len(compiled)
+    par = TaichiFitness(world, START, GOAL, clamped_basis(7, 65), parallel=True)
+    np.testing.assert_allclose(par(X)[0], want, rtol=1e-12)
+    assert len(compiled) == n_forms == 2  # the parallel launch compiled nothing more
