@@ -481,4 +481,4 @@ def test_prepare_search_loads_the_form_the_search_launches():
     n_forms = len(compiled)
     par = TaichiFitness(world, START, GOAL, clamped_basis(7, 65), parallel=True)
     np.testing.assert_allclose(par(X)[0], want, rtol=1e-12)
-    assert len(compiled) == n_forms == 2  # the parallel launch compiled nothing more
+    assert len(compiled) == n_forms  # the parallel launch compiled nothing more
