@@ -235,6 +235,8 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
         backend, how = stages.run("kernel", "kernel", lambda: _kernel_stage(arch, None),
                                   note=lambda r: r[1])
         _import_ahead()
+        from engine.planner import prepare_search
+        prepare_search(scenario)  # the search's kernel form too, where it will run over threads
         if while_waiting is not None:
             while_waiting()
         grid, resolved, world = helper.world(stages)

@@ -43,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from engine.bspline import (basis_at, clamped_basis, control_polygon, effective_order, fit_free_ctrl,
-                            n_samples_for, spline_at, spline_samples)
+                            n_samples_for, spline_at, spline_at_fast, spline_samples)
 from engine.de import DEResult, minimize_de
 from engine.fitness import TaichiFitness, draw_static_radii
 from engine.safety import check_endpoints
@@ -154,6 +154,48 @@ def _ensure_taichi():
         init_taichi("cpu")
     except RuntimeError:  # already initialised on another backend: use that one
         pass
+
+
+def surely_parallel(scenario) -> bool:
+    """Whether the search of some goal of ``scenario`` (engine.scenario.Scenario) will
+    run its population over the threads (``TaichiFitness.runs_parallel``, the default
+    rule), told before the chart is loaded: a GPU always; on the CPU, when the population
+    times the fewest samples any of its searches can have (one per safety distance along
+    the straight start-goal line, :func:`engine.bspline.n_samples_for` with no detour)
+    reaches ``engine.fitness.AUTO_PARALLEL_WORK``. False where the positions are not NED
+    metres yet (latitude/longitude) or Taichi is not started."""
+    from engine.backend import current_arch
+    from engine.fitness import AUTO_PARALLEL_WORK
+
+    try:
+        arch = current_arch()
+        start = np.asarray(scenario.start, dtype=float).reshape(3)
+        goals = [np.asarray(g, dtype=float).reshape(3) for g in scenario.goals]
+    except (TypeError, ValueError, RuntimeError):
+        return False
+    if arch != "cpu":
+        return True
+    d_safe = float(scenario.vehicle.safety_distance_m)
+    fewest = max(n_samples_for(start, g, d_safe, detour=1.0) for g in goals)
+    return int(scenario.planner.population) * fewest >= AUTO_PARALLEL_WORK
+
+
+def prepare_search(scenario) -> bool:
+    """Load now what :func:`plan_path` will need for ``scenario``, for a caller that
+    would otherwise wait (``engine.mission`` while its helper loads the chart): SciPy's
+    B-spline module (the seeds' fits, :func:`route_deviation_m`) and, where the search
+    will surely use it (:func:`surely_parallel`), the kernel's parallel form
+    (``engine.kernel.warm_up(serial=False)``; Taichi must be started), which otherwise
+    loads on the search's first launch (0.35-0.75 s at 24 km). Returns whether that
+    form was loaded. Nothing it does changes a result."""
+    import scipy.interpolate  # noqa: F401 - engine.bspline.spline_at_fast
+
+    if not surely_parallel(scenario):
+        return False
+    from engine.kernel import warm_up
+
+    warm_up(serial=False)
+    return True
 
 
 def check_settings(settings) -> None:
@@ -335,7 +377,8 @@ def make_fitness(world, start, goal, settings, n_samples: int | None = None, *,
     return fit
 
 
-def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
+def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M, *,
+                  evaluate: Callable | None = None) -> np.ndarray:
     """The spline of ``ctrl`` sampled at (nearly) equal arc length, no gap above
     ``step_m``: (M, 3), the end points included.
 
@@ -343,18 +386,23 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
     search), down to centimetres apart; a waypoint list of such legs turns millimetre
     rounding (an export's lat/lon) into degrees of heading, and the yaw-rate check fails on
     what is a smooth path. So the arc length is tabulated on a parameter-uniform sampling
-    four times finer than the control polygon needs and the samples are placed by it."""
+    four times finer than the control polygon needs and the samples are placed by it.
+
+    ``evaluate(u, ctrl, order) -> (m, 3)``: the spline evaluator (default
+    ``engine.bspline.spline_at``; :func:`route_deviation_m` passes SciPy's, the same
+    points to ~1e-12 m, several times faster)."""
+    spline_at_ = spline_at if evaluate is None else evaluate
     ctrl = np.asarray(ctrl, float)
     poly = np.linalg.norm(np.diff(ctrl, axis=0), axis=1).sum()  # >= the curve's length
     n_fine = max(4 * int(np.ceil(poly / step_m)) + 1, 2)
     u = np.linspace(0.0, 1.0, n_fine)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(
-        np.diff(spline_at(u, ctrl, order), axis=0), axis=1))])
+        np.diff(spline_at_(u, ctrl, order), axis=0), axis=1))])
     if arc[-1] <= 0.0:
-        return spline_at(np.array([0.0, 1.0]), ctrl, order)
+        return spline_at_(np.array([0.0, 1.0]), ctrl, order)
     n = max(int(np.ceil(arc[-1] / (0.95 * step_m))), 1) + 1
     for _ in range(6):
-        xyz = spline_at(np.interp(np.linspace(0.0, arc[-1], n), arc, u), ctrl, order)
+        xyz = spline_at_(np.interp(np.linspace(0.0, arc[-1], n), arc, u), ctrl, order)
         gap = np.linalg.norm(np.diff(xyz, axis=0), axis=1).max()
         if gap <= step_m:
             return xyz
@@ -363,19 +411,35 @@ def dense_samples(ctrl, order: int, step_m: float = DENSE_STEP_M) -> np.ndarray:
 
 
 def route_deviation_m(route, start, goal, n_free: int, order: int = 4,
-                      step_m: float = DENSE_STEP_M, free=None, sampled=None) -> float:
+                      step_m: float = DENSE_STEP_M, free=None, sampled=None,
+                      bound: float | None = None) -> float:
     """How far the least-squares spline fit of ``n_free`` free control points strays from
     a route: the horizontal Hausdorff distance (m) between the route and the fitted
     curve, both sampled every ``step_m``. ``free``: the fit, if already made;
-    ``sampled``: the route's :func:`route_samples` for ``step_m``, if already made."""
+    ``sampled``: the route's :func:`route_samples` for ``step_m``, if already made.
+
+    ``bound``: where some point of the curve is further than ``bound`` from the route,
+    such a distance is returned without the rest (every eighth curve point is measured
+    first, then the others; a lower bound of the deviation, above ``bound``: enough to
+    tell that the fit is not within it).
+    The curve is sampled with :func:`engine.bspline.spline_at_fast` (SciPy's evaluator:
+    the same points to ~1e-12 m)."""
     from scipy.spatial import cKDTree
 
     route = np.asarray(route, dtype=float)
     if free is None:
         free = fit_free_ctrl(route, start, goal, int(n_free), order)
-    curve = dense_samples(control_polygon(start, goal, free), order, step_m)[:, :2]
+    curve = dense_samples(control_polygon(start, goal, free), order, step_m,
+                          evaluate=spline_at_fast)[:, :2]
     pts, tree = route_samples(route, step_m) if sampled is None else sampled
-    return float(max(cKDTree(curve).query(pts)[0].max(), tree.query(curve)[0].max()))
+    if bound is not None:  # a fit off its route is usually off it for many points
+        off = float(tree.query(curve[::8])[0].max())
+        if off > bound:
+            return off
+    off = float(tree.query(curve)[0].max())  # curve -> route: the route's tree is made
+    if bound is not None and off > bound:
+        return off
+    return float(max(cKDTree(curve).query(pts)[0].max(), off))
 
 
 def route_samples(route, step_m: float = DENSE_STEP_M):
@@ -393,7 +457,7 @@ def route_samples(route, step_m: float = DENSE_STEP_M):
 
 
 def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
-              n_max: int | None = None) -> tuple[int, np.ndarray]:
+              n_max: int | None = None, fits: dict | None = None) -> tuple[int, np.ndarray]:
     """The fewest free control points, from ``n_min`` up to ``n_max``, whose spline fit
     follows ``route`` within ``tol_m`` (:func:`route_deviation_m`), the closest-fitting
     count tried if none does, and that fit: (n_free, (n_free, 3) control points).
@@ -408,19 +472,21 @@ def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
     member then starts off the fast route and the search settles on a slower one.
     :func:`plan_path` uses this with ``tol_m`` = :data:`ROUTE_TOLERANCE` x the safety
     distance when it seeds from a route (``auto_control_points``).
+
+    ``fits``: a dict that receives every count tried -> its fit (n, 3), to reuse them.
     """
     n_min = max(int(n_min), 1)
     if n_max is None:
         n_max = max_control_points(route, tol_m, n_min)
     n_max = max(int(n_max), n_min)
-    tried = {}
+    tried = {}  # n -> (deviation, or a lower bound of it above tol_m; the fit)
     sampled = route_samples(route)
 
-    def dev(n):
+    def dev(n):  # only compared with tol_m, so a fit found outside it stops there
         if n not in tried:
             free = fit_free_ctrl(route, start, goal, n, order)
             tried[n] = (route_deviation_m(route, start, goal, n, order, free=free,
-                                          sampled=sampled), free)
+                                          sampled=sampled, bound=tol_m), free)
         return tried[n][0]
 
     lo, hi = n_min, n_min
@@ -434,8 +500,11 @@ def fit_route(route, start, goal, n_min: int, *, tol_m: float, order: int = 4,
             else:
                 lo = mid
         n = lo if dev(lo) <= tol_m else hi
-    else:
-        n = min(tried, key=lambda m: tried[m][0])
+    else:  # none within tol_m: the closest, by its whole deviation
+        n = min(tried, key=lambda m: route_deviation_m(route, start, goal, m, order,
+                                                       free=tried[m][1], sampled=sampled))
+    if fits is not None:
+        fits.update((m, f) for m, (_, f) in tried.items())
     return n, tried[n][1]
 
 
@@ -763,19 +832,19 @@ def seeded_control_points(world, start, goal, settings, seeds, *,
         margin_m = seed_sampling(world, start, goal, settings, seeds)[1]
     routes = {k: clear_route(world, s, d_safe + margin_m + tol)
               for k, s in enumerate(seeds) if s.shape[0] != n_free}
-    fits = {}
+    tried = {k: {} for k in routes}  # route -> {count: its fit} (the same fits as made anew)
     if settings.auto_control_points:
         n_lo = n_free
         for k, r in routes.items():  # later routes start from the count found so far
-            n, free = fit_route(r, start, goal, n_lo, tol_m=tol, order=settings.spline_order)
-            fits[k] = (n, free)
+            n, _ = fit_route(r, start, goal, n_lo, tol_m=tol, order=settings.spline_order,
+                             fits=tried[k])
             n_lo = max(n_lo, n)
-        n_free = max([n for n, _ in fits.values()] + [n_free])
+        n_free = n_lo
     out = {}
     for k, r in routes.items():
-        n, free = fits.get(k, (None, None))
-        out[k] = free if n == n_free else fit_free_ctrl(r, start, goal, n_free,
-                                                        settings.spline_order)
+        free = tried[k].get(n_free)
+        out[k] = free if free is not None else fit_free_ctrl(r, start, goal, n_free,
+                                                             settings.spline_order)
     return n_free, out
 
 
