@@ -4,8 +4,9 @@ The steps, each a function that can be used and tested on its own:
 
 1. :func:`read_image` loads a PNG, JPEG or TIFF with OpenCV (RGB, uint8) and rejects missing,
    empty, truncated or non-image files and images too small to be a chart.
-2. :func:`cluster_colors` clusters pixel colours (CIELAB) with scikit-learn k-means, fitted on
-   a seeded sample of pixels and then assigning every pixel to its nearest centre. With no
+2. :func:`cluster_colors` clusters pixel colours (CIELAB) with k-means (:mod:`maps.kmeans`,
+   scikit-learn's algorithm in NumPy, same centres for the same seed), fitted on a seeded
+   sample of pixels and then assigning every pixel to its nearest centre. With no
    number given, it starts from :data:`MAX_CLUSTERS` and merges centres that are closer than
    :data:`MERGE_DELTA_E` (so a three-colour chart ends with about three clusters).
 3. :func:`pick_water` decides which clusters are water: blue-dominant ones by default, or
@@ -51,6 +52,7 @@ import numpy as np
 from maps.errors import ChartError
 from maps.georef import ChartGeoreference, read_chart_georeference
 from maps.grid import OccupancyGrid
+from maps.kmeans import kmeans
 
 DEFAULT_METERS_PER_PIXEL = 10.0
 """Scale when neither the caller nor a georeference gives one (the paper's 250 px = 2.5 km)."""
@@ -310,7 +312,6 @@ def cluster_colors(rgb, n_clusters: int | None = None, *, rng: np.random.Generat
             centres closer than MERGE_DELTA_E merged.
         rng: draws the pixel sample and k-means' seed.
     """
-    from sklearn.cluster import KMeans
     from threadpoolctl import threadpool_limits
 
     rgb = np.asarray(rgb, dtype=np.uint8)
@@ -328,10 +329,8 @@ def cluster_colors(rgb, n_clusters: int | None = None, *, rng: np.random.Generat
     if k == 1:
         centers = sample.mean(0, keepdims=True)
     else:
-        km = KMeans(n_clusters=k, n_init=2, max_iter=100, random_state=km_seed)
-        with threadpool_limits(1):  # a 20k-point fit: threads only add overhead
-            km.fit(sample)
-        centers = km.cluster_centers_
+        with threadpool_limits(1, user_api="blas"):  # a 20k-point fit: threads only add overhead
+            centers = kmeans(sample, k, n_init=2, max_iter=100, seed=km_seed)
     group = np.zeros(len(centers), dtype=np.int64)
     if n_clusters is None and len(centers) > 1:
         group = _merge_close(centers, MERGE_DELTA_E)
