@@ -32,7 +32,7 @@ FRAME = {
 GRID_FRAME = ("NED metres, origin at the chart's SW corner, x north, y east, z down; "
               "pixel (r, c) centre at x = (H - r - 0.5) res, y = (c + 0.5) res")
 
-PACKAGES = ("numpy", "scipy", "taichi", "casadi", "scikit-learn", "opencv-python-headless",
+PACKAGES = ("numpy", "scipy", "taichi", "casadi", "opencv-python-headless",
             "matplotlib", "auv-de-planner")
 
 
