@@ -8,6 +8,7 @@ x in [0, H * res] and y in [0, W * res].
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -105,54 +106,66 @@ def _l1_envelope(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
-    """:func:`clearance_field` in pixels (see there); needs both land and water."""
-    free = np.asarray(free, dtype=bool)
-    land = ~free
-    H, W = free.shape
-    s2 = np.sqrt(2.0)
-    # exact distance to the land squares on the half-pixel lattice: lattice point (I, J) is
-    # I/2 px down and J/2 px right of the NW corner; the nearest point of a union of pixel
-    # squares from a lattice point is itself a lattice point in a land square. Four
-    # sub-lattices: nodes (pixel centres, H x W), corners ((H+1) x (W+1)), points on the
-    # vertical pixel edges (H x (W+1), between horizontal neighbours) and on the horizontal
-    # ones ((H+1) x W, between vertical neighbours).
+def _lattice_distances_px(land: np.ndarray) -> tuple:
+    """Exact distance (px, float64) to the land squares on the half-pixel lattice, as its
+    four sub-lattices (nodes, corners, vertical-edge points, horizontal-edge points).
+
+    Lattice point (I, J) is I/2 px down and J/2 px right of the NW corner; the nearest point
+    of a union of pixel squares from a lattice point is itself a lattice point in a land
+    square. The sub-lattices: nodes (pixel centres, H x W), corners ((H+1) x (W+1)), points
+    on the vertical pixel edges (H x (W+1), between horizontal neighbours) and on the
+    horizontal ones ((H+1) x W, between vertical neighbours)."""
+    H, W = land.shape
     on_land = np.zeros((2 * H + 1, 2 * W + 1), np.uint8)
     on_land[1::2, 1::2] = land
     on_land = cv2.dilate(on_land, np.ones((3, 3), np.uint8))
     np.subtract(1, on_land, out=on_land)
     d2 = cv2.distanceTransform(on_land, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     del on_land
-    dn, dc, dv, dh = (_exact_float64(d2[a::2, b::2], 0.5)
-                      for a, b in ((1, 1), (0, 0), (1, 0), (0, 1)))
-    del d2
-    # nodes: the exact distance in water; on land minus the distance to the nearest water
-    # centre less half a pixel
-    v = 0.5 - _distance_px(land)
+    return tuple(_exact_float64(d2[a::2, b::2], 0.5)
+                 for a, b in ((1, 1), (0, 0), (1, 0), (0, 1)))
+
+
+def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
+    """:func:`clearance_field` in pixels (see there); needs both land and water."""
+    free = np.asarray(free, dtype=bool)
+    land = ~free
+    H, W = free.shape
+    s2 = np.sqrt(2.0)
+    # the half-pixel lattice's exact distances (the largest transform, 4 H W points) in a
+    # thread (OpenCV and NumPy release the GIL) while the convex corners are worked out here
+    with ThreadPoolExecutor(1, thread_name_prefix="clearance") as pool:
+        lattice = pool.submit(_lattice_distances_px, land)
+        # nodes: the exact distance in water; on land minus the distance to the nearest water
+        # centre less half a pixel
+        v = 0.5 - _distance_px(land)
+        # convex corners of the land: pixel corners with exactly one land pixel among the four
+        # around them; the nearest one other than the corner itself
+        lp = np.pad(land, 1)
+        wp = np.pad(free, 1)
+        n_land = (lp[:-1, :-1].astype(np.int8) + lp[:-1, 1:] + lp[1:, :-1] + lp[1:, 1:])
+        n_water = (wp[:-1, :-1].astype(np.int8) + wp[:-1, 1:] + wp[1:, :-1] + wp[1:, 1:])
+        convex = (n_land == 1) & (n_water >= 1)
+        # a corner on the chart's edge is the nearest land of no point on the chart: the cone
+        # region beyond it lies outside
+        convex[[0, -1], :] = False
+        convex[:, [0, -1]] = False
+        any_convex = bool(convex.any())
+        if not any_convex:
+            s_far = np.zeros((H + 1, W + 1))
+        else:
+            r_other = _distance_px(~convex)
+            cp = np.pad(convex, 1)
+            ring1 = cp[:-2, 1:-1] | cp[2:, 1:-1] | cp[1:-1, :-2] | cp[1:-1, 2:]
+            ring2 = cp[:-2, :-2] | cp[:-2, 2:] | cp[2:, :-2] | cp[2:, 2:]
+            r_other[convex] = np.where(ring1[convex], 1.0, np.where(ring2[convex], s2, 2.0))
+            s_far = cone_far_px(np.maximum(r_other, 6.0))
+            near = r_other <= 6.0 + 1e-9
+            s_far[near] = _cone_overshoot_bound(r_other[near])
+        dn, dc, dv, dh = lattice.result()
     np.copyto(v, dn, where=free)
-    # convex corners of the land: pixel corners with exactly one land pixel among the four
-    # around them; the nearest one other than the corner itself
-    lp = np.pad(land, 1)
-    wp = np.pad(free, 1)
-    n_land = (lp[:-1, :-1].astype(np.int8) + lp[:-1, 1:] + lp[1:, :-1] + lp[1:, 1:])
-    n_water = (wp[:-1, :-1].astype(np.int8) + wp[:-1, 1:] + wp[1:, :-1] + wp[1:, 1:])
-    convex = (n_land == 1) & (n_water >= 1)
-    # a corner on the chart's edge is the nearest land of no point on the chart: the cone
-    # region beyond it lies outside
-    convex[[0, -1], :] = False
-    convex[:, [0, -1]] = False
-    if not convex.any():
-        s_far = np.zeros((H + 1, W + 1))
-    else:
-        r_other = _distance_px(~convex)
-        cp = np.pad(convex, 1)
-        ring1 = cp[:-2, 1:-1] | cp[2:, 1:-1] | cp[1:-1, :-2] | cp[1:-1, 2:]
-        ring2 = cp[:-2, :-2] | cp[:-2, 2:] | cp[2:, :-2] | cp[2:, 2:]
-        r_other[convex] = np.where(ring1, 1.0, np.where(ring2, s2, 2.0))[convex]
+    if any_convex:
         # a corner farther than d(z0) + sqrt 2 is no point's nearest land in the quarter
-        s_far = cone_far_px(np.maximum(r_other, 6.0))
-        near = r_other <= 6.0 + 1e-9
-        s_far[near] = _cone_overshoot_bound(r_other[near])
         s_far[r_other > dc + s2 + 1e-3] = 0.0
     # slack at every lattice point: the largest over-read bound of the water quarters around
     # it (a quarter of pixel P at its corner z0 has the bound s_far(z0) at its four
