@@ -2,10 +2,12 @@
 
 Each round runs, one after the other in fresh subprocesses:
 
-* the floor: one process that only imports what the default run imports from numpy,
-  scipy, scikit-learn, OpenCV, matplotlib, Taichi and CasADi (and, printed for
-  reference, the bare top-level ``import numpy, scipy, sklearn, cv2, matplotlib, taichi,
-  casadi``);
+* the floor: one process that only imports numpy, scipy, scikit-learn, OpenCV,
+  matplotlib, Taichi and CasADi as issue 13 defines it (and, printed for reference, the
+  bare top-level ``import numpy, scipy, sklearn, cv2, matplotlib, taichi, casadi``).
+  The planner itself no longer imports scikit-learn (maps/kmeans.py); the floor keeps it
+  as the issue's yardstick, so this benchmark needs the test extra (``pip install
+  ".[test]"``), which has it;
 * the default run warm: ``python tools/plan_from_chart.py --out TMP -q`` (two goals,
   refinement, figures) with Taichi's offline cache filled by an untimed run first;
 * the default run on a first run: the same with ``TI_OFFLINE_CACHE_FILE_PATH`` pointed at
@@ -37,7 +39,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 FLOOR_IMPORTS = ("import numpy, scipy.ndimage, scipy.sparse.csgraph, scipy.spatial, "
                  "sklearn.cluster, cv2, matplotlib.pyplot, taichi, casadi")
-"""What the default run imports from the seven packages (the floor)."""
+"""The floor: what the default run imported from the seven packages when issue 13 was
+filed (sklearn.cluster included; the run no longer imports it)."""
 
 BARE_IMPORTS = "import numpy, scipy, sklearn, cv2, matplotlib, taichi, casadi"
 
@@ -80,6 +83,11 @@ def main(argv=None) -> int:
     ap.add_argument("--also", type=Path, default=None,
                     help="another checkout whose default run is timed warm beside ours")
     args = ap.parse_args(argv)
+    import importlib.util
+
+    if importlib.util.find_spec("sklearn") is None:
+        ap.error("the import floor imports scikit-learn (issue 13's yardstick): "
+                 'pip install ".[test]"')
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
     with tempfile.TemporaryDirectory(prefix="bench_startup_") as tmp:
