@@ -3,7 +3,7 @@
 It follows scikit-learn's ``KMeans(init="k-means++", algorithm="lloyd")`` (1.3-1.9) step for
 step, seeded the same way (a ``numpy.random.RandomState`` of the same integer seed), so a
 chart's clusters, and so its grid, are the ones scikit-learn's k-means gave (see
-tests/test_kmeans.py and docs/performance.md's start-up section): the greedy k-means++
+tests/test_maps_kmeans.py and docs/performance.md's start-up section): the greedy k-means++
 seeding with 2 + ln k candidates per centre, the data centred on its mean, Lloyd
 iterations until the labels repeat or the centres move less than ``tol`` times the mean
 variance, empty clusters moved to the farthest points, and of ``n_init`` runs the one of
