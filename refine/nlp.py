@@ -66,7 +66,10 @@ solution, up to ``max_rounds`` times.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -99,6 +102,40 @@ LAND_SLACK_WEIGHT = 10.0
 """A window's objective adds this x sum(slack) (travel time in units of its initial
 time, slack in units of scale_m): 1 m of land row left unmet costs 10 % of the window's
 time at 10 m cells, far more than any time the window can save."""
+
+
+def _casadi_openblas():
+    """CasADi's own OpenBLAS (the one Ipopt's MUMPS calls; threadpoolctl does not know its
+    name), or None where this CasADi has none."""
+    path = os.path.join(os.path.dirname(ca.__file__), "libcasadi-tp-openblas.so.0")
+    try:
+        lib = ctypes.CDLL(path)
+        get, put = lib.openblas_get_num_threads, lib.openblas_set_num_threads
+    except (OSError, AttributeError):
+        return None
+    get.restype, put.argtypes = ctypes.c_int, [ctypes.c_int]
+    return get, put
+
+
+@contextlib.contextmanager
+def serial_linear_algebra():
+    """NumPy's BLAS and CasADi's (Ipopt's MUMPS) on one thread meanwhile, as they were
+    after. The refinement's matrices are small (a window's KKT system has ~1700 rows):
+    a second BLAS thread only spins (Stockholm's windows, load ~6 on 2 cores: CPU 6.8 s
+    -> 4.8 s, wall 12.0 s -> 5.0 s), and its summation order made the refined path
+    depend on the machine's core count (T moved by 6e-4 s at 24 km)."""
+    from threadpoolctl import threadpool_limits
+
+    lib = _casadi_openblas()
+    before = lib[0]() if lib is not None else None
+    try:
+        if lib is not None:
+            lib[1](1)
+        with threadpool_limits(1, user_api="blas"):
+            yield
+    finally:
+        if lib is not None:
+            lib[1](before)
 
 
 @dataclass(frozen=True)
@@ -841,6 +878,10 @@ class Refiner:
                              "with more fixed ends is a window's (refine.windowed)")
         ctrl_de = _check_ctrl(ctrl)
         self._setup(ctrl_de)
+        with serial_linear_algebra():
+            return self._solve(ctrl_de, warm_start)
+
+    def _solve(self, ctrl_de: np.ndarray, warm_start: bool) -> RefineResult:
         de = self._judge_de(ctrl_de)
         guess = self._initial_guess(ctrl_de, de.u)
         state = self._first_round_state(guess, de, warm_start)

@@ -61,7 +61,8 @@ from scipy.sparse.linalg import spsolve
 from engine.bspline import clamped_knots, effective_order
 from refine.nlp import (FEASIBILITY_TOL, HARD_CONSTRAINTS, TIME_TOL_REL, RefineMargins,
                         RefineResult, Refiner, _check_ctrl, _evaluate, _Guess, _IPOPT_SUCCESS,
-                        _Rounds, _violations, _worst, default_n_ctrl, program_n_samples)
+                        _Rounds, _violations, _worst, default_n_ctrl, program_n_samples,
+                        serial_linear_algebra)
 
 WHOLE_MAX_SPACING = 2.5
 """The whole-path program is used while its samples (at most 160) are at most this many
@@ -568,7 +569,7 @@ class WindowedRefiner:
                         obs_margin=m.obstacle_m + tighter * m.tighten_m,
                         paths=[xyz_old],
                         times=[np.asarray(ev_old.t) + t_entry], x0=guess.x0, t0=t_entry)
-        bad = {}
+        bad, prev_bad = {}, None
         for state.rounds in range(1, self.settings.max_rounds + 1):
             x, p, lon, oon, oj = prog._solve_round(guess, state)
             if not np.all(np.isfinite(x)):
@@ -583,6 +584,14 @@ class WindowedRefiner:
             state.log[-1].update(time_s=float(state.evaluation.time_s), violated=dict(bad))
             if not bad or state.status not in _IPOPT_SUCCESS:
                 break  # (an unconverged iterate is judged too, but not tightened on)
+            if _stalled(bad, prev_bad):
+                # the last tightening shrank no violation: the rest lies where this
+                # window's points cannot reach it (its edges, where they barely move
+                # the path, or beyond); another round would only repeat the solve, and
+                # the next sweep's window centred there repairs it
+                state.log[-1]["stalled"] = True
+                break
+            prev_bad = bad
             prog._tighten(bad, lon, oj, oon, state)
             if bad.get("land", 0.0) > max(own.get("land", 0.0), FEASIBILITY_TOL):
                 # only the whole path's samples saw it: more margin everywhere
@@ -611,12 +620,11 @@ class WindowedRefiner:
         and sweep; ``rounds`` counts the window solves)."""
         ctrl_de = _check_ctrl(ctrl)
         self.build()
-        from threadpoolctl import threadpool_limits
-
-        # NumPy's BLAS on one thread: the window's matrices are tiny (91 x 22), so a pool
-        # only spins (2-core machine: CPU 1.3x the wall time with it, 1.0x without), and
-        # its summation order would make the path depend on the machine's core count
-        with threadpool_limits(1, user_api="blas"):
+        # NumPy's and Ipopt's BLAS on one thread: the window's matrices are tiny (91 x
+        # 22, a KKT system of ~1700 rows), so a pool only spins (2-core machine: CPU 1.3x
+        # the wall time with it, 1.0x without), and its summation order would make the
+        # path depend on the machine's core count
+        with serial_linear_algebra():
             return self._solve(ctrl_de)
 
     def _solve(self, ctrl_de: np.ndarray) -> RefineResult:
@@ -739,6 +747,14 @@ def _track_circles(tracks, pieces: int = 32):
         centres.append(mean)
         reaches.append((np.linalg.norm(c - mean[:, None, :], axis=2) + r).max(axis=1))
     return np.concatenate(centres), np.concatenate(reaches)
+
+
+def _stalled(bad: dict, prev_bad: dict | None) -> bool:
+    """True if a window's round shrank none of the previous round's violations (name ->
+    largest excess) by more than FEASIBILITY_TOL: its tightening did not reach them."""
+    if prev_bad is None:
+        return False
+    return not any(bad.get(k, 0.0) < v - FEASIBILITY_TOL for k, v in prev_bad.items())
 
 
 def _better(viol_new: dict, T_new: float, viol_old: dict, T_old: float) -> bool:
