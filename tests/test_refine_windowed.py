@@ -403,3 +403,69 @@ def test_a_window_is_judged_on_the_whole_paths_samples_inside_it_too():
     u_check = np.linspace(win.u_lo, win.u_hi, 200)[1:-1]
     merged = refiner._checker(win, knots, u_check, 0.0)(ctrl_w, {"land": 0.0})
     assert merged["land"] > 10.0  # it crosses the wall: 10 m safety distance and more
+
+
+# --- one thread for Ipopt's BLAS, rounds that stop when they stall -------------------
+def test_ipopt_blas_runs_on_one_thread_during_a_solve_and_the_path_does_not_depend_on_it(
+        strip_world, long_result, monkeypatch):
+    """CasADi's own OpenBLAS (MUMPS's; threadpoolctl does not see it) is held to one
+    thread while a path is refined and given back after; set to more threads outside,
+    the refined path is byte for byte the one refined before."""
+    from refine import nlp
+
+    lib = nlp._casadi_openblas()
+    if lib is None:
+        pytest.skip("this CasADi has no OpenBLAS of its own")
+    get, put = lib
+    seen = []
+    orig = nlp.Refiner._solve_round
+
+    def spy(self, guess, state):
+        seen.append(get())
+        return orig(self, guess, state)
+
+    monkeypatch.setattr(nlp.Refiner, "_solve_round", spy)
+    ctrl, _, r = long_result
+    before = get()
+    put(3)
+    try:
+        again = PathRefiner(strip_world, windows=SMALL).solve(ctrl)
+        assert get() == 3  # given back
+    finally:
+        put(before)
+    assert seen and set(seen) == {1}
+    assert np.array_equal(again.ctrl, r.ctrl) and again.time_after_s == r.time_after_s
+
+
+def test_stalled_means_no_violation_shrank():
+    from refine.windowed import _stalled
+
+    assert not _stalled({"land": 0.5}, None)  # the first round
+    assert _stalled({"land": 0.5}, {"land": 0.5})
+    assert _stalled({"land": 0.6}, {"land": 0.5})
+    assert _stalled({"land": 0.5, "yaw_rate": 0.01}, {"land": 0.5})  # a new one: no help
+    assert not _stalled({"land": 0.4}, {"land": 0.5})
+    assert not _stalled({"land": 0.5, "yaw_rate": 0.001}, {"land": 0.5, "yaw_rate": 0.01})
+    assert not _stalled({"land": 0.5}, {"land": 0.5, "yaw_rate": 0.01})  # one went away
+
+
+def test_a_window_stops_its_rounds_once_a_tightening_shrinks_no_violation(strip_world,
+                                                                        monkeypatch):
+    """A violation the window's points cannot reach (here one its checker always adds)
+    gets two rounds, not max_rounds: the second shows the tightening did not help."""
+    wr = WindowedRefiner(strip_world, windows=SMALL)
+    wr.build()
+    g = wr.global_ctrl(route_ctrl(_route(), 150.0))
+    win = wr._windows(g)[1]
+
+    def unreachable(*_args):
+        return lambda ctrl_w, viol: {**viol, "land": max(viol.get("land", 0.0), 0.5)}
+
+    monkeypatch.setattr(wr, "_checker", unreachable)
+    log = []
+    new, info = wr._solve_window(g, win, 0.0, 1, log, u_check=None)
+    assert SMALL.max_rounds >= 3
+    assert info["rounds"] == 2 and info["status"] in ("Solve_Succeeded",
+                                                      "Solved_To_Acceptable_Level")
+    assert log[-1]["stalled"] and log[-1]["violated"]["land"] == pytest.approx(0.5)
+    assert "stalled" not in log[-2]
