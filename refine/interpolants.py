@@ -34,6 +34,13 @@ def _pad_axis(values: np.ndarray, axis: int) -> np.ndarray:
     return values
 
 
+def _values(table: np.ndarray) -> list:
+    """A table's values for ``casadi.interpolant``, in Fortran order, as a Python list:
+    the same numbers, but CasADi's wrapper takes a list of a 2000 px chart's 4 M values
+    in ~0.25 s and the NumPy array in ~0.35-0.6 s."""
+    return np.asarray(table, dtype=float).ravel(order="F").tolist()
+
+
 def grid_interpolant(name: str, x0: float, dx: float, y0: float, dy: float,
                      values: np.ndarray) -> ca.Function:
     """Bilinear, clamped interpolation of an (nx, ny) table; ``[i, j]`` at (x0 + i dx, y0 + j dy).
@@ -48,7 +55,8 @@ def grid_interpolant(name: str, x0: float, dx: float, y0: float, dy: float,
     table = _pad_axis(_pad_axis(values, 0), 1)
     xs = _nodes(x0, dx, nx)
     ys = _nodes(y0, dy, ny)
-    lut = ca.interpolant(name + "_lut", "linear", [xs, ys], table.ravel(order="F"))
+    lut = ca.interpolant(name + "_lut", "linear", [xs.tolist(), ys.tolist()],
+                         _values(table))
     xy = ca.SX.sym("xy", 2)
     xc = ca.fmin(ca.fmax(xy[0], xs[0]), x0 + dx * (nx - 1))
     yc = ca.fmin(ca.fmax(xy[1], ys[0]), y0 + dy * (ny - 1))
@@ -77,7 +85,8 @@ def table_interpolant(name: str, field, values: np.ndarray) -> ca.Function:
     xs = _nodes(field.x0, field.dx, nx)
     ys = _nodes(field.y0, field.dy, ny)
     zs, ts = _axis_nodes(depths), _axis_nodes(times)
-    lut = ca.interpolant(name + "_lut", "linear", [xs, ys, zs, ts], arr.ravel(order="F"))
+    lut = ca.interpolant(name + "_lut", "linear", [a.tolist() for a in (xs, ys, zs, ts)],
+                         _values(arr))
     xy = ca.SX.sym("xy", 2)
     z = ca.SX.sym("z")
     t = ca.SX.sym("t")
