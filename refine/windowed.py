@@ -20,7 +20,7 @@ start to goal:
   current are looked up at the time of passage).
 * A window that cannot gain is not solved: if its path is feasible and the quadratic
   model of its travel time in its free points predicts a gain of at most
-  ``skip_gain_rel`` (5e-4) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
+  ``skip_gain_rel`` (1e-4) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
   its points bit for bit. A window whose samples keep well away from every obstacle's
   track is solved by the same program built without obstacle rows
   (:meth:`WindowedRefiner._program_for`).
@@ -115,14 +115,8 @@ class WindowSettings:
         world with EXPORT_HEADROOM) and whose predicted gain
         (:meth:`WindowedRefiner.predicted_gain`, the quadratic model of its travel time
         in its free points) is at most this fraction of its travel time keeps its points
-        without a solve. 0: every window is solved. 5e-4: a feasible window gives up at
-        most about that fraction of its time (the model leaves the rows out, which only
-        take gain away, and came out 1-10 % above what Ipopt then found where its step
-        is local, more above elsewhere), so the path at most about 0.05 %; measured
-        (docs/performance.md) +0.0003 % on the default run's goal 1, whose two solved
-        windows (31 Ipopt iterations, 0.8 s) it saves, and +0.002 % at 24 km, where it
-        saves 5 solves. (1e-4, Ipopt's own ``acceptable_obj_change_tol``, was the first
-        choice: the windows it solved beyond 5e-4 gained 1.5e-5 - 3e-4 of their time.)
+        without a solve. 1e-4 is Ipopt's own ``acceptable_obj_change_tol``: a solve stops
+        once T changes by less than that. 0: every window is solved.
     """
 
     free: int = 12
@@ -135,7 +129,7 @@ class WindowSettings:
     min_mobility: float = 0.5
     verify_step_m: float = 2.0
     max_repair_m: float = 80.0
-    skip_gain_rel: float = 5.0e-4
+    skip_gain_rel: float = 1.0e-4
 
     def __post_init__(self):
         if self.free < 2 or not 1 <= self.step <= self.free:

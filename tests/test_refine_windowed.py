@@ -110,9 +110,7 @@ def test_windows_refine_a_long_path_and_the_whole_path_is_judged(strip_world, lo
     # one clamped spline: the returned samples lie on r.ctrl's spline (so the joints
     # between windows are as smooth as the spline: C2 for cubic)
     assert np.allclose(evaluate_path(strip_world, r.xyz).time_s, r.time_after_s)
-    # every window solved at least once or kept as one that cannot gain (the skip rule)
-    skipped = sum(e.get("status") == "skipped_stationary" for e in r.rounds_log)
-    assert r.iterations > 0 and r.rounds + skipped >= len(windows)
+    assert r.iterations > 0 and r.rounds >= len(windows)
 
 
 def test_no_time_limit_and_the_same_result_on_a_busy_machine(strip_world, long_result):
