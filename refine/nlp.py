@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import math
 import os
 import time
@@ -104,6 +105,7 @@ time, slack in units of scale_m): 1 m of land row left unmet costs 10 % of the w
 time at 10 m cells, far more than any time the window can save."""
 
 
+@functools.lru_cache(maxsize=1)
 def _casadi_openblas():
     """CasADi's own OpenBLAS (the one Ipopt's MUMPS calls; threadpoolctl does not know its
     name), or None where this CasADi has none."""
