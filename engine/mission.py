@@ -268,6 +268,14 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
                                 lambda: _references(world, start, goals,
                                                     alternatives=helper.alternatives(stages),
                                                     wanted=1))
+    elif helper is not None and N_ALTERNATIVES > 1:
+        # one goal: the helper searches the coarse classes' routes ahead while this
+        # process runs the main search, then picks the alternatives given the main route
+        helper.speculate_alternatives()
+        references = stages.run("reference", "reference",
+                                lambda: _references(world, start, goals,
+                                                    finish_elsewhere=helper.finish_alternatives(
+                                                        stages)))
     else:
         references = stages.run("reference", "reference",
                                 lambda: _references(world, start, goals))
@@ -333,7 +341,7 @@ one of ``ReferencePlanner.plan_alternatives``' other routes (other sides of isla
 
 
 def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
-                alternatives=None, wanted: int | None = None):
+                alternatives=None, wanted: int | None = None, finish_elsewhere=None):
     """The reference route of every goal (one search), each with its alternatives'
     routes in ``stats["alternatives"]`` ((M, 3) arrays, fastest first; the DE's other
     seeds). With one goal the alternatives' search is the main one too.
@@ -342,7 +350,10 @@ def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
     :func:`_alternatives` gives it, searched elsewhere (the helper process) while this
     process runs the main search; ``wanted``: how many goals' to take from it now (the
     rest wait in the returned list's ``pending``, an iterator, for
-    :func:`_attach_alternatives`). The routes are the same either way."""
+    :func:`_attach_alternatives`). ``finish_elsewhere`` (one goal): a callable given the
+    main route (``plan``'s) that returns ``plan_alternatives``' list, searched elsewhere
+    (the helper's ``AlternativeSearch``, speculated while this process ran the main
+    search). The routes are the same either way."""
     from engine.reference import ReferencePlanner
 
     planner = ReferencePlanner(world)
@@ -352,7 +363,11 @@ def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
         for ref in refs[:len(refs) if wanted is None else wanted]:
             _attach_alternatives(ref, next(alternatives))
         return refs
-    if len(goals) == 1 and n_routes > 1:
+    if len(goals) == 1 and n_routes > 1 and finish_elsewhere is not None:
+        main, *alts = finish_elsewhere(planner.plan(start, goals[0]))
+        refs = [main]
+        routes = [_route_arrays(alts)]
+    elif len(goals) == 1 and n_routes > 1:
         main, *alts = planner.plan_alternatives(start, goals[0], n_routes)
         refs = [main]
         routes = [_route_arrays(alts)]
@@ -541,6 +556,19 @@ class _Helper:
                 raise HelperError(f"the helper sent goal {got}'s alternatives for goal {k}'s")
             yield routes
 
+    def speculate_alternatives(self) -> None:
+        """Ask for the one goal's alternatives: the helper starts an
+        ``AlternativeSearch`` and speculates until :meth:`finish_alternatives`' callable
+        sends it the main route."""
+        self.conn.send(("speculate",))
+
+    def finish_alternatives(self, stages):
+        """A callable: main route -> ``plan_alternatives``' list (from the helper)."""
+        def finish(main):
+            self.conn.send(("main route", main))
+            return self._receive(stages, "alternative routes")[0]
+        return finish
+
     def refiner(self, start, goal, route, longest) -> "_Helper":
         """The helper sizes (:func:`_program_size`) and builds the refinement's program."""
         self.conn.send(("refine", np.asarray(start, float), np.asarray(goal, float),
@@ -614,6 +642,15 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
                 for k, goal in enumerate(scenario.goals, start=1):
                     conn.send(("alternatives", k,
                                _alternatives(planner, start, np.asarray(goal, float))))
+            elif kind == "speculate":  # one goal (see _Helper.speculate_alternatives)
+                from engine.reference import ReferencePlanner
+
+                search = ReferencePlanner(world).alternative_search(
+                    np.asarray(scenario.start, float), np.asarray(scenario.goals[0], float),
+                    N_ALTERNATIVES)
+                search.speculate(stop=conn.poll)
+            elif kind == "main route":
+                conn.send(("alternative routes", search.finish(payload[0])))
             elif kind == "refine":
                 from refine.windowed import PathRefiner
 

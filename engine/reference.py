@@ -1104,6 +1104,10 @@ class ReferencePlanner:
         corridor of its own, shortened and polished like the main route, and kept if it is
         still of a class of its own. Each result's ``stats["route_key"]`` is its class.
 
+        The same in two steps, the second needing the main route only (e.g. the other
+        routes searched in another process while this one searches the main route):
+        :meth:`alternative_search`.
+
         Raises:
             UnreachableError: as :meth:`plan`.
         """
@@ -1113,61 +1117,41 @@ class ReferencePlanner:
         goal = np.asarray(goal, dtype=float).reshape(3)
         results, info = self._plan(start, [goal])
         main = results[0]
-        main.stats["route_key"] = self.route_key(main.waypoints)
-        out = [main]
         if k == 1:
-            return out
-        t0 = time.perf_counter()
-        cg = self._coarse_graph()
-        if info is None:
-            fwd = cg.search(start[:2], forward=True)
-            bwd = cg.search(goal[:2], forward=False)
-        else:
-            fwd, bwd = info["fwd"], info["bwd"][0]
-        T = fwd[0][:cg.n] + bwd[0][:cg.n]
-        if not np.isfinite(T).any():
-            return out
-        classes = self._classes(cg, fwd, bwd, start[:2], goal[:2], T)
-        best_T = classes[0][0]
+            main.stats["route_key"] = self.route_key(main.waypoints)
+            return [main]
+        search = AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
+                                   max_shared=max_shared, coarse=info)
+        return search.finish(main)
+
+    def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
+                           max_shared: float = 0.8) -> "AlternativeSearch":
+        """:meth:`plan_alternatives` in two steps: ``s = alternative_search(...)``, then
+        ``s.speculate()`` (optional: the candidates' fine routes, which need no main
+        route) and ``s.finish(plan(start, goal))``; the same routes as
+        :meth:`plan_alternatives`, whatever was speculated."""
+        if k < 2:
+            raise ValueError(f"k must be >= 2, got {k}")
+        return AlternativeSearch(self, np.asarray(start, dtype=float).reshape(3),
+                                 np.asarray(goal, dtype=float).reshape(3), k,
+                                 max_stretch=max_stretch, max_shared=max_shared)
+
+    def _alternative_route(self, cg, route, start, goal):
+        """The fine route of one coarse via-route (16 directions, in its own narrow
+        corridor), shortened and polished: (best as :meth:`_finish` gives it, fine nodes,
+        fine edges, timings) or None where the corridor does not join the ends."""
+        ta = time.perf_counter()
         near_m = 2 * cg.f * self.res
-        taken_blocks = [cg.widen(cg.blocks_of([main.waypoints[:, :2]]), near_m)]
-        keys = {main.stats["route_key"]}
-        moves16 = lattice_moves(16)
-        tried = 0
-        for T_c, v in classes:
-            if len(out) >= k or tried >= 3 * k or T_c > max_stretch * best_T:
-                break
-            route = cg.via_route(fwd, bwd, v, start[:2], goal[:2])
-            if self.route_key(route) in keys or any(
-                    self._shared(cg, route, tb) > max_shared for tb in taken_blocks):
-                continue
-            tried += 1
-            ta = time.perf_counter()
-            node_mask = cg.cells_of_blocks(cg.widen(cg.blocks_of([route]), near_m))
-            fg = self._fine_graph(node_mask, moves16)
-            dist, pred = self._fine_search(fg, start[:2])
-            cells, t_graph = self._fine_route(fg, dist, pred, goal[:2])
-            if cells is None:
-                continue
-            best, t_post = self._finish(start, goal, cells, t_graph, (np.inf, False))
-            dense, ev, xyz, graph_time = best
-            key = self.route_key(xyz)
-            if key in keys or any(self._shared(cg, xyz[:, :2], tb) > max_shared
-                                  for tb in taken_blocks):
-                continue
-            keys.add(key)
-            taken_blocks.append(cg.widen(cg.blocks_of([xyz[:, :2]]), near_m))
-            tm = {"alternative": time.perf_counter() - ta}
-            tm.update(t_post)
-            out.append(ReferenceResult(
-                xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
-                waypoints=xyz, graph_time_s=graph_time, n_nodes=fg.n,
-                n_edges=int(fg.csr.nnz), timings_s=tm,
-                stats={"route_key": key, "coarse_time_s": T_c, "fine_nodes": fg.n}))
-        out.sort(key=lambda r: r.time_s)
-        for r in out:
-            r.stats["alternatives_s"] = time.perf_counter() - t0
-        return out
+        node_mask = cg.cells_of_blocks(cg.widen(cg.blocks_of([route]), near_m))
+        fg = self._fine_graph(node_mask, lattice_moves(16))
+        dist, pred = self._fine_search(fg, start[:2])
+        cells, t_graph = self._fine_route(fg, dist, pred, goal[:2])
+        if cells is None:
+            return None
+        best, t_post = self._finish(start, goal, cells, t_graph, (np.inf, False))
+        tm = {"alternative": time.perf_counter() - ta}
+        tm.update(t_post)
+        return best, fg.n, int(fg.csr.nnz), tm
 
     def _shared(self, cg, xy, blocks) -> float:
         """Fraction of polyline xy (K, 2) that lies in the given (Hb, Wb) blocks."""
@@ -1176,6 +1160,104 @@ class ReferencePlanner:
         bi = np.clip((pts[:, 0] / self.res).astype(np.int64) // cg.f, 0, cg.Hb - 1)
         bj = np.clip((pts[:, 1] / self.res).astype(np.int64) // cg.f, 0, cg.Wb - 1)
         return float(blocks[bi, bj].mean())
+
+
+class AlternativeSearch:
+    """:meth:`ReferencePlanner.plan_alternatives` after its main search, in two steps.
+
+    Built from the coarse searches (from the start, and back from the goal), it lists the
+    homotopy classes' best via-node routes. :meth:`speculate` computes the fine route of
+    candidates in advance (each depends on its coarse route only, not on the main route);
+    :meth:`finish` then picks, given the main route, exactly what ``plan_alternatives``
+    picks, using what was speculated and computing the rest. So the routes never depend on
+    how much was speculated (or on how long anything took), only the time does.
+    """
+
+    def __init__(self, rp: ReferencePlanner, start, goal, k: int, *, max_stretch: float,
+                 max_shared: float, coarse=None):
+        self.t0 = time.perf_counter()
+        self.rp, self.start, self.goal, self.k = rp, start, goal, int(k)
+        self.max_stretch, self.max_shared = float(max_stretch), float(max_shared)
+        self.cg = cg = rp._coarse_graph()
+        if coarse is None:
+            self.fwd = cg.search(start[:2], forward=True)
+            self.bwd = cg.search(goal[:2], forward=False)
+        else:  # the main search's own (the same searches)
+            self.fwd, self.bwd = coarse["fwd"], coarse["bwd"][0]
+        T = self.fwd[0][:cg.n] + self.bwd[0][:cg.n]
+        self.classes = []
+        if np.isfinite(T).any():
+            classes = rp._classes(cg, self.fwd, self.bwd, start[:2], goal[:2], T)
+            best_T = classes[0][0]
+            self.classes = [c for c in classes if not c[0] > max_stretch * best_T]
+        self._routes = {}  # node -> coarse via-route
+        self._fine = {}  # node -> _alternative_route's answer
+
+    def _route(self, v: int) -> np.ndarray:
+        if v not in self._routes:
+            self._routes[v] = self.cg.via_route(self.fwd, self.bwd, v, self.start[:2],
+                                                self.goal[:2])
+        return self._routes[v]
+
+    def _fine_of(self, v: int):
+        if v not in self._fine:
+            self._fine[v] = self.rp._alternative_route(self.cg, self._route(v), self.start,
+                                                       self.goal)
+        return self._fine[v]
+
+    def speculate(self, n: int | None = None, stop=None) -> int:
+        """Compute the fine routes of up to ``n`` candidates (default ``k + 1``) ahead,
+        the best coarse class last (it is most often the main route's own, which
+        :meth:`finish` skips); ``stop()`` (optional) is asked before each and ends the
+        speculation when true. Returns how many were computed."""
+        n = self.k + 1 if n is None else int(n)
+        order = [v for _, v in self.classes[1:n]] + [v for _, v in self.classes[:1]]
+        done = 0
+        for v in order[:n]:
+            if stop is not None and stop():
+                break
+            if v not in self._fine:
+                self._fine_of(v)
+                done += 1
+        return done
+
+    def finish(self, main: ReferenceResult) -> list[ReferenceResult]:
+        """``main`` (the main route, :meth:`ReferencePlanner.plan`'s) and up to k - 1
+        other routes, fastest first, as :meth:`ReferencePlanner.plan_alternatives`."""
+        rp, cg, k = self.rp, self.cg, self.k
+        main.stats["route_key"] = rp.route_key(main.waypoints)
+        out = [main]
+        near_m = 2 * cg.f * rp.res
+        taken_blocks = [cg.widen(cg.blocks_of([main.waypoints[:, :2]]), near_m)]
+        keys = {main.stats["route_key"]}
+        tried = 0
+        for T_c, v in self.classes:
+            if len(out) >= k or tried >= 3 * k:
+                break
+            route = self._route(v)
+            if rp.route_key(route) in keys or any(
+                    rp._shared(cg, route, tb) > self.max_shared for tb in taken_blocks):
+                continue
+            tried += 1
+            fine = self._fine_of(v)
+            if fine is None:
+                continue
+            (dense, ev, xyz, graph_time), n_nodes, n_edges, tm = fine
+            key = rp.route_key(xyz)
+            if key in keys or any(rp._shared(cg, xyz[:, :2], tb) > self.max_shared
+                                  for tb in taken_blocks):
+                continue
+            keys.add(key)
+            taken_blocks.append(cg.widen(cg.blocks_of([xyz[:, :2]]), near_m))
+            out.append(ReferenceResult(
+                xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
+                waypoints=xyz, graph_time_s=graph_time, n_nodes=n_nodes,
+                n_edges=n_edges, timings_s=dict(tm),
+                stats={"route_key": key, "coarse_time_s": T_c, "fine_nodes": n_nodes}))
+        out.sort(key=lambda r: r.time_s)
+        for r in out:
+            r.stats["alternatives_s"] = time.perf_counter() - self.t0
+        return out
 
 
 class _CoarseGraph:

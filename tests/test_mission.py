@@ -148,3 +148,23 @@ def test_the_document_takes_final_checks_exports_and_a_manifest(mission_and_even
     assert doc["goals"][0]["exports"] == {"mission.plan": {"n": 3}} and doc["goals"][1]["exports"] == {}
     plain = mission.document()
     assert "feasible" not in plain and plain["goals"][0]["final_check"] is None
+
+
+def test_one_goal_alternatives_from_the_helper_are_the_serial_ones(mission_and_events):
+    """With one goal the helper speculates the alternatives while this process runs the
+    main search, then picks them given the main route: the same routes as in one
+    process."""
+    one = json.loads((ROOT / "tools" / "default_scenario.json").read_text())
+    one["goals"] = one["goals"][:1]  # the default run's goal 1: two alternatives
+    one["planner"].update(population=16, iterations=2)
+    refs = []
+    for workers in (1, 2):
+        m = plan_mission(parse_scenario(one, ROOT / "tools"), refine=False, workers=workers)
+        refs.append(m.goals[0].reference)
+    a, b = refs
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    assert a.time_s == b.time_s and a.stats["route_key"] == b.stats["route_key"]
+    assert len(a.stats["alternatives"]) == len(b.stats["alternatives"]) >= 1
+    for p, q in zip(a.stats["alternatives"], b.stats["alternatives"]):
+        np.testing.assert_array_equal(p, q)
+    assert a.stats["alternative_times_s"] == b.stats["alternative_times_s"]

@@ -252,3 +252,44 @@ def test_unreachable_goal_is_named_with_several_goals():
     rp = ReferencePlanner(_world(free))
     with pytest.raises(UnreachableError, match=r"goal 2 \[200.0, 350.0, 10.0\]"):
         rp.plan_many([200.0, 50.0, 10.0], [[300.0, 100.0, 10.0], [200.0, 350.0, 10.0]])
+
+
+def _two_island_world():
+    free = np.ones((100, 160), bool)
+    free[30:70, 30:60] = False
+    free[20:55, 90:120] = False
+    free[60:85, 95:125] = False
+
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(500.0, 800.0, 1500.0, 150.0)], grid)
+
+    return _world(free, vortex)
+
+
+@pytest.mark.parametrize("ahead", [None, 0, 2, 20])
+def test_alternatives_in_two_steps_are_plan_alternatives(ahead):
+    """AlternativeSearch (speculate anything or nothing, then finish with the main route,
+    in another planner as the helper process does) picks exactly plan_alternatives'
+    routes."""
+    w = _two_island_world()
+    start, goal = [480.0, 100.0, 10.0], [520.0, 1500.0, 10.0]
+    serial = ReferencePlanner(w).plan_alternatives(start, goal, k=4)
+    assert len(serial) >= 3
+    search = ReferencePlanner(w).alternative_search(start, goal, k=4)
+    if ahead is not None:
+        search.speculate(ahead)
+    two = search.finish(ReferencePlanner(w).plan(start, goal))
+    assert [r.stats["route_key"] for r in two] == [r.stats["route_key"] for r in serial]
+    assert [r.time_s for r in two] == [r.time_s for r in serial]
+    for a, b in zip(serial, two):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
+        np.testing.assert_array_equal(a.waypoints, b.waypoints)
+
+
+def test_speculation_stops_when_asked():
+    w = _two_island_world()
+    search = ReferencePlanner(w).alternative_search([480.0, 100.0, 10.0],
+                                                    [520.0, 1500.0, 10.0], k=4)
+    assert search.speculate(stop=lambda: True) == 0
+    calls = []
+    assert search.speculate(stop=lambda: calls.append(1) or len(calls) > 1) == 1
