@@ -88,7 +88,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import dijkstra
 
 from engine.evaluate import PathEvaluation, densify, evaluate_path
-from engine.kinematics import ground_speed
+from engine.kinematics import UNFLYABLE_SPEED_FRACTION, ground_speed
 from maps.errors import InputError
 
 
@@ -148,6 +148,24 @@ class ReferenceResult:
     n_edges: int
     timings_s: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+
+
+def _speeds(e0, e1, cu, cv, V):
+    """``engine.kinematics.ground_speed`` along (e0, e1, 0) and back along -(e0, e1, 0)
+    in the current (cu, cv): (s_fwd, flyable_fwd, s_bwd, flyable_bwd), the same numbers
+    (the same operations in the same order, tested), with the root shared by both ways
+    and no (m, 3) arrays."""
+    V = float(V)
+    ce = cu * e0 + cv * e1
+    disc = V * V - ((cu * cu + cv * cv) - ce * ce)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    ok = disc >= 0.0
+    slow = UNFLYABLE_SPEED_FRACTION * V
+    s_f = ce + root
+    fly_f = ok & (s_f > 0.0)
+    s_b = root - ce
+    fly_b = ok & (s_b > 0.0)
+    return np.where(fly_f, s_f, slow), fly_f, np.where(fly_b, s_b, slow), fly_b
 
 
 def _segment_circle_clear(a, b, centers, radii) -> np.ndarray:
@@ -347,18 +365,17 @@ class ReferencePlanner:
             t = np.full(m, L / self.V)
             ok = np.ones(m, dtype=bool)
             return t, ok, t, ok
-        e = np.array([di * self.res / L, dj * self.res / L, 0.0])
+        e0, e1 = di * self.res / L, dj * self.res / L
         t_f, t_b = np.zeros(m), np.zeros(m)
         fly_f, fly_b = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
         part = L / n_sub
         for f in (np.arange(n_sub) + 0.5) / n_sub:
             c = self._current_on_move(I, J, di, dj, f)
-            s, ok = ground_speed(e, c, self.V)
+            s, ok, s_b, ok_b = _speeds(e0, e1, c[:, 0], c[:, 1], self.V)
             t_f += part / s
             fly_f &= ok
-            s, ok = ground_speed(-e, c, self.V)
-            t_b += part / s
-            fly_b &= ok
+            t_b += part / s_b
+            fly_b &= ok_b
         return t_f, fly_f, t_b, fly_b
 
     def _current_on_move(self, I, J, di, dj, f) -> np.ndarray:
@@ -496,10 +513,10 @@ class ReferencePlanner:
                 s = np.full(seg.size, self.V)
                 fly = np.ones(seg.size, dtype=bool)
             else:
-                e = np.zeros((seg.size, 3))
-                e[:, :2] = np.divide(d[seg], L[seg, None], out=np.zeros((seg.size, 2)),
-                                     where=L[seg, None] > 0)
-                s, fly = ground_speed(e, self._current.sample(mid), self.V)
+                e = np.divide(d[seg], L[seg, None], out=np.zeros((seg.size, 2)),
+                              where=L[seg, None] > 0)
+                c = self._current.sample(mid)
+                s, fly, _, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
             t[idx] = np.bincount(seg, weights=part_L / s, minlength=m)[idx]
             unfly = np.bincount(seg, weights=~fly, minlength=m) > 0
             clear &= ~unfly
@@ -1358,14 +1375,12 @@ class _CoarseGraph:
         if rp._still:
             t = L / rp.V
             return t, t
-        e = np.zeros((L.size, 3))
-        e[:, :2] = np.divide(d, L[:, None], out=np.zeros_like(d), where=L[:, None] > 0)
+        e = np.divide(d, L[:, None], out=np.zeros_like(d), where=L[:, None] > 0)
         c_node = rp._current.sample(self.rep_xy)
         c = 0.5 * (c_node[u] + c_node[v])
-        s, _ = ground_speed(e, c, rp.V)  # unflyable: 0.1 V, a slow but open link
-        t_f = L / s
-        s, _ = ground_speed(-e, c, rp.V)
-        return t_f, L / s
+        # unflyable: 0.1 V, a slow but open link
+        s_f, _, s_b, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], rp.V)
+        return L / s_f, L / s_b
 
     # --- searches -----------------------------------------------------------------------
     def _links(self, p, outgoing: bool):

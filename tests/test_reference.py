@@ -293,3 +293,29 @@ def test_speculation_stops_when_asked():
     assert search.speculate(stop=lambda: True) == 0
     calls = []
     assert search.speculate(stop=lambda: calls.append(1) or len(calls) > 1) == 1
+
+
+def test_speeds_are_ground_speed_both_ways():
+    """reference._speeds gives engine.kinematics.ground_speed's numbers exactly, forwards
+    and backwards, flyable or not."""
+    from engine.kinematics import ground_speed
+    from engine.reference import _speeds
+
+    rng = np.random.default_rng(4)
+    ang = rng.uniform(0, 2 * np.pi, 5000)
+    e0, e1 = np.cos(ang), np.sin(ang)
+    cu, cv = rng.normal(0, 2.0, 5000), rng.normal(0, 2.0, 5000)
+    e = np.stack([e0, e1, np.zeros(5000)], axis=-1)
+    c = np.stack([cu, cv], axis=-1)
+    s_f, ok_f, s_b, ok_b = _speeds(e0, e1, cu, cv, 3.0)
+    ref_f, rok_f = ground_speed(e, c, 3.0)
+    ref_b, rok_b = ground_speed(-e, c, 3.0)
+    assert (~rok_f).any() and rok_f.any()
+    np.testing.assert_array_equal(s_f, ref_f)
+    np.testing.assert_array_equal(ok_f, rok_f)
+    np.testing.assert_array_equal(s_b, ref_b)
+    np.testing.assert_array_equal(ok_b, rok_b)
+    # one direction for all (a lattice move)
+    s_f, _, s_b, _ = _speeds(0.6, 0.8, cu, cv, 3.0)
+    np.testing.assert_array_equal(s_f, ground_speed(np.array([0.6, 0.8, 0.0]), c, 3.0)[0])
+    np.testing.assert_array_equal(s_b, ground_speed(-np.array([0.6, 0.8, 0.0]), c, 3.0)[0])
