@@ -301,8 +301,7 @@ class ReferencePlanner:
         self._current_on_cells = (not self._still and cf.shape == (H, W)
                                   and cf.x0 == 0.5 * res and cf.y0 == 0.5 * res
                                   and cf.dx == res and cf.dy == res)
-        if self._current_on_cells:
-            self._current_flat = (cf.u_north.reshape(-1), cf.v_east.reshape(-1))
+        self._rows = None  # _current_rows
         obs = world.obstacles
         if obs is not None and obs.n_obs and obs.is_static.any():
             st = obs.is_static
@@ -370,7 +369,7 @@ class ReferencePlanner:
         fly_f, fly_b = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
         part = L / n_sub
         for f in (np.arange(n_sub) + 0.5) / n_sub:
-            c = self._current_on_move(I, J, di, dj, f)
+            c = self._current_on_move(I, J, di, dj, f, columns=2)
             s, ok, s_b, ok_b = _speeds(e0, e1, c[:, 0], c[:, 1], self.V)
             t_f += part / s
             fly_f &= ok
@@ -378,36 +377,50 @@ class ReferencePlanner:
             fly_b &= ok_b
         return t_f, fly_f, t_b, fly_b
 
-    def _current_on_move(self, I, J, di, dj, f) -> np.ndarray:
-        """Current (m, 3) (third column 0) at cell centres (I, J) + f (di, dj) cells.
+    def _current_on_move(self, I, J, di, dj, f, columns: int = 3) -> np.ndarray:
+        """Current (m, 3) (third column 0; (m, 2) with ``columns=2``) at cell centres
+        (I, J) + f (di, dj) cells.
 
         ``CurrentField.sample`` at those points; when the field's nodes are the chart's
         cell centres (the default), the bilinear weights are the same for every point and
-        the sample is four gathers (the same numbers; the point never leaves the nodes'
-        span, so nothing is clamped but the upper neighbour on the last row or column).
+        the sample is four gathers of (u, v) rows (the same numbers; the point never
+        leaves the nodes' span, so a corner of weight 0, left out, is the only one that
+        could lie beyond the last row or column).
         """
         cf = self._current
         res = self.res
-        out = np.zeros((I.size, 3))
         if not self._current_on_cells:
             pts = np.stack([(I + 0.5 + f * di) * res, (J + 0.5 + f * dj) * res], axis=-1)
-            out[:, :2] = cf.sample(pts)
-            return out
-        nx, ny = cf.shape
-        a, b = f * di, f * dj
-        a0, b0 = math.floor(a), math.floor(b)
-        ta, tb = a - a0, b - b0
-        i0 = I + a0
-        j0 = J + b0
-        i1 = np.minimum(i0 + 1, nx - 1)
-        j1 = np.minimum(j0 + 1, ny - 1)
-        k00, k01 = i0 * ny + j0, i0 * ny + j1
-        k10, k11 = i1 * ny + j0, i1 * ny + j1
-        w00, w01 = (1 - ta) * (1 - tb), (1 - ta) * tb
-        w10, w11 = ta * (1 - tb), ta * tb
-        for k, g in enumerate(self._current_flat):
-            out[:, k] = w00 * g[k00] + w01 * g[k01] + w10 * g[k10] + w11 * g[k11]
+            c = cf.sample(pts)
+        else:
+            ny = cf.shape[1]
+            a, b = f * di, f * dj
+            a0, b0 = math.floor(a), math.floor(b)
+            ta, tb = a - a0, b - b0
+            k00 = (I + a0) * ny + (J + b0)
+            w00, w01 = (1 - ta) * (1 - tb), (1 - ta) * tb
+            w10, w11 = ta * (1 - tb), ta * tb
+            rows = self._current_rows()
+            # w00 g00 + w01 g01 + w10 g10 + w11 g11, left to right; a term of weight 0
+            # adds (+-)0 and is left out
+            c = w00 * np.take(rows, k00, axis=0)
+            for w, off in ((w01, 1), (w10, ny), (w11, ny + 1)):
+                if w != 0.0:
+                    c += w * np.take(rows, k00 + off, axis=0)
+        if columns == 2:
+            return c
+        out = np.zeros((I.size, 3))
+        out[:, :2] = c
         return out
+
+    def _current_rows(self) -> np.ndarray:
+        """(H W, 2): (u_north, v_east) of the field's nodes (the chart's cells), one row a
+        cell (one gather reads both)."""
+        if self._rows is None:
+            cf = self._current
+            self._rows = np.ascontiguousarray(
+                np.stack([cf.u_north.reshape(-1), cf.v_east.reshape(-1)], axis=1))
+        return self._rows
 
     def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
         """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
