@@ -168,6 +168,33 @@ def _speeds(e0, e1, cu, cv, V):
     return np.where(fly_f, s_f, slow), fly_f, np.where(fly_b, s_b, slow), fly_b
 
 
+def _csr_by_rows(n, offsets, rows, cols, wts) -> sparse.csr_matrix:
+    """The (n, n) CSR matrix of the edge lists ``rows[k] -> cols[k]`` (times ``wts[k]``),
+    each list one lattice move of cell offset ``offsets[k]`` (a row at most once in a
+    list), filled row by row without a sort: the nodes are numbered in the order of their
+    cells, so within a row the columns ascend in the order of the moves' offsets. The
+    result is scipy's canonical CSR of the same entries (what ``csr_matrix((w, (r, c)))``
+    gives: columns ascending within each row), tested."""
+    order = np.argsort(np.asarray(offsets), kind="stable")
+    counts = np.zeros(n, dtype=np.int64)
+    for r in rows:
+        counts[r] += 1
+    nnz = int(counts.sum())
+    itype = np.int32 if max(n, nnz) < np.iinfo(np.int32).max else np.int64
+    indptr = np.zeros(n + 1, dtype=itype)
+    np.cumsum(counts, out=indptr[1:])
+    fill = indptr[:-1].astype(np.int64)
+    indices = np.empty(nnz, dtype=itype)
+    data = np.empty(nnz)
+    for k in order:
+        r = rows[k]
+        pos = fill[r]
+        indices[pos] = cols[k]
+        data[pos] = wts[k]
+        fill[r] += 1
+    return sparse.csr_matrix((data, indices, indptr), shape=(n, n))
+
+
 def _segment_circle_clear(a, b, centers, radii) -> np.ndarray:
     """True where segment a-b (m, 2) stays at distance >= radius from every circle."""
     ok = np.ones(a.shape[0], dtype=bool)
@@ -433,7 +460,7 @@ class ReferencePlanner:
         ids[cells] = np.arange(n, dtype=np.int32)
         I, J = cells // W, cells % W
         clr = self._clr_flat
-        rows, cols, wts = [], [], []
+        rows, cols, wts, offs = [], [], [], []
         for di, dj in moves:
             L = res * math.hypot(di, dj)
             n_sub = max(1, int(math.ceil(L / self.step - 1e-12)))
@@ -479,7 +506,12 @@ class ReferencePlanner:
             rows += [a[fly_f], b[fly_b]]
             cols += [b[fly_f], a[fly_b]]
             wts += [t_f[fly_f], t_b[fly_b]]
+            offs += [di * W + dj, -(di * W + dj)]
         n_l = len(self._layers) if self._time_varying else 0
+        if not n_l:
+            csr = _csr_by_rows(n, offs, rows, cols, wts)
+            return _FineGraph(cells=cells, ids=ids, csr=csr,
+                              build_s=time.perf_counter() - t0)
         rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
         wts = (np.concatenate(wts) if wts else

@@ -319,3 +319,23 @@ def test_speeds_are_ground_speed_both_ways():
     s_f, _, s_b, _ = _speeds(0.6, 0.8, cu, cv, 3.0)
     np.testing.assert_array_equal(s_f, ground_speed(np.array([0.6, 0.8, 0.0]), c, 3.0)[0])
     np.testing.assert_array_equal(s_b, ground_speed(-np.array([0.6, 0.8, 0.0]), c, 3.0)[0])
+
+
+def test_fine_graph_is_scipys_canonical_csr():
+    """_csr_by_rows (no sort) gives the CSR that scipy builds from the same entries."""
+    from scipy import sparse
+
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(300.0, 280.0, 2500.0, 120.0)], grid)
+
+    free = np.ones((60, 70), bool)
+    free[20:30, 25:40] = False
+    rp = ReferencePlanner(_world(free, vortex))
+    for moves in (None, [(1, 0), (0, 1)], [(2, 1), (0, 1), (1, -3)]):
+        g = rp._fine_graph(rp.mask, moves).csr
+        coo = g.tocoo()
+        ref = sparse.csr_matrix((coo.data, (coo.row, coo.col)), shape=g.shape)
+        np.testing.assert_array_equal(g.indptr, ref.indptr)
+        np.testing.assert_array_equal(g.indices, ref.indices)
+        np.testing.assert_array_equal(g.data, ref.data)
+        assert g.nnz > 0
