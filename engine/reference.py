@@ -449,6 +449,49 @@ class ReferencePlanner:
                 np.stack([cf.u_north.reshape(-1), cf.v_east.reshape(-1)], axis=1))
         return self._rows
 
+    def _clearance_at(self, xy) -> np.ndarray:
+        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)): ``maps.grid.
+        cell_centre_bilinear``'s operations in its order, on flat gathers (the same
+        numbers, tested)."""
+        H, W, res, f = self.H, self.W, self.res, self._clr_flat
+        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
+        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), max(H - 2, 0))
+        j0 = np.minimum(np.floor(fj).astype(np.int64), max(W - 2, 0))
+        i1 = np.minimum(i0 + 1, H - 1)
+        j1 = np.minimum(j0 + 1, W - 1)
+        ti, tj = fi - i0, fj - j0
+        i0 *= W
+        i1 *= W
+        return ((1 - ti) * (1 - tj) * f.take(i0 + j0) + (1 - ti) * tj * f.take(i0 + j1)
+                + ti * (1 - tj) * f.take(i1 + j0) + ti * tj * f.take(i1 + j1))
+
+    def _sample(self, xy) -> np.ndarray:
+        """``self._current.sample(xy)`` ((m, 2) -> (m, 2)); for a steady field on the
+        chart's cells without drifting vortices, ``CurrentField._bilinear``'s operations
+        in its order on gathers of (u, v) rows (the same numbers, tested)."""
+        cf = self._current
+        if not (self._current_on_cells and getattr(cf, "drifting", None) is None
+                and not getattr(cf, "table_varying", True)):
+            return cf.sample(xy)
+        nx, ny = cf.shape
+        fi = np.clip((xy[..., 0] - cf.x0) / cf.dx, 0.0, nx - 1.0)
+        fj = np.clip((xy[..., 1] - cf.y0) / cf.dy, 0.0, ny - 1.0)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
+        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
+        i1 = np.minimum(i0 + 1, nx - 1)
+        j1 = np.minimum(j0 + 1, ny - 1)
+        ti, tj = fi - i0, fj - j0
+        w00 = ((1 - ti) * (1 - tj))[:, None]
+        w01 = ((1 - ti) * tj)[:, None]
+        w10 = (ti * (1 - tj))[:, None]
+        w11 = (ti * tj)[:, None]
+        rows = self._current_rows()
+        i0 *= ny
+        i1 *= ny
+        return (w00 * np.take(rows, i0 + j0, axis=0) + w01 * np.take(rows, i0 + j1, axis=0)
+                + w10 * np.take(rows, i1 + j0, axis=0) + w11 * np.take(rows, i1 + j1, axis=0))
+
     def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
         """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
         t0 = time.perf_counter()
@@ -484,7 +527,7 @@ class ReferencePlanner:
                     f = k / n_sub
                     pts[:, 0] = xa[near] + f * di * res
                     pts[:, 1] = ya[near] + f * dj * res
-                    ok &= self.world.grid.clearance_at(pts) >= d
+                    ok &= self._clearance_at(pts) >= d
                 keep[near] = ok
             for cxy, r in zip(self._obs_c, self._obs_r):
                 cand = np.flatnonzero(np.hypot(xa - cxy[0], ya - cxy[1]) < r + L)
@@ -560,7 +603,7 @@ class ReferencePlanner:
             else:
                 e = np.divide(d[seg], L[seg, None], out=np.zeros((seg.size, 2)),
                               where=L[seg, None] > 0)
-                c = self._current.sample(mid)
+                c = self._sample(mid)
                 s, fly, _, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
             t[idx] = np.bincount(seg, weights=part_L / s, minlength=m)[idx]
             unfly = np.bincount(seg, weights=~fly, minlength=m) > 0
@@ -579,7 +622,7 @@ class ReferencePlanner:
         each of their cut points checked. The answer is that of checking them all.
         """
         m = a.shape[0]
-        clr_at = self.world.grid.clearance_at
+        clr_at = self._clearance_at
         d = b - a
         L = np.hypot(d[:, 0], d[:, 1])
         n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
@@ -1421,7 +1464,7 @@ class _CoarseGraph:
             t = L / rp.V
             return t, t
         e = np.divide(d, L[:, None], out=np.zeros_like(d), where=L[:, None] > 0)
-        c_node = rp._current.sample(self.rep_xy)
+        c_node = rp._sample(self.rep_xy)
         c = 0.5 * (c_node[u] + c_node[v])
         # unflyable: 0.1 V, a slow but open link
         s_f, _, s_b, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], rp.V)

@@ -339,3 +339,22 @@ def test_fine_graph_is_scipys_canonical_csr():
         np.testing.assert_array_equal(g.indices, ref.indices)
         np.testing.assert_array_equal(g.data, ref.data)
         assert g.nnz > 0
+
+
+def test_clearance_and_current_lookups_are_the_models():
+    """The planner's own flat-gather lookups give grid.clearance_at's and
+    CurrentField.sample's numbers exactly (inside, on the nodes, outside the chart)."""
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(300.0, 280.0, 2500.0, 120.0)], grid)
+
+    free = np.ones((60, 70), bool)
+    free[20:30, 25:40] = False
+    w = _world(free, vortex)
+    rp = ReferencePlanner(w)
+    rng = np.random.default_rng(7)
+    xy = np.vstack([rng.uniform(-20.0, 720.0, (4000, 2)),
+                    (np.stack(np.nonzero(free), axis=-1)[:500] + 0.5) * 10.0,
+                    [[0.0, 0.0], [600.0, 700.0], [5.0, 695.0]]])
+    np.testing.assert_array_equal(rp._clearance_at(xy), w.grid.clearance_at(xy))
+    assert rp._current_on_cells
+    np.testing.assert_array_equal(rp._sample(xy), w.current.sample(xy))
