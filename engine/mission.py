@@ -268,10 +268,9 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
                                 lambda: _references(world, start, goals,
                                                     alternatives=helper.alternatives(stages),
                                                     wanted=1))
-    elif helper is not None and N_ALTERNATIVES > 1:
+    elif helper is not None and _speculates(len(goals)):
         # one goal: the helper searches the coarse classes' routes ahead while this
         # process runs the main search, then picks the alternatives given the main route
-        helper.speculate_alternatives()
         references = stages.run("reference", "reference",
                                 lambda: _references(world, start, goals,
                                                     finish_elsewhere=helper.finish_alternatives(
@@ -338,6 +337,12 @@ def _world(scenario, grid):
 N_ALTERNATIVES = 4
 """Routes per goal the DE is seeded with: the reference route and up to this many minus
 one of ``ReferencePlanner.plan_alternatives``' other routes (other sides of islands)."""
+
+
+def _speculates(n_goals: int) -> bool:
+    """Whether a helper that does not run the reference planner searches the one goal's
+    alternatives while the main process runs its main search (both sides ask this)."""
+    return n_goals == 1 and N_ALTERNATIVES > 1
 
 
 def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
@@ -556,14 +561,10 @@ class _Helper:
                 raise HelperError(f"the helper sent goal {got}'s alternatives for goal {k}'s")
             yield routes
 
-    def speculate_alternatives(self) -> None:
-        """Ask for the one goal's alternatives: the helper starts an
-        ``AlternativeSearch`` and speculates until :meth:`finish_alternatives`' callable
-        sends it the main route."""
-        self.conn.send(("speculate",))
-
     def finish_alternatives(self, stages):
-        """A callable: main route -> ``plan_alternatives``' list (from the helper)."""
+        """A callable: main route -> ``plan_alternatives``' list (from the helper, which
+        speculates from the moment the world is sent (:func:`_speculates`) until it gets
+        the main route)."""
         def finish(main):
             self.conn.send(("main route", main))
             return self._receive(stages, "alternative routes")[0]
@@ -627,7 +628,17 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             refs = stages.run("reference", "reference", lambda: _references(world, start, goals))
             send_timings()
             conn.send(("reference", refs))
-        if refine:
+        search = None
+        if not reference and _speculates(len(scenario.goals)):
+            # the main process runs the one goal's main search now, then sends its route
+            # ("main route"): the alternatives' candidates are searched meanwhile
+            from engine.reference import ReferencePlanner
+
+            search = ReferencePlanner(world).alternative_search(
+                np.asarray(scenario.start, float), np.asarray(scenario.goals[0], float),
+                N_ALTERNATIVES)
+            search.speculate(stop=conn.poll)
+        elif refine:
             import refine.windowed  # noqa: F401 - imported while the main process works
         refiner = None
         while True:
@@ -642,15 +653,10 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
                 for k, goal in enumerate(scenario.goals, start=1):
                     conn.send(("alternatives", k,
                                _alternatives(planner, start, np.asarray(goal, float))))
-            elif kind == "speculate":  # one goal (see _Helper.speculate_alternatives)
-                from engine.reference import ReferencePlanner
-
-                search = ReferencePlanner(world).alternative_search(
-                    np.asarray(scenario.start, float), np.asarray(scenario.goals[0], float),
-                    N_ALTERNATIVES)
-                search.speculate(stop=conn.poll)
             elif kind == "main route":
                 conn.send(("alternative routes", search.finish(payload[0])))
+                if refine:
+                    import refine.windowed  # noqa: F401 - while the main process works
             elif kind == "refine":
                 from refine.windowed import PathRefiner
 
