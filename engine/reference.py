@@ -1310,15 +1310,44 @@ class AlternativeSearch:
                                                        self.goal)
         return self._fine[v]
 
+    def _guess(self, n: int) -> list[int]:
+        """The candidates :meth:`finish` most likely computes, in the order it would:
+        its selection run with the best coarse route standing in for the main route
+        (each candidate taken as kept), with the best coarse class itself second (it is
+        tried whenever the main route turns out of another class, as on channels that
+        the coarse times rank wrongly)."""
+        rp, cg = self.rp, self.cg
+        if not self.classes:
+            return []
+        best_v = self.classes[0][1]
+        proxy = self._route(best_v)
+        near_m = 2 * cg.f * rp.res
+        keys = {rp.route_key(proxy)}
+        taken = [cg.widen(cg.blocks_of([proxy]), near_m)]
+        order = []
+        for _, v in self.classes[1:]:
+            if len(order) >= n:
+                break
+            route = self._route(v)
+            key = rp.route_key(route)
+            if key in keys or any(rp._shared(cg, route, tb) > self.max_shared
+                                  for tb in taken):
+                continue
+            order.append(v)
+            keys.add(key)
+            taken.append(cg.widen(cg.blocks_of([route]), near_m))
+        return (order[:1] + [best_v] + order[1:])[:n]
+
     def speculate(self, n: int | None = None, stop=None) -> int:
         """Compute the fine routes of up to ``n`` candidates (default ``k + 1``) ahead,
-        the best coarse class last (it is most often the main route's own, which
-        :meth:`finish` skips); ``stop()`` (optional) is asked before each and ends the
-        speculation when true. Returns how many were computed."""
+        those :meth:`finish` is likely to need first (:meth:`_guess`); ``stop()``
+        (optional) is asked before each and ends the speculation when true. Returns how
+        many were computed. What is speculated changes no route, only the time."""
         n = self.k + 1 if n is None else int(n)
-        order = [v for _, v in self.classes[1:n]] + [v for _, v in self.classes[:1]]
         done = 0
-        for v in order[:n]:
+        if n <= 0 or (stop is not None and stop()):
+            return done
+        for v in self._guess(n):
             if stop is not None and stop():
                 break
             if v not in self._fine:

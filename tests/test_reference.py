@@ -292,7 +292,7 @@ def test_speculation_stops_when_asked():
                                                     [520.0, 1500.0, 10.0], k=4)
     assert search.speculate(stop=lambda: True) == 0
     calls = []
-    assert search.speculate(stop=lambda: calls.append(1) or len(calls) > 1) == 1
+    assert search.speculate(stop=lambda: calls.append(1) or len(calls) > 2) == 1
 
 
 def test_speeds_are_ground_speed_both_ways():
