@@ -13,9 +13,11 @@ cache), "reference" (one graph search for every goal), "de" (per goal, per gener
 Independent work overlaps (``workers=2``, the default on a machine with two or more
 CPUs): a helper process loads the chart and builds the world while this one starts
 Taichi and readies the kernel; with several goals it searches each goal's alternative
-routes while this one runs the main search of them all (the same routes as one process
-finds); it builds the refinement's program while this one runs DE, and refines each goal
-as its DE plan arrives. (Threads would not overlap: Taichi and CasADi hold the
+routes while this one runs the main search of them all, and with one goal it searches that
+goal's likely alternatives ahead while this one runs the main search, then picks them
+given the main route (either way the same routes as one process finds); it builds the
+refinement's program while this one runs DE, and refines each goal as its DE plan
+arrives. (Threads would not overlap: Taichi and CasADi hold the
 interpreter lock while they compile.) With ``workers=1`` everything runs here, one stage
 after the other, with the same results. ``timings_s`` holds each stage's wall-clock
 seconds where it ran ("reference": this process's search and its wait for goal 1's

@@ -595,13 +595,14 @@ class ReferencePlanner:
             ns = n_sub[idx]
             seg = np.repeat(idx, ns)
             k = np.arange(ns.sum()) - np.repeat(np.cumsum(ns) - ns, ns)
-            mid = a[seg] + ((k + 0.5) / n_sub[seg])[:, None] * d[seg]
+            a_s, d_s = np.take(a, seg, axis=0), np.take(d, seg, axis=0)  # fast row gathers
+            mid = a_s + ((k + 0.5) / n_sub[seg])[:, None] * d_s
             part_L = (L / n_sub)[seg]
             if self._still:
                 s = np.full(seg.size, self.V)
                 fly = np.ones(seg.size, dtype=bool)
             else:
-                e = np.divide(d[seg], L[seg, None], out=np.zeros((seg.size, 2)),
+                e = np.divide(d_s, L[seg, None], out=np.zeros((seg.size, 2)),
                               where=L[seg, None] > 0)
                 c = self._sample(mid)
                 s, fly, _, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
@@ -639,7 +640,8 @@ class ReferencePlanner:
         j = np.arange(n_run.sum()) - np.repeat(np.cumsum(n_run) - n_run, n_run)
         k0 = j * G
         k1 = np.minimum(k0 + G, n_sub[seg])
-        c1 = clr_at(a[seg] + (k1 / n_sub[seg])[:, None] * d[seg])
+        c1 = clr_at(np.take(a, seg, axis=0)
+                    + (k1 / n_sub[seg])[:, None] * np.take(d, seg, axis=0))
         # the run's start: a for the first run, else the previous run's end
         c0 = np.empty_like(c1)
         c0[1:] = c1[:-1]
@@ -653,7 +655,8 @@ class ReferencePlanner:
             rs = np.repeat(todo, cnt)
             kk = k0[rs] + 1 + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
             sg = seg[rs]
-            cc = clr_at(a[sg] + (kk / n_sub[sg])[:, None] * d[sg])
+            cc = clr_at(np.take(a, sg, axis=0)
+                        + (kk / n_sub[sg])[:, None] * np.take(d, sg, axis=0))
             bad |= np.bincount(sg, weights=cc < mc[sg], minlength=m) > 0
         return clear & ~bad
 
