@@ -568,7 +568,10 @@ class _Helper:
         speculates from the moment the world is sent (:func:`_speculates`) until it gets
         the main route)."""
         def finish(main):
-            self.conn.send(("main route", main))
+            try:
+                self.conn.send(("main route", main))
+            except OSError:  # the helper has ended: its error (or its end) is raised below
+                pass
             return self._receive(stages, "alternative routes")[0]
         return finish
 

@@ -1286,6 +1286,8 @@ class AlternativeSearch:
         self.t0 = time.perf_counter()
         self.rp, self.start, self.goal, self.k = rp, start, goal, int(k)
         self.max_stretch, self.max_shared = float(max_stretch), float(max_shared)
+        if rp._time_varying and rp._layers is None:  # as _plan sets them (same start)
+            rp._layers = rp._time_layers(float(start[2]))
         self.cg = cg = rp._coarse_graph()
         if coarse is None:
             self.fwd = cg.search(start[:2], forward=True)

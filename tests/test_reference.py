@@ -358,3 +358,28 @@ def test_clearance_and_current_lookups_are_the_models():
     np.testing.assert_array_equal(rp._clearance_at(xy), w.grid.clearance_at(xy))
     assert rp._current_on_cells
     np.testing.assert_array_equal(rp._sample(xy), w.current.sample(xy))
+
+
+def test_alternatives_in_two_steps_with_a_forecast():
+    """A time-varying current: the speculating planner (no main search of its own, as in
+    the helper) times its candidates in the same forecast records."""
+    free = np.ones((100, 160), bool)
+    free[30:70, 30:60] = False
+    free[20:55, 90:120] = False
+    grid = OccupancyGrid(free, 10.0)
+    base = CurrentField.from_vortices([LambVortex(500.0, 800.0, 1500.0, 150.0)], grid)
+    times = np.arange(4) * 300.0
+    tide = np.cos(2 * np.pi * times / 1500.0)[:, None, None, None]
+    field = CurrentField.from_table(base.x0, base.y0, base.dx, base.dy,
+                                    base.u_north[None, None] * tide,
+                                    base.v_east[None, None] * tide + 0.2, times, [0.0])
+    w = World(grid, field, ObstacleTracks.empty(), Vehicle())
+    start, goal = [480.0, 100.0, 10.0], [520.0, 1500.0, 10.0]
+    serial = ReferencePlanner(w).plan_alternatives(start, goal, k=4)
+    assert serial[0].stats["time_dependent"]["records"] >= 2 and len(serial) >= 2
+    search = ReferencePlanner(w).alternative_search(start, goal, k=4)
+    assert search.speculate(3) >= 1
+    two = search.finish(ReferencePlanner(w).plan(start, goal))
+    assert [r.time_s for r in two] == [r.time_s for r in serial]
+    for a, b in zip(serial, two):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
