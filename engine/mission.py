@@ -13,11 +13,9 @@ cache), "reference" (one graph search for every goal), "de" (per goal, per gener
 Independent work overlaps (``workers=2``, the default on a machine with two or more
 CPUs): a helper process loads the chart and builds the world while this one starts
 Taichi and readies the kernel; with several goals it searches each goal's alternative
-routes while this one runs the main search of them all, and with one goal it searches that
-goal's likely alternatives ahead while this one runs the main search, then picks them
-given the main route (either way the same routes as one process finds); it builds the
-refinement's program while this one runs DE, and refines each goal as its DE plan
-arrives. (Threads would not overlap: Taichi and CasADi hold the
+routes while this one runs the main search of them all (the same routes as one process
+finds); it builds the refinement's program while this one runs DE, and refines each goal
+as its DE plan arrives. (Threads would not overlap: Taichi and CasADi hold the
 interpreter lock while they compile.) With ``workers=1`` everything runs here, one stage
 after the other, with the same results. ``timings_s`` holds each stage's wall-clock
 seconds where it ran ("reference": this process's search and its wait for goal 1's
@@ -270,13 +268,6 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
                                 lambda: _references(world, start, goals,
                                                     alternatives=helper.alternatives(stages),
                                                     wanted=1))
-    elif helper is not None and _speculates(len(goals)):
-        # one goal: the helper searches the coarse classes' routes ahead while this
-        # process runs the main search, then picks the alternatives given the main route
-        references = stages.run("reference", "reference",
-                                lambda: _references(world, start, goals,
-                                                    finish_elsewhere=helper.finish_alternatives(
-                                                        stages)))
     else:
         references = stages.run("reference", "reference",
                                 lambda: _references(world, start, goals))
@@ -341,14 +332,8 @@ N_ALTERNATIVES = 4
 one of ``ReferencePlanner.plan_alternatives``' other routes (other sides of islands)."""
 
 
-def _speculates(n_goals: int) -> bool:
-    """Whether a helper that does not run the reference planner searches the one goal's
-    alternatives while the main process runs its main search (both sides ask this)."""
-    return n_goals == 1 and N_ALTERNATIVES > 1
-
-
 def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
-                alternatives=None, wanted: int | None = None, finish_elsewhere=None):
+                alternatives=None, wanted: int | None = None):
     """The reference route of every goal (one search), each with its alternatives'
     routes in ``stats["alternatives"]`` ((M, 3) arrays, fastest first; the DE's other
     seeds). With one goal the alternatives' search is the main one too.
@@ -357,10 +342,7 @@ def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
     :func:`_alternatives` gives it, searched elsewhere (the helper process) while this
     process runs the main search; ``wanted``: how many goals' to take from it now (the
     rest wait in the returned list's ``pending``, an iterator, for
-    :func:`_attach_alternatives`). ``finish_elsewhere`` (one goal): a callable given the
-    main route (``plan``'s) that returns ``plan_alternatives``' list, searched elsewhere
-    (the helper's ``AlternativeSearch``, speculated while this process ran the main
-    search). The routes are the same either way."""
+    :func:`_attach_alternatives`). The routes are the same either way."""
     from engine.reference import ReferencePlanner
 
     planner = ReferencePlanner(world)
@@ -370,11 +352,7 @@ def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
         for ref in refs[:len(refs) if wanted is None else wanted]:
             _attach_alternatives(ref, next(alternatives))
         return refs
-    if len(goals) == 1 and n_routes > 1 and finish_elsewhere is not None:
-        main, *alts = finish_elsewhere(planner.plan(start, goals[0]))
-        refs = [main]
-        routes = [_route_arrays(alts)]
-    elif len(goals) == 1 and n_routes > 1:
+    if len(goals) == 1 and n_routes > 1:
         main, *alts = planner.plan_alternatives(start, goals[0], n_routes)
         refs = [main]
         routes = [_route_arrays(alts)]
@@ -563,18 +541,6 @@ class _Helper:
                 raise HelperError(f"the helper sent goal {got}'s alternatives for goal {k}'s")
             yield routes
 
-    def finish_alternatives(self, stages):
-        """A callable: main route -> ``plan_alternatives``' list (from the helper, which
-        speculates from the moment the world is sent (:func:`_speculates`) until it gets
-        the main route)."""
-        def finish(main):
-            try:
-                self.conn.send(("main route", main))
-            except OSError:  # the helper has ended: its error (or its end) is raised below
-                pass
-            return self._receive(stages, "alternative routes")[0]
-        return finish
-
     def refiner(self, start, goal, route, longest) -> "_Helper":
         """The helper sizes (:func:`_program_size`) and builds the refinement's program."""
         self.conn.send(("refine", np.asarray(start, float), np.asarray(goal, float),
@@ -633,17 +599,7 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             refs = stages.run("reference", "reference", lambda: _references(world, start, goals))
             send_timings()
             conn.send(("reference", refs))
-        search = None
-        if not reference and _speculates(len(scenario.goals)):
-            # the main process runs the one goal's main search now, then sends its route
-            # ("main route"): the alternatives' candidates are searched meanwhile
-            from engine.reference import ReferencePlanner
-
-            search = ReferencePlanner(world).alternative_search(
-                np.asarray(scenario.start, float), np.asarray(scenario.goals[0], float),
-                N_ALTERNATIVES)
-            search.speculate(stop=conn.poll)
-        elif refine:
+        if refine:
             import refine.windowed  # noqa: F401 - imported while the main process works
         refiner = None
         while True:
@@ -658,10 +614,6 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
                 for k, goal in enumerate(scenario.goals, start=1):
                     conn.send(("alternatives", k,
                                _alternatives(planner, start, np.asarray(goal, float))))
-            elif kind == "main route":
-                conn.send(("alternative routes", search.finish(payload[0])))
-                if refine:
-                    import refine.windowed  # noqa: F401 - while the main process works
             elif kind == "refine":
                 from refine.windowed import PathRefiner
 

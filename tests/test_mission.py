@@ -150,10 +150,9 @@ def test_the_document_takes_final_checks_exports_and_a_manifest(mission_and_even
     assert "feasible" not in plain and plain["goals"][0]["final_check"] is None
 
 
-def test_one_goal_alternatives_from_the_helper_are_the_serial_ones(mission_and_events):
-    """With one goal the helper speculates the alternatives while this process runs the
-    main search, then picks them given the main route: the same routes as in one
-    process."""
+def test_one_goal_alternatives_with_a_helper_are_the_serial_ones(mission_and_events):
+    """With one goal and a helper process the reference and its alternatives are those
+    of one process."""
     one = json.loads((ROOT / "tools" / "default_scenario.json").read_text())
     one["goals"] = one["goals"][:1]  # the default run's goal 1: two alternatives
     one["planner"].update(population=16, iterations=2)
