@@ -88,7 +88,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import dijkstra
 
 from engine.evaluate import PathEvaluation, densify, evaluate_path
-from engine.kinematics import ground_speed
+from engine.kinematics import UNFLYABLE_SPEED_FRACTION, ground_speed
 from maps.errors import InputError
 
 
@@ -148,6 +148,51 @@ class ReferenceResult:
     n_edges: int
     timings_s: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+
+
+def _speeds(e0, e1, cu, cv, V):
+    """``engine.kinematics.ground_speed`` along (e0, e1, 0) and back along -(e0, e1, 0)
+    in the current (cu, cv): (s_fwd, flyable_fwd, s_bwd, flyable_bwd), the same numbers
+    (the same operations in the same order, tested), with the root shared by both ways
+    and no (m, 3) arrays."""
+    V = float(V)
+    ce = cu * e0 + cv * e1
+    disc = V * V - ((cu * cu + cv * cv) - ce * ce)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    ok = disc >= 0.0
+    slow = UNFLYABLE_SPEED_FRACTION * V
+    s_f = ce + root
+    fly_f = ok & (s_f > 0.0)
+    s_b = root - ce
+    fly_b = ok & (s_b > 0.0)
+    return np.where(fly_f, s_f, slow), fly_f, np.where(fly_b, s_b, slow), fly_b
+
+
+def _csr_by_rows(n, offsets, rows, cols, wts) -> sparse.csr_matrix:
+    """The (n, n) CSR matrix of the edge lists ``rows[k] -> cols[k]`` (times ``wts[k]``),
+    each list one lattice move of cell offset ``offsets[k]`` (a row at most once in a
+    list), filled row by row without a sort: the nodes are numbered in the order of their
+    cells, so within a row the columns ascend in the order of the moves' offsets. The
+    result is scipy's canonical CSR of the same entries (what ``csr_matrix((w, (r, c)))``
+    gives: columns ascending within each row), tested."""
+    order = np.argsort(np.asarray(offsets), kind="stable")
+    counts = np.zeros(n, dtype=np.int64)
+    for r in rows:
+        counts[r] += 1
+    nnz = int(counts.sum())
+    itype = np.int32 if max(n, nnz) < np.iinfo(np.int32).max else np.int64
+    indptr = np.zeros(n + 1, dtype=itype)
+    np.cumsum(counts, out=indptr[1:])
+    fill = indptr[:-1].astype(np.int64)
+    indices = np.empty(nnz, dtype=itype)
+    data = np.empty(nnz)
+    for k in order:
+        r = rows[k]
+        pos = fill[r]
+        indices[pos] = cols[k]
+        data[pos] = wts[k]
+        fill[r] += 1
+    return sparse.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
 def _segment_circle_clear(a, b, centers, radii) -> np.ndarray:
@@ -283,8 +328,7 @@ class ReferencePlanner:
         self._current_on_cells = (not self._still and cf.shape == (H, W)
                                   and cf.x0 == 0.5 * res and cf.y0 == 0.5 * res
                                   and cf.dx == res and cf.dy == res)
-        if self._current_on_cells:
-            self._current_flat = (cf.u_north.reshape(-1), cf.v_east.reshape(-1))
+        self._rows = None  # _current_rows
         obs = world.obstacles
         if obs is not None and obs.n_obs and obs.is_static.any():
             st = obs.is_static
@@ -347,50 +391,106 @@ class ReferencePlanner:
             t = np.full(m, L / self.V)
             ok = np.ones(m, dtype=bool)
             return t, ok, t, ok
-        e = np.array([di * self.res / L, dj * self.res / L, 0.0])
+        e0, e1 = di * self.res / L, dj * self.res / L
         t_f, t_b = np.zeros(m), np.zeros(m)
         fly_f, fly_b = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
         part = L / n_sub
         for f in (np.arange(n_sub) + 0.5) / n_sub:
-            c = self._current_on_move(I, J, di, dj, f)
-            s, ok = ground_speed(e, c, self.V)
+            c = self._current_on_move(I, J, di, dj, f, columns=2)
+            s, ok, s_b, ok_b = _speeds(e0, e1, c[:, 0], c[:, 1], self.V)
             t_f += part / s
             fly_f &= ok
-            s, ok = ground_speed(-e, c, self.V)
-            t_b += part / s
-            fly_b &= ok
+            t_b += part / s_b
+            fly_b &= ok_b
         return t_f, fly_f, t_b, fly_b
 
-    def _current_on_move(self, I, J, di, dj, f) -> np.ndarray:
-        """Current (m, 3) (third column 0) at cell centres (I, J) + f (di, dj) cells.
+    def _current_on_move(self, I, J, di, dj, f, columns: int = 3) -> np.ndarray:
+        """Current (m, 3) (third column 0; (m, 2) with ``columns=2``) at cell centres
+        (I, J) + f (di, dj) cells.
 
         ``CurrentField.sample`` at those points; when the field's nodes are the chart's
         cell centres (the default), the bilinear weights are the same for every point and
-        the sample is four gathers (the same numbers; the point never leaves the nodes'
-        span, so nothing is clamped but the upper neighbour on the last row or column).
+        the sample is four gathers of (u, v) rows (the same numbers; the point never
+        leaves the nodes' span, so a corner of weight 0, left out, is the only one that
+        could lie beyond the last row or column).
         """
         cf = self._current
         res = self.res
-        out = np.zeros((I.size, 3))
         if not self._current_on_cells:
             pts = np.stack([(I + 0.5 + f * di) * res, (J + 0.5 + f * dj) * res], axis=-1)
-            out[:, :2] = cf.sample(pts)
-            return out
+            c = cf.sample(pts)
+        else:
+            ny = cf.shape[1]
+            a, b = f * di, f * dj
+            a0, b0 = math.floor(a), math.floor(b)
+            ta, tb = a - a0, b - b0
+            k00 = (I + a0) * ny + (J + b0)
+            w00, w01 = (1 - ta) * (1 - tb), (1 - ta) * tb
+            w10, w11 = ta * (1 - tb), ta * tb
+            rows = self._current_rows()
+            # w00 g00 + w01 g01 + w10 g10 + w11 g11, left to right; a term of weight 0
+            # adds (+-)0 and is left out
+            c = w00 * np.take(rows, k00, axis=0)
+            for w, off in ((w01, 1), (w10, ny), (w11, ny + 1)):
+                if w != 0.0:
+                    c += w * np.take(rows, k00 + off, axis=0)
+        if columns == 2:
+            return c
+        out = np.zeros((I.size, 3))
+        out[:, :2] = c
+        return out
+
+    def _current_rows(self) -> np.ndarray:
+        """(H W, 2): (u_north, v_east) of the field's nodes (the chart's cells), one row a
+        cell (one gather reads both)."""
+        if self._rows is None:
+            cf = self._current
+            self._rows = np.ascontiguousarray(
+                np.stack([cf.u_north.reshape(-1), cf.v_east.reshape(-1)], axis=1))
+        return self._rows
+
+    def _clearance_at(self, xy) -> np.ndarray:
+        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)): ``maps.grid.
+        cell_centre_bilinear``'s operations in its order, on flat gathers (the same
+        numbers, tested)."""
+        H, W, res, f = self.H, self.W, self.res, self._clr_flat
+        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
+        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), max(H - 2, 0))
+        j0 = np.minimum(np.floor(fj).astype(np.int64), max(W - 2, 0))
+        i1 = np.minimum(i0 + 1, H - 1)
+        j1 = np.minimum(j0 + 1, W - 1)
+        ti, tj = fi - i0, fj - j0
+        i0 *= W
+        i1 *= W
+        return ((1 - ti) * (1 - tj) * f.take(i0 + j0) + (1 - ti) * tj * f.take(i0 + j1)
+                + ti * (1 - tj) * f.take(i1 + j0) + ti * tj * f.take(i1 + j1))
+
+    def _sample(self, xy) -> np.ndarray:
+        """``self._current.sample(xy)`` ((m, 2) -> (m, 2)); for a steady field on the
+        chart's cells without drifting vortices, ``CurrentField._bilinear``'s operations
+        in its order on gathers of (u, v) rows (the same numbers, tested)."""
+        cf = self._current
+        if not (self._current_on_cells and getattr(cf, "drifting", None) is None
+                and not getattr(cf, "table_varying", True)):
+            return cf.sample(xy)
         nx, ny = cf.shape
-        a, b = f * di, f * dj
-        a0, b0 = math.floor(a), math.floor(b)
-        ta, tb = a - a0, b - b0
-        i0 = I + a0
-        j0 = J + b0
+        fi = np.clip((xy[..., 0] - cf.x0) / cf.dx, 0.0, nx - 1.0)
+        fj = np.clip((xy[..., 1] - cf.y0) / cf.dy, 0.0, ny - 1.0)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
+        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
         i1 = np.minimum(i0 + 1, nx - 1)
         j1 = np.minimum(j0 + 1, ny - 1)
-        k00, k01 = i0 * ny + j0, i0 * ny + j1
-        k10, k11 = i1 * ny + j0, i1 * ny + j1
-        w00, w01 = (1 - ta) * (1 - tb), (1 - ta) * tb
-        w10, w11 = ta * (1 - tb), ta * tb
-        for k, g in enumerate(self._current_flat):
-            out[:, k] = w00 * g[k00] + w01 * g[k01] + w10 * g[k10] + w11 * g[k11]
-        return out
+        ti, tj = fi - i0, fj - j0
+        w00 = ((1 - ti) * (1 - tj))[:, None]
+        w01 = ((1 - ti) * tj)[:, None]
+        w10 = (ti * (1 - tj))[:, None]
+        w11 = (ti * tj)[:, None]
+        rows = self._current_rows()
+        i0 *= ny
+        i1 *= ny
+        return (w00 * np.take(rows, i0 + j0, axis=0) + w01 * np.take(rows, i0 + j1, axis=0)
+                + w10 * np.take(rows, i1 + j0, axis=0) + w11 * np.take(rows, i1 + j1, axis=0))
 
     def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
         """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
@@ -403,7 +503,7 @@ class ReferencePlanner:
         ids[cells] = np.arange(n, dtype=np.int32)
         I, J = cells // W, cells % W
         clr = self._clr_flat
-        rows, cols, wts = [], [], []
+        rows, cols, wts, offs = [], [], [], []
         for di, dj in moves:
             L = res * math.hypot(di, dj)
             n_sub = max(1, int(math.ceil(L / self.step - 1e-12)))
@@ -427,7 +527,7 @@ class ReferencePlanner:
                     f = k / n_sub
                     pts[:, 0] = xa[near] + f * di * res
                     pts[:, 1] = ya[near] + f * dj * res
-                    ok &= self.world.grid.clearance_at(pts) >= d
+                    ok &= self._clearance_at(pts) >= d
                 keep[near] = ok
             for cxy, r in zip(self._obs_c, self._obs_r):
                 cand = np.flatnonzero(np.hypot(xa - cxy[0], ya - cxy[1]) < r + L)
@@ -449,7 +549,12 @@ class ReferencePlanner:
             rows += [a[fly_f], b[fly_b]]
             cols += [b[fly_f], a[fly_b]]
             wts += [t_f[fly_f], t_b[fly_b]]
+            offs += [di * W + dj, -(di * W + dj)]
         n_l = len(self._layers) if self._time_varying else 0
+        if not n_l:
+            csr = _csr_by_rows(n, offs, rows, cols, wts)
+            return _FineGraph(cells=cells, ids=ids, csr=csr,
+                              build_s=time.perf_counter() - t0)
         rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
         wts = (np.concatenate(wts) if wts else
@@ -490,16 +595,17 @@ class ReferencePlanner:
             ns = n_sub[idx]
             seg = np.repeat(idx, ns)
             k = np.arange(ns.sum()) - np.repeat(np.cumsum(ns) - ns, ns)
-            mid = a[seg] + ((k + 0.5) / n_sub[seg])[:, None] * d[seg]
+            a_s, d_s = np.take(a, seg, axis=0), np.take(d, seg, axis=0)  # fast row gathers
+            mid = a_s + ((k + 0.5) / n_sub[seg])[:, None] * d_s
             part_L = (L / n_sub)[seg]
             if self._still:
                 s = np.full(seg.size, self.V)
                 fly = np.ones(seg.size, dtype=bool)
             else:
-                e = np.zeros((seg.size, 3))
-                e[:, :2] = np.divide(d[seg], L[seg, None], out=np.zeros((seg.size, 2)),
-                                     where=L[seg, None] > 0)
-                s, fly = ground_speed(e, self._current.sample(mid), self.V)
+                e = np.divide(d_s, L[seg, None], out=np.zeros((seg.size, 2)),
+                              where=L[seg, None] > 0)
+                c = self._sample(mid)
+                s, fly, _, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
             t[idx] = np.bincount(seg, weights=part_L / s, minlength=m)[idx]
             unfly = np.bincount(seg, weights=~fly, minlength=m) > 0
             clear &= ~unfly
@@ -517,7 +623,7 @@ class ReferencePlanner:
         each of their cut points checked. The answer is that of checking them all.
         """
         m = a.shape[0]
-        clr_at = self.world.grid.clearance_at
+        clr_at = self._clearance_at
         d = b - a
         L = np.hypot(d[:, 0], d[:, 1])
         n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
@@ -534,7 +640,8 @@ class ReferencePlanner:
         j = np.arange(n_run.sum()) - np.repeat(np.cumsum(n_run) - n_run, n_run)
         k0 = j * G
         k1 = np.minimum(k0 + G, n_sub[seg])
-        c1 = clr_at(a[seg] + (k1 / n_sub[seg])[:, None] * d[seg])
+        c1 = clr_at(np.take(a, seg, axis=0)
+                    + (k1 / n_sub[seg])[:, None] * np.take(d, seg, axis=0))
         # the run's start: a for the first run, else the previous run's end
         c0 = np.empty_like(c1)
         c0[1:] = c1[:-1]
@@ -548,7 +655,8 @@ class ReferencePlanner:
             rs = np.repeat(todo, cnt)
             kk = k0[rs] + 1 + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
             sg = seg[rs]
-            cc = clr_at(a[sg] + (kk / n_sub[sg])[:, None] * d[sg])
+            cc = clr_at(np.take(a, sg, axis=0)
+                        + (kk / n_sub[sg])[:, None] * np.take(d, sg, axis=0))
             bad |= np.bincount(sg, weights=cc < mc[sg], minlength=m) > 0
         return clear & ~bad
 
@@ -1104,6 +1212,10 @@ class ReferencePlanner:
         corridor of its own, shortened and polished like the main route, and kept if it is
         still of a class of its own. Each result's ``stats["route_key"]`` is its class.
 
+        The same in two steps, the second needing the main route only (e.g. the other
+        routes searched in another process while this one searches the main route):
+        :meth:`alternative_search`.
+
         Raises:
             UnreachableError: as :meth:`plan`.
         """
@@ -1113,61 +1225,41 @@ class ReferencePlanner:
         goal = np.asarray(goal, dtype=float).reshape(3)
         results, info = self._plan(start, [goal])
         main = results[0]
-        main.stats["route_key"] = self.route_key(main.waypoints)
-        out = [main]
         if k == 1:
-            return out
-        t0 = time.perf_counter()
-        cg = self._coarse_graph()
-        if info is None:
-            fwd = cg.search(start[:2], forward=True)
-            bwd = cg.search(goal[:2], forward=False)
-        else:
-            fwd, bwd = info["fwd"], info["bwd"][0]
-        T = fwd[0][:cg.n] + bwd[0][:cg.n]
-        if not np.isfinite(T).any():
-            return out
-        classes = self._classes(cg, fwd, bwd, start[:2], goal[:2], T)
-        best_T = classes[0][0]
+            main.stats["route_key"] = self.route_key(main.waypoints)
+            return [main]
+        search = AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
+                                   max_shared=max_shared, coarse=info)
+        return search.finish(main)
+
+    def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
+                           max_shared: float = 0.8) -> "AlternativeSearch":
+        """:meth:`plan_alternatives` in two steps: ``s = alternative_search(...)``, then
+        ``s.speculate()`` (optional: the candidates' fine routes, which need no main
+        route) and ``s.finish(plan(start, goal))``; the same routes as
+        :meth:`plan_alternatives`, whatever was speculated."""
+        if k < 2:
+            raise ValueError(f"k must be >= 2, got {k}")
+        return AlternativeSearch(self, np.asarray(start, dtype=float).reshape(3),
+                                 np.asarray(goal, dtype=float).reshape(3), k,
+                                 max_stretch=max_stretch, max_shared=max_shared)
+
+    def _alternative_route(self, cg, route, start, goal):
+        """The fine route of one coarse via-route (16 directions, in its own narrow
+        corridor), shortened and polished: (best as :meth:`_finish` gives it, fine nodes,
+        fine edges, timings) or None where the corridor does not join the ends."""
+        ta = time.perf_counter()
         near_m = 2 * cg.f * self.res
-        taken_blocks = [cg.widen(cg.blocks_of([main.waypoints[:, :2]]), near_m)]
-        keys = {main.stats["route_key"]}
-        moves16 = lattice_moves(16)
-        tried = 0
-        for T_c, v in classes:
-            if len(out) >= k or tried >= 3 * k or T_c > max_stretch * best_T:
-                break
-            route = cg.via_route(fwd, bwd, v, start[:2], goal[:2])
-            if self.route_key(route) in keys or any(
-                    self._shared(cg, route, tb) > max_shared for tb in taken_blocks):
-                continue
-            tried += 1
-            ta = time.perf_counter()
-            node_mask = cg.cells_of_blocks(cg.widen(cg.blocks_of([route]), near_m))
-            fg = self._fine_graph(node_mask, moves16)
-            dist, pred = self._fine_search(fg, start[:2])
-            cells, t_graph = self._fine_route(fg, dist, pred, goal[:2])
-            if cells is None:
-                continue
-            best, t_post = self._finish(start, goal, cells, t_graph, (np.inf, False))
-            dense, ev, xyz, graph_time = best
-            key = self.route_key(xyz)
-            if key in keys or any(self._shared(cg, xyz[:, :2], tb) > max_shared
-                                  for tb in taken_blocks):
-                continue
-            keys.add(key)
-            taken_blocks.append(cg.widen(cg.blocks_of([xyz[:, :2]]), near_m))
-            tm = {"alternative": time.perf_counter() - ta}
-            tm.update(t_post)
-            out.append(ReferenceResult(
-                xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
-                waypoints=xyz, graph_time_s=graph_time, n_nodes=fg.n,
-                n_edges=int(fg.csr.nnz), timings_s=tm,
-                stats={"route_key": key, "coarse_time_s": T_c, "fine_nodes": fg.n}))
-        out.sort(key=lambda r: r.time_s)
-        for r in out:
-            r.stats["alternatives_s"] = time.perf_counter() - t0
-        return out
+        node_mask = cg.cells_of_blocks(cg.widen(cg.blocks_of([route]), near_m))
+        fg = self._fine_graph(node_mask, lattice_moves(16))
+        dist, pred = self._fine_search(fg, start[:2])
+        cells, t_graph = self._fine_route(fg, dist, pred, goal[:2])
+        if cells is None:
+            return None
+        best, t_post = self._finish(start, goal, cells, t_graph, (np.inf, False))
+        tm = {"alternative": time.perf_counter() - ta}
+        tm.update(t_post)
+        return best, fg.n, int(fg.csr.nnz), tm
 
     def _shared(self, cg, xy, blocks) -> float:
         """Fraction of polyline xy (K, 2) that lies in the given (Hb, Wb) blocks."""
@@ -1176,6 +1268,135 @@ class ReferencePlanner:
         bi = np.clip((pts[:, 0] / self.res).astype(np.int64) // cg.f, 0, cg.Hb - 1)
         bj = np.clip((pts[:, 1] / self.res).astype(np.int64) // cg.f, 0, cg.Wb - 1)
         return float(blocks[bi, bj].mean())
+
+
+class AlternativeSearch:
+    """:meth:`ReferencePlanner.plan_alternatives` after its main search, in two steps.
+
+    Built from the coarse searches (from the start, and back from the goal), it lists the
+    homotopy classes' best via-node routes. :meth:`speculate` computes the fine route of
+    candidates in advance (each depends on its coarse route only, not on the main route);
+    :meth:`finish` then picks, given the main route, exactly what ``plan_alternatives``
+    picks, using what was speculated and computing the rest. So the routes never depend on
+    how much was speculated (or on how long anything took), only the time does.
+    """
+
+    def __init__(self, rp: ReferencePlanner, start, goal, k: int, *, max_stretch: float,
+                 max_shared: float, coarse=None):
+        self.t0 = time.perf_counter()
+        self.rp, self.start, self.goal, self.k = rp, start, goal, int(k)
+        self.max_stretch, self.max_shared = float(max_stretch), float(max_shared)
+        if rp._time_varying and rp._layers is None:  # as _plan sets them (same start)
+            rp._layers = rp._time_layers(float(start[2]))
+        self.cg = cg = rp._coarse_graph()
+        if coarse is None:
+            self.fwd = cg.search(start[:2], forward=True)
+            self.bwd = cg.search(goal[:2], forward=False)
+        else:  # the main search's own (the same searches)
+            self.fwd, self.bwd = coarse["fwd"], coarse["bwd"][0]
+        T = self.fwd[0][:cg.n] + self.bwd[0][:cg.n]
+        self.classes = []
+        if np.isfinite(T).any():
+            classes = rp._classes(cg, self.fwd, self.bwd, start[:2], goal[:2], T)
+            best_T = classes[0][0]
+            self.classes = [c for c in classes if not c[0] > max_stretch * best_T]
+        self._routes = {}  # node -> coarse via-route
+        self._fine = {}  # node -> _alternative_route's answer
+
+    def _route(self, v: int) -> np.ndarray:
+        if v not in self._routes:
+            self._routes[v] = self.cg.via_route(self.fwd, self.bwd, v, self.start[:2],
+                                                self.goal[:2])
+        return self._routes[v]
+
+    def _fine_of(self, v: int):
+        if v not in self._fine:
+            self._fine[v] = self.rp._alternative_route(self.cg, self._route(v), self.start,
+                                                       self.goal)
+        return self._fine[v]
+
+    def _guess(self, n: int) -> list[int]:
+        """The candidates :meth:`finish` most likely computes, in the order it would:
+        its selection run with the best coarse route standing in for the main route
+        (each candidate taken as kept), with the best coarse class itself second (it is
+        tried whenever the main route turns out of another class, as on channels that
+        the coarse times rank wrongly)."""
+        rp, cg = self.rp, self.cg
+        if not self.classes:
+            return []
+        best_v = self.classes[0][1]
+        proxy = self._route(best_v)
+        near_m = 2 * cg.f * rp.res
+        keys = {rp.route_key(proxy)}
+        taken = [cg.widen(cg.blocks_of([proxy]), near_m)]
+        order = []
+        for _, v in self.classes[1:]:
+            if len(order) >= n:
+                break
+            route = self._route(v)
+            key = rp.route_key(route)
+            if key in keys or any(rp._shared(cg, route, tb) > self.max_shared
+                                  for tb in taken):
+                continue
+            order.append(v)
+            keys.add(key)
+            taken.append(cg.widen(cg.blocks_of([route]), near_m))
+        return (order[:1] + [best_v] + order[1:])[:n]
+
+    def speculate(self, n: int | None = None, stop=None) -> int:
+        """Compute the fine routes of up to ``n`` candidates (default ``k + 1``) ahead,
+        those :meth:`finish` is likely to need first (:meth:`_guess`); ``stop()``
+        (optional) is asked before each and ends the speculation when true. Returns how
+        many were computed. What is speculated changes no route, only the time."""
+        n = self.k + 1 if n is None else int(n)
+        done = 0
+        if n <= 0 or (stop is not None and stop()):
+            return done
+        for v in self._guess(n):
+            if stop is not None and stop():
+                break
+            if v not in self._fine:
+                self._fine_of(v)
+                done += 1
+        return done
+
+    def finish(self, main: ReferenceResult) -> list[ReferenceResult]:
+        """``main`` (the main route, :meth:`ReferencePlanner.plan`'s) and up to k - 1
+        other routes, fastest first, as :meth:`ReferencePlanner.plan_alternatives`."""
+        rp, cg, k = self.rp, self.cg, self.k
+        main.stats["route_key"] = rp.route_key(main.waypoints)
+        out = [main]
+        near_m = 2 * cg.f * rp.res
+        taken_blocks = [cg.widen(cg.blocks_of([main.waypoints[:, :2]]), near_m)]
+        keys = {main.stats["route_key"]}
+        tried = 0
+        for T_c, v in self.classes:
+            if len(out) >= k or tried >= 3 * k:
+                break
+            route = self._route(v)
+            if rp.route_key(route) in keys or any(
+                    rp._shared(cg, route, tb) > self.max_shared for tb in taken_blocks):
+                continue
+            tried += 1
+            fine = self._fine_of(v)
+            if fine is None:
+                continue
+            (dense, ev, xyz, graph_time), n_nodes, n_edges, tm = fine
+            key = rp.route_key(xyz)
+            if key in keys or any(rp._shared(cg, xyz[:, :2], tb) > self.max_shared
+                                  for tb in taken_blocks):
+                continue
+            keys.add(key)
+            taken_blocks.append(cg.widen(cg.blocks_of([xyz[:, :2]]), near_m))
+            out.append(ReferenceResult(
+                xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
+                waypoints=xyz, graph_time_s=graph_time, n_nodes=n_nodes,
+                n_edges=n_edges, timings_s=dict(tm),
+                stats={"route_key": key, "coarse_time_s": T_c, "fine_nodes": n_nodes}))
+        out.sort(key=lambda r: r.time_s)
+        for r in out:
+            r.stats["alternatives_s"] = time.perf_counter() - self.t0
+        return out
 
 
 class _CoarseGraph:
@@ -1276,14 +1497,12 @@ class _CoarseGraph:
         if rp._still:
             t = L / rp.V
             return t, t
-        e = np.zeros((L.size, 3))
-        e[:, :2] = np.divide(d, L[:, None], out=np.zeros_like(d), where=L[:, None] > 0)
-        c_node = rp._current.sample(self.rep_xy)
+        e = np.divide(d, L[:, None], out=np.zeros_like(d), where=L[:, None] > 0)
+        c_node = rp._sample(self.rep_xy)
         c = 0.5 * (c_node[u] + c_node[v])
-        s, _ = ground_speed(e, c, rp.V)  # unflyable: 0.1 V, a slow but open link
-        t_f = L / s
-        s, _ = ground_speed(-e, c, rp.V)
-        return t_f, L / s
+        # unflyable: 0.1 V, a slow but open link
+        s_f, _, s_b, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], rp.V)
+        return L / s_f, L / s_b
 
     # --- searches -----------------------------------------------------------------------
     def _links(self, p, outgoing: bool):

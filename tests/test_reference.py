@@ -252,3 +252,134 @@ def test_unreachable_goal_is_named_with_several_goals():
     rp = ReferencePlanner(_world(free))
     with pytest.raises(UnreachableError, match=r"goal 2 \[200.0, 350.0, 10.0\]"):
         rp.plan_many([200.0, 50.0, 10.0], [[300.0, 100.0, 10.0], [200.0, 350.0, 10.0]])
+
+
+def _two_island_world():
+    free = np.ones((100, 160), bool)
+    free[30:70, 30:60] = False
+    free[20:55, 90:120] = False
+    free[60:85, 95:125] = False
+
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(500.0, 800.0, 1500.0, 150.0)], grid)
+
+    return _world(free, vortex)
+
+
+@pytest.mark.parametrize("ahead", [None, 0, 2, 20])
+def test_alternatives_in_two_steps_are_plan_alternatives(ahead):
+    """AlternativeSearch (speculate anything or nothing, then finish with the main route,
+    in another planner as the helper process does) picks exactly plan_alternatives'
+    routes."""
+    w = _two_island_world()
+    start, goal = [480.0, 100.0, 10.0], [520.0, 1500.0, 10.0]
+    serial = ReferencePlanner(w).plan_alternatives(start, goal, k=4)
+    assert len(serial) >= 3
+    search = ReferencePlanner(w).alternative_search(start, goal, k=4)
+    if ahead is not None:
+        search.speculate(ahead)
+    two = search.finish(ReferencePlanner(w).plan(start, goal))
+    assert [r.stats["route_key"] for r in two] == [r.stats["route_key"] for r in serial]
+    assert [r.time_s for r in two] == [r.time_s for r in serial]
+    for a, b in zip(serial, two):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
+        np.testing.assert_array_equal(a.waypoints, b.waypoints)
+
+
+def test_speculation_stops_when_asked():
+    w = _two_island_world()
+    search = ReferencePlanner(w).alternative_search([480.0, 100.0, 10.0],
+                                                    [520.0, 1500.0, 10.0], k=4)
+    assert search.speculate(stop=lambda: True) == 0
+    calls = []
+    assert search.speculate(stop=lambda: calls.append(1) or len(calls) > 2) == 1
+
+
+def test_speeds_are_ground_speed_both_ways():
+    """reference._speeds gives engine.kinematics.ground_speed's numbers exactly, forwards
+    and backwards, flyable or not."""
+    from engine.kinematics import ground_speed
+    from engine.reference import _speeds
+
+    rng = np.random.default_rng(4)
+    ang = rng.uniform(0, 2 * np.pi, 5000)
+    e0, e1 = np.cos(ang), np.sin(ang)
+    cu, cv = rng.normal(0, 2.0, 5000), rng.normal(0, 2.0, 5000)
+    e = np.stack([e0, e1, np.zeros(5000)], axis=-1)
+    c = np.stack([cu, cv], axis=-1)
+    s_f, ok_f, s_b, ok_b = _speeds(e0, e1, cu, cv, 3.0)
+    ref_f, rok_f = ground_speed(e, c, 3.0)
+    ref_b, rok_b = ground_speed(-e, c, 3.0)
+    assert (~rok_f).any() and rok_f.any()
+    np.testing.assert_array_equal(s_f, ref_f)
+    np.testing.assert_array_equal(ok_f, rok_f)
+    np.testing.assert_array_equal(s_b, ref_b)
+    np.testing.assert_array_equal(ok_b, rok_b)
+    # one direction for all (a lattice move)
+    s_f, _, s_b, _ = _speeds(0.6, 0.8, cu, cv, 3.0)
+    np.testing.assert_array_equal(s_f, ground_speed(np.array([0.6, 0.8, 0.0]), c, 3.0)[0])
+    np.testing.assert_array_equal(s_b, ground_speed(-np.array([0.6, 0.8, 0.0]), c, 3.0)[0])
+
+
+def test_fine_graph_is_scipys_canonical_csr():
+    """_csr_by_rows (no sort) gives the CSR that scipy builds from the same entries."""
+    from scipy import sparse
+
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(300.0, 280.0, 2500.0, 120.0)], grid)
+
+    free = np.ones((60, 70), bool)
+    free[20:30, 25:40] = False
+    rp = ReferencePlanner(_world(free, vortex))
+    for moves in (None, [(1, 0), (0, 1)], [(2, 1), (0, 1), (1, -3)]):
+        g = rp._fine_graph(rp.mask, moves).csr
+        coo = g.tocoo()
+        ref = sparse.csr_matrix((coo.data, (coo.row, coo.col)), shape=g.shape)
+        np.testing.assert_array_equal(g.indptr, ref.indptr)
+        np.testing.assert_array_equal(g.indices, ref.indices)
+        np.testing.assert_array_equal(g.data, ref.data)
+        assert g.nnz > 0
+
+
+def test_clearance_and_current_lookups_are_the_models():
+    """The planner's own flat-gather lookups give grid.clearance_at's and
+    CurrentField.sample's numbers exactly (inside, on the nodes, outside the chart)."""
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(300.0, 280.0, 2500.0, 120.0)], grid)
+
+    free = np.ones((60, 70), bool)
+    free[20:30, 25:40] = False
+    w = _world(free, vortex)
+    rp = ReferencePlanner(w)
+    rng = np.random.default_rng(7)
+    xy = np.vstack([rng.uniform(-20.0, 720.0, (4000, 2)),
+                    (np.stack(np.nonzero(free), axis=-1)[:500] + 0.5) * 10.0,
+                    [[0.0, 0.0], [600.0, 700.0], [5.0, 695.0]]])
+    np.testing.assert_array_equal(rp._clearance_at(xy), w.grid.clearance_at(xy))
+    assert rp._current_on_cells
+    np.testing.assert_array_equal(rp._sample(xy), w.current.sample(xy))
+
+
+def test_alternatives_in_two_steps_with_a_forecast():
+    """A time-varying current: the speculating planner (no main search of its own, as in
+    the helper) times its candidates in the same forecast records."""
+    free = np.ones((100, 160), bool)
+    free[30:70, 30:60] = False
+    free[20:55, 90:120] = False
+    grid = OccupancyGrid(free, 10.0)
+    base = CurrentField.from_vortices([LambVortex(500.0, 800.0, 1500.0, 150.0)], grid)
+    times = np.arange(4) * 300.0
+    tide = np.cos(2 * np.pi * times / 1500.0)[:, None, None, None]
+    field = CurrentField.from_table(base.x0, base.y0, base.dx, base.dy,
+                                    base.u_north[None, None] * tide,
+                                    base.v_east[None, None] * tide + 0.2, times, [0.0])
+    w = World(grid, field, ObstacleTracks.empty(), Vehicle())
+    start, goal = [480.0, 100.0, 10.0], [520.0, 1500.0, 10.0]
+    serial = ReferencePlanner(w).plan_alternatives(start, goal, k=4)
+    assert serial[0].stats["time_dependent"]["records"] >= 2 and len(serial) >= 2
+    search = ReferencePlanner(w).alternative_search(start, goal, k=4)
+    assert search.speculate(3) >= 1
+    two = search.finish(ReferencePlanner(w).plan(start, goal))
+    assert [r.time_s for r in two] == [r.time_s for r in serial]
+    for a, b in zip(serial, two):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
