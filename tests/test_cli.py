@@ -992,3 +992,26 @@ def test_a_closed_loop_scenario_is_accepted_and_keeps_its_sections(tmp_path, cap
     assert code == 2 and err.count("\n") == 1
     assert "error: bad.json: sensor.range_m must be a non-negative number, got -3" in err
     assert not (tmp_path / "o2").exists()
+
+
+def test_the_script_leaves_with_its_code_and_a_filled_offline_cache(tmp_path):
+    """The script ends without the interpreter's teardown (``plan_from_chart.leave``): its
+    exit code still comes out, every file is there, and a first run's compiled kernel is
+    in the offline cache (the next process loads it instead of compiling)."""
+    env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=str(tmp_path / "cache"))
+    scen = write_scenario(tmp_path, goals=[[2245.0, 1605.0, 15.0]])
+    lines = []
+    for k in (1, 2):
+        done = subprocess.run([sys.executable, str(PLAN), "--scenario", scen, "--no-figures",
+                               "--no-refine", "--out", tmp_path / f"out{k}"], cwd=ROOT,
+                              env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr
+        assert (tmp_path / f"out{k}" / "path.json").is_file()
+        assert done.stdout.rstrip().splitlines()[-1].startswith("wrote path.json")
+        lines.append([ln for ln in done.stdout.splitlines() if ln.startswith("search kernel")])
+    assert lines[1] and lines[1][0].endswith("loaded from the offline cache"), lines
+    bad = subprocess.run([sys.executable, str(PLAN), "--scenario", tmp_path / "none.json",
+                          "--out", tmp_path / "bad"], cwd=ROOT, env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: "), bad.stderr
+    assert not (tmp_path / "bad").exists()

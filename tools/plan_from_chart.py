@@ -570,5 +570,27 @@ def main(argv=None) -> int:
     return code
 
 
+def leave(code: int) -> None:
+    """End the process with ``code`` once everything is written, without the interpreter's
+    teardown of the loaded libraries (0.2-0.25 s of freeing Taichi's, CasADi's and
+    matplotlib's objects that nobody waits for). What that teardown would have done for us
+    is done first: the exit handlers (multiprocessing's children, logging), Taichi's offline
+    cache written (``ti.reset``: a first run's compiled kernels are stored then), the
+    standard streams flushed."""
+    import atexit
+
+    try:
+        if "taichi" in sys.modules:
+            sys.modules["taichi"].reset()
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    leave(main())
