@@ -592,5 +592,10 @@ def leave(code: int) -> None:
         os._exit(code)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``auv-plan`` command: :func:`main` on ``sys.argv``, then :func:`leave`."""
     leave(main())
+
+
+if __name__ == "__main__":
+    cli()
