@@ -90,6 +90,7 @@ from scipy.sparse.csgraph import dijkstra
 from engine.evaluate import PathEvaluation, densify, evaluate_path
 from engine.kinematics import UNFLYABLE_SPEED_FRACTION, ground_speed
 from maps.errors import InputError
+from maps.grid import cell_centre_bilinear
 
 
 class UnreachableError(InputError):
@@ -450,21 +451,9 @@ class ReferencePlanner:
         return self._rows
 
     def _clearance_at(self, xy) -> np.ndarray:
-        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)): ``maps.grid.
-        cell_centre_bilinear``'s operations in its order, on flat gathers (the same
-        numbers, tested)."""
-        H, W, res, f = self.H, self.W, self.res, self._clr_flat
-        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
-        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), max(H - 2, 0))
-        j0 = np.minimum(np.floor(fj).astype(np.int64), max(W - 2, 0))
-        i1 = np.minimum(i0 + 1, H - 1)
-        j1 = np.minimum(j0 + 1, W - 1)
-        ti, tj = fi - i0, fj - j0
-        i0 *= W
-        i1 *= W
-        return ((1 - ti) * (1 - tj) * f.take(i0 + j0) + (1 - ti) * tj * f.take(i0 + j1)
-                + ti * (1 - tj) * f.take(i1 + j0) + ti * tj * f.take(i1 + j1))
+        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)) on the planner's C-ordered copy
+        of the table (``maps.grid.cell_centre_bilinear`` then reads it by flat gathers)."""
+        return cell_centre_bilinear(self._clr_flat.reshape(self.H, self.W), self.res, xy)
 
     def _sample(self, xy) -> np.ndarray:
         """``self._current.sample(xy)`` ((m, 2) -> (m, 2)); for a steady field on the

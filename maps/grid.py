@@ -398,8 +398,10 @@ def cell_centre_bilinear(f_north_up: np.ndarray, res: float, xy) -> np.ndarray:
     """Bilinear interpolation at (x, y), shape (..., 2) -> (...), of a per-cell table
     ``f_north_up`` (H, W) whose row i ascends north: node (i, j) at the cell centre
     x = (i + 0.5) res, y = (j + 0.5) res (NED metres). Outside the outermost centres the
-    edge value is held (clamped). The one lookup behind ``OccupancyGrid.clearance_at`` and
-    the seafloor's ``DepthLimitField.at``."""
+    edge value is held (clamped). The one lookup behind ``OccupancyGrid.clearance_at``,
+    the seafloor's ``DepthLimitField.at`` and the reference planner's segment checks. A
+    C-contiguous table is read by flat gathers (``take``: several times faster than 2-D
+    fancy indexing, the same values); a caller that looks up often keeps one."""
     xy = np.asarray(xy, dtype=float)
     H, W = f_north_up.shape
     # continuous index along x (north, ascending) and y (east)
@@ -410,6 +412,15 @@ def cell_centre_bilinear(f_north_up: np.ndarray, res: float, xy) -> np.ndarray:
     i1 = np.minimum(i0 + 1, H - 1)
     j1 = np.minimum(j0 + 1, W - 1)
     ti, tj = fi - i0, fj - j0
-    f = f_north_up
-    return ((1 - ti) * (1 - tj) * f[i0, j0] + (1 - ti) * tj * f[i0, j1]
-            + ti * (1 - tj) * f[i1, j0] + ti * tj * f[i1, j1])
+    if f_north_up.flags.c_contiguous:
+        flat = f_north_up.reshape(-1)
+        i0 *= W
+        i1 *= W
+
+        def f(i, j):
+            return flat.take(i + j)
+    else:
+        def f(i, j):
+            return f_north_up[i, j]
+    return ((1 - ti) * (1 - tj) * f(i0, j0) + (1 - ti) * tj * f(i0, j1)
+            + ti * (1 - tj) * f(i1, j0) + ti * tj * f(i1, j1))
