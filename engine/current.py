@@ -89,6 +89,9 @@ def lamb_velocity(xy, vortices) -> np.ndarray:
     it is finite (0) at the core; for q < 1e-8 the factor is the series 1 - q/2. The
     Taichi twin evaluates the very same expression.
 
+    The points are taken in blocks of :data:`_LAMB_BLOCK` (the temporaries stay in the
+    cache); every point's value is the same operations in the same order as one pass.
+
     Args:
         xy: points in NED metres, shape (..., 2).
         vortices: sequence of :class:`LambVortex` or an (n, 4) array of x, y, G, d.
@@ -98,17 +101,56 @@ def lamb_velocity(xy, vortices) -> np.ndarray:
     out = np.zeros(xy.shape[:-1] + (2,))
     flat = xy.reshape(-1, 2)
     acc = out.reshape(-1, 2)
-    for x0, y0, g, d in vort:
-        dx = flat[:, 0] - x0
-        dy = flat[:, 1] - y0
-        q = (dx * dx + dy * dy) / (d * d)
-        small = q < _SERIES_Q
-        qs = np.where(small, 1.0, q)
-        factor = np.where(small, 1.0 - 0.5 * q, (1.0 - np.exp(-qs)) / qs)
-        k = g / (2.0 * np.pi * d * d) * factor
-        acc[:, 0] += k * dy
-        acc[:, 1] -= k * dx
+    for s in range(0, flat.shape[0], _LAMB_BLOCK):
+        e = min(s + _LAMB_BLOCK, flat.shape[0])
+        u = np.zeros(e - s)
+        v = np.zeros(e - s)
+        _lamb_add(flat[s:e, 0], flat[s:e, 1], vort, u, v)
+        acc[s:e, 0] = u
+        acc[s:e, 1] = v
     return out
+
+
+_LAMB_BLOCK = 16384
+"""Points per block of the NumPy vortex sum (a few 128 KB temporaries)."""
+
+
+def _lamb_add(px, py, vort, u, v) -> None:
+    """Add every vortex's velocity at (px, py) (arrays broadcasting to ``u``'s shape) to
+    ``u`` and ``v`` in place, vortex by vortex: the arithmetic of :func:`lamb_velocity`."""
+    for x0, y0, g, d in vort:
+        dx = px - x0
+        dy = py - y0
+        q = dx * dx + dy * dy
+        q /= d * d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = np.exp(-q)
+            np.subtract(1.0, f, out=f)
+            f /= q  # (1 - exp(-q)) / q; NaN at q = 0, replaced just below
+        small = q < _SERIES_Q
+        if small.any():
+            f[small] = 1.0 - 0.5 * q[small]
+        f *= g / (2.0 * np.pi * d * d)
+        u += f * dy
+        v -= f * dx
+
+
+def lamb_velocity_axes(xs, ys, vortices) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`lamb_velocity` at every node (xs[i], ys[j]) of a tensor grid -> (u_north,
+    v_east), each a C-contiguous (len(xs), len(ys)) array: the same numbers, without
+    building the (nx, ny, 2) point array, a block of rows at a time."""
+    xs = np.asarray(xs, dtype=float).reshape(-1)
+    ys = np.asarray(ys, dtype=float).reshape(-1)
+    vort = _vortex_array(vortices)
+    nx, ny = xs.size, ys.size
+    u = np.zeros((nx, ny))
+    v = np.zeros((nx, ny))
+    rows = max(1, _LAMB_BLOCK // max(ny, 1))
+    py = ys[None, :]
+    for s in range(0, nx, rows):
+        e = min(s + rows, nx)
+        _lamb_add(xs[s:e, None], py, vort, u[s:e], v[s:e])
+    return u, v
 
 
 _KERNEL_CACHE: dict = {}
@@ -411,7 +453,6 @@ class CurrentField:
         x0, y0, dx, dy, nx, ny = cls._chart_nodes(grid)
         xs = x0 + dx * np.arange(nx)
         ys = y0 + dy * np.arange(ny)
-        nodes = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
         if not isinstance(vortices, np.ndarray):
             vortices = list(vortices)
             moving = [v for v in vortices if getattr(v, "drifts", False)]
@@ -421,11 +462,11 @@ class CurrentField:
                 return replace(still, drifting=np.array(
                     [[v.x, v.y, v.strength, v.radius, *v.velocity] for v in moving]))
         if method == "numpy":
-            vel = lamb_velocity(nodes, vortices)
-        elif method == "taichi":
-            vel = lamb_velocity_taichi(nodes, vortices)
-        else:
+            return cls(x0, y0, dx, dy, *lamb_velocity_axes(xs, ys, vortices))
+        if method != "taichi":
             raise ValueError(f"method must be 'numpy' or 'taichi', got {method!r}")
+        nodes = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+        vel = lamb_velocity_taichi(nodes, vortices)
         return cls(x0, y0, dx, dy, vel[..., 0], vel[..., 1])
 
     @classmethod
