@@ -1406,6 +1406,25 @@ def _check_current_speed(scenario: Scenario, current, grid) -> None:
             f"vortices' strengths and radii)")
 
 
+def _slowest_water_current(current, grid, block_cells: int = 65536) -> float | None:
+    """The least current speed (m/s) sampled at the centres of the chart's water cells
+    (``current.sample`` at t = 0, the top layer), or None without water: the rows are
+    taken a block at a time (the temporaries stay small), each cell's speed the same
+    arithmetic as one pass, and a minimum is exact whatever the grouping."""
+    free = grid.free
+    rows = max(1, block_cells // max(free.shape[1], 1))
+    slowest = None
+    for s in range(0, free.shape[0], rows):
+        rc = np.argwhere(free[s:s + rows])
+        if not rc.size:
+            continue
+        rc[:, 0] += s
+        speed = np.hypot(*current.sample(grid.rc_to_xy(rc)).T)
+        low = speed.min()
+        slowest = low if slowest is None else min(slowest, low)
+    return None if slowest is None else float(slowest)
+
+
 # --- the world ------------------------------------------------------------------------
 CHART_OPTIONS = ("meters_per_pixel", "n_clusters", "water_color", "water_pixel")
 """Chart options whose errors (from maps.chart) get the scenario's field prefix."""
@@ -1498,11 +1517,10 @@ def build_world(scenario: Scenario, grid=None, *, resolved: ResolvedScenario | N
         seafloor, grid = scenario_seafloor(scenario, grid)
         check_seafloor_endpoints(seafloor, scenario.start, scenario.goals, labels,
                                  scenario.vehicle)
-    centres = grid.rc_to_xy(np.argwhere(grid.free))
-    water_speed = np.hypot(*current.sample(centres).T)
-    if water_speed.size and water_speed.min() >= V:
+    slowest = _slowest_water_current(current, grid)
+    if slowest is not None and slowest >= V:
         raise ScenarioError(
-            f"{scenario.source}: the current (at least {water_speed.min():.3g} m/s over all "
+            f"{scenario.source}: the current (at least {slowest:.3g} m/s over all "
             f"the water) is not slower than vehicle.speed {V:g} m/s anywhere: no path can "
             f"be flown")
     xm, ym = grid.extent_m
