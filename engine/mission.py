@@ -477,6 +477,77 @@ class HelperError(RuntimeError):
     """The helper process ended without an answer."""
 
 
+_SHARED_MIN_BYTES = 1 << 20
+"""Arrays at least this large travel to the main process in a shared memory file
+(:func:`_send_shared`) instead of through the pipe."""
+
+
+def _send_shared(conn, kind: str, *payload) -> None:
+    """Send ``(kind, *payload)`` over ``conn`` with its large arrays (the 24 km world's
+    grid and current: ~100 MB) in an anonymous shared memory file (``os.memfd_create``)
+    whose descriptor goes along: the main process maps them instead of reading them
+    through the pipe (:func:`_receive_shared`). The same objects, value for value; where
+    no memfd or descriptor passing exists, or nothing is large, a plain ``conn.send``."""
+    import os
+    import pickle
+
+    large = []
+
+    def out_of_band(buf):
+        if buf.raw().nbytes >= _SHARED_MIN_BYTES:
+            large.append(buf)
+            return False  # sent out of band
+        return True
+
+    if not (hasattr(os, "memfd_create") and hasattr(conn, "fileno")):
+        conn.send((kind, *payload))
+        return
+    data = pickle.dumps(payload, protocol=5, buffer_callback=out_of_band)
+    if not large:
+        conn.send((kind, *payload))
+        return
+    from multiprocessing.reduction import send_handle
+
+    sizes, offsets, readonly, total = [], [], [], 0
+    for buf in large:
+        readonly.append(buf.raw().readonly)
+        n = buf.raw().nbytes
+        offsets.append(total)
+        sizes.append(n)
+        total += -(-n // 64) * 64  # each array 64-byte aligned
+    fd = os.memfd_create("auv-plan-world", os.MFD_CLOEXEC)
+    try:
+        os.ftruncate(fd, total)
+        with open(fd, "r+b", closefd=False) as f:
+            for buf, off in zip(large, offsets):
+                f.seek(off)
+                f.write(buf.raw())
+        conn.send(("shared", kind, data, offsets, sizes, readonly, total))
+        send_handle(conn, fd, os.getppid())
+    finally:
+        os.close(fd)  # the descriptor in flight is the receiver's own copy
+
+
+def _receive_shared(conn, kind, data, offsets, sizes, readonly, total) -> tuple:
+    """The ``(kind, *payload)`` that :func:`_send_shared` sent: its large arrays map the
+    shared file, read-only where the sender's were (the sender has closed its copy, so
+    a writable one is this process's alone)."""
+    import mmap
+    import os
+    import pickle
+    from multiprocessing.reduction import recv_handle
+
+    fd = recv_handle(conn)
+    try:
+        mem = mmap.mmap(fd, total, access=mmap.ACCESS_WRITE)
+    finally:
+        os.close(fd)
+    view = memoryview(mem)
+    buffers = [view[off:off + n].toreadonly() if ro else view[off:off + n]
+               for off, n, ro in zip(offsets, sizes, readonly)]
+    return (kind, *pickle.loads(data, buffers=buffers))
+
+
 class _Helper:
     """The main process's side of the helper (:func:`_helper_main`): messages over a
     pipe; progress events and timings forwarded as they arrive; an exception raised
@@ -509,6 +580,8 @@ class _Helper:
         while True:
             try:
                 kind, *payload = self.conn.recv()
+                if kind == "shared":
+                    kind, *payload = _receive_shared(self.conn, *payload)
             except EOFError:
                 raise HelperError("the planner's helper process ended unexpectedly "
                                   f"(exit code {self.process.exitcode})") from None
@@ -593,7 +666,7 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             grid = stages.run("chart", "grid", lambda: scenario_grid(scenario), note=_grid_note)
         resolved, world = stages.run("world", "world", lambda: _world(scenario, grid))
         send_timings()
-        conn.send(("world", grid, resolved, world))
+        _send_shared(conn, "world", grid, resolved, world)
         scenario = resolved.scenario  # positions given as lat/lon, now in NED
         if reference:
             start = np.asarray(scenario.start, float)

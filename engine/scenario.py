@@ -1391,12 +1391,19 @@ def check_seafloor_endpoints(floor, start, goals, labels, vehicle) -> None:
                 f"depth")
 
 
-def _check_current_speed(scenario: Scenario, current, grid) -> None:
+def _check_current_speed(scenario: Scenario, current, grid, block_cells: int = 65536
+                         ) -> None:
     _, _, ut, vt = current.table
-    speed = np.hypot(ut, vt).max(axis=(0, 1))
-    k = int(np.argmax(speed))
-    top = float(speed.flat[k])
+    # the largest node speed over every time and depth, a block of rows at a time (a
+    # maximum is exact whatever the grouping); where it is over the limit the first node
+    # that reaches it is found on the whole table, as before
+    rows = max(1, block_cells // max(ut.shape[0] * ut.shape[1] * ut.shape[3], 1))
+    top = max(float(np.hypot(ut[:, :, s:s + rows], vt[:, :, s:s + rows]).max())
+              for s in range(0, ut.shape[2], rows))
     if top > LIMITS["speed_mps"]:
+        speed = np.hypot(ut, vt).max(axis=(0, 1))
+        k = int(np.argmax(speed))
+        top = float(speed.flat[k])
         i, j = np.unravel_index(k, speed.shape)
         x = current.x0 + current.dx * i
         y = current.y0 + current.dy * j
