@@ -144,3 +144,50 @@ def test_importing_current_does_not_initialise_taichi():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, cwd=str(__import__('pathlib').Path(__file__).parents[1]))
     assert out.stdout.strip() == "False", out.stderr
+
+
+def _one_pass_lamb(xy, vort):
+    """The vortex sum as one pass over all the points (the code before the blocks)."""
+    flat = np.asarray(xy, float).reshape(-1, 2)
+    acc = np.zeros_like(flat)
+    for x0, y0, g, d in vort:
+        dx = flat[:, 0] - x0
+        dy = flat[:, 1] - y0
+        q = (dx * dx + dy * dy) / (d * d)
+        small = q < 1.0e-8
+        qs = np.where(small, 1.0, q)
+        factor = np.where(small, 1.0 - 0.5 * q, (1.0 - np.exp(-qs)) / qs)
+        k = g / (2.0 * np.pi * d * d) * factor
+        acc[:, 0] += k * dy
+        acc[:, 1] -= k * dx
+    return acc.reshape(np.shape(xy))
+
+
+@pytest.mark.parametrize("block", [7, 1000, 16384])
+def test_the_blocked_vortex_sum_is_the_one_pass_sum_to_the_bit(monkeypatch, block):
+    import engine.current as cur
+
+    monkeypatch.setattr(cur, "_LAMB_BLOCK", block)
+    vort = np.array([[205.0, 155.0, 900.0, 40.0], [60.0, 330.0, -700.0, 25.0],
+                     [15.0, 15.0, 300.0, 60.0]])
+    grid = _grid(h=37, w=53, res=10.0)  # node (i, j) at (5 + 10 i, 5 + 10 j): a core on a node
+    field = CurrentField.from_vortices(vort, grid)
+    xs = 5.0 + 10.0 * np.arange(37)
+    ys = 5.0 + 10.0 * np.arange(53)
+    nodes = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+    want = _one_pass_lamb(nodes, vort)
+    assert field.u_north.tobytes() == np.ascontiguousarray(want[..., 0]).tobytes()
+    assert field.v_east.tobytes() == np.ascontiguousarray(want[..., 1]).tobytes()
+    assert field.u_north.flags.c_contiguous and not field.u_north.flags.writeable
+    assert np.isfinite(field.u_north).all() and np.isfinite(field.v_east).all()
+    # arbitrary points, a core exactly and a hair off it (the series branch)
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-100.0, 600.0, (2 * 1001 + 1, 2))
+    pts[0] = vort[0, :2]
+    pts[1] = vort[1, :2] + 1e-6
+    got = cur.lamb_velocity(pts, vort)
+    assert got.tobytes() == _one_pass_lamb(pts, vort).tobytes()
+    assert np.all(cur.lamb_velocity(pts[:1], vort[:1]) == 0.0)  # zero at its own core
+    many = pts[:2002].reshape(13, 77, 2, 2)[..., 0, :]  # (..., 2) of any leading shape
+    assert cur.lamb_velocity(many, vort).tobytes() == _one_pass_lamb(many, vort).tobytes()
+    assert cur.lamb_velocity(np.zeros((0, 2)), vort).shape == (0, 2)

@@ -167,3 +167,40 @@ def test_one_goal_alternatives_with_a_helper_are_the_serial_ones(mission_and_eve
     for p, q in zip(a.stats["alternatives"], b.stats["alternatives"]):
         np.testing.assert_array_equal(p, q)
     assert a.stats["alternative_times_s"] == b.stats["alternative_times_s"]
+
+
+def test_large_arrays_come_through_shared_memory_value_for_value():
+    import multiprocessing as mp
+    import os
+
+    from engine.mission import _receive_shared, _send_shared
+
+    if not hasattr(os, "memfd_create"):
+        pytest.skip("no memfd on this system")
+    here, there = mp.get_context("fork").Pipe()
+    big_ro = np.arange(300_000, dtype=float) * 0.1
+    big_ro.setflags(write=False)
+    big_rw = (np.arange(2_000_000) % 7 == 0).reshape(1000, 2000)
+    strided = np.arange(4000.0)[::2]  # not contiguous: in the pickle itself (which must fit
+    # the socket's buffer here, with nobody reading while it is sent)
+    payload = ({"a": big_ro, "small": np.ones(3)}, big_rw, strided, "text")
+    try:
+        _send_shared(there, "world", *payload)
+        kind, *rest = here.recv()
+        assert kind == "shared"
+        kind, got_d, got_rw, got_strided, text = _receive_shared(here, *rest)
+        assert kind == "world" and text == "text"
+        assert got_d["a"].tobytes() == big_ro.tobytes() and not got_d["a"].flags.writeable
+        assert np.array_equal(got_d["small"], np.ones(3))
+        assert got_rw.dtype == bool and np.array_equal(got_rw, big_rw)
+        assert got_rw.flags.writeable and got_rw.ctypes.data % 64 == 0
+        got_rw[0, 0] = not got_rw[0, 0]  # this process's copy alone
+        assert got_rw[0, 0] != big_rw[0, 0]
+        assert np.array_equal(got_strided, strided)
+        # nothing large: a plain message
+        _send_shared(there, "world", np.ones(5), 3)
+        kind, small, n = here.recv()
+        assert kind == "world" and n == 3 and np.array_equal(small, np.ones(5))
+    finally:
+        here.close()
+        there.close()

@@ -255,3 +255,38 @@ def test_the_scenario_names_an_obstacle_over_the_start_or_a_goal():
                                           "radius": 20}]), source="s.json")
     with pytest.raises(ScenarioError, match=r"^s.json: start .* inside moving obstacle 1 at t = 0"):
         build_world(sc, grid)
+
+
+@pytest.mark.parametrize("block", [1, 37, 65536])
+def test_the_water_current_checks_by_blocks_match_one_pass(block):
+    from engine.current import CurrentField, LambVortex
+    from engine.scenario import _check_current_speed, _slowest_water_current
+
+    free = np.ones((61, 47), bool)
+    free[10:30, 5:40] = False  # land
+    free[50:, :] = False
+    grid = OccupancyGrid(free, 7.3)  # a pitch whose centres are not exact multiples
+    current = CurrentField.from_vortices([LambVortex(150.0, 120.0, 800.0, 35.0),
+                                          LambVortex(300.0, 250.0, -500.0, 20.0)], grid)
+    centres = grid.rc_to_xy(np.argwhere(grid.free))
+    want = np.hypot(*current.sample(centres).T).min()
+    got = _slowest_water_current(current, grid, block_cells=block)
+    assert isinstance(got, float) and got == want
+    assert _slowest_water_current(current, OccupancyGrid(np.zeros((5, 4), bool), 7.3),
+                                  block_cells=block) is None
+    # the speed limit: the first node reaching the top over every time and depth
+    sc = parse_scenario(_base(), source="s.json")
+    nt, nz, nx, ny = 3, 2, 9, 8
+    u = np.zeros((nt, nz, nx, ny))
+    v = np.zeros((nt, nz, nx, ny))
+    u[1, 1, 6, 2] = 60.0
+    v[2, 0, 6, 2] = -60.0  # the same top at the same node, another time
+    u[0, 0, 7, 7] = 55.0
+    table = CurrentField.from_table(0.0, 0.0, 10.0, 10.0, u.copy(), v.copy(),
+                                    [0.0, 60.0, 120.0], [0.0, 50.0])
+    with pytest.raises(ScenarioError, match=r"reaches 60 m/s at x=60, y=20, faster than"):
+        _check_current_speed(sc, table, grid, block_cells=block)
+    u[1, 1, 6, 2] = v[2, 0, 6, 2] = u[0, 0, 7, 7] = 49.0
+    _check_current_speed(sc, CurrentField.from_table(0.0, 0.0, 10.0, 10.0, u, v,
+                                                     [0.0, 60.0, 120.0], [0.0, 50.0]),
+                         grid, block_cells=block)
