@@ -91,6 +91,66 @@ def test_figures_drawn_ahead_and_not_wanted_end_quietly(mission, capfd):
     assert "Traceback" not in capfd.readouterr().err
 
 
+def _refined_copy(mission):
+    """The mission with changed paths (as a refinement would change them): the child drew
+    ahead from the one before, the figures after must be of this one."""
+    after = copy.copy(mission)
+    after.goals = []
+    for g in mission.goals:
+        h = copy.copy(g)
+        h.xyz = g.xyz + np.array([3.0, -2.0, 1.0])
+        h.t = g.t * 1.01
+        h.evaluation = copy.copy(g.evaluation)
+        object.__setattr__(h.evaluation, "time_s", float(h.t[-1]))  # travel_time_s
+        after.goals.append(h)
+    return after
+
+
+def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(mission, tmp_path):
+    """PreDrawn(later=...) draws Fig. 2-4 of the mission sent to it (not of the one it
+    started from): every PNG byte-identical to drawing them all here."""
+    after = _refined_copy(mission)
+    ahead = figures.PreDrawn(mission, later=figures.AFTER_REFINEMENT)
+    assert ahead.ready == figures.BEFORE_REFINEMENT  # the later ones only once sent
+    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
+    plain.mkdir()
+    with_ahead.mkdir()
+    names = figures.write_figures(after, plain)
+    job = figures.FigureJob(after, with_ahead, drawn=ahead)
+    assert set(ahead.ready) == set(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
+    assert job.child is None and job.ours == ["fig6_kinematics.png"]
+    assert job.finish() == names
+    for n in names:
+        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    # and they are the refined paths' figures, not the ones drawn from
+    assert (plain / "fig2_current.png").read_bytes() != figures._png_bytes(
+        mission, "fig2_current.png")
+
+
+def test_figures_drawn_later_but_never_sent(mission, capfd):
+    """Collected without the refined mission: the child gives the figures drawn ahead and
+    does not wait; closed before: it ends quietly."""
+    ahead = figures.PreDrawn(mission, later=figures.AFTER_REFINEMENT)
+    got = ahead.collect()
+    assert sorted(got) == sorted(figures.BEFORE_REFINEMENT)
+    ahead = figures.PreDrawn(mission, later=figures.AFTER_REFINEMENT)
+    process = ahead.process
+    ahead.send(mission)
+    ahead.close()  # sent, not collected: the run stopped
+    assert ahead.process is None and not process.is_alive()
+    assert "Traceback" not in capfd.readouterr().err
+
+
+def test_figures_drawn_later_fail_loudly(mission):
+    after = _refined_copy(mission)
+    after.goals[0].xyz = None  # the child cannot draw the paths
+    ahead = figures.PreDrawn(mission, later=figures.AFTER_REFINEMENT)
+    ahead.send(after)
+    with pytest.raises(RuntimeError, match="drawing figures"):
+        ahead.collect()
+    assert ahead.process is None
+
+
 def test_graticule_labels_are_degrees_minutes_at_their_latlon(mission, close_all):
     fig = figures.draw_current(mission)
     ax = fig.axes[0]

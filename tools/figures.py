@@ -703,50 +703,115 @@ def _fork_context():
     return mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
 
 
+AFTER_REFINEMENT = ("fig2_current.png", "fig3_scenario.png", "fig4_3d.png")
+"""The figures of the refined paths that :class:`PreDrawn`'s child can draw too, once it is
+sent the refined goals (:meth:`PreDrawn.send`): it is warm by then (fonts, mathtext,
+mplot3d), so they cost less there than in a fresh child; Fig. 6 stays in this process."""
+
+GOAL_FIELDS = ("index", "xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s",
+               "de_xyz")
+"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (all sent to the child)."""
+
+
+def _goals_message(mission) -> list[dict]:
+    return [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
+
+
+class _Refined:
+    """The mission as the child draws it after the refinement: its own world and scenario
+    (the refinement changes neither) with the refined goals' fields."""
+
+    def __init__(self, before, goals):
+        import types
+
+        self.world, self.scenario = before.world, before.scenario
+        self.goals = [types.SimpleNamespace(**g) for g in goals]
+
+
 class PreDrawn:
     """Figures drawn ahead, in a forked child, into memory (no file is written until
     :class:`FigureJob` writes them into the output folder).
 
     ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_REFINEMENT`:
     ``world``, ``scenario`` and per goal ``de`` and ``reference``: the mission before its
-    refinement will do). Without fork nothing is drawn ahead (the
+    refinement will do). ``later``: figures (of :data:`AFTER_REFINEMENT`) the same child
+    draws once :meth:`send` gives it the final mission's goals (:data:`GOAL_FIELDS`), while
+    this process writes the other files. Without fork nothing is drawn ahead (the
     figures are then drawn with the others). :meth:`collect` returns {name: PNG bytes}
     and raises RuntimeError if the child failed; :meth:`close` ends a child not
     collected.
     """
 
-    def __init__(self, mission, names=BEFORE_REFINEMENT):
+    def __init__(self, mission, names=BEFORE_REFINEMENT, later=()):
         self.names = tuple(names)
+        self.later = tuple(later)
         self.process = self.conn = None
         self._got = None
+        self._sent = False
         ctx = _fork_context()
-        if ctx is None or not self.names:
+        if ctx is None or not (self.names or self.later):
+            self.names = self.later = ()
             self._got = {}
             return
-        here, there = ctx.Pipe(duplex=False)
-        self.process = ctx.Process(target=self._child, args=(mission, self.names, here, there),
+        here, there = ctx.Pipe(duplex=True)
+        self.process = ctx.Process(target=self._child,
+                                   args=(mission, self.names, self.later, here, there),
                                    daemon=True, name="auv-plan-figures")
         self.process.start()
         there.close()
         self.conn = here
 
+    @property
+    def ready(self) -> tuple:
+        """The figures this object gives (:meth:`collect`): ``names``, and ``later`` once
+        sent."""
+        return self.names + (self.later if self._sent else ())
+
     @staticmethod
-    def _child(mission, names, ours, conn):
+    def _child(mission, names, later, ours, conn):
         _default_signals()
         ours.close()
         try:
-            got = {name: _png_bytes(mission, name) for name in names}
-        except Exception as exc:  # noqa: BLE001 - said in the parent
-            got = f"{type(exc).__name__}: {exc}"
-        try:
-            conn.send(got)
-        except OSError:
-            pass  # the parent has gone on without them
+            try:
+                got = {name: _png_bytes(mission, name) for name in names}
+            except Exception as exc:  # noqa: BLE001 - said in the parent
+                got = f"{type(exc).__name__}: {exc}"
+            if later and isinstance(got, dict):
+                try:
+                    goals = conn.recv()
+                except (EOFError, OSError):
+                    return  # the parent has gone on without them
+                if goals is not None:  # None: not wanted after all
+                    try:
+                        final = _Refined(mission, goals)
+                        got.update((name, _png_bytes(final, name)) for name in later)
+                    except Exception as exc:  # noqa: BLE001 - said in the parent
+                        got = f"{type(exc).__name__}: {exc}"
+            try:
+                conn.send(got)
+            except OSError:
+                pass  # the parent has gone on without them
         finally:
             conn.close()
 
+    def send(self, mission) -> None:
+        """The final mission: the child draws :attr:`later` of it (nothing without them
+        or once sent)."""
+        if self.process is None or not self.later or self._sent or self._got is not None:
+            return
+        self._sent = True
+        try:
+            self.conn.send(_goals_message(mission))
+        except OSError:
+            pass  # the child has ended: collect() says how
+
     def collect(self) -> dict:
         if self._got is None:
+            if self.later and not self._sent:
+                try:
+                    self.conn.send(None)  # the child is not to wait for the goals
+                except OSError:
+                    pass
             try:
                 got = self.conn.recv()
             except EOFError:
@@ -754,7 +819,7 @@ class PreDrawn:
             self._got = got if isinstance(got, dict) else {}
             self.close()
             if not isinstance(got, dict):
-                raise RuntimeError(f"drawing figures {list(self.names)} failed: {got}")
+                raise RuntimeError(f"drawing figures {list(self.ready)} failed: {got}")
         return self._got
 
     def close(self) -> None:
@@ -781,7 +846,9 @@ class FigureJob:
 
     def __init__(self, mission, out_dir, *, jobs: int = 2, drawn: PreDrawn | None = None):
         self.mission, self.out_dir, self.drawn = mission, out_dir, drawn
-        ready = set(drawn.names) if drawn is not None else set()
+        if drawn is not None:
+            drawn.send(mission)  # its child draws its `later` figures meanwhile
+        ready = set(drawn.ready) if drawn is not None else set()
         todo = [n for n in FIGURES if n not in ready]
         self.names = list(FIGURES)
         ctx = _fork_context() if jobs > 1 else None
@@ -802,11 +869,11 @@ class FigureJob:
 
     def finish(self) -> list[str]:
         try:
+            _draw(self.mission, self.ours, self.out_dir)  # while the children draw theirs
             if self.drawn is not None:
                 for name, png in self.drawn.collect().items():
                     with open(os.path.join(self.out_dir, name), "wb") as fh:
                         fh.write(png)
-            _draw(self.mission, self.ours, self.out_dir)
         except BaseException:
             self.close(kill=True)
             raise

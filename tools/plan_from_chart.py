@@ -355,9 +355,10 @@ def run_plan(args) -> int:
     drawn = []  # the figures the refinement does not change, drawn while it runs
 
     def predraw(so_far):
-        from tools.figures import PreDrawn
+        from tools.figures import AFTER_REFINEMENT, PreDrawn
 
-        drawn.append(PreDrawn(so_far))
+        # the same (by then warm) child draws Fig. 2-4 once it is sent the refined paths
+        drawn.append(PreDrawn(so_far, later=AFTER_REFINEMENT))
 
     try:
         # the figures' imports (matplotlib) while the planner waits for its helper
