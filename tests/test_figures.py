@@ -107,8 +107,8 @@ def _refined_copy(mission):
 
 
 def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(mission, tmp_path):
-    """PreDrawn(later=...) draws Fig. 2-4 of the mission sent to it (not of the one it
-    started from): every PNG byte-identical to drawing them all here."""
+    """PreDrawn(later=...) draws its later figures (Fig. 2) of the mission sent to it (not
+    of the one it started from): every PNG byte-identical to drawing them all here."""
     after = _refined_copy(mission)
     ahead = figures.PreDrawn(mission, later=figures.AFTER_REFINEMENT)
     assert ahead.ready == figures.BEFORE_REFINEMENT  # the later ones only once sent
@@ -118,7 +118,8 @@ def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(missio
     names = figures.write_figures(after, plain)
     job = figures.FigureJob(after, with_ahead, drawn=ahead)
     assert set(ahead.ready) == set(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    assert job.child is None and job.ours == ["fig6_kinematics.png"]
+    assert job.theirs == ["fig3_scenario.png"]  # its own child; Fig. 4 and 6 here
+    assert job.ours == ["fig4_3d.png", "fig6_kinematics.png"]
     assert job.finish() == names
     for n in names:
         assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n

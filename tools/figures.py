@@ -703,10 +703,15 @@ def _fork_context():
     return mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
 
 
-AFTER_REFINEMENT = ("fig2_current.png", "fig3_scenario.png", "fig4_3d.png")
-"""The figures of the refined paths that :class:`PreDrawn`'s child can draw too, once it is
-sent the refined goals (:meth:`PreDrawn.send`): it is warm by then (fonts, mathtext,
-mplot3d), so they cost less there than in a fresh child; Fig. 6 stays in this process."""
+AFTER_REFINEMENT = ("fig2_current.png",)
+"""The figure of the refined paths that :class:`PreDrawn`'s child draws too, once it is
+sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
+draws its first figure slower). More there makes it the last to finish (measured: Fig. 2-4
+there, or Fig. 2 and 3, end the run later than today's split)."""
+
+END_CHILD = ("fig3_scenario.png",)
+"""With a :class:`PreDrawn` that draws figures later, what :class:`FigureJob`'s own child
+draws; this process draws the rest (Fig. 4 and 6) after writing the files."""
 
 GOAL_FIELDS = ("index", "xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s",
                "de_xyz")
@@ -854,15 +859,20 @@ class FigureJob:
         ctx = _fork_context() if jobs > 1 else None
         self.child = None
         if ctx is not None and len(todo) > 1:
-            # about half the drawing time each (Fig. 1 is the slowest, Fig. 4 the quickest)
-            theirs = ([n for i, n in enumerate(todo) if i in (0, 3, 5)] if not ready else
-                      [n for n in todo if n in ("fig2_current.png", "fig3_scenario.png",
-                                                "fig4_3d.png")] or todo[::2])
+            if drawn is not None and drawn.later:
+                # drawn's (warm) child draws its `later` ones; a child here Fig. 3, this
+                # process the rest (Fig. 4 and 6) after the files: the quickest split
+                # measured (docs/performance.md)
+                theirs = [n for n in todo if n in END_CHILD] or todo[:1]
+            else:
+                # about half the drawing time each (Fig. 1 the slowest, Fig. 4 the quickest)
+                theirs = ([n for i, n in enumerate(todo) if i in (0, 3, 5)] if not ready else
+                          [n for n in todo if n in ("fig2_current.png", "fig3_scenario.png",
+                                                    "fig4_3d.png")] or todo[::2])
             self.ours = [n for n in todo if n not in theirs]
             self.theirs = theirs
             self.child = ctx.Process(target=_draw_in_child, args=(mission, theirs, out_dir),
-                                     daemon=True,
-                                     name="auv-plan-figures")
+                                     daemon=True, name="auv-plan-figures")
             self.child.start()
         else:
             self.ours, self.theirs = todo, []
