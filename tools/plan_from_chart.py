@@ -357,7 +357,7 @@ def run_plan(args) -> int:
     def predraw(so_far):
         from tools.figures import AFTER_REFINEMENT, PreDrawn
 
-        # the same (by then warm) child draws Fig. 2-4 once it is sent the refined paths
+        # the same (by then warm) child draws Fig. 2 once it is sent the refined paths
         drawn.append(PreDrawn(so_far, later=AFTER_REFINEMENT))
 
     try:
