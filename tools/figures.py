@@ -703,50 +703,120 @@ def _fork_context():
     return mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
 
 
+AFTER_REFINEMENT = ("fig2_current.png",)
+"""The figure of the refined paths that :class:`PreDrawn`'s child draws too, once it is
+sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
+draws its first figure slower). More there makes it the last to finish (measured: Fig. 2-4
+there, or Fig. 2 and 3, end the run later than today's split)."""
+
+END_CHILD = ("fig3_scenario.png",)
+"""With a :class:`PreDrawn` that draws figures later, what :class:`FigureJob`'s own child
+draws; this process draws the rest (Fig. 4 and 6) after writing the files."""
+
+GOAL_FIELDS = ("index", "xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s",
+               "de_xyz")
+"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (all sent to the child)."""
+
+
+def _goals_message(mission) -> list[dict]:
+    return [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
+
+
+class _Refined:
+    """The mission as the child draws it after the refinement: its own world and scenario
+    (the refinement changes neither) with the refined goals' fields."""
+
+    def __init__(self, before, goals):
+        import types
+
+        self.world, self.scenario = before.world, before.scenario
+        self.goals = [types.SimpleNamespace(**g) for g in goals]
+
+
 class PreDrawn:
     """Figures drawn ahead, in a forked child, into memory (no file is written until
     :class:`FigureJob` writes them into the output folder).
 
     ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_REFINEMENT`:
     ``world``, ``scenario`` and per goal ``de`` and ``reference``: the mission before its
-    refinement will do). Without fork nothing is drawn ahead (the
+    refinement will do). ``later``: figures (of :data:`AFTER_REFINEMENT`) the same child
+    draws once :meth:`send` gives it the final mission's goals (:data:`GOAL_FIELDS`), while
+    this process writes the other files. Without fork nothing is drawn ahead (the
     figures are then drawn with the others). :meth:`collect` returns {name: PNG bytes}
     and raises RuntimeError if the child failed; :meth:`close` ends a child not
     collected.
     """
 
-    def __init__(self, mission, names=BEFORE_REFINEMENT):
+    def __init__(self, mission, names=BEFORE_REFINEMENT, later=()):
         self.names = tuple(names)
+        self.later = tuple(later)
         self.process = self.conn = None
         self._got = None
+        self._sent = False
         ctx = _fork_context()
-        if ctx is None or not self.names:
+        if ctx is None or not (self.names or self.later):
+            self.names = self.later = ()
             self._got = {}
             return
-        here, there = ctx.Pipe(duplex=False)
-        self.process = ctx.Process(target=self._child, args=(mission, self.names, here, there),
+        here, there = ctx.Pipe(duplex=True)
+        self.process = ctx.Process(target=self._child,
+                                   args=(mission, self.names, self.later, here, there),
                                    daemon=True, name="auv-plan-figures")
         self.process.start()
         there.close()
         self.conn = here
 
+    @property
+    def ready(self) -> tuple:
+        """The figures this object gives (:meth:`collect`): ``names``, and ``later`` once
+        sent."""
+        return self.names + (self.later if self._sent else ())
+
     @staticmethod
-    def _child(mission, names, ours, conn):
+    def _child(mission, names, later, ours, conn):
         _default_signals()
         ours.close()
         try:
-            got = {name: _png_bytes(mission, name) for name in names}
-        except Exception as exc:  # noqa: BLE001 - said in the parent
-            got = f"{type(exc).__name__}: {exc}"
-        try:
-            conn.send(got)
-        except OSError:
-            pass  # the parent has gone on without them
+            try:
+                got = {name: _png_bytes(mission, name) for name in names}
+            except Exception as exc:  # noqa: BLE001 - said in the parent
+                got = f"{type(exc).__name__}: {exc}"
+            if later and isinstance(got, dict):
+                try:
+                    goals = conn.recv()
+                except (EOFError, OSError):
+                    return  # the parent has gone on without them
+                if goals is not None:  # None: not wanted after all
+                    try:
+                        final = _Refined(mission, goals)
+                        got.update((name, _png_bytes(final, name)) for name in later)
+                    except Exception as exc:  # noqa: BLE001 - said in the parent
+                        got = f"{type(exc).__name__}: {exc}"
+            try:
+                conn.send(got)
+            except OSError:
+                pass  # the parent has gone on without them
         finally:
             conn.close()
 
+    def send(self, mission) -> None:
+        """The final mission: the child draws :attr:`later` of it (nothing without them
+        or once sent)."""
+        if self.process is None or not self.later or self._sent or self._got is not None:
+            return
+        self._sent = True
+        try:
+            self.conn.send(_goals_message(mission))
+        except OSError:
+            pass  # the child has ended: collect() says how
+
     def collect(self) -> dict:
         if self._got is None:
+            if self.later and not self._sent:
+                try:
+                    self.conn.send(None)  # the child is not to wait for the goals
+                except OSError:
+                    pass
             try:
                 got = self.conn.recv()
             except EOFError:
@@ -754,7 +824,7 @@ class PreDrawn:
             self._got = got if isinstance(got, dict) else {}
             self.close()
             if not isinstance(got, dict):
-                raise RuntimeError(f"drawing figures {list(self.names)} failed: {got}")
+                raise RuntimeError(f"drawing figures {list(self.ready)} failed: {got}")
         return self._got
 
     def close(self) -> None:
@@ -781,32 +851,39 @@ class FigureJob:
 
     def __init__(self, mission, out_dir, *, jobs: int = 2, drawn: PreDrawn | None = None):
         self.mission, self.out_dir, self.drawn = mission, out_dir, drawn
-        ready = set(drawn.names) if drawn is not None else set()
+        if drawn is not None:
+            drawn.send(mission)  # its child draws its `later` figures meanwhile
+        ready = set(drawn.ready) if drawn is not None else set()
         todo = [n for n in FIGURES if n not in ready]
         self.names = list(FIGURES)
         ctx = _fork_context() if jobs > 1 else None
         self.child = None
         if ctx is not None and len(todo) > 1:
-            # about half the drawing time each (Fig. 1 is the slowest, Fig. 4 the quickest)
-            theirs = ([n for i, n in enumerate(todo) if i in (0, 3, 5)] if not ready else
-                      [n for n in todo if n in ("fig2_current.png", "fig3_scenario.png",
-                                                "fig4_3d.png")] or todo[::2])
+            if drawn is not None and drawn.later:
+                # drawn's (warm) child draws its `later` ones; a child here Fig. 3, this
+                # process the rest (Fig. 4 and 6) after the files: the quickest split
+                # measured (docs/performance.md)
+                theirs = [n for n in todo if n in END_CHILD] or todo[:1]
+            else:
+                # about half the drawing time each (Fig. 1 the slowest, Fig. 4 the quickest)
+                theirs = ([n for i, n in enumerate(todo) if i in (0, 3, 5)] if not ready else
+                          [n for n in todo if n in ("fig2_current.png", "fig3_scenario.png",
+                                                    "fig4_3d.png")] or todo[::2])
             self.ours = [n for n in todo if n not in theirs]
             self.theirs = theirs
             self.child = ctx.Process(target=_draw_in_child, args=(mission, theirs, out_dir),
-                                     daemon=True,
-                                     name="auv-plan-figures")
+                                     daemon=True, name="auv-plan-figures")
             self.child.start()
         else:
             self.ours, self.theirs = todo, []
 
     def finish(self) -> list[str]:
         try:
+            _draw(self.mission, self.ours, self.out_dir)  # while the children draw theirs
             if self.drawn is not None:
                 for name, png in self.drawn.collect().items():
                     with open(os.path.join(self.out_dir, name), "wb") as fh:
                         fh.write(png)
-            _draw(self.mission, self.ours, self.out_dir)
         except BaseException:
             self.close(kill=True)
             raise
