@@ -88,7 +88,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import dijkstra
 
 from engine.evaluate import PathEvaluation, densify, evaluate_path
-from engine.kinematics import UNFLYABLE_SPEED_FRACTION, ground_speed
+from engine.kinematics import UNFLYABLE_SPEED_FRACTION
 from maps.errors import InputError
 from maps.grid import cell_centre_bilinear
 
@@ -1201,10 +1201,6 @@ class ReferencePlanner:
         corridor of its own, shortened and polished like the main route, and kept if it is
         still of a class of its own. Each result's ``stats["route_key"]`` is its class.
 
-        The same in two steps, the second needing the main route only (e.g. the other
-        routes searched in another process while this one searches the main route):
-        :meth:`alternative_search`.
-
         Raises:
             UnreachableError: as :meth:`plan`.
         """
@@ -1220,18 +1216,6 @@ class ReferencePlanner:
         search = AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
                                    max_shared=max_shared, coarse=info)
         return search.finish(main)
-
-    def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
-                           max_shared: float = 0.8) -> "AlternativeSearch":
-        """:meth:`plan_alternatives` in two steps: ``s = alternative_search(...)``, then
-        ``s.speculate()`` (optional: the candidates' fine routes, which need no main
-        route) and ``s.finish(plan(start, goal))``; the same routes as
-        :meth:`plan_alternatives`, whatever was speculated."""
-        if k < 2:
-            raise ValueError(f"k must be >= 2, got {k}")
-        return AlternativeSearch(self, np.asarray(start, dtype=float).reshape(3),
-                                 np.asarray(goal, dtype=float).reshape(3), k,
-                                 max_stretch=max_stretch, max_shared=max_shared)
 
     def _alternative_route(self, cg, route, start, goal):
         """The fine route of one coarse via-route (16 directions, in its own narrow
@@ -1260,14 +1244,10 @@ class ReferencePlanner:
 
 
 class AlternativeSearch:
-    """:meth:`ReferencePlanner.plan_alternatives` after its main search, in two steps.
-
-    Built from the coarse searches (from the start, and back from the goal), it lists the
-    homotopy classes' best via-node routes. :meth:`speculate` computes the fine route of
-    candidates in advance (each depends on its coarse route only, not on the main route);
-    :meth:`finish` then picks, given the main route, exactly what ``plan_alternatives``
-    picks, using what was speculated and computing the rest. So the routes never depend on
-    how much was speculated (or on how long anything took), only the time does.
+    """:meth:`ReferencePlanner.plan_alternatives` after its main search: built from the
+    coarse searches (from the start, and back from the goal), it lists the homotopy
+    classes' best via-node routes; :meth:`finish` then, given the main route, fine-searches
+    the candidates in order and keeps those of a class of their own.
     """
 
     def __init__(self, rp: ReferencePlanner, start, goal, k: int, *, max_stretch: float,
@@ -1289,65 +1269,6 @@ class AlternativeSearch:
             classes = rp._classes(cg, self.fwd, self.bwd, start[:2], goal[:2], T)
             best_T = classes[0][0]
             self.classes = [c for c in classes if not c[0] > max_stretch * best_T]
-        self._routes = {}  # node -> coarse via-route
-        self._fine = {}  # node -> _alternative_route's answer
-
-    def _route(self, v: int) -> np.ndarray:
-        if v not in self._routes:
-            self._routes[v] = self.cg.via_route(self.fwd, self.bwd, v, self.start[:2],
-                                                self.goal[:2])
-        return self._routes[v]
-
-    def _fine_of(self, v: int):
-        if v not in self._fine:
-            self._fine[v] = self.rp._alternative_route(self.cg, self._route(v), self.start,
-                                                       self.goal)
-        return self._fine[v]
-
-    def _guess(self, n: int) -> list[int]:
-        """The candidates :meth:`finish` most likely computes, in the order it would:
-        its selection run with the best coarse route standing in for the main route
-        (each candidate taken as kept), with the best coarse class itself second (it is
-        tried whenever the main route turns out of another class, as on channels that
-        the coarse times rank wrongly)."""
-        rp, cg = self.rp, self.cg
-        if not self.classes:
-            return []
-        best_v = self.classes[0][1]
-        proxy = self._route(best_v)
-        near_m = 2 * cg.f * rp.res
-        keys = {rp.route_key(proxy)}
-        taken = [cg.widen(cg.blocks_of([proxy]), near_m)]
-        order = []
-        for _, v in self.classes[1:]:
-            if len(order) >= n:
-                break
-            route = self._route(v)
-            key = rp.route_key(route)
-            if key in keys or any(rp._shared(cg, route, tb) > self.max_shared
-                                  for tb in taken):
-                continue
-            order.append(v)
-            keys.add(key)
-            taken.append(cg.widen(cg.blocks_of([route]), near_m))
-        return (order[:1] + [best_v] + order[1:])[:n]
-
-    def speculate(self, n: int | None = None, stop=None) -> int:
-        """Compute the fine routes of up to ``n`` candidates (default ``k + 1``) ahead,
-        those :meth:`finish` is likely to need first (:meth:`_guess`); ``stop()``
-        (optional) is asked before each and ends the speculation when true. Returns how
-        many were computed. What is speculated changes no route, only the time."""
-        n = self.k + 1 if n is None else int(n)
-        done = 0
-        if n <= 0 or (stop is not None and stop()):
-            return done
-        for v in self._guess(n):
-            if stop is not None and stop():
-                break
-            if v not in self._fine:
-                self._fine_of(v)
-                done += 1
-        return done
 
     def finish(self, main: ReferenceResult) -> list[ReferenceResult]:
         """``main`` (the main route, :meth:`ReferencePlanner.plan`'s) and up to k - 1
@@ -1362,12 +1283,12 @@ class AlternativeSearch:
         for T_c, v in self.classes:
             if len(out) >= k or tried >= 3 * k:
                 break
-            route = self._route(v)
+            route = cg.via_route(self.fwd, self.bwd, v, self.start[:2], self.goal[:2])
             if rp.route_key(route) in keys or any(
                     rp._shared(cg, route, tb) > self.max_shared for tb in taken_blocks):
                 continue
             tried += 1
-            fine = self._fine_of(v)
+            fine = rp._alternative_route(cg, route, self.start, self.goal)
             if fine is None:
                 continue
             (dense, ev, xyz, graph_time), n_nodes, n_edges, tm = fine

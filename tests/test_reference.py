@@ -254,47 +254,6 @@ def test_unreachable_goal_is_named_with_several_goals():
         rp.plan_many([200.0, 50.0, 10.0], [[300.0, 100.0, 10.0], [200.0, 350.0, 10.0]])
 
 
-def _two_island_world():
-    free = np.ones((100, 160), bool)
-    free[30:70, 30:60] = False
-    free[20:55, 90:120] = False
-    free[60:85, 95:125] = False
-
-    def vortex(grid):
-        return CurrentField.from_vortices([LambVortex(500.0, 800.0, 1500.0, 150.0)], grid)
-
-    return _world(free, vortex)
-
-
-@pytest.mark.parametrize("ahead", [None, 0, 2, 20])
-def test_alternatives_in_two_steps_are_plan_alternatives(ahead):
-    """AlternativeSearch (speculate anything or nothing, then finish with the main route,
-    in another planner as the helper process does) picks exactly plan_alternatives'
-    routes."""
-    w = _two_island_world()
-    start, goal = [480.0, 100.0, 10.0], [520.0, 1500.0, 10.0]
-    serial = ReferencePlanner(w).plan_alternatives(start, goal, k=4)
-    assert len(serial) >= 3
-    search = ReferencePlanner(w).alternative_search(start, goal, k=4)
-    if ahead is not None:
-        search.speculate(ahead)
-    two = search.finish(ReferencePlanner(w).plan(start, goal))
-    assert [r.stats["route_key"] for r in two] == [r.stats["route_key"] for r in serial]
-    assert [r.time_s for r in two] == [r.time_s for r in serial]
-    for a, b in zip(serial, two):
-        np.testing.assert_array_equal(a.xyz, b.xyz)
-        np.testing.assert_array_equal(a.waypoints, b.waypoints)
-
-
-def test_speculation_stops_when_asked():
-    w = _two_island_world()
-    search = ReferencePlanner(w).alternative_search([480.0, 100.0, 10.0],
-                                                    [520.0, 1500.0, 10.0], k=4)
-    assert search.speculate(stop=lambda: True) == 0
-    calls = []
-    assert search.speculate(stop=lambda: calls.append(1) or len(calls) > 2) == 1
-
-
 def test_speeds_are_ground_speed_both_ways():
     """reference._speeds gives engine.kinematics.ground_speed's numbers exactly, forwards
     and backwards, flyable or not."""
@@ -358,28 +317,3 @@ def test_clearance_and_current_lookups_are_the_models():
     np.testing.assert_array_equal(rp._clearance_at(xy), w.grid.clearance_at(xy))
     assert rp._current_on_cells
     np.testing.assert_array_equal(rp._sample(xy), w.current.sample(xy))
-
-
-def test_alternatives_in_two_steps_with_a_forecast():
-    """A time-varying current: the speculating planner (no main search of its own, as in
-    the helper) times its candidates in the same forecast records."""
-    free = np.ones((100, 160), bool)
-    free[30:70, 30:60] = False
-    free[20:55, 90:120] = False
-    grid = OccupancyGrid(free, 10.0)
-    base = CurrentField.from_vortices([LambVortex(500.0, 800.0, 1500.0, 150.0)], grid)
-    times = np.arange(4) * 300.0
-    tide = np.cos(2 * np.pi * times / 1500.0)[:, None, None, None]
-    field = CurrentField.from_table(base.x0, base.y0, base.dx, base.dy,
-                                    base.u_north[None, None] * tide,
-                                    base.v_east[None, None] * tide + 0.2, times, [0.0])
-    w = World(grid, field, ObstacleTracks.empty(), Vehicle())
-    start, goal = [480.0, 100.0, 10.0], [520.0, 1500.0, 10.0]
-    serial = ReferencePlanner(w).plan_alternatives(start, goal, k=4)
-    assert serial[0].stats["time_dependent"]["records"] >= 2 and len(serial) >= 2
-    search = ReferencePlanner(w).alternative_search(start, goal, k=4)
-    assert search.speculate(3) >= 1
-    two = search.finish(ReferencePlanner(w).plan(start, goal))
-    assert [r.time_s for r in two] == [r.time_s for r in serial]
-    for a, b in zip(serial, two):
-        np.testing.assert_array_equal(a.xyz, b.xyz)
