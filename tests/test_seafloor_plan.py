@@ -73,13 +73,18 @@ def _around_disc(d, rho):
     return 2.0 * np.sqrt(d * d - rho * rho) + rho * (np.pi - 2.0 * np.arccos(rho / d))
 
 
+def _shoal_plan(tmp_path_factory, name, *, crest_m, radius_m, depth_m):
+    """(folder, chart grid, mission) of the test route over a shoal of ``crest_m`` depth
+    and ``radius_m`` radius, planned at ``depth_m``."""
+    tmp = tmp_path_factory.mktemp(name)
+    grid = _grid()
+    _write(tmp / "shoal.nc", grid, crest_m=crest_m, radius_m=radius_m)
+    return tmp, grid, plan_mission(_scenario(tmp, depth_m), grid=grid)
+
+
 @pytest.fixture(scope="module")
 def drying(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("drying")
-    grid = _grid()
-    _write(tmp / "shoal.nc", grid, crest_m=2.0, radius_m=300.0)
-    m = plan_mission(_scenario(tmp, 20.0), grid=grid)
-    return tmp, grid, m
+    return _shoal_plan(tmp_path_factory, "drying", crest_m=2.0, radius_m=300.0, depth_m=20.0)
 
 
 def test_a_drying_shoal_is_land_and_the_plan_goes_around_it(drying, taichi_arch):
@@ -106,11 +111,8 @@ def test_a_drying_shoal_is_land_and_the_plan_goes_around_it(drying, taichi_arch)
 
 @pytest.fixture(scope="module")
 def submerged(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("submerged")
-    grid = _grid()
-    _write(tmp / "shoal.nc", grid, crest_m=25.0, radius_m=500.0)
-    m = plan_mission(_scenario(tmp, 40.0), grid=grid)
-    return tmp, grid, m
+    return _shoal_plan(tmp_path_factory, "submerged", crest_m=25.0, radius_m=500.0,
+                       depth_m=40.0)
 
 
 def test_a_submerged_shoal_makes_the_plan_rise_over_it(submerged, taichi_arch):
