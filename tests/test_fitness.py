@@ -424,3 +424,51 @@ def test_device_arrays_and_new_ends_give_the_same_numbers(world, taichi_arch):
     twin = evaluate_paths(dc_replace(world, obstacles=tracks),
                           path_samples(X, START, goal2, B), stride=4)
     np.testing.assert_allclose(moved(X)[0], twin.cost, rtol=1e-10)
+
+
+class _Recorder:
+    """A TaichiFitness seen through the search: counts calls and early stops; with
+    ``bounded=False`` it does not take a bound (the DE then evaluates every trial fully)."""
+
+    def __init__(self, fit, bounded):
+        self.fit, self.takes_bound = fit, bounded
+        self.calls = self.bounded_calls = self.stopped = 0
+
+    def __call__(self, X, static_radii=None, bound=None):
+        self.calls += 1
+        self.bounded_calls += bound is not None
+        out = self.fit.evaluate(X, static_radii, bound=bound)
+        self.stopped += int((~out["complete"]).sum())
+        return out["cost"], out["penalty"]
+
+
+def test_search_with_the_parents_bound_is_the_search_without_it(world, taichi_arch):
+    """The planner's DE (engine.planner._search) gives its parents' costs as bounds, so
+    that a losing trial stops early; nothing it returns may depend on that: the same best,
+    the same final population and costs, the same histories (best and median, cost and
+    penalty) as the search that evaluates every trial to the goal."""
+    from engine.planner import _search, search_bounds
+    from engine.world import PlannerSettings
+
+    rng = np.random.default_rng(5)
+    n_free = 7
+    s = np.linspace(0.1, 0.9, n_free)
+    line = (START + s[:, None] * (GOAL - START)).reshape(-1)
+    members = line + rng.normal(0, 20, (4, 3 * n_free))  # seeds near the straight line
+    settings = PlannerSettings(population=24, iterations=30, seed=3)
+    bounds = search_bounds(world, n_free)
+    fit = TaichiFitness(world, START, GOAL, clamped_basis(n_free + 2, 121), stride=4)
+    got = {}
+    for bounded in (True, False):
+        rec = _Recorder(fit, bounded)
+        got[bounded] = (_search(rec, bounds, settings, members, None, world.obstacles), rec)
+    (a, rec_a), (b, rec_b) = got[True], got[False]
+    # the bounded search did use its bounds, and they stopped trials; the other did not
+    assert rec_a.bounded_calls == settings.iterations and rec_a.stopped > 0
+    assert rec_b.bounded_calls == 0 and rec_b.stopped == 0
+    assert a.history_best_cost[-1] < a.history_best_cost[0]  # it improved on its seeds
+    for name in ("x", "population", "population_cost", "history_best_cost",
+                 "history_best_penalty", "history_median_cost", "history_median_penalty"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.fun, a.penalty, a.nit, a.nfev, a.message) == (b.fun, b.penalty, b.nit, b.nfev,
+                                                           b.message)
