@@ -117,6 +117,13 @@ class WindowSettings:
         in its free points) is at most this fraction of its travel time keeps its points
         without a solve. 1e-4 is Ipopt's own ``acceptable_obj_change_tol``: a solve stops
         once T changes by less than that. 0: every window is solved.
+    red_black: a sweep solves its windows in stages of windows that share no control
+        point (:func:`_stages`: with side-by-side windows the first, third, fifth, ...,
+        then the second, fourth, ...), each window from the path as it was when its stage
+        began, so that a stage's windows can be solved by two processes at once
+        (``WindowedRefiner(processes=...)``) with the same result as by one. False: one
+        window after another, each seeing every earlier one's result (the order before
+        the red-black sweep).
     """
 
     free: int = 12
@@ -130,6 +137,7 @@ class WindowSettings:
     verify_step_m: float = 2.0
     max_repair_m: float = 80.0
     skip_gain_rel: float = 1.0e-4
+    red_black: bool = True
 
     def __post_init__(self):
         if self.free < 2 or not 1 <= self.step <= self.free:
@@ -261,12 +269,17 @@ class WindowedRefiner:
         fine_factor: the windows' and the whole path's verification sampling is this many
             times finer than the program's.
         ipopt_options, obstacle_layers: as :class:`refine.nlp.Refiner`'s.
+        processes: how many processes solve a stage's windows (1 or 2; None: 2 where this
+            process may fork a worker -- see :func:`worker_processes`). The result does
+            not depend on it (the stages do not: :attr:`WindowSettings.red_black`).
     """
 
     def __init__(self, world, *, order: int = 4, windows: WindowSettings | None = None,
                  margins: RefineMargins | None = None, fine_factor: int = 4,
-                 ipopt_options: dict | None = None, obstacle_layers: int | None = None):
+                 ipopt_options: dict | None = None, obstacle_layers: int | None = None,
+                 processes: int | None = None):
         self.world = world
+        self.processes = processes
         self.order = int(order)
         self.settings = windows or WindowSettings()
         self.margins = margins or RefineMargins()
@@ -461,11 +474,7 @@ class WindowedRefiner:
         obstacles either way."""
         if self._track_bounds is None:
             return self.program
-        centre, reach = self._track_bounds
-        spacing = float(np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1).max(initial=0.0))
-        gap = np.hypot(xyz[:, None, 0] - centre[None, :, 0],
-                       xyz[:, None, 1] - centre[None, :, 1]) - reach[None, :]
-        if gap.min() > self.margins.select_m + spacing:
+        if not self._near_track(xyz):
             self.program_clear.build(self.program.n_ctrl, self.program.n_samples)
             return self.program_clear
         return self.program
@@ -650,41 +659,99 @@ class WindowedRefiner:
                  "skipped": 0, "rows_on": [0, 0]}
         cur, ev, u_gf = g.copy(), ev_de, u_fine_de
         todo = windows
-        for pass_no in range(1, self.settings.passes + 1):
-            t_g = np.asarray(ev.t, dtype=float)
-            for win in todo:
-                t_entry = float(np.interp(win.u[0], u_gf, t_g))
-                inside = (u_gf > win.u_lo) & (u_gf < win.u_hi)
-                new, info = self._solve_window(
-                    cur, win, t_entry, pass_no, log, u_check=u_gf[inside],
-                    t_check=float(t_g[inside][0]) if inside.any() else 0.0)
-                tally["iterations"] += info["iterations"]
-                tally["solve_time_s"] += info["solve_time_s"]
-                tally["solves"] += info["rounds"]
-                tally["rows_on"][0] += info["rows_on"][0]
-                tally["rows_on"][1] += info["rows_on"][1]
-                if info["status"] == "skipped_stationary":
-                    tally["skipped"] += 1
-                elif info["status"] not in _IPOPT_SUCCESS:
-                    tally["failed"].append((win.first, info["status"]))
-                if new is None:
-                    continue
-                cur[win.first:win.first + self.settings.free] = new
-                # entry times of later windows: the window's new times inside it, later
-                # ones shifted by what it saved
-                t_end_old = float(np.interp(win.u[-1], u_gf, t_g))
-                inside = (u_gf >= win.u[0]) & (u_gf <= win.u[-1])
-                t_new = t_g.copy()
-                t_new[inside] = np.interp(u_gf[inside], info["u_fine"], info["times"])
-                t_new[u_gf > win.u[-1]] += float(info["times"][-1]) - t_end_old
-                t_g = t_new
-            u_p, u_gf, xyz, ev = self._judge(cur)
-            bad_u = _violating_parameters(ev, u_gf)
-            if bad_u.size == 0 or pass_no == self.settings.passes:
-                break
-            todo = self._windows(cur, self._centred_firsts(cur, bad_u))
+        with _WindowPool(self, self.processes) as pool:
+            for pass_no in range(1, self.settings.passes + 1):
+                t_g = np.asarray(ev.t, dtype=float)
+                for stage in self._stages(cur, todo):
+                    # a stage's windows share no control point: each is solved from the
+                    # path and entry times as they were when the stage began, and their
+                    # results are merged in window order, whoever solved them
+                    tasks = []
+                    for i in stage:
+                        win = todo[i]
+                        inside = (u_gf > win.u_lo) & (u_gf < win.u_hi)
+                        tasks.append((win, float(np.interp(win.u[0], u_gf, t_g)), pass_no,
+                                      u_gf[inside],
+                                      float(t_g[inside][0]) if inside.any() else 0.0))
+                    for (win, t_entry, *_), (new, info, wlog) in zip(tasks,
+                                                                     pool.solve(cur, tasks)):
+                        log.extend(wlog)
+                        t_g = self._merge(cur, win, t_entry, new, info, tally, u_gf, t_g)
+                u_p, u_gf, xyz, ev = self._judge(cur)
+                bad_u = _violating_parameters(ev, u_gf)
+                if bad_u.size == 0 or pass_no == self.settings.passes:
+                    break
+                todo = self._windows(cur, self._centred_firsts(cur, bad_u))
         return self._verdict(ctrl_de, u_de, xyz_de, ev_de, viol_de, T_de, cur, u_p, xyz, ev,
                              tally, log, len(windows), pass_no)
+
+    def _merge(self, cur, win: _Window, t_entry: float, new, info: dict, tally: dict,
+               u_gf: np.ndarray, t_g: np.ndarray) -> np.ndarray:
+        """One window's result into the sweep: the tally, its free points into ``cur``
+        (in place) if it was accepted, and the path's times along ``u_gf`` after it
+        (returned): the window's new times inside it, later ones shifted by what it
+        saved. It was solved from entry time ``t_entry``; the windows merged since (the
+        same stage's, before it) may have moved its entry, so its times are shifted by
+        that (0 in the sequential order)."""
+        tally["iterations"] += info["iterations"]
+        tally["solve_time_s"] += info["solve_time_s"]
+        tally["solves"] += info["rounds"]
+        tally["rows_on"][0] += info["rows_on"][0]
+        tally["rows_on"][1] += info["rows_on"][1]
+        if info["status"] == "skipped_stationary":
+            tally["skipped"] += 1
+        elif info["status"] not in _IPOPT_SUCCESS:
+            tally["failed"].append((win.first, info["status"]))
+        if new is None:
+            return t_g
+        cur[win.first:win.first + self.settings.free] = new
+        shift = float(np.interp(win.u[0], u_gf, t_g)) - t_entry
+        t_end_old = float(np.interp(win.u[-1], u_gf, t_g))
+        inside = (u_gf >= win.u[0]) & (u_gf <= win.u[-1])
+        t_new = t_g.copy()
+        t_new[inside] = np.interp(u_gf[inside], info["u_fine"], info["times"]) + shift
+        t_new[u_gf > win.u[-1]] += float(info["times"][-1]) + shift - t_end_old
+        return t_new
+
+    def _solve_task(self, cur: np.ndarray, task) -> tuple:
+        """One window of a stage (:meth:`_solve_window` on ``task`` = (window, entry time,
+        sweep, u_check, t_check)): (new free points or None, info, its log entries)."""
+        win, t_entry, pass_no, u_check, t_check = task
+        wlog: list = []
+        new, info = self._solve_window(cur, win, t_entry, pass_no, wlog, u_check=u_check,
+                                       t_check=t_check)
+        return new, info, wlog
+
+    def _stages(self, cur: np.ndarray, todo: list[_Window]) -> list[list[int]]:
+        """The sweep's windows (indices into ``todo``) in stages: see :func:`_stages`.
+        A window is solved in the exact sequential order (every earlier window merged
+        before it, none of the later ones that share points with it) when the world has a
+        moving obstacle and the window's path at the sweep's start comes near one's
+        track (as :meth:`_program_for` judges it): there its entry time decides where the
+        obstacle is."""
+        if not self.settings.red_black:
+            return [[i] for i in range(len(todo))]
+        tracks = self.world.obstacles
+        moving = (self._track_bounds is not None and tracks is not None
+                  and not bool(np.all(tracks.is_static)))
+        exact = []
+        if moving:
+            n, K = cur.shape[0], self.order
+            knots = clamped_knots(n, K)
+            for win in todo:
+                xyz = _basis(win.u, knots, K, win.cols) @ cur[np.clip(win.cols, 0, n - 1)]
+                exact.append(self._near_track(xyz))
+        else:
+            exact = [False] * len(todo)
+        reach = self.settings.free + self.order + 1
+        return _stages([w.first for w in todo], reach, exact)
+
+    def _near_track(self, xyz: np.ndarray) -> bool:
+        centre, reach = self._track_bounds
+        spacing = float(np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1).max(initial=0.0))
+        gap = np.hypot(xyz[:, None, 0] - centre[None, :, 0],
+                       xyz[:, None, 1] - centre[None, :, 1]) - reach[None, :]
+        return not gap.min() > self.margins.select_m + spacing
 
     def _verdict(self, ctrl_de, u_de, xyz_de, ev_de, viol_de, T_de, ctrl, u, xyz, ev, tally,
                  log, n_windows, passes) -> RefineResult:
@@ -749,6 +816,178 @@ def _track_circles(tracks, pieces: int = 32):
     return np.concatenate(centres), np.concatenate(reaches)
 
 
+def _stages(firsts, reach: int, exact=None) -> list[list[int]]:
+    """The red-black order of a sweep's windows (first free control points ``firsts``, in
+    sweep order): stages of window indices, each in window order, such that no two
+    windows of a stage share a control point (windows conflict when their firsts are
+    less than ``reach`` = free + K + 1 apart: one's program reads the other's free
+    points). Each window goes to the earliest stage with no conflicting window; with
+    side-by-side windows that is the even indices, then the odd ones (the last window,
+    ending at the goal, may overlap two and get a third stage).
+
+    ``exact[j]``: window j keeps the exact sequential order -- a stage after every
+    earlier window's, and each later window that conflicts with it in a stage after
+    its. The stages depend only on the windows, never on how many processes solve them."""
+    firsts = [int(a) for a in firsts]
+    exact = list(exact) if exact is not None else [False] * len(firsts)
+    stage: list[int] = []
+    for j, a in enumerate(firsts):
+        if exact[j]:
+            lo = max(stage, default=-1) + 1
+        else:
+            lo = max((stage[i] + 1 for i in range(j)
+                      if exact[i] and abs(firsts[i] - a) < reach), default=0)
+        s = lo
+        while any(stage[i] == s and abs(firsts[i] - a) < reach for i in range(j)):
+            s += 1
+        stage.append(s)
+    return [[j for j in range(len(firsts)) if stage[j] == s]
+            for s in sorted(set(stage))]
+
+
+def worker_processes() -> int:
+    """How many processes solve a stage's windows by default: 2 where this process can
+    fork (POSIX), has at least two CPUs to run on and has not started Taichi (its
+    threads make a fork unsafe: the planner's helper process, which refines, has
+    none); else 1. The result is the same either way."""
+    import os
+    import sys
+
+    if not hasattr(os, "fork") or "taichi" in sys.modules:
+        return 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return 2 if cpus >= 2 else 1
+
+
+class WindowWorkerError(RuntimeError):
+    """The refinement's worker process failed or ended unexpectedly."""
+
+
+class _WindowPool:
+    """Solves a stage's windows in this process and, with ``processes`` = 2, in one
+    forked worker (forked on the first stage with two windows, after the window
+    programs are built: CasADi's functions cannot be pickled, and the worker's copy of
+    them is the parent's). Windows are assigned by their place in the stage (the worker
+    every second one), and the results come back in window order, so neither the
+    assignment nor which process finishes first changes anything. The worker is killed
+    and reaped when the pool closes, normally or on an error, and dies with this process
+    (Linux: PR_SET_PDEATHSIG) if that is killed first."""
+
+    def __init__(self, refiner: "WindowedRefiner", processes: int | None):
+        self.refiner = refiner
+        self.processes = worker_processes() if processes is None else int(processes)
+        if self.processes not in (1, 2):
+            raise ValueError(f"processes must be 1 or 2, got {processes}")
+        self.pid = None
+        self.conn = None
+        self.forked = 0  # workers started (for tests)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def _start(self) -> None:
+        import multiprocessing as mp
+        import os
+
+        parent = os.getpid()
+        here, there = mp.Pipe()
+        pid = os.fork()
+        if pid == 0:  # the worker: never returns into the caller's code
+            code = 1
+            try:
+                here.close()
+                _worker_setup(parent)
+                _worker_loop(self.refiner, there)
+                code = 0
+            finally:
+                os._exit(code)
+        there.close()
+        self.pid, self.conn = pid, here
+        self.forked += 1
+
+    def solve(self, cur: np.ndarray, tasks: list) -> list:
+        """``refiner._solve_task(cur, task)`` for every task, in task order."""
+        if self.processes == 1 or len(tasks) < 2:
+            return [self.refiner._solve_task(cur, t) for t in tasks]
+        if self.pid is None:
+            self._start()
+        theirs = tasks[1::2]
+        try:
+            self.conn.send((cur, theirs))
+        except OSError as exc:
+            raise WindowWorkerError(f"the refinement's worker process has gone ({exc})"
+                                    ) from None
+        ours = [self.refiner._solve_task(cur, t) for t in tasks[0::2]]
+        try:
+            kind, payload = self.conn.recv()
+        except (EOFError, OSError):
+            raise WindowWorkerError("the refinement's worker process ended unexpectedly"
+                                    ) from None
+        if kind != "ok":
+            raise WindowWorkerError(f"the refinement's worker process failed: {payload}")
+        out = [None] * len(tasks)
+        out[0::2], out[1::2] = ours, payload
+        return out
+
+    def close(self) -> None:
+        import os
+        import signal
+
+        if self.pid is None:
+            return
+        pid, self.pid = self.pid, None
+        try:
+            self.conn.close()
+        finally:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            os.waitpid(pid, 0)
+
+
+def _worker_setup(parent: int) -> None:
+    """In the forked worker: die with the parent, leave Ctrl-C to it (it kills the
+    worker on the way out), BLAS on one thread."""
+    import ctypes
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (AttributeError, OSError):
+        pass
+    if os.getppid() != parent:  # the parent died before the line above
+        os._exit(1)
+
+
+def _worker_loop(refiner: "WindowedRefiner", conn) -> None:
+    """The worker: stages' windows in, their results out, until the pipe closes."""
+    import traceback
+
+    with serial_linear_algebra():
+        while True:
+            try:
+                cur, tasks = conn.recv()
+            except (EOFError, OSError):
+                return
+            try:
+                out = [refiner._solve_task(cur, t) for t in tasks]
+            except BaseException as exc:  # noqa: BLE001 - every failure goes back
+                conn.send(("error", f"{type(exc).__name__}: {exc}\n"
+                                    + "".join(traceback.format_tb(exc.__traceback__))))
+                return
+            conn.send(("ok", out))
+
+
 def _stalled(bad: dict, prev_bad: dict | None) -> bool:
     """True if a window's round shrank none of the previous round's violations (name ->
     largest excess) by more than FEASIBILITY_TOL: its tightening did not reach them."""
@@ -806,17 +1045,20 @@ class PathRefiner:
             refines, as :class:`refine.nlp.Refiner`).
         order: B-spline order.
         windows: :class:`WindowSettings`.
+        processes: the windows' processes (:class:`WindowedRefiner`).
         refiner_kwargs: passed to both programs (margins, ipopt_options, ...).
     """
 
     def __init__(self, world, n_ctrl: int | None = None, n_samples: int | None = None, *,
-                 order: int = 4, windows: WindowSettings | None = None, **refiner_kwargs):
+                 order: int = 4, windows: WindowSettings | None = None,
+                 processes: int | None = None, **refiner_kwargs):
         world = with_headroom(world)
         self.world = world
         self.order = int(order)
         self.whole = Refiner(world, n_ctrl, n_samples, order=order, **refiner_kwargs)
         kw = {k: v for k, v in refiner_kwargs.items() if k not in ("max_rounds",)}
-        self.windowed = WindowedRefiner(world, order=order, windows=windows, **kw)
+        self.windowed = WindowedRefiner(world, order=order, windows=windows,
+                                        processes=processes, **kw)
 
     def uses_windows(self, ctrl) -> bool:
         """True if the path of DE's polygon ``ctrl`` goes to the windows: its whole-path
