@@ -434,7 +434,7 @@ def _plan_goal(stages, world, start, goal, ref, settings, k):
 
 
 def _refine_note(r) -> str:
-    return r.message
+    return r.message + (f" [windows on {r.processes} processes]" if r.processes > 1 else "")
 
 
 class _LocalRefiner:

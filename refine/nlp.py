@@ -198,6 +198,8 @@ class RefineResult:
         u: (n_samples,) spline parameters of the program's samples (equal arc length
             along DE's path); ``xyz`` subdivides them fine_factor times.
         evaluation_before, evaluation_after: the evaluator's PathEvaluation objects.
+        processes: how many processes solved the windows (refine.windowed: 2 with a
+            forked worker); nothing else in the result depends on it.
     """
 
     ctrl: np.ndarray
@@ -218,6 +220,7 @@ class RefineResult:
     u: np.ndarray = None  # type: ignore[assignment]
     evaluation_before: object = None
     evaluation_after: object = None
+    processes: int = 1
 
 
 def default_n_ctrl(n_ctrl_de: int, order: int = 4) -> int:

@@ -280,6 +280,7 @@ class WindowedRefiner:
                  processes: int | None = None):
         self.world = world
         self.processes = processes
+        self.last_pool = None  # the last solve's _WindowPool (its workers' ids: tests)
         self.order = int(order)
         self.settings = windows or WindowSettings()
         self.margins = margins or RefineMargins()
@@ -659,7 +660,8 @@ class WindowedRefiner:
                  "skipped": 0, "rows_on": [0, 0]}
         cur, ev, u_gf = g.copy(), ev_de, u_fine_de
         todo = windows
-        with _WindowPool(self, self.processes) as pool:
+        self.last_pool = _WindowPool(self, self.processes)
+        with self.last_pool as pool:
             for pass_no in range(1, self.settings.passes + 1):
                 t_g = np.asarray(ev.t, dtype=float)
                 for stage in self._stages(cur, todo):
@@ -682,8 +684,10 @@ class WindowedRefiner:
                 if bad_u.size == 0 or pass_no == self.settings.passes:
                     break
                 todo = self._windows(cur, self._centred_firsts(cur, bad_u))
-        return self._verdict(ctrl_de, u_de, xyz_de, ev_de, viol_de, T_de, cur, u_p, xyz, ev,
-                             tally, log, len(windows), pass_no)
+        res = self._verdict(ctrl_de, u_de, xyz_de, ev_de, viol_de, T_de, cur, u_p, xyz, ev,
+                            tally, log, len(windows), pass_no)
+        res.processes = 1 + len(pool.started)
+        return res
 
     def _merge(self, cur, win: _Window, t_entry: float, new, info: dict, tally: dict,
                u_gf: np.ndarray, t_g: np.ndarray) -> np.ndarray:
@@ -883,7 +887,7 @@ class _WindowPool:
             raise ValueError(f"processes must be 1 or 2, got {processes}")
         self.pid = None
         self.conn = None
-        self.forked = 0  # workers started (for tests)
+        self.started: list[int] = []  # the workers' process ids (for tests)
 
     def __enter__(self):
         return self
@@ -910,7 +914,7 @@ class _WindowPool:
                 os._exit(code)
         there.close()
         self.pid, self.conn = pid, here
-        self.forked += 1
+        self.started.append(pid)
 
     def solve(self, cur: np.ndarray, tasks: list) -> list:
         """``refiner._solve_task(cur, task)`` for every task, in task order."""

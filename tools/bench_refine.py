@@ -12,7 +12,8 @@ Usage::
 
     python -m tools.bench_refine [--only NAME ...] [--seeds 1] [--iterations 200]
                                  [--markdown FILE]
-    python -m tools.bench_refine --charts [--only NAME ...] [--span 100] [--markdown FILE]
+    python -m tools.bench_refine --charts [--only NAME ...] [--span 100] [--processes N]
+                                 [--markdown FILE]
 
 ``--charts`` is the refinement alone on the bench charts of issue 10 (tests/data/scale:
 Portland 500 px, Casco 1000 px, Stockholm 2000 px): each chart in a fresh process loads
@@ -21,8 +22,10 @@ its scenario and world, plans the reference route (engine.reference), fits a spl
 depend on DE), and refines that with ``refine.windowed.PathRefiner`` (the front door's
 refinement). It reports the start's T and worst violation, whether the refined path was
 used, T after, T against the stored lattice optimum, the windows, sweeps, window solves,
-Ipopt iterations, Ipopt time and the refine call's wall and CPU time (load average
-beside: timings on a shared machine are context; iterations are not).
+Ipopt iterations, Ipopt time (summed over the windows, in both processes), the refine
+call's wall and CPU time (its worker's included) and how many processes solved the
+windows (load average beside: timings on a shared machine are context; iterations are
+not).
 """
 
 from __future__ import annotations
@@ -132,7 +135,7 @@ def markdown(rows) -> str:
 SCALE_CHARTS = ("portland_500", "casco_1000", "stockholm_2000")
 
 
-def chart_row(name: str, span_m: float) -> dict:
+def chart_row(name: str, span_m: float, processes: int | None = None) -> dict:
     """One bench chart's refinement (run in its own process by :func:`bench_charts`)."""
     import json
     import os
@@ -151,14 +154,19 @@ def chart_row(name: str, span_m: float) -> dict:
     goal = np.asarray(sc.goals[0], float)
     ref = ReferencePlanner(world).plan(start, goal)
     ctrl = route_ctrl(ref.xyz, span_m)
-    refiner = PathRefiner(world)
+    refiner = PathRefiner(world, processes=processes)
     windows = refiner.uses_windows(ctrl)
     load0 = os.getloadavg()[0]
-    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    def cpu():  # this process and its reaped children (the windows' worker)
+        return sum(r.ru_utime + r.ru_stime for r in (
+            resource.getrusage(resource.RUSAGE_SELF),
+            resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+    cpu0 = cpu()
     t0 = time.perf_counter()
     res = refiner.solve(ctrl)
     wall = time.perf_counter() - t0
-    cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+    cpu1 = cpu()
     ev = evaluate_path(world, densify(res.xyz, WAYPOINT_SPACING_M))
     lattice = json.loads((base / f"{name}_lattice.json").read_text())
     T_lat = float(lattice["goals"][0]["evaluated_time_s"])
@@ -175,12 +183,12 @@ def chart_row(name: str, span_m: float) -> dict:
         "success": bool(res.success), "T": float(ev.time_s), "T_lattice": T_lat,
         "viol": (name_v, worst_v), "feasible": worst_v <= 1e-6, "message": res.message,
         "ipopt_s": res.solve_time_s, "wall_s": wall,
-        "cpu_s": (cpu1.ru_utime + cpu1.ru_stime) - (cpu0.ru_utime + cpu0.ru_stime),
+        "cpu_s": cpu1 - cpu0, "processes": res.processes,
         "build_s": refiner.build_time_s, "load": (load0, os.getloadavg()[0]),
     }
 
 
-def bench_charts(names, span_m: float) -> list[dict]:
+def bench_charts(names, span_m: float, processes: int | None = None) -> list[dict]:
     """Each chart in a fresh process (python -m tools.bench_refine --chart-child)."""
     import json
     import subprocess
@@ -188,7 +196,8 @@ def bench_charts(names, span_m: float) -> list[dict]:
     rows = []
     for name in names:
         cmd = [sys.executable, "-m", "tools.bench_refine", "--chart-child", name,
-               "--span", str(span_m)]
+               "--span", str(span_m)] + ([] if processes is None else
+                                          ["--processes", str(processes)])
         out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         if out.returncode != 0:
             rows.append({"name": name, "error": out.stderr.strip().splitlines()[-1:]})
@@ -204,7 +213,7 @@ def charts_markdown(rows) -> str:
     head = ("| chart | route | start: ctrl, T (s), worst violation | refined? | T after (s) | "
             "T / T_lattice | returned: worst violation (2 m) | ctrl / windows / sweeps / "
             "solves | Ipopt iterations | Ipopt s | refine wall s | refine CPU s | "
-            "load avg |")
+            "processes | load avg |")
     lines = _table_head(head)
     for r in rows:
         if _error_row(lines, r):
@@ -218,7 +227,7 @@ def charts_markdown(rows) -> str:
             f"| {r['T']:.1f} | {r['T'] / r['T_lattice']:.4f} | {rv} | {r['n_ctrl']} / "
             f"{r['windows']} / {r['sweeps']} / {r['solves']} | {r['iterations']} | "
             f"{r['ipopt_s']:.1f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
-            f"{r['load'][0]:.1f}-{r['load'][1]:.1f} |")
+            f"{r.get('processes', 1)} | {r['load'][0]:.1f}-{r['load'][1]:.1f} |")
     return "\n".join(lines)
 
 
@@ -232,13 +241,16 @@ def main(argv=None) -> int:
                     help="the refinement alone on the issue-10 bench charts")
     ap.add_argument("--span", type=float, default=100.0,
                     help="--charts: knot span (m) of the spline fitted to the reference")
+    ap.add_argument("--processes", type=int, choices=(1, 2), default=None,
+                    help="--charts: processes solving the windows (default: 2 where the "
+                         "refinement can fork a worker); the result does not depend on it")
     ap.add_argument("--chart-child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     if args.chart_child:
         import json
 
-        print(json.dumps(chart_row(args.chart_child, args.span)))
+        print(json.dumps(chart_row(args.chart_child, args.span, args.processes)))
         return 0
     if args.charts:
         names = [n for n in SCALE_CHARTS if not args.only or n in args.only]
@@ -246,7 +258,7 @@ def main(argv=None) -> int:
             argv if argv is not None else sys.argv[1:])
         text = (f"`{cmd.strip()}` on {platform.processor() or platform.machine()}, "
                 f"Python {platform.python_version()}\n\n"
-                + charts_markdown(bench_charts(names, args.span)))
+                + charts_markdown(bench_charts(names, args.span, args.processes)))
         print(text)
         if args.markdown:
             args.markdown.write_text(text + "\n")
