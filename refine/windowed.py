@@ -888,6 +888,11 @@ class _WindowPool:
         self.pid = None
         self.conn = None
         self.started: list[int] = []  # the workers' process ids (for tests)
+        # CPU seconds of the stages' window solves: in all, and on the busier of the two
+        # processes per stage (one process: of the two shares it would have split the
+        # stage into), summed -- what the stages take on two free cores (bench_refine)
+        self.cpu_s = 0.0
+        self.cpu_critical_s = 0.0
 
     def __enter__(self):
         return self
@@ -918,8 +923,17 @@ class _WindowPool:
 
     def solve(self, cur: np.ndarray, tasks: list) -> list:
         """``refiner._solve_task(cur, task)`` for every task, in task order."""
+        c0 = time.process_time()
         if self.processes == 1 or len(tasks) < 2:
-            return [self.refiner._solve_task(cur, t) for t in tasks]
+            out, cpu = [], [0.0, 0.0]
+            for i, t in enumerate(tasks):
+                out.append(self.refiner._solve_task(cur, t))
+                c1 = time.process_time()
+                cpu[i % 2] += c1 - c0  # the process that would solve it with two
+                c0 = c1
+            self.cpu_s += sum(cpu)
+            self.cpu_critical_s += max(cpu)
+            return out
         if self.pid is None:
             self._start()
         theirs = tasks[1::2]
@@ -929,13 +943,16 @@ class _WindowPool:
             raise WindowWorkerError(f"the refinement's worker process has gone ({exc})"
                                     ) from None
         ours = [self.refiner._solve_task(cur, t) for t in tasks[0::2]]
+        c_ours = time.process_time() - c0
         try:
-            kind, payload = self.conn.recv()
+            kind, payload, c_theirs = self.conn.recv()
         except (EOFError, OSError):
             raise WindowWorkerError("the refinement's worker process ended unexpectedly"
                                     ) from None
         if kind != "ok":
             raise WindowWorkerError(f"the refinement's worker process failed: {payload}")
+        self.cpu_s += c_ours + c_theirs
+        self.cpu_critical_s += max(c_ours, c_theirs)
         out = [None] * len(tasks)
         out[0::2], out[1::2] = ours, payload
         return out
@@ -983,13 +1000,14 @@ def _worker_loop(refiner: "WindowedRefiner", conn) -> None:
                 cur, tasks = conn.recv()
             except (EOFError, OSError):
                 return
+            c0 = time.process_time()
             try:
                 out = [refiner._solve_task(cur, t) for t in tasks]
             except BaseException as exc:  # noqa: BLE001 - every failure goes back
                 conn.send(("error", f"{type(exc).__name__}: {exc}\n"
-                                    + "".join(traceback.format_tb(exc.__traceback__))))
+                                    + "".join(traceback.format_tb(exc.__traceback__)), 0.0))
                 return
-            conn.send(("ok", out))
+            conn.send(("ok", out, time.process_time() - c0))
 
 
 def _stalled(bad: dict, prev_bad: dict | None) -> bool:

@@ -23,9 +23,10 @@ depend on DE), and refines that with ``refine.windowed.PathRefiner`` (the front 
 refinement). It reports the start's T and worst violation, whether the refined path was
 used, T after, T against the stored lattice optimum, the windows, sweeps, window solves,
 Ipopt iterations, Ipopt time (summed over the windows, in both processes), the refine
-call's wall and CPU time (its worker's included) and how many processes solved the
-windows (load average beside: timings on a shared machine are context; iterations are
-not).
+call's wall and CPU time (its worker's included), how many processes solved the
+windows, and the CPU time with each red-black stage counted on the busier of two
+processes (per-window CPU: what the call takes on two free cores, whichever process count
+ran; load average beside: timings on a shared machine are context; iterations are not).
 """
 
 from __future__ import annotations
@@ -167,6 +168,7 @@ def chart_row(name: str, span_m: float, processes: int | None = None) -> dict:
     res = refiner.solve(ctrl)
     wall = time.perf_counter() - t0
     cpu1 = cpu()
+    pool = getattr(refiner.windowed, "last_pool", None) if windows else None
     ev = evaluate_path(world, densify(res.xyz, WAYPOINT_SPACING_M))
     lattice = json.loads((base / f"{name}_lattice.json").read_text())
     T_lat = float(lattice["goals"][0]["evaluated_time_s"])
@@ -184,6 +186,9 @@ def chart_row(name: str, span_m: float, processes: int | None = None) -> dict:
         "viol": (name_v, worst_v), "feasible": worst_v <= 1e-6, "message": res.message,
         "ipopt_s": res.solve_time_s, "wall_s": wall,
         "cpu_s": cpu1 - cpu0, "processes": res.processes,
+        # the refine call's CPU with each red-black stage on the busier of two processes
+        # (measured per window: what it takes on two free cores, whatever the load)
+        "cpu_2core_s": (cpu1 - cpu0) - (pool.cpu_s - pool.cpu_critical_s if pool else 0.0),
         "build_s": refiner.build_time_s, "load": (load0, os.getloadavg()[0]),
     }
 
@@ -213,7 +218,7 @@ def charts_markdown(rows) -> str:
     head = ("| chart | route | start: ctrl, T (s), worst violation | refined? | T after (s) | "
             "T / T_lattice | returned: worst violation (2 m) | ctrl / windows / sweeps / "
             "solves | Ipopt iterations | Ipopt s | refine wall s | refine CPU s | "
-            "processes | load avg |")
+            "processes | CPU s, stages on 2 cores | load avg |")
     lines = _table_head(head)
     for r in rows:
         if _error_row(lines, r):
@@ -227,7 +232,8 @@ def charts_markdown(rows) -> str:
             f"| {r['T']:.1f} | {r['T'] / r['T_lattice']:.4f} | {rv} | {r['n_ctrl']} / "
             f"{r['windows']} / {r['sweeps']} / {r['solves']} | {r['iterations']} | "
             f"{r['ipopt_s']:.1f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
-            f"{r.get('processes', 1)} | {r['load'][0]:.1f}-{r['load'][1]:.1f} |")
+            f"{r.get('processes', 1)} | {r.get('cpu_2core_s', r['cpu_s']):.1f} | "
+            f"{r['load'][0]:.1f}-{r['load'][1]:.1f} |")
     return "\n".join(lines)
 
 
