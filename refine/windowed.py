@@ -4,9 +4,8 @@ The whole-path program of :mod:`refine.nlp` has one set of samples for the whole
 at 3 km its samples are already 20-30 m apart (it caps them at 160), and at 10-25 km it is
 either too coarse to keep off land or too large to solve. Here the path is one clamped
 B-spline with many control points (DE's spline refitted exactly: its knots nest in the
-new ones), refined by a *receding horizon* over windows of ``free`` consecutive control
-points, ``step`` apart (by default side by side, no overlap), one after another from
-start to goal:
+new ones), refined over windows of ``free`` consecutive control points, ``step`` apart (by
+default side by side, no overlap), in red-black order (see the last item):
 
 * A window's program is the :class:`refine.nlp.Refiner` program (the same rows, the same
   kinematics and tables) with ``fixed_ends = K + 1``: the K + 1 control points before and
@@ -34,11 +33,31 @@ start to goal:
   with tighter limit fractions.
 * The verdict is the whole-path one: the refined path if it is feasible and (when DE's
   is) no slower; else DE's path with the reason.
+* **Red-black sweeps.** A window's program touches its free points and K + 1 fixed ones
+  on each side, so side-by-side windows i and i + 2 share no control point. A sweep
+  solves its windows in *stages* of windows that share none (:func:`_stages`: the
+  second, fourth, ..., then the first, third, ...; a window ending at the goal that
+  overlaps two gets a third), each from the path and entry times as they were when its
+  stage began, and merges the results in window order. So the stages' windows can be
+  solved by two processes -- this one and one worker forked after the programs are built
+  (:class:`_WindowPool`; CasADi's functions cannot be pickled, so fork, not spawn) --
+  and the path is the same on one process or two, whichever finishes first: the order
+  is red-black on one core too. Entry times: a window's ``t_entry`` is the path's time
+  at its start with the savings of the windows merged before its stage, not those of
+  its own stage's earlier windows (a few tenths of a second on the bench charts). In a
+  static world nothing depends on it; with a time-varying current the window optimises
+  against the current a little early or late; where the world has a moving obstacle and
+  a window's path comes near one's track, the window keeps the exact sequential order
+  (every earlier window merged before it, its later neighbour after it). The whole-path
+  judgement after each sweep checks everything in the real world either way.
+  ``WindowSettings(red_black=False)``: one window after another (the order before,
+  bit-identical to it).
 
 The work is bounded by counts only -- windows (fixed by the path), rounds per window,
 sweeps, Ipopt's ``max_iter`` -- never by CPU or wall time, so the same path gives the
-same result on a quiet or a busy machine (NumPy's BLAS runs on one thread meanwhile, so
-not on how many cores it has either). The window programs are built once per world
+same result on a quiet or a busy machine (NumPy's and Ipopt's BLAS run on one thread
+meanwhile, in the worker too, and the stages do not depend on the process count, so not
+on how many cores it has either). The window programs are built once per world
 (their sizes do not depend on the path; they share the chart's interpolants) and
 re-solved through their parameters.
 
@@ -118,8 +137,8 @@ class WindowSettings:
         without a solve. 1e-4 is Ipopt's own ``acceptable_obj_change_tol``: a solve stops
         once T changes by less than that. 0: every window is solved.
     red_black: a sweep solves its windows in stages of windows that share no control
-        point (:func:`_stages`: with side-by-side windows the first, third, fifth, ...,
-        then the second, fourth, ...), each window from the path as it was when its stage
+        point (:func:`_stages`: with side-by-side windows the second, fourth, ...,
+        then the first, third, ...), each window from the path as it was when its stage
         began, so that a stage's windows can be solved by two processes at once
         (``WindowedRefiner(processes=...)``) with the same result as by one. False: one
         window after another, each seeing every earlier one's result (the order before
@@ -825,9 +844,12 @@ def _stages(firsts, reach: int, exact=None) -> list[list[int]]:
     sweep order): stages of window indices, each in window order, such that no two
     windows of a stage share a control point (windows conflict when their firsts are
     less than ``reach`` = free + K + 1 apart: one's program reads the other's free
-    points). Each window goes to the earliest stage with no conflicting window; with
-    side-by-side windows that is the even indices, then the odd ones (the last window,
-    ending at the goal, may overlap two and get a third stage).
+    points). Each window goes to the earliest stage with no conflicting window, the
+    first window starting at the second stage: with side-by-side windows that is the
+    odd indices (the second, fourth, ... window), then the even ones (the last window,
+    ending at the goal, may overlap two and get a third stage). Odd first measured
+    better than even first on the bench charts (T 1383.954 / 2601.624 / 8567.718 s
+    against 1383.973 / 2610.276 / 8567.919 s from the fitted route).
 
     ``exact[j]``: window j keeps the exact sequential order -- a stage after every
     earlier window's, and each later window that conflicts with it in a stage after
@@ -836,8 +858,10 @@ def _stages(firsts, reach: int, exact=None) -> list[list[int]]:
     exact = list(exact) if exact is not None else [False] * len(firsts)
     stage: list[int] = []
     for j, a in enumerate(firsts):
-        if exact[j]:
-            lo = max(stage, default=-1) + 1
+        if j == 0:
+            lo = 1  # stage 0 for the second window: the odd windows go first
+        elif exact[j]:
+            lo = max(stage) + 1
         else:
             lo = max((stage[i] + 1 for i in range(j)
                       if exact[i] and abs(firsts[i] - a) < reach), default=0)

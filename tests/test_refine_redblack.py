@@ -65,11 +65,11 @@ def _same(a, b):
 def test_stages_are_red_black_and_share_no_control_point():
     reach = 12 + 4 + 1
     firsts = [1, 13, 25, 37, 49, 61, 73]
-    assert _stages(firsts, reach) == [[0, 2, 4, 6], [1, 3, 5]]
+    assert _stages(firsts, reach) == [[1, 3, 5], [0, 2, 4, 6]]  # odd windows first
     # the last window, ending at the goal, overlaps the two before it: a third stage
     firsts = [1, 13, 25, 37, 49, 53]
     stages = _stages(firsts, reach)
-    assert stages == [[0, 2, 4], [1, 3], [5]]
+    assert stages == [[1, 3], [0, 2, 4], [5]]
     for st in stages:
         assert all(abs(firsts[i] - firsts[j]) >= reach for i in st for j in st if i < j)
     assert sorted(sum(stages, [])) == list(range(len(firsts)))
@@ -81,6 +81,7 @@ def test_stages_are_red_black_and_share_no_control_point():
     assert all(where[i] < where[2] for i in (0, 1)) and where[3] > where[2]
     # every window exact: the sequential order
     assert _stages(firsts, reach, [True] * 5) == [[j] for j in range(5)]
+    assert _stages([7], reach) == [[0]]
 
 
 def test_sequential_setting_gives_one_window_per_stage(strip_world):
