@@ -223,3 +223,45 @@ def test_processes_are_checked(strip_world):
     with pytest.raises(ValueError, match="processes"):
         _WindowPool(WindowedRefiner(strip_world, windows=SMALL), 3)
 
+
+
+def test_windows_near_a_moving_obstacle_keep_the_sequential_order():
+    """A moving obstacle crossing the route: the windows whose path comes near its track
+    are solved after every earlier window (their entry time decides where it is); the
+    others stay red-black. Without moving obstacles every window is red-black."""
+    from engine.evaluate import evaluate_path
+    from engine.obstacles import MovingObstacle, build_tracks
+
+    grid = _strip()
+    route = _route()
+    still = World(grid, CurrentField.zeros(grid), ObstacleTracks.empty(), VEH)
+    k = int(np.searchsorted(np.asarray(evaluate_path(still, route).t), 600.0))
+    x, y = route[k, :2]
+    obs = MovingObstacle(x - 0.3 * 600.0, y, 25.0, (0.3, 0.0), drifts_with_current=False)
+    world = World(grid, CurrentField.zeros(grid),
+                  build_tracks([], [obs], CurrentField.zeros(grid), 2000.0), VEH)
+    settings = dataclasses.replace(SMALL, free=8, step=8)
+    for w, expect_exact in ((still, False), (world, True)):
+        refiner = WindowedRefiner(w, windows=settings)
+        cur = refiner.global_ctrl(route_ctrl(route, 150.0))
+        todo = refiner._windows(cur)
+        stages = refiner._stages(cur, todo)
+        where = {j: s for s, st in enumerate(stages) for j in st}
+        if not expect_exact:
+            assert len(stages) <= 3  # red-black (and the goal's window)
+            continue
+        near = [j for j, win in enumerate(todo)
+                if refiner._near_track(_xyz(refiner, cur, win))]
+        assert near and len(stages) > 3
+        for j in near:
+            assert all(where[i] < where[j] for i in range(j))
+
+
+def _xyz(refiner, cur, win):
+    from engine.bspline import clamped_knots
+
+    from refine.windowed import _basis
+
+    n = cur.shape[0]
+    B = _basis(win.u, clamped_knots(n, refiner.order), refiner.order, win.cols)
+    return B @ cur[np.clip(win.cols, 0, n - 1)]
