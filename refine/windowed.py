@@ -44,7 +44,8 @@ default side by side, no overlap), in red-black order (see the last item):
   and the path is the same on one process or two, whichever finishes first: the order
   is red-black on one core too. Entry times: a window's ``t_entry`` is the path's time
   at its start with the savings of the windows merged before its stage, not those of
-  its own stage's earlier windows (a few tenths of a second on the bench charts). In a
+  its own stage's earlier windows (Stockholm from the fitted route: 1.7 s median, 5.4 s
+  at most, against the sequential order's). In a
   static world nothing depends on it; with a time-varying current the window optimises
   against the current a little early or late; where the world has a moving obstacle and
   a window's path comes near one's track, the window keeps the exact sequential order
