@@ -155,8 +155,20 @@ def _colourbar(fig, ax, mappable, label):
     return cb
 
 
+PNG_COMPRESS_LEVEL = 1
+"""zlib level of the PNG files: level 1 encodes ~2x quicker than PIL's default (6) for
+files 5-13 % larger (the default run's figures, docs/performance.md)."""
+
+
 def _save(fig, path):
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    """``fig`` as a PNG at :data:`DPI`, cropped to its tight bounding box (every label
+    whole) and closed. The box is computed once, without the dry-run draw that
+    ``bbox_inches="tight"`` makes first (the same pixels, one render instead of two)."""
+    fig.set_dpi(DPI)
+    box = fig.get_tightbbox(fig.canvas.get_renderer())
+    fig.savefig(path, dpi=DPI, format="png", bbox_inches=box.padded(
+        matplotlib.rcParams["savefig.pad_inches"]),
+        pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     plt.close(fig)
 
 
