@@ -66,6 +66,23 @@ def test_write_figures_writes_every_png(mission, tmp_path):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, n
 
 
+@pytest.mark.parametrize("name", list(figures.FIGURES))
+def test_one_render_save_is_matplotlibs_tight_save(mission, name, close_all):
+    """_save crops to the tight box computed once (no dry-run draw): the same pixels, the
+    same size, as savefig(bbox_inches="tight"), so no label is cut."""
+    import io
+
+    from PIL import Image
+
+    ours = io.BytesIO()
+    figures._save(figures.FIGURES[name](mission), ours)
+    theirs = io.BytesIO()
+    figures.FIGURES[name](mission).savefig(theirs, dpi=figures.DPI, bbox_inches="tight")
+    a, b = (np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGBA"))
+            for buf in (ours, theirs))
+    assert a.shape == b.shape and np.array_equal(a, b)
+
+
 def test_figures_drawn_ahead_are_the_figures_drawn_at_the_end(mission, tmp_path):
     """PreDrawn (a forked child, into memory) gives the same PNG bytes as drawing them
     here, and write_figures with them writes the same files as without."""

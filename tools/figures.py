@@ -488,7 +488,9 @@ def draw_3d(mission):
     ax.legend(handles, labels, fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 1.0))
     ax.set_title(f"Fig. 4 - paths in 3-D, vertical exaggeration {ex:g}x "
                  f"(1 m of depth drawn as {ex:g} m)")
-    fig.tight_layout()
+    # fixed margins (what tight_layout gives here; its layout pass costs ~0.1 s): the
+    # saved PNG is cropped to every artist's box anyway (_save), nothing is cut
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.95)
     return fig
 
 
@@ -538,7 +540,10 @@ def draw_convergence(mission):
     if notes:
         title += " (seeded from the reference route)"
     a1.set_title(title)
-    fig.tight_layout()
+    # fixed margins, not tight_layout (a second layout pass of every tick label, ~0.1-0.2 s):
+    # wide enough for the tick and axis labels, and the PNG is cropped to every artist's
+    # box (_save), so a longer label widens the picture instead of being cut
+    fig.subplots_adjust(left=0.13, right=0.98, bottom=0.09, top=0.945, hspace=0.08)
     return fig
 
 
@@ -609,7 +614,8 @@ def draw_kinematics(mission):
     fig.suptitle("Fig. 6 - kinematics along the path against the vehicle's limits", y=0.995)
     fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.972),
                ncol=len(labels), frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    # fixed margins, not tight_layout (see draw_convergence), under the legend
+    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.053, top=0.912, hspace=0.12)
     return fig
 
 
