@@ -178,7 +178,7 @@ def default_workers() -> int:
 
 def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=None,
                  grid=None, workers: int | None = None, while_waiting=None,
-                 while_refining=None) -> MissionResult:
+                 while_refining=None, on_world=None) -> MissionResult:
     """Plan every goal of a scenario.
 
     Args:
@@ -197,6 +197,10 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
             whose goals hold DE's paths (source "de"), before any refinement (e.g. to
             start drawing what the refinement does not change). It must not keep this
             process busy long (start a process); what it returns is ignored.
+        on_world: optional callable run once as soon as the world is built, before the
+            reference planner, with a :class:`MissionResult` holding the (resolved)
+            scenario and the world and no goals (e.g. to start drawing what needs only
+            the chart). The same rules as ``while_refining``.
 
     Returns:
         :class:`MissionResult`; the same scenario (seeds included) gives the same paths.
@@ -218,14 +222,14 @@ def plan_mission(scenario, *, arch: str = "cpu", refine: bool = True, progress=N
                                reference=not is_cached("cpu" if arch == "auto" else arch))
     try:
         return _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
-                     while_refining)
+                     while_refining, on_world)
     finally:
         if helper is not None:
             helper.close()
 
 
 def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
-          while_refining=None) -> MissionResult:
+          while_refining=None, on_world=None) -> MissionResult:
     from engine.kernel import compile_in_background
     from engine.scenario import scenario_grid
 
@@ -255,6 +259,9 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
             if compiling is not None and compiling.poll() is None:
                 compiling.kill()
     scenario = resolved.scenario  # positions given as lat/lon, now in NED on the chart
+    if on_world is not None:
+        on_world(MissionResult(scenario=scenario, world=world, resolved=resolved.to_dict(),
+                               timings_s=dict(stages.timings), backend=backend))
     start = np.asarray(scenario.start, float)
     goals = [np.asarray(g, float) for g in scenario.goals]
     # the reference planner: one graph search for every goal (it also proves each goal

@@ -119,6 +119,7 @@ def _refined_copy(mission):
         h.t = g.t * 1.01
         h.evaluation = copy.copy(g.evaluation)
         object.__setattr__(h.evaluation, "time_s", float(h.t[-1]))  # travel_time_s
+        object.__setattr__(h.evaluation, "u", np.asarray(g.evaluation.u) * 0.98)  # Fig. 6
         after.goals.append(h)
     return after
 
@@ -135,14 +136,53 @@ def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(missio
     names = figures.write_figures(after, plain)
     job = figures.FigureJob(after, with_ahead, drawn=ahead)
     assert set(ahead.ready) == set(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    assert job.theirs == ["fig3_scenario.png"]  # its own child; Fig. 4 and 6 here
-    assert job.ours == ["fig4_3d.png", "fig6_kinematics.png"]
+    assert job.theirs == list(figures.END_CHILD)  # its own child (Fig. 3, 4)
+    assert job.ours == []  # this process writes the other files meanwhile
     assert job.finish() == names
     for n in names:
         assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
     # and they are the refined paths' figures, not the ones drawn from
     assert (plain / "fig2_current.png").read_bytes() != figures._png_bytes(
         mission, "fig2_current.png")
+
+
+def test_one_child_from_the_world_to_the_refined_paths(mission, tmp_path):
+    """The CLI's child: Fig. 1 from the world alone (plan_mission's on_world), Fig. 5
+    once DE is done (draw), Fig. 2 and 6 of the refined paths (send): every PNG
+    byte-identical to drawing all six here, each of the mission it was given."""
+    world_only = dataclasses.replace(mission, goals=[])
+    after = _refined_copy(mission)
+    ahead = figures.PreDrawn(world_only, names=figures.WORLD_ONLY,
+                             later=figures.AFTER_REFINEMENT)
+    assert ahead.ready == figures.WORLD_ONLY
+    ahead.draw(mission, figures.AFTER_DE)
+    ahead.draw(mission, figures.WORLD_ONLY)  # already given: not drawn twice
+    assert ahead.ready == figures.WORLD_ONLY + figures.AFTER_DE
+    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
+    plain.mkdir()
+    with_ahead.mkdir()
+    names = figures.write_figures(after, plain)
+    job = figures.FigureJob(after, with_ahead, drawn=ahead)
+    assert sorted(ahead.ready) == sorted(figures.WORLD_ONLY + figures.AFTER_DE
+                                         + figures.AFTER_REFINEMENT)
+    assert job.finish() == names
+    for n in names:
+        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    # Fig. 6 is of the refined paths (sent), Fig. 5 of DE's run (drawn from `mission`)
+    assert (plain / "fig6_kinematics.png").read_bytes() != figures._png_bytes(
+        mission, "fig6_kinematics.png")
+
+
+def test_a_child_whose_early_figure_failed_says_so(mission):
+    """An error in the first figure (from the world) comes back at collect(), after the
+    later figures were given (and not drawn)."""
+    broken = dataclasses.replace(mission, goals=[], world=None)
+    ahead = figures.PreDrawn(broken, names=figures.WORLD_ONLY, later=figures.AFTER_REFINEMENT)
+    ahead.draw(mission, figures.AFTER_DE)
+    ahead.send(_refined_copy(mission))
+    with pytest.raises(RuntimeError, match="drawing figures .*fig1_chart"):
+        ahead.collect()
+    assert ahead.process is None
 
 
 def test_figures_drawn_later_but_never_sent(mission, capfd):

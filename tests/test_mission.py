@@ -94,9 +94,14 @@ def test_a_helper_process_gives_the_same_mission(mission_and_events):
     events = []
     waited = []
     so_far = []
+    worlds = []
     two = plan_mission(parse_scenario(SCENARIO, ROOT), progress=events.append, workers=2,
-                       while_waiting=lambda: waited.append(1), while_refining=so_far.append)
+                       while_waiting=lambda: waited.append(1), while_refining=so_far.append,
+                       on_world=worlds.append)
     assert waited == [1]
+    # on_world: once, with the world the paths were judged in and no goals yet
+    assert len(worlds) == 1 and worlds[0].world is two.world and worlds[0].goals == []
+    assert worlds[0].scenario is two.scenario
     for a, b in zip(serial.goals, two.goals):
         np.testing.assert_array_equal(a.xyz, b.xyz)
         np.testing.assert_array_equal(a.plan.ctrl, b.plan.ctrl)

@@ -721,23 +721,50 @@ def _fork_context():
     return mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
 
 
-AFTER_REFINEMENT = ("fig2_current.png",)
-"""The figure of the refined paths that :class:`PreDrawn`'s child draws too, once it is
-sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
-draws its first figure slower). More there makes it the last to finish (measured: Fig. 2-4
-there, or Fig. 2 and 3, end the run later than today's split)."""
+WORLD_ONLY = ("fig1_chart.png",)
+"""The figure that needs only the world and the chart (Fig. 1, the costliest to draw): a
+:class:`PreDrawn` child can draw it as soon as the world is built
+(``plan_mission(on_world=...)``), while the reference planner and DE run."""
 
-END_CHILD = ("fig3_scenario.png",)
+AFTER_DE = ("fig5_convergence.png",)
+"""The figure of DE's convergence: the refinement does not change it, so the child that
+drew :data:`WORLD_ONLY` draws it once DE is done (:meth:`PreDrawn.draw`)."""
+
+AFTER_REFINEMENT = ("fig2_current.png", "fig6_kinematics.png")
+"""The figures of the refined paths that :class:`PreDrawn`'s child draws too, once it is
+sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
+draws its first figure slower), and with Fig. 1 drawn during the reference planner and
+DE it has only Fig. 5 before them."""
+
+END_CHILD = ("fig3_scenario.png", "fig4_3d.png")
 """With a :class:`PreDrawn` that draws figures later, what :class:`FigureJob`'s own child
-draws; this process draws the rest (Fig. 4 and 6) after writing the files."""
+draws; this process writes the other files meanwhile and draws the rest (none of the six
+then)."""
 
 GOAL_FIELDS = ("index", "xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s",
                "de_xyz")
-"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (all sent to the child)."""
+"""What the figures drawn after DE read of a goal (sent to the child); with
+:data:`AFTER_DE` also DE's histories (``de``) and whether there is a reference route; with
+Fig. 6 the kinematics of the path's evaluation (``evaluation``)."""
+
+_DE_HISTORIES = ("history_best_cost", "history_best_penalty", "history_median_cost",
+                 "history_median_penalty")
+_KINEMATICS = ("t", "xyz", "u", "v", "theta", "yaw_rate")  # what draw_kinematics reads
 
 
-def _goals_message(mission) -> list[dict]:
-    return [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
+def _goals_message(mission, names=()) -> list[dict]:
+    import types
+
+    goals = [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
+    for row, g in zip(goals, mission.goals):
+        if any(n in AFTER_DE for n in names):  # Fig. 5: the histories, not the population
+            row["de"] = types.SimpleNamespace(
+                **{h: np.asarray(getattr(g.de, h)) for h in _DE_HISTORIES})
+            row["reference"] = True if g.reference is not None else None
+        if "fig6_kinematics.png" in names:
+            row["evaluation"] = types.SimpleNamespace(
+                **{k: np.asarray(getattr(g.evaluation, k)) for k in _KINEMATICS})
+    return goals
 
 
 class _Refined:
@@ -751,18 +778,31 @@ class _Refined:
         self.goals = [types.SimpleNamespace(**g) for g in goals]
 
 
+def _drawn_into(got, mission, names):
+    """``got`` ({name: PNG bytes}) with ``names`` of ``mission`` added, or the error."""
+    try:
+        for name in names:
+            got[name] = _png_bytes(mission, name)
+        return got
+    except Exception as exc:  # noqa: BLE001 - said in the parent
+        return f"{type(exc).__name__}: {exc}"
+
+
 class PreDrawn:
     """Figures drawn ahead, in a forked child, into memory (no file is written until
     :class:`FigureJob` writes them into the output folder).
 
-    ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_REFINEMENT`:
-    ``world``, ``scenario`` and per goal ``de`` and ``reference``: the mission before its
-    refinement will do). ``later``: figures (of :data:`AFTER_REFINEMENT`) the same child
-    draws once :meth:`send` gives it the final mission's goals (:data:`GOAL_FIELDS`), while
-    this process writes the other files. Without fork nothing is drawn ahead (the
-    figures are then drawn with the others). :meth:`collect` returns {name: PNG bytes}
-    and raises RuntimeError if the child failed; :meth:`close` ends a child not
-    collected.
+    ``mission`` needs only what the figures ``names`` read (for :data:`WORLD_ONLY`:
+    ``world`` and ``scenario``, as ``plan_mission(on_world=...)`` gives them; for
+    :data:`BEFORE_REFINEMENT` also per goal ``de`` and ``reference``: the mission before
+    its refinement will do). :meth:`draw` gives the same child more figures of a later
+    mission (e.g. :data:`AFTER_DE` once DE is done). ``later``: figures (of
+    :data:`AFTER_REFINEMENT`) the child draws once :meth:`send` gives it the final
+    mission's goals (:data:`GOAL_FIELDS`), while this process writes the other files.
+    The child receives in a thread of its own, so this process never waits on one that is
+    drawing. Without fork nothing is drawn ahead (the figures are then drawn with the
+    others). :meth:`collect` returns {name: PNG bytes} and raises RuntimeError if the
+    child failed; :meth:`close` ends a child not collected.
     """
 
     def __init__(self, mission, names=BEFORE_REFINEMENT, later=()):
@@ -771,6 +811,7 @@ class PreDrawn:
         self.process = self.conn = None
         self._got = None
         self._sent = False
+        self._more = ()
         ctx = _fork_context()
         if ctx is None or not (self.names or self.later):
             self.names = self.later = ()
@@ -778,7 +819,7 @@ class PreDrawn:
             return
         here, there = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=self._child,
-                                   args=(mission, self.names, self.later, here, there),
+                                   args=(mission, self.names, here, there),
                                    daemon=True, name="auv-plan-figures")
         self.process.start()
         there.close()
@@ -786,30 +827,42 @@ class PreDrawn:
 
     @property
     def ready(self) -> tuple:
-        """The figures this object gives (:meth:`collect`): ``names``, and ``later`` once
-        sent."""
-        return self.names + (self.later if self._sent else ())
+        """The figures this object gives (:meth:`collect`): ``names``, those of
+        :meth:`draw`, and ``later`` once sent."""
+        return self.names + self._more + (self.later if self._sent else ())
 
     @staticmethod
-    def _child(mission, names, later, ours, conn):
+    def _child(mission, names, ours, conn):
+        import queue
+        import threading
+
         _default_signals()
         ours.close()
-        try:
-            try:
-                got = {name: _png_bytes(mission, name) for name in names}
-            except Exception as exc:  # noqa: BLE001 - said in the parent
-                got = f"{type(exc).__name__}: {exc}"
-            if later and isinstance(got, dict):
+        inbox = queue.SimpleQueue()
+
+        def receive():  # messages wait here, not in the parent, while the child draws
+            while True:
                 try:
-                    goals = conn.recv()
+                    message = conn.recv()
                 except (EOFError, OSError):
-                    return  # the parent has gone on without them
-                if goals is not None:  # None: not wanted after all
-                    try:
-                        final = _Refined(mission, goals)
-                        got.update((name, _png_bytes(final, name)) for name in later)
-                    except Exception as exc:  # noqa: BLE001 - said in the parent
-                        got = f"{type(exc).__name__}: {exc}"
+                    inbox.put(EOFError)  # the parent has gone on without them
+                    return
+                inbox.put(message)
+                if message is None:
+                    return
+
+        threading.Thread(target=receive, daemon=True, name="receive").start()
+        try:
+            got = _drawn_into({}, mission, names)
+            while True:
+                message = inbox.get()
+                if message is EOFError:
+                    return
+                if message is None:  # collect(): send what is drawn
+                    break
+                wanted, goals = message
+                if isinstance(got, dict):
+                    got = _drawn_into(got, _Refined(mission, goals), wanted)
             try:
                 conn.send(got)
             except OSError:
@@ -817,24 +870,33 @@ class PreDrawn:
         finally:
             conn.close()
 
+    def _post(self, names, mission) -> bool:
+        if self.process is None or self._got is not None or not names:
+            return False
+        try:
+            self.conn.send((tuple(names), _goals_message(mission, names)))
+        except OSError:
+            pass  # the child has ended: collect() says how
+        return True
+
+    def draw(self, mission, names) -> None:
+        """The child draws ``names`` of ``mission`` too (after what it has been given)."""
+        names = tuple(n for n in names if n not in self.ready)
+        if self._post(names, mission):
+            self._more += names
+
     def send(self, mission) -> None:
         """The final mission: the child draws :attr:`later` of it (nothing without them
         or once sent)."""
-        if self.process is None or not self.later or self._sent or self._got is not None:
-            return
-        self._sent = True
-        try:
-            self.conn.send(_goals_message(mission))
-        except OSError:
-            pass  # the child has ended: collect() says how
+        if not self._sent and self._post(self.later, mission):
+            self._sent = True
 
     def collect(self) -> dict:
         if self._got is None:
-            if self.later and not self._sent:
-                try:
-                    self.conn.send(None)  # the child is not to wait for the goals
-                except OSError:
-                    pass
+            try:
+                self.conn.send(None)  # nothing more: the child sends what it drew
+            except OSError:
+                pass
             try:
                 got = self.conn.recv()
             except EOFError:
@@ -878,9 +940,9 @@ class FigureJob:
         self.child = None
         if ctx is not None and len(todo) > 1:
             if drawn is not None and drawn.later:
-                # drawn's (warm) child draws its `later` ones; a child here Fig. 3, this
-                # process the rest (Fig. 4 and 6) after the files: the quickest split
-                # measured (docs/performance.md)
+                # drawn's (warm) child draws its `later` ones (Fig. 2 and 6), a child here
+                # END_CHILD (Fig. 3 and 4) while this process writes the files
+                # (docs/performance.md)
                 theirs = [n for n in todo if n in END_CHILD] or todo[:1]
             else:
                 # about half the drawing time each (Fig. 1 the slowest, Fig. 4 the quickest)

@@ -352,20 +352,31 @@ def run_plan(args) -> int:
     progress, finish = plan_cli.make_progress(quiet=args.quiet, verbose=args.verbose,
                                               n_goals=len(scenario.goals),
                                               n_generations=scenario.planner.iterations)
-    drawn = []  # the figures the refinement does not change, drawn while it runs
+    drawn = []  # the figures the refinement does not change, drawn before it ends
+
+    def world_drawn(world_only):
+        from tools.figures import AFTER_REFINEMENT, WORLD_ONLY, PreDrawn
+
+        # Fig. 1 (the chart, the grid, the clearance) while the reference planner and DE
+        # run; the same (by then warm) child draws Fig. 5 once DE is done and Fig. 2 once
+        # it is sent the refined paths
+        drawn.append(PreDrawn(world_only, names=WORLD_ONLY, later=AFTER_REFINEMENT))
 
     def predraw(so_far):
-        from tools.figures import AFTER_REFINEMENT, PreDrawn
+        from tools.figures import AFTER_DE, AFTER_REFINEMENT, PreDrawn
 
-        # the same (by then warm) child draws Fig. 2 once it is sent the refined paths
-        drawn.append(PreDrawn(so_far, later=AFTER_REFINEMENT))
+        if drawn:
+            drawn[0].draw(so_far, AFTER_DE)
+        else:
+            drawn.append(PreDrawn(so_far, later=AFTER_REFINEMENT))
 
     try:
         # the figures' imports (matplotlib) while the planner waits for its helper
         prefetch = None if args.no_figures else (lambda: __import__("tools.figures"))
         mission = plan_mission(scenario, arch=args.arch or "cpu", refine=not args.no_refine,
                                progress=progress, while_waiting=prefetch,
-                               while_refining=None if args.no_figures else predraw)
+                               while_refining=None if args.no_figures else predraw,
+                               on_world=None if args.no_figures else world_drawn)
         if window is not None:  # path.json's "departure_window" (engine.documents)
             mission.departure_window = window
         # the final check: no infeasible path is handed out (issue 10, item 1)
