@@ -331,3 +331,23 @@ def test_fig1_panels_and_without_the_chart_image_or_georeference(mission, close_
     assert all(not ax.child_axes for ax in maps_)  # no graticule without a georeference
     for draw in (figures.draw_current, figures.draw_scenario):
         assert not draw(bare).axes[0].child_axes
+
+
+def test_path_json_with_its_goals_encoded_during_the_figures_is_json_dumps(mission, tmp_path):
+    """write_mission encodes path.json's goals while the figures are drawn and puts them
+    into the rest afterwards: the same text as json.dumps(document, indent=1)."""
+    import json
+
+    from tools import plan_cli
+
+    checks = plan_cli.final_checks(mission)
+    files = plan_cli.write_mission(mission, tmp_path / "out", checks=checks)
+    assert set(figures.FIGURES) <= set(files)
+    text = (tmp_path / "out" / "path.json").read_text()
+    assert text == json.dumps(json.loads(text), indent=1)
+    doc = json.loads(text)
+    assert len(doc["goals"]) == len(mission.goals) and doc["manifest"]
+    exports = {g["index"]: g.get("exports", {}) for g in doc["goals"]}
+    ahead = plan_cli._goals_json(mission, checks, exports)
+    assert plan_cli._document_json(doc, ahead) == json.dumps(doc, indent=1)
+    assert ahead[0] == doc["goals"]  # the ahead goals were used, not the fallback

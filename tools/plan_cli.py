@@ -759,14 +759,44 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
                 routes = [Route(cw.xyz, cw.t, f"goal {g.index}") for g in ok
                           for cw in [waypoints(g, name, "latlon9", roundtrip)]]
                 put(name, write(routes, grid, departure=departure))
+        goals = None
         if job is not None:
+            # path.json's goals (~70 % of its text, which json writes indented at ~1 MB/s)
+            # encoded while the figures are drawn; the rest once they are done
+            goals = _goals_json(mission, checks, exports)
             files += job.finish()
         man = manifest(tmp, files, "path.json")
         doc = mission.document(files, checks=checks, exports=exports, manifest=man)
         doc["export_formats"] = {"written": list(formats), "left_out": skipped}
-        (tmp / "path.json").write_text(json.dumps(doc, indent=1))
+        (tmp / "path.json").write_text(_document_json(doc, goals))
         publish(tmp, out_dir, files, "path.json")
     return files
+
+
+_GOALS_HERE = "\x00goals\x00"
+
+
+def _goals_json(mission, checks, exports):
+    """path.json's "goals" ahead (as ``engine.documents.mission_document`` makes them):
+    (the value, its ``json.dumps(indent=1)`` text)."""
+    from engine.documents import goal_document, jsonable
+
+    depart = getattr(mission.world, "depart", None)
+    goals = jsonable([goal_document(g, checks[g.index], exports.get(g.index, {}), depart)
+                      for g in mission.goals])
+    return goals, json.dumps(goals, indent=1)
+
+
+def _document_json(doc: dict, goals=None) -> str:
+    """``json.dumps(doc, indent=1)``, the same text; ``goals``: :func:`_goals_json`'s, put
+    in (re-indented one level) where they equal the document's."""
+    if goals is None or doc.get("goals") != goals[0]:
+        return json.dumps(doc, indent=1)
+    text = json.dumps({**doc, "goals": _GOALS_HERE}, indent=1)
+    parts = text.split(json.dumps(_GOALS_HERE))
+    if len(parts) != 2:
+        return json.dumps(doc, indent=1)
+    return parts[0] + goals[1].replace("\n", "\n ") + parts[1]
 
 
 def summary_lines(mission) -> list[str]:
