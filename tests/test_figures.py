@@ -146,43 +146,50 @@ def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(missio
         mission, "fig2_current.png")
 
 
-def test_one_child_from_the_world_to_the_refined_paths(mission, tmp_path):
-    """The CLI's child: Fig. 1 from the world alone (plan_mission's on_world), Fig. 5
-    once DE is done (draw), Fig. 2 and 6 of the refined paths (send): every PNG
-    byte-identical to drawing all six here, each of the mission it was given."""
+def test_fig1_drawn_idle_from_the_world_then_the_rest(mission, tmp_path):
+    """The CLI's layout: Fig. 1 from the world alone (IdleDrawn, plan_mission's on_world),
+    Fig. 5 by PreDrawn's child (given Fig. 1), Fig. 2 and 6 of the refined paths by the
+    same child (send), Fig. 3 and 4 by the end child: every PNG byte-identical to drawing
+    all six here, each of the mission it was given."""
+    import time
+
     world_only = dataclasses.replace(mission, goals=[])
     after = _refined_copy(mission)
-    ahead = figures.PreDrawn(world_only, names=figures.WORLD_ONLY,
-                             later=figures.AFTER_REFINEMENT)
-    assert ahead.ready == figures.WORLD_ONLY
-    ahead.draw(mission, figures.AFTER_DE)
-    ahead.draw(mission, figures.WORLD_ONLY)  # already given: not drawn twice
-    assert ahead.ready == figures.WORLD_ONLY + figures.AFTER_DE
+    idle = figures.IdleDrawn(world_only)
+    deadline = time.time() + 120
+    while not idle.conn.poll() and time.time() < deadline:
+        time.sleep(0.05)
+    got = idle.take()
+    assert sorted(got) == list(figures.WORLD_ONLY) and idle.process is None
+    ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
+                             later=figures.AFTER_REFINEMENT, given=got)
+    assert ahead.names == ("fig5_convergence.png",)  # Fig. 1 is not drawn again
     plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
     plain.mkdir()
     with_ahead.mkdir()
     names = figures.write_figures(after, plain)
     job = figures.FigureJob(after, with_ahead, drawn=ahead)
-    assert sorted(ahead.ready) == sorted(figures.WORLD_ONLY + figures.AFTER_DE
-                                         + figures.AFTER_REFINEMENT)
+    assert sorted(ahead.ready) == sorted(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
+    assert job.theirs == list(figures.END_CHILD) and job.ours == []
     assert job.finish() == names
     for n in names:
         assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
-    # Fig. 6 is of the refined paths (sent), Fig. 5 of DE's run (drawn from `mission`)
+    # Fig. 6 is of the refined paths (sent), not of the mission the child started from
     assert (plain / "fig6_kinematics.png").read_bytes() != figures._png_bytes(
         mission, "fig6_kinematics.png")
 
 
-def test_a_child_whose_early_figure_failed_says_so(mission):
-    """An error in the first figure (from the world) comes back at collect(), after the
-    later figures were given (and not drawn)."""
-    broken = dataclasses.replace(mission, goals=[], world=None)
-    ahead = figures.PreDrawn(broken, names=figures.WORLD_ONLY, later=figures.AFTER_REFINEMENT)
-    ahead.draw(mission, figures.AFTER_DE)
-    ahead.send(_refined_copy(mission))
-    with pytest.raises(RuntimeError, match="drawing figures .*fig1_chart"):
-        ahead.collect()
-    assert ahead.process is None
+def test_fig1_not_ready_or_failed_is_left_to_the_others(mission):
+    """take() does not wait: a child still drawing is ended and gives nothing, as does one
+    whose drawing failed (the figure is then drawn again where its error is said)."""
+    slow = figures.IdleDrawn(dataclasses.replace(mission, goals=[]))
+    process = slow.process
+    assert slow.take() == {}  # asked at once: not drawn yet
+    assert slow.process is None and not process.is_alive()
+    broken = figures.IdleDrawn(dataclasses.replace(mission, goals=[], world=None))
+    broken.process.join(timeout=120)
+    assert broken.take() == {}
+    figures.IdleDrawn(mission).close()  # closed untaken: ends quietly
 
 
 def test_figures_drawn_later_but_never_sent(mission, capfd):

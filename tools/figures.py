@@ -722,19 +722,15 @@ def _fork_context():
 
 
 WORLD_ONLY = ("fig1_chart.png",)
-"""The figure that needs only the world and the chart (Fig. 1, the costliest to draw): a
-:class:`PreDrawn` child can draw it as soon as the world is built
-(``plan_mission(on_world=...)``), while the reference planner and DE run."""
-
-AFTER_DE = ("fig5_convergence.png",)
-"""The figure of DE's convergence: the refinement does not change it, so the child that
-drew :data:`WORLD_ONLY` draws it once DE is done (:meth:`PreDrawn.draw`)."""
+"""The figure that needs only the world and the chart (Fig. 1, the costliest to draw):
+:class:`IdleDrawn` draws it from ``plan_mission(on_world=...)`` on, in what CPU the
+planner leaves idle."""
 
 AFTER_REFINEMENT = ("fig2_current.png", "fig6_kinematics.png")
 """The figures of the refined paths that :class:`PreDrawn`'s child draws too, once it is
 sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
-draws its first figure slower), and with Fig. 1 drawn during the reference planner and
-DE it has only Fig. 5 before them."""
+draws its first figure slower), and with Fig. 1 drawn ahead (:class:`IdleDrawn`) it has
+only Fig. 5 before them."""
 
 END_CHILD = ("fig3_scenario.png", "fig4_3d.png")
 """With a :class:`PreDrawn` that draws figures later, what :class:`FigureJob`'s own child
@@ -743,12 +739,9 @@ then)."""
 
 GOAL_FIELDS = ("index", "xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s",
                "de_xyz")
-"""What the figures drawn after DE read of a goal (sent to the child); with
-:data:`AFTER_DE` also DE's histories (``de``) and whether there is a reference route; with
-Fig. 6 the kinematics of the path's evaluation (``evaluation``)."""
+"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (sent to the child); with Fig. 6
+also the kinematics of the path's evaluation (``evaluation``)."""
 
-_DE_HISTORIES = ("history_best_cost", "history_best_penalty", "history_median_cost",
-                 "history_median_penalty")
 _KINEMATICS = ("t", "xyz", "u", "v", "theta", "yaw_rate")  # what draw_kinematics reads
 
 
@@ -756,12 +749,8 @@ def _goals_message(mission, names=()) -> list[dict]:
     import types
 
     goals = [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
-    for row, g in zip(goals, mission.goals):
-        if any(n in AFTER_DE for n in names):  # Fig. 5: the histories, not the population
-            row["de"] = types.SimpleNamespace(
-                **{h: np.asarray(getattr(g.de, h)) for h in _DE_HISTORIES})
-            row["reference"] = True if g.reference is not None else None
-        if "fig6_kinematics.png" in names:
+    if "fig6_kinematics.png" in names:
+        for row, g in zip(goals, mission.goals):
             row["evaluation"] = types.SimpleNamespace(
                 **{k: np.asarray(getattr(g.evaluation, k)) for k in _KINEMATICS})
     return goals
@@ -792,30 +781,29 @@ class PreDrawn:
     """Figures drawn ahead, in a forked child, into memory (no file is written until
     :class:`FigureJob` writes them into the output folder).
 
-    ``mission`` needs only what the figures ``names`` read (for :data:`WORLD_ONLY`:
-    ``world`` and ``scenario``, as ``plan_mission(on_world=...)`` gives them; for
-    :data:`BEFORE_REFINEMENT` also per goal ``de`` and ``reference``: the mission before
-    its refinement will do). :meth:`draw` gives the same child more figures of a later
-    mission (e.g. :data:`AFTER_DE` once DE is done). ``later``: figures (of
-    :data:`AFTER_REFINEMENT`) the child draws once :meth:`send` gives it the final
-    mission's goals (:data:`GOAL_FIELDS`), while this process writes the other files.
+    ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_REFINEMENT`:
+    ``world``, ``scenario`` and per goal ``de`` and ``reference``: the mission before its
+    refinement will do). ``given``: {name: PNG bytes} drawn elsewhere (:class:`IdleDrawn`),
+    given back with the others. ``later``: figures (of :data:`AFTER_REFINEMENT`) the
+    child draws once :meth:`send` gives it the final mission's goals
+    (:data:`GOAL_FIELDS`), while this process writes the other files.
     The child receives in a thread of its own, so this process never waits on one that is
     drawing. Without fork nothing is drawn ahead (the figures are then drawn with the
     others). :meth:`collect` returns {name: PNG bytes} and raises RuntimeError if the
     child failed; :meth:`close` ends a child not collected.
     """
 
-    def __init__(self, mission, names=BEFORE_REFINEMENT, later=()):
-        self.names = tuple(names)
+    def __init__(self, mission, names=BEFORE_REFINEMENT, later=(), *, given=None):
+        self.given = dict(given or {})
+        self.names = tuple(n for n in names if n not in self.given)
         self.later = tuple(later)
         self.process = self.conn = None
         self._got = None
         self._sent = False
-        self._more = ()
         ctx = _fork_context()
         if ctx is None or not (self.names or self.later):
             self.names = self.later = ()
-            self._got = {}
+            self._got = dict(self.given)
             return
         here, there = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=self._child,
@@ -827,9 +815,9 @@ class PreDrawn:
 
     @property
     def ready(self) -> tuple:
-        """The figures this object gives (:meth:`collect`): ``names``, those of
-        :meth:`draw`, and ``later`` once sent."""
-        return self.names + self._more + (self.later if self._sent else ())
+        """The figures this object gives (:meth:`collect`): ``given``, ``names``, and
+        ``later`` once sent."""
+        return tuple(self.given) + self.names + (self.later if self._sent else ())
 
     @staticmethod
     def _child(mission, names, ours, conn):
@@ -870,26 +858,16 @@ class PreDrawn:
         finally:
             conn.close()
 
-    def _post(self, names, mission) -> bool:
-        if self.process is None or self._got is not None or not names:
-            return False
-        try:
-            self.conn.send((tuple(names), _goals_message(mission, names)))
-        except OSError:
-            pass  # the child has ended: collect() says how
-        return True
-
-    def draw(self, mission, names) -> None:
-        """The child draws ``names`` of ``mission`` too (after what it has been given)."""
-        names = tuple(n for n in names if n not in self.ready)
-        if self._post(names, mission):
-            self._more += names
-
     def send(self, mission) -> None:
         """The final mission: the child draws :attr:`later` of it (nothing without them
         or once sent)."""
-        if not self._sent and self._post(self.later, mission):
-            self._sent = True
+        if self.process is None or self._got is not None or not self.later or self._sent:
+            return
+        self._sent = True
+        try:
+            self.conn.send((self.later, _goals_message(mission, self.later)))
+        except OSError:
+            pass  # the child has ended: collect() says how
 
     def collect(self) -> dict:
         if self._got is None:
@@ -901,7 +879,7 @@ class PreDrawn:
                 got = self.conn.recv()
             except EOFError:
                 got = f"the drawing process ended (exit {self.process.exitcode})"
-            self._got = got if isinstance(got, dict) else {}
+            self._got = {**self.given, **got} if isinstance(got, dict) else {}
             self.close()
             if not isinstance(got, dict):
                 raise RuntimeError(f"drawing figures {list(self.ready)} failed: {got}")
@@ -917,6 +895,63 @@ class PreDrawn:
             if self.process.is_alive():
                 self.process.kill()
                 self.process.join()
+            self.process = None
+
+
+def _idle_child(mission, names, ours, conn):
+    _default_signals()
+    try:
+        os.nice(19)  # only what the planner's processes leave idle
+    except OSError:
+        pass
+    ours.close()
+    try:
+        conn.send(_drawn_into({}, mission, names))
+    except OSError:
+        pass  # the parent has gone on without them
+    finally:
+        conn.close()
+
+
+class IdleDrawn:
+    """Figures drawn in a forked child at the lowest CPU priority (nice 19), from as early
+    as their content exists (:data:`WORLD_ONLY`: from ``plan_mission(on_world=...)``):
+    on an idle core they cost nothing; on a busy machine they take (almost) nothing from
+    the planner, and are left to :class:`PreDrawn` if not ready in time. :meth:`take`
+    (without waiting) gives {name: PNG bytes} if the child has drawn them all, else
+    {} (and ends the child); :meth:`close` ends a child not taken from. Without fork:
+    nothing is drawn here."""
+
+    def __init__(self, mission, names=WORLD_ONLY):
+        self.names = tuple(names)
+        self.process = self.conn = None
+        ctx = _fork_context()
+        if ctx is None or not self.names:
+            return
+        here, there = ctx.Pipe(duplex=False)
+        self.process = ctx.Process(target=_idle_child, args=(mission, self.names, here, there),
+                                   daemon=True, name="auv-plan-figures")
+        self.process.start()
+        there.close()
+        self.conn = here
+
+    def take(self) -> dict:
+        got = None
+        if self.process is not None:
+            try:
+                if self.conn.poll():  # drawn, being sent
+                    got = self.conn.recv()
+            except (EOFError, OSError):
+                got = None
+            self.close()
+        # a failed drawing is drawn again elsewhere, where its error is said
+        return got if isinstance(got, dict) and set(got) == set(self.names) else {}
+
+    def close(self) -> None:
+        if self.process is not None:
+            self.process.kill()  # exits once sent; else no longer wanted
+            self.conn.close()
+            self.process.join()
             self.process = None
 
 

@@ -353,22 +353,21 @@ def run_plan(args) -> int:
                                               n_goals=len(scenario.goals),
                                               n_generations=scenario.planner.iterations)
     drawn = []  # the figures the refinement does not change, drawn before it ends
+    early = []  # Fig. 1, drawn from the world on where a core is idle
 
     def world_drawn(world_only):
-        from tools.figures import AFTER_REFINEMENT, WORLD_ONLY, PreDrawn
+        from tools.figures import IdleDrawn
 
-        # Fig. 1 (the chart, the grid, the clearance) while the reference planner and DE
-        # run; the same (by then warm) child draws Fig. 5 once DE is done and Fig. 2 once
-        # it is sent the refined paths
-        drawn.append(PreDrawn(world_only, names=WORLD_ONLY, later=AFTER_REFINEMENT))
+        early.append(IdleDrawn(world_only))
 
     def predraw(so_far):
-        from tools.figures import AFTER_DE, AFTER_REFINEMENT, PreDrawn
+        from tools.figures import AFTER_REFINEMENT, BEFORE_REFINEMENT, PreDrawn
 
-        if drawn:
-            drawn[0].draw(so_far, AFTER_DE)
-        else:
-            drawn.append(PreDrawn(so_far, later=AFTER_REFINEMENT))
+        # Fig. 1 and 5 during the refinement (Fig. 1 not if drawn ahead by now), and by
+        # the same (by then warm) child Fig. 2 and 6 once it is sent the refined paths
+        got = early[0].take() if early else {}
+        drawn.append(PreDrawn(so_far, names=BEFORE_REFINEMENT, later=AFTER_REFINEMENT,
+                              given=got))
 
     try:
         # the figures' imports (matplotlib) while the planner waits for its helper
@@ -390,7 +389,7 @@ def run_plan(args) -> int:
                                        departure=getattr(mission.world, "depart", None),
                                        drawn=drawn[0] if drawn else None)
     finally:
-        for job in drawn:
+        for job in early + drawn:
             job.close()
         finish()
     if not args.quiet:
