@@ -366,6 +366,8 @@ def run_plan(args) -> int:
         # Fig. 1 and 5 during the refinement (Fig. 1 not if drawn ahead by now), and by
         # the same (by then warm) child Fig. 2 and 6 once it is sent the refined paths
         got = early[0].take() if early else {}
+        log.debug("figures: %s", "Fig. 1 drawn ahead" if got else
+                  "Fig. 1 not drawn ahead in time: drawn during the refinement")
         drawn.append(PreDrawn(so_far, names=BEFORE_REFINEMENT, later=AFTER_REFINEMENT,
                               given=got))
 
