@@ -124,23 +124,30 @@ def _refined_copy(mission):
     return after
 
 
+def _written_here_and_with(after, ahead, tmp_path):
+    """All six figures of ``after`` drawn here and with ``ahead`` (a PreDrawn to be sent
+    ``after``): the same PNG bytes. Returns the folder of those drawn here."""
+    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
+    plain.mkdir()
+    with_ahead.mkdir()
+    names = figures.write_figures(after, plain)
+    job = figures.FigureJob(after, with_ahead, drawn=ahead)
+    assert sorted(ahead.ready) == sorted(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
+    assert job.theirs == list(figures.END_CHILD)  # its own child (Fig. 3, 4)
+    assert job.ours == []  # this process writes the other files meanwhile
+    assert job.finish() == names
+    for n in names:
+        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    return plain
+
+
 def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(mission, tmp_path):
     """PreDrawn(later=...) draws its later figures (Fig. 2) of the mission sent to it (not
     of the one it started from): every PNG byte-identical to drawing them all here."""
     after = _refined_copy(mission)
     ahead = figures.PreDrawn(mission, later=figures.AFTER_REFINEMENT)
     assert ahead.ready == figures.BEFORE_REFINEMENT  # the later ones only once sent
-    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
-    plain.mkdir()
-    with_ahead.mkdir()
-    names = figures.write_figures(after, plain)
-    job = figures.FigureJob(after, with_ahead, drawn=ahead)
-    assert set(ahead.ready) == set(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    assert job.theirs == list(figures.END_CHILD)  # its own child (Fig. 3, 4)
-    assert job.ours == []  # this process writes the other files meanwhile
-    assert job.finish() == names
-    for n in names:
-        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    plain = _written_here_and_with(after, ahead, tmp_path)
     # and they are the refined paths' figures, not the ones drawn from
     assert (plain / "fig2_current.png").read_bytes() != figures._png_bytes(
         mission, "fig2_current.png")
@@ -164,16 +171,7 @@ def test_fig1_drawn_idle_from_the_world_then_the_rest(mission, tmp_path):
     ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
                              later=figures.AFTER_REFINEMENT, given=got)
     assert ahead.names == ("fig5_convergence.png",)  # Fig. 1 is not drawn again
-    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
-    plain.mkdir()
-    with_ahead.mkdir()
-    names = figures.write_figures(after, plain)
-    job = figures.FigureJob(after, with_ahead, drawn=ahead)
-    assert sorted(ahead.ready) == sorted(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    assert job.theirs == list(figures.END_CHILD) and job.ours == []
-    assert job.finish() == names
-    for n in names:
-        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    plain = _written_here_and_with(after, ahead, tmp_path)
     # Fig. 6 is of the refined paths (sent), not of the mission the child started from
     assert (plain / "fig6_kinematics.png").read_bytes() != figures._png_bytes(
         mission, "fig6_kinematics.png")
