@@ -158,14 +158,10 @@ def test_fig1_drawn_idle_from_the_world_then_the_rest(mission, tmp_path):
     Fig. 5 by PreDrawn's child (given Fig. 1), Fig. 2 and 6 of the refined paths by the
     same child (send), Fig. 3 and 4 by the end child: every PNG byte-identical to drawing
     all six here, each of the mission it was given."""
-    import time
-
     world_only = dataclasses.replace(mission, goals=[])
     after = _refined_copy(mission)
     idle = figures.IdleDrawn(world_only)
-    deadline = time.time() + 120
-    while not idle.conn.poll() and time.time() < deadline:
-        time.sleep(0.05)
+    idle.process.join(timeout=120)  # drawn, in the pipe, ended
     got = idle.take()
     assert sorted(got) == list(figures.WORLD_ONLY) and idle.process is None
     ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,

@@ -898,8 +898,17 @@ class PreDrawn:
             self.process = None
 
 
-def _idle_child(mission, names, ours, conn):
+def _idle_child(mission, names, parent, ours, conn):
     _default_signals()
+    try:  # ended with the parent (a drawing that nobody will collect)
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG (Linux)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        return
     try:
         os.nice(19)  # only what the planner's processes leave idle
     except OSError:
@@ -913,13 +922,18 @@ def _idle_child(mission, names, ours, conn):
         conn.close()
 
 
+_PIPE_BYTES = 1 << 22
+"""The pipe of :class:`IdleDrawn` holds this much (where the system allows), so its child
+puts a whole figure in and ends without waiting for the parent to read."""
+
+
 class IdleDrawn:
     """Figures drawn in a forked child at the lowest CPU priority (nice 19), from as early
     as their content exists (:data:`WORLD_ONLY`: from ``plan_mission(on_world=...)``):
     on an idle core they cost nothing; on a busy machine they take (almost) nothing from
     the planner, and are left to :class:`PreDrawn` if not ready in time. :meth:`take`
-    (without waiting) gives {name: PNG bytes} if the child has drawn them all, else
-    {} (and ends the child); :meth:`close` ends a child not taken from. Without fork:
+    never waits: {name: PNG bytes} if the child has drawn them all and ended, else {}
+    (and the child is ended); :meth:`close` ends a child not taken from. Without fork:
     nothing is drawn here."""
 
     def __init__(self, mission, names=WORLD_ONLY):
@@ -929,7 +943,20 @@ class IdleDrawn:
         if ctx is None or not self.names:
             return
         here, there = ctx.Pipe(duplex=False)
-        self.process = ctx.Process(target=_idle_child, args=(mission, self.names, here, there),
+        try:
+            import fcntl
+
+            size = _PIPE_BYTES
+            try:
+                with open("/proc/sys/fs/pipe-max-size") as fh:
+                    size = min(size, int(fh.read()))
+            except (OSError, ValueError):
+                pass
+            fcntl.fcntl(here.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), size)
+        except (ImportError, OSError):
+            pass  # a smaller pipe: a figure that does not fit is not taken (see take)
+        self.process = ctx.Process(target=_idle_child,
+                                   args=(mission, self.names, os.getpid(), here, there),
                                    daemon=True, name="auv-plan-figures")
         self.process.start()
         there.close()
@@ -938,8 +965,10 @@ class IdleDrawn:
     def take(self) -> dict:
         got = None
         if self.process is not None:
+            self.process.join(timeout=0)  # reaped if it has ended
             try:
-                if self.conn.poll():  # drawn, being sent
+                # ended: its whole message is in the pipe, read without waiting on it
+                if self.process.exitcode == 0 and self.conn.poll():
                     got = self.conn.recv()
             except (EOFError, OSError):
                 got = None
