@@ -66,6 +66,23 @@ def test_write_figures_writes_every_png(mission, tmp_path):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, n
 
 
+@pytest.mark.parametrize("name", list(figures.FIGURES))
+def test_one_render_save_is_matplotlibs_tight_save(mission, name, close_all):
+    """_save crops to the tight box computed once (no dry-run draw): the same pixels, the
+    same size, as savefig(bbox_inches="tight"), so no label is cut."""
+    import io
+
+    from PIL import Image
+
+    ours = io.BytesIO()
+    figures._save(figures.FIGURES[name](mission), ours)
+    theirs = io.BytesIO()
+    figures.FIGURES[name](mission).savefig(theirs, dpi=figures.DPI, bbox_inches="tight")
+    a, b = (np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGBA"))
+            for buf in (ours, theirs))
+    assert a.shape == b.shape and np.array_equal(a, b)
+
+
 def test_figures_drawn_ahead_are_the_figures_drawn_at_the_end(mission, tmp_path):
     """PreDrawn (a forked child, into memory) gives the same PNG bytes as drawing them
     here, and write_figures with them writes the same files as without."""
@@ -102,8 +119,26 @@ def _refined_copy(mission):
         h.t = g.t * 1.01
         h.evaluation = copy.copy(g.evaluation)
         object.__setattr__(h.evaluation, "time_s", float(h.t[-1]))  # travel_time_s
+        object.__setattr__(h.evaluation, "u", np.asarray(g.evaluation.u) * 0.98)  # Fig. 6
         after.goals.append(h)
     return after
+
+
+def _written_here_and_with(after, ahead, tmp_path):
+    """All six figures of ``after`` drawn here and with ``ahead`` (a PreDrawn to be sent
+    ``after``): the same PNG bytes. Returns the folder of those drawn here."""
+    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
+    plain.mkdir()
+    with_ahead.mkdir()
+    names = figures.write_figures(after, plain)
+    job = figures.FigureJob(after, with_ahead, drawn=ahead)
+    assert sorted(ahead.ready) == sorted(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
+    assert job.theirs == list(figures.END_CHILD)  # its own child (Fig. 3, 4)
+    assert job.ours == []  # this process writes the other files meanwhile
+    assert job.finish() == names
+    for n in names:
+        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    return plain
 
 
 def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(mission, tmp_path):
@@ -112,20 +147,43 @@ def test_figures_drawn_later_by_the_same_child_are_the_figures_drawn_here(missio
     after = _refined_copy(mission)
     ahead = figures.PreDrawn(mission, later=figures.AFTER_REFINEMENT)
     assert ahead.ready == figures.BEFORE_REFINEMENT  # the later ones only once sent
-    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
-    plain.mkdir()
-    with_ahead.mkdir()
-    names = figures.write_figures(after, plain)
-    job = figures.FigureJob(after, with_ahead, drawn=ahead)
-    assert set(ahead.ready) == set(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    assert job.theirs == ["fig3_scenario.png"]  # its own child; Fig. 4 and 6 here
-    assert job.ours == ["fig4_3d.png", "fig6_kinematics.png"]
-    assert job.finish() == names
-    for n in names:
-        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    plain = _written_here_and_with(after, ahead, tmp_path)
     # and they are the refined paths' figures, not the ones drawn from
     assert (plain / "fig2_current.png").read_bytes() != figures._png_bytes(
         mission, "fig2_current.png")
+
+
+def test_fig1_drawn_idle_from_the_world_then_the_rest(mission, tmp_path):
+    """The CLI's layout: Fig. 1 from the world alone (IdleDrawn, plan_mission's on_world),
+    Fig. 5 by PreDrawn's child (given Fig. 1), Fig. 2 and 6 of the refined paths by the
+    same child (send), Fig. 3 and 4 by the end child: every PNG byte-identical to drawing
+    all six here, each of the mission it was given."""
+    world_only = dataclasses.replace(mission, goals=[])
+    after = _refined_copy(mission)
+    idle = figures.IdleDrawn(world_only)
+    idle.process.join(timeout=120)  # drawn, in the pipe, ended
+    got = idle.take()
+    assert sorted(got) == list(figures.WORLD_ONLY) and idle.process is None
+    ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
+                             later=figures.AFTER_REFINEMENT, given=got)
+    assert ahead.names == ("fig5_convergence.png",)  # Fig. 1 is not drawn again
+    plain = _written_here_and_with(after, ahead, tmp_path)
+    # Fig. 6 is of the refined paths (sent), not of the mission the child started from
+    assert (plain / "fig6_kinematics.png").read_bytes() != figures._png_bytes(
+        mission, "fig6_kinematics.png")
+
+
+def test_fig1_not_ready_or_failed_is_left_to_the_others(mission):
+    """take() does not wait: a child still drawing is ended and gives nothing, as does one
+    whose drawing failed (the figure is then drawn again where its error is said)."""
+    slow = figures.IdleDrawn(dataclasses.replace(mission, goals=[]))
+    process = slow.process
+    assert slow.take() == {}  # asked at once: not drawn yet
+    assert slow.process is None and not process.is_alive()
+    broken = figures.IdleDrawn(dataclasses.replace(mission, goals=[], world=None))
+    broken.process.join(timeout=120)
+    assert broken.take() == {}
+    figures.IdleDrawn(mission).close()  # closed untaken: ends quietly
 
 
 def test_figures_drawn_later_but_never_sent(mission, capfd):
@@ -274,3 +332,23 @@ def test_fig1_panels_and_without_the_chart_image_or_georeference(mission, close_
     assert all(not ax.child_axes for ax in maps_)  # no graticule without a georeference
     for draw in (figures.draw_current, figures.draw_scenario):
         assert not draw(bare).axes[0].child_axes
+
+
+def test_path_json_with_its_goals_encoded_during_the_figures_is_json_dumps(mission, tmp_path):
+    """write_mission encodes path.json's goals while the figures are drawn and puts them
+    into the rest afterwards: the same text as json.dumps(document, indent=1)."""
+    import json
+
+    from tools import plan_cli
+
+    checks = plan_cli.final_checks(mission)
+    files = plan_cli.write_mission(mission, tmp_path / "out", checks=checks)
+    assert set(figures.FIGURES) <= set(files)
+    text = (tmp_path / "out" / "path.json").read_text()
+    assert text == json.dumps(json.loads(text), indent=1)
+    doc = json.loads(text)
+    assert len(doc["goals"]) == len(mission.goals) and doc["manifest"]
+    exports = {g["index"]: g.get("exports", {}) for g in doc["goals"]}
+    ahead = plan_cli._goals_json(mission, checks, exports)
+    assert plan_cli._document_json(doc, ahead) == json.dumps(doc, indent=1)
+    assert ahead[0] == doc["goals"]  # the ahead goals were used, not the fallback

@@ -155,8 +155,20 @@ def _colourbar(fig, ax, mappable, label):
     return cb
 
 
+PNG_COMPRESS_LEVEL = 1
+"""zlib level of the PNG files: level 1 encodes ~2x quicker than PIL's default (6) for
+files 5-13 % larger (the default run's figures, docs/performance.md)."""
+
+
 def _save(fig, path):
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    """``fig`` as a PNG at :data:`DPI`, cropped to its tight bounding box (every label
+    whole) and closed. The box is computed once, without the dry-run draw that
+    ``bbox_inches="tight"`` makes first (the same pixels, one render instead of two)."""
+    fig.set_dpi(DPI)
+    box = fig.get_tightbbox(fig.canvas.get_renderer())
+    fig.savefig(path, dpi=DPI, format="png", bbox_inches=box.padded(
+        matplotlib.rcParams["savefig.pad_inches"]),
+        pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     plt.close(fig)
 
 
@@ -476,7 +488,9 @@ def draw_3d(mission):
     ax.legend(handles, labels, fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 1.0))
     ax.set_title(f"Fig. 4 - paths in 3-D, vertical exaggeration {ex:g}x "
                  f"(1 m of depth drawn as {ex:g} m)")
-    fig.tight_layout()
+    # fixed margins (what tight_layout gives here; its layout pass costs ~0.1 s): the
+    # saved PNG is cropped to every artist's box anyway (_save), nothing is cut
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.95)
     return fig
 
 
@@ -526,7 +540,10 @@ def draw_convergence(mission):
     if notes:
         title += " (seeded from the reference route)"
     a1.set_title(title)
-    fig.tight_layout()
+    # fixed margins, not tight_layout (a second layout pass of every tick label, ~0.1-0.2 s):
+    # wide enough for the tick and axis labels, and the PNG is cropped to every artist's
+    # box (_save), so a longer label widens the picture instead of being cut
+    fig.subplots_adjust(left=0.13, right=0.98, bottom=0.09, top=0.945, hspace=0.08)
     return fig
 
 
@@ -597,7 +614,8 @@ def draw_kinematics(mission):
     fig.suptitle("Fig. 6 - kinematics along the path against the vehicle's limits", y=0.995)
     fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.972),
                ncol=len(labels), frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    # fixed margins, not tight_layout (see draw_convergence), under the legend
+    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.053, top=0.912, hspace=0.12)
     return fig
 
 
@@ -703,23 +721,39 @@ def _fork_context():
     return mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
 
 
-AFTER_REFINEMENT = ("fig2_current.png",)
-"""The figure of the refined paths that :class:`PreDrawn`'s child draws too, once it is
-sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
-draws its first figure slower). More there makes it the last to finish (measured: Fig. 2-4
-there, or Fig. 2 and 3, end the run later than today's split)."""
+WORLD_ONLY = ("fig1_chart.png",)
+"""The figure that needs only the world and the chart (Fig. 1, the costliest to draw):
+:class:`IdleDrawn` draws it from ``plan_mission(on_world=...)`` on, in what CPU the
+planner leaves idle."""
 
-END_CHILD = ("fig3_scenario.png",)
+AFTER_REFINEMENT = ("fig2_current.png", "fig6_kinematics.png")
+"""The figures of the refined paths that :class:`PreDrawn`'s child draws too, once it is
+sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
+draws its first figure slower), and with Fig. 1 drawn ahead (:class:`IdleDrawn`) it has
+only Fig. 5 before them."""
+
+END_CHILD = ("fig3_scenario.png", "fig4_3d.png")
 """With a :class:`PreDrawn` that draws figures later, what :class:`FigureJob`'s own child
-draws; this process draws the rest (Fig. 4 and 6) after writing the files."""
+draws; this process writes the other files meanwhile and draws the rest (none of the six
+then)."""
 
 GOAL_FIELDS = ("index", "xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s",
                "de_xyz")
-"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (all sent to the child)."""
+"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (sent to the child); with Fig. 6
+also the kinematics of the path's evaluation (``evaluation``)."""
+
+_KINEMATICS = ("t", "xyz", "u", "v", "theta", "yaw_rate")  # what draw_kinematics reads
 
 
-def _goals_message(mission) -> list[dict]:
-    return [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
+def _goals_message(mission, names=()) -> list[dict]:
+    import types
+
+    goals = [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
+    if "fig6_kinematics.png" in names:
+        for row, g in zip(goals, mission.goals):
+            row["evaluation"] = types.SimpleNamespace(
+                **{k: np.asarray(getattr(g.evaluation, k)) for k in _KINEMATICS})
+    return goals
 
 
 class _Refined:
@@ -733,22 +767,35 @@ class _Refined:
         self.goals = [types.SimpleNamespace(**g) for g in goals]
 
 
+def _drawn_into(got, mission, names):
+    """``got`` ({name: PNG bytes}) with ``names`` of ``mission`` added, or the error."""
+    try:
+        for name in names:
+            got[name] = _png_bytes(mission, name)
+        return got
+    except Exception as exc:  # noqa: BLE001 - said in the parent
+        return f"{type(exc).__name__}: {exc}"
+
+
 class PreDrawn:
     """Figures drawn ahead, in a forked child, into memory (no file is written until
     :class:`FigureJob` writes them into the output folder).
 
     ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_REFINEMENT`:
     ``world``, ``scenario`` and per goal ``de`` and ``reference``: the mission before its
-    refinement will do). ``later``: figures (of :data:`AFTER_REFINEMENT`) the same child
-    draws once :meth:`send` gives it the final mission's goals (:data:`GOAL_FIELDS`), while
-    this process writes the other files. Without fork nothing is drawn ahead (the
-    figures are then drawn with the others). :meth:`collect` returns {name: PNG bytes}
-    and raises RuntimeError if the child failed; :meth:`close` ends a child not
-    collected.
+    refinement will do). ``given``: {name: PNG bytes} drawn elsewhere (:class:`IdleDrawn`),
+    given back with the others. ``later``: figures (of :data:`AFTER_REFINEMENT`) the
+    child draws once :meth:`send` gives it the final mission's goals
+    (:data:`GOAL_FIELDS`), while this process writes the other files.
+    The child receives in a thread of its own, so this process never waits on one that is
+    drawing. Without fork nothing is drawn ahead (the figures are then drawn with the
+    others). :meth:`collect` returns {name: PNG bytes} and raises RuntimeError if the
+    child failed; :meth:`close` ends a child not collected.
     """
 
-    def __init__(self, mission, names=BEFORE_REFINEMENT, later=()):
-        self.names = tuple(names)
+    def __init__(self, mission, names=BEFORE_REFINEMENT, later=(), *, given=None):
+        self.given = dict(given or {})
+        self.names = tuple(n for n in names if n not in self.given)
         self.later = tuple(later)
         self.process = self.conn = None
         self._got = None
@@ -756,11 +803,11 @@ class PreDrawn:
         ctx = _fork_context()
         if ctx is None or not (self.names or self.later):
             self.names = self.later = ()
-            self._got = {}
+            self._got = dict(self.given)
             return
         here, there = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=self._child,
-                                   args=(mission, self.names, self.later, here, there),
+                                   args=(mission, self.names, here, there),
                                    daemon=True, name="auv-plan-figures")
         self.process.start()
         there.close()
@@ -768,30 +815,42 @@ class PreDrawn:
 
     @property
     def ready(self) -> tuple:
-        """The figures this object gives (:meth:`collect`): ``names``, and ``later`` once
-        sent."""
-        return self.names + (self.later if self._sent else ())
+        """The figures this object gives (:meth:`collect`): ``given``, ``names``, and
+        ``later`` once sent."""
+        return tuple(self.given) + self.names + (self.later if self._sent else ())
 
     @staticmethod
-    def _child(mission, names, later, ours, conn):
+    def _child(mission, names, ours, conn):
+        import queue
+        import threading
+
         _default_signals()
         ours.close()
-        try:
-            try:
-                got = {name: _png_bytes(mission, name) for name in names}
-            except Exception as exc:  # noqa: BLE001 - said in the parent
-                got = f"{type(exc).__name__}: {exc}"
-            if later and isinstance(got, dict):
+        inbox = queue.SimpleQueue()
+
+        def receive():  # messages wait here, not in the parent, while the child draws
+            while True:
                 try:
-                    goals = conn.recv()
+                    message = conn.recv()
                 except (EOFError, OSError):
-                    return  # the parent has gone on without them
-                if goals is not None:  # None: not wanted after all
-                    try:
-                        final = _Refined(mission, goals)
-                        got.update((name, _png_bytes(final, name)) for name in later)
-                    except Exception as exc:  # noqa: BLE001 - said in the parent
-                        got = f"{type(exc).__name__}: {exc}"
+                    inbox.put(EOFError)  # the parent has gone on without them
+                    return
+                inbox.put(message)
+                if message is None:
+                    return
+
+        threading.Thread(target=receive, daemon=True, name="receive").start()
+        try:
+            got = _drawn_into({}, mission, names)
+            while True:
+                message = inbox.get()
+                if message is EOFError:
+                    return
+                if message is None:  # collect(): send what is drawn
+                    break
+                wanted, goals = message
+                if isinstance(got, dict):
+                    got = _drawn_into(got, _Refined(mission, goals), wanted)
             try:
                 conn.send(got)
             except OSError:
@@ -802,26 +861,25 @@ class PreDrawn:
     def send(self, mission) -> None:
         """The final mission: the child draws :attr:`later` of it (nothing without them
         or once sent)."""
-        if self.process is None or not self.later or self._sent or self._got is not None:
+        if self.process is None or self._got is not None or not self.later or self._sent:
             return
         self._sent = True
         try:
-            self.conn.send(_goals_message(mission))
+            self.conn.send((self.later, _goals_message(mission, self.later)))
         except OSError:
             pass  # the child has ended: collect() says how
 
     def collect(self) -> dict:
         if self._got is None:
-            if self.later and not self._sent:
-                try:
-                    self.conn.send(None)  # the child is not to wait for the goals
-                except OSError:
-                    pass
+            try:
+                self.conn.send(None)  # nothing more: the child sends what it drew
+            except OSError:
+                pass
             try:
                 got = self.conn.recv()
             except EOFError:
                 got = f"the drawing process ended (exit {self.process.exitcode})"
-            self._got = got if isinstance(got, dict) else {}
+            self._got = {**self.given, **got} if isinstance(got, dict) else {}
             self.close()
             if not isinstance(got, dict):
                 raise RuntimeError(f"drawing figures {list(self.ready)} failed: {got}")
@@ -837,6 +895,92 @@ class PreDrawn:
             if self.process.is_alive():
                 self.process.kill()
                 self.process.join()
+            self.process = None
+
+
+def _idle_child(mission, names, parent, ours, conn):
+    _default_signals()
+    try:  # ended with the parent (a drawing that nobody will collect)
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG (Linux)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        return
+    try:
+        os.nice(19)  # only what the planner's processes leave idle
+    except OSError:
+        pass
+    ours.close()
+    try:
+        conn.send(_drawn_into({}, mission, names))
+    except OSError:
+        pass  # the parent has gone on without them
+    finally:
+        conn.close()
+
+
+_PIPE_BYTES = 1 << 22
+"""The pipe of :class:`IdleDrawn` holds this much (where the system allows), so its child
+puts a whole figure in and ends without waiting for the parent to read."""
+
+
+class IdleDrawn:
+    """Figures drawn in a forked child at the lowest CPU priority (nice 19), from as early
+    as their content exists (:data:`WORLD_ONLY`: from ``plan_mission(on_world=...)``):
+    on an idle core they cost nothing; on a busy machine they take (almost) nothing from
+    the planner, and are left to :class:`PreDrawn` if not ready in time. :meth:`take`
+    never waits: {name: PNG bytes} if the child has drawn them all and ended, else {}
+    (and the child is ended); :meth:`close` ends a child not taken from. Without fork:
+    nothing is drawn here."""
+
+    def __init__(self, mission, names=WORLD_ONLY):
+        self.names = tuple(names)
+        self.process = self.conn = None
+        ctx = _fork_context()
+        if ctx is None or not self.names:
+            return
+        here, there = ctx.Pipe(duplex=False)
+        try:
+            import fcntl
+
+            size = _PIPE_BYTES
+            try:
+                with open("/proc/sys/fs/pipe-max-size") as fh:
+                    size = min(size, int(fh.read()))
+            except (OSError, ValueError):
+                pass
+            fcntl.fcntl(here.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), size)
+        except (ImportError, OSError):
+            pass  # a smaller pipe: a figure that does not fit is not taken (see take)
+        self.process = ctx.Process(target=_idle_child,
+                                   args=(mission, self.names, os.getpid(), here, there),
+                                   daemon=True, name="auv-plan-figures")
+        self.process.start()
+        there.close()
+        self.conn = here
+
+    def take(self) -> dict:
+        got = None
+        if self.process is not None:
+            self.process.join(timeout=0)  # reaped if it has ended
+            try:
+                # ended: its whole message is in the pipe, read without waiting on it
+                if self.process.exitcode == 0 and self.conn.poll():
+                    got = self.conn.recv()
+            except (EOFError, OSError):
+                got = None
+            self.close()
+        # a failed drawing is drawn again elsewhere, where its error is said
+        return got if isinstance(got, dict) and set(got) == set(self.names) else {}
+
+    def close(self) -> None:
+        if self.process is not None:
+            self.process.kill()  # exits once sent; else no longer wanted
+            self.conn.close()
+            self.process.join()
             self.process = None
 
 
@@ -860,9 +1004,9 @@ class FigureJob:
         self.child = None
         if ctx is not None and len(todo) > 1:
             if drawn is not None and drawn.later:
-                # drawn's (warm) child draws its `later` ones; a child here Fig. 3, this
-                # process the rest (Fig. 4 and 6) after the files: the quickest split
-                # measured (docs/performance.md)
+                # drawn's (warm) child draws its `later` ones (Fig. 2 and 6), a child here
+                # END_CHILD (Fig. 3 and 4) while this process writes the files
+                # (docs/performance.md)
                 theirs = [n for n in todo if n in END_CHILD] or todo[:1]
             else:
                 # about half the drawing time each (Fig. 1 the slowest, Fig. 4 the quickest)

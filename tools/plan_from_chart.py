@@ -352,20 +352,32 @@ def run_plan(args) -> int:
     progress, finish = plan_cli.make_progress(quiet=args.quiet, verbose=args.verbose,
                                               n_goals=len(scenario.goals),
                                               n_generations=scenario.planner.iterations)
-    drawn = []  # the figures the refinement does not change, drawn while it runs
+    drawn = []  # the figures the refinement does not change, drawn before it ends
+    early = []  # Fig. 1, drawn from the world on where a core is idle
+
+    def world_drawn(world_only):
+        from tools.figures import IdleDrawn
+
+        early.append(IdleDrawn(world_only))
 
     def predraw(so_far):
-        from tools.figures import AFTER_REFINEMENT, PreDrawn
+        from tools.figures import AFTER_REFINEMENT, BEFORE_REFINEMENT, PreDrawn
 
-        # the same (by then warm) child draws Fig. 2 once it is sent the refined paths
-        drawn.append(PreDrawn(so_far, later=AFTER_REFINEMENT))
+        # Fig. 1 and 5 during the refinement (Fig. 1 not if drawn ahead by now), and by
+        # the same (by then warm) child Fig. 2 and 6 once it is sent the refined paths
+        got = early[0].take() if early else {}
+        log.debug("figures: %s", "Fig. 1 drawn ahead" if got else
+                  "Fig. 1 not drawn ahead in time: drawn during the refinement")
+        drawn.append(PreDrawn(so_far, names=BEFORE_REFINEMENT, later=AFTER_REFINEMENT,
+                              given=got))
 
     try:
         # the figures' imports (matplotlib) while the planner waits for its helper
         prefetch = None if args.no_figures else (lambda: __import__("tools.figures"))
         mission = plan_mission(scenario, arch=args.arch or "cpu", refine=not args.no_refine,
                                progress=progress, while_waiting=prefetch,
-                               while_refining=None if args.no_figures else predraw)
+                               while_refining=None if args.no_figures else predraw,
+                               on_world=None if args.no_figures else world_drawn)
         if window is not None:  # path.json's "departure_window" (engine.documents)
             mission.departure_window = window
         # the final check: no infeasible path is handed out (issue 10, item 1)
@@ -379,7 +391,7 @@ def run_plan(args) -> int:
                                        departure=getattr(mission.world, "depart", None),
                                        drawn=drawn[0] if drawn else None)
     finally:
-        for job in drawn:
+        for job in early + drawn:
             job.close()
         finish()
     if not args.quiet:
