@@ -151,22 +151,35 @@ class ReferenceResult:
     stats: dict = field(default_factory=dict)
 
 
+def _speed_terms(e0, e1, cu, cv, V):
+    """``ground_speed``'s terms along (e0, e1, 0) in the current (cu, cv): the current's
+    component along the way ce, the root, its flyability and the unflyable speed."""
+    V = float(V)
+    ce = cu * e0 + cv * e1
+    disc = V * V - ((cu * cu + cv * cv) - ce * ce)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    return ce, root, disc >= 0.0, UNFLYABLE_SPEED_FRACTION * V
+
+
 def _speeds(e0, e1, cu, cv, V):
     """``engine.kinematics.ground_speed`` along (e0, e1, 0) and back along -(e0, e1, 0)
     in the current (cu, cv): (s_fwd, flyable_fwd, s_bwd, flyable_bwd), the same numbers
     (the same operations in the same order, tested), with the root shared by both ways
     and no (m, 3) arrays."""
-    V = float(V)
-    ce = cu * e0 + cv * e1
-    disc = V * V - ((cu * cu + cv * cv) - ce * ce)
-    root = np.sqrt(np.maximum(disc, 0.0))
-    ok = disc >= 0.0
-    slow = UNFLYABLE_SPEED_FRACTION * V
+    ce, root, ok, slow = _speed_terms(e0, e1, cu, cv, V)
     s_f = ce + root
     fly_f = ok & (s_f > 0.0)
     s_b = root - ce
     fly_b = ok & (s_b > 0.0)
     return np.where(fly_f, s_f, slow), fly_f, np.where(fly_b, s_b, slow), fly_b
+
+
+def _speeds_forward(e0, e1, cu, cv, V):
+    """:func:`_speeds`' forward half: (s_fwd, flyable_fwd), the same numbers."""
+    ce, root, ok, slow = _speed_terms(e0, e1, cu, cv, V)
+    s_f = ce + root
+    fly_f = ok & (s_f > 0.0)
+    return np.where(fly_f, s_f, slow), fly_f
 
 
 def _csr_by_rows(n, offsets, rows, cols, wts) -> sparse.csr_matrix:
@@ -243,6 +256,61 @@ def _argmax_by_label(cells, labels, values, n, missing=None) -> np.ndarray:
     if missing is not None:
         first[first == empty] = missing
     return first
+
+
+class _NodeRows:
+    """The rows ``rows[cell + di W + dj]`` of every cell of a node set, gathered once per
+    offset (di, dj) and kept: the fine graph's edge times read the current at the same
+    few offsets of its nodes for every move and part; one gather from the chart-sized
+    table per offset, then gathers from these node-sized ones (the same numbers). Offsets
+    that leave the chart give clipped rows, which the edges inside the chart never read
+    (their corners of weight > 0 are inside)."""
+
+    def __init__(self, rows: np.ndarray, cells: np.ndarray, W: int):
+        self.rows, self.cells, self.W = rows, cells, W
+        self._at = {}
+
+    def at(self, di: int, dj: int) -> np.ndarray:
+        key = (int(di), int(dj))
+        got = self._at.get(key)
+        if got is None:
+            got = self._at[key] = np.take(self.rows, self.cells + (key[0] * self.W + key[1]),
+                                          axis=0, mode="clip")
+        return got
+
+
+class _Tiles:
+    """A per-cell table (H, W) or (H, W, c) stored in tiles of 8 x 8 cells, each with the
+    nodes of its 9 x 9 corners (a halo of one row and column from the next tiles), for
+    bilinear lookups: a point's four corners are then one index + (0, 1, 9, 10), and the
+    points of a segment share the few cache lines of their tiles (a row-major table of
+    4 M cells puts every lookup's corners two rows, 16-32 kB, apart). The values are the
+    table's, so a lookup gives the row-major one's numbers. Needs H, W >= 2."""
+
+    T = 8
+
+    def __init__(self, table: np.ndarray):
+        T = self.T
+        H, W = table.shape[:2]
+        self.Wt = Wt = -(-W // T)
+        Ht = -(-H // T)
+        pad = [(0, Ht * T + 1 - H), (0, Wt * T + 1 - W)] + [(0, 0)] * (table.ndim - 2)
+        table = np.pad(table, pad, mode="edge")
+        rest = table.shape[2:]
+        out = np.empty((Ht, Wt, T + 1, T + 1) + rest, dtype=table.dtype)
+        body = table[:Ht * T, :Wt * T].reshape((Ht, T, Wt, T) + rest)
+        out[:, :, :T, :T] = body.swapaxes(1, 2)
+        out[:, :, T, :T] = table[T::T, :Wt * T].reshape((Ht, Wt, T) + rest)
+        out[:, :, :T, T] = table[:Ht * T, T::T].reshape((Ht, T, Wt) + rest).swapaxes(1, 2)
+        out[:, :, T, T] = table[T::T, T::T]
+        self.flat = out.reshape((-1,) + rest)
+
+    def index(self, i0, j0) -> np.ndarray:
+        """Flat index of node (i0, j0) as the corner (0, 0) of its cell (i0 <= H - 2,
+        j0 <= W - 2); its cell's other corners are + 1 (j0 + 1), + 9 (i0 + 1), + 10."""
+        T = self.T
+        return (((i0 >> 3) * self.Wt + (j0 >> 3)) * ((T + 1) * (T + 1))
+                + (i0 & (T - 1)) * (T + 1) + (j0 & (T - 1)))
 
 
 @dataclass
@@ -352,6 +420,8 @@ class ReferencePlanner:
         self.mask = mask
         self._clr = clr
         self._clr_flat = np.ascontiguousarray(clr).reshape(-1)
+        self._clr_tiles = None  # _Tiles of the clearance (_clearance_at)
+        self._rows_tiles = None  # _Tiles of the current's (u, v) (_sample)
         if coarse_cell_px is None:
             coarse_cell_px = max(4, int(math.ceil(math.sqrt(H * W / 250_000))))
         self.coarse_cell_px = int(coarse_cell_px)
@@ -373,12 +443,14 @@ class ReferencePlanner:
         self.build_time_s = time.perf_counter() - t0
 
     # --- edge times -------------------------------------------------------------------
-    def _move_times(self, I, J, di, dj, L, n_sub, current=None):
+    def _move_times(self, I, J, di, dj, L, n_sub, current=None, near=None):
         """Times of the edges from cells (I, J) (north-up indices) by move (di, dj)
         (length L, n_sub parts) and back: (t_fwd, flyable_fwd, t_bwd, flyable_bwd).
 
         Each part is flown at ``ground_speed`` for the current at its midpoint (in
         ``current``, a steady field: one of a forecast's records; default the planner's).
+        ``near``: (:class:`_NodeRows` of a node set, the indices of I, J in it), the
+        current's rows gathered once per cell offset (the same numbers).
         """
         if current is not None:
             saved = self._current, self._current_on_cells
@@ -397,7 +469,7 @@ class ReferencePlanner:
         fly_f, fly_b = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
         part = L / n_sub
         for f in (np.arange(n_sub) + 0.5) / n_sub:
-            c = self._current_on_move(I, J, di, dj, f, columns=2)
+            c = self._current_on_move(I, J, di, dj, f, columns=2, near=near)
             s, ok, s_b, ok_b = _speeds(e0, e1, c[:, 0], c[:, 1], self.V)
             t_f += part / s
             fly_f &= ok
@@ -405,7 +477,7 @@ class ReferencePlanner:
             fly_b &= ok_b
         return t_f, fly_f, t_b, fly_b
 
-    def _current_on_move(self, I, J, di, dj, f, columns: int = 3) -> np.ndarray:
+    def _current_on_move(self, I, J, di, dj, f, columns: int = 3, near=None) -> np.ndarray:
         """Current (m, 3) (third column 0; (m, 2) with ``columns=2``) at cell centres
         (I, J) + f (di, dj) cells.
 
@@ -413,7 +485,7 @@ class ReferencePlanner:
         cell centres (the default), the bilinear weights are the same for every point and
         the sample is four gathers of (u, v) rows (the same numbers; the point never
         leaves the nodes' span, so a corner of weight 0, left out, is the only one that
-        could lie beyond the last row or column).
+        could lie beyond the last row or column). ``near``: as :meth:`_move_times`.
         """
         cf = self._current
         res = self.res
@@ -425,16 +497,23 @@ class ReferencePlanner:
             a, b = f * di, f * dj
             a0, b0 = math.floor(a), math.floor(b)
             ta, tb = a - a0, b - b0
-            k00 = (I + a0) * ny + (J + b0)
             w00, w01 = (1 - ta) * (1 - tb), (1 - ta) * tb
             w10, w11 = ta * (1 - tb), ta * tb
-            rows = self._current_rows()
             # w00 g00 + w01 g01 + w10 g10 + w11 g11, left to right; a term of weight 0
             # adds (+-)0 and is left out
-            c = w00 * np.take(rows, k00, axis=0)
-            for w, off in ((w01, 1), (w10, ny), (w11, ny + 1)):
-                if w != 0.0:
-                    c += w * np.take(rows, k00 + off, axis=0)
+            if near is None:
+                k00 = (I + a0) * ny + (J + b0)
+                rows = self._current_rows()
+                c = w00 * np.take(rows, k00, axis=0)
+                for w, off in ((w01, 1), (w10, ny), (w11, ny + 1)):
+                    if w != 0.0:
+                        c += w * np.take(rows, k00 + off, axis=0)
+            else:  # the same rows, from the node set's gathers by offset
+                node_rows, sub = near
+                c = w00 * np.take(node_rows.at(a0, b0), sub, axis=0)
+                for w, (da, db) in ((w01, (0, 1)), (w10, (1, 0)), (w11, (1, 1))):
+                    if w != 0.0:
+                        c += w * np.take(node_rows.at(a0 + da, b0 + db), sub, axis=0)
         if columns == 2:
             return c
         out = np.zeros((I.size, 3))
@@ -451,35 +530,48 @@ class ReferencePlanner:
         return self._rows
 
     def _clearance_at(self, xy) -> np.ndarray:
-        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)) on the planner's C-ordered copy
-        of the table (``maps.grid.cell_centre_bilinear`` then reads it by flat gathers)."""
-        return cell_centre_bilinear(self._clr_flat.reshape(self.H, self.W), self.res, xy)
+        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)): ``maps.grid.
+        cell_centre_bilinear``'s operations in its order, on the tiled copy of the table
+        (the same numbers, tested)."""
+        H, W, res = self.H, self.W, self.res
+        if H < 2 or W < 2:
+            return cell_centre_bilinear(self._clr_flat.reshape(H, W), res, xy)
+        if self._clr_tiles is None:
+            self._clr_tiles = _Tiles(self._clr_flat.reshape(H, W))
+        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
+        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), H - 2)
+        j0 = np.minimum(np.floor(fj).astype(np.int64), W - 2)
+        ti, tj = fi - i0, fj - j0
+        k = self._clr_tiles.index(i0, j0)
+        flat = self._clr_tiles.flat
+        return ((1 - ti) * (1 - tj) * flat.take(k) + (1 - ti) * tj * flat.take(k + 1)
+                + ti * (1 - tj) * flat.take(k + 9) + ti * tj * flat.take(k + 10))
 
     def _sample(self, xy) -> np.ndarray:
         """``self._current.sample(xy)`` ((m, 2) -> (m, 2)); for a steady field on the
         chart's cells without drifting vortices, ``CurrentField._bilinear``'s operations
-        in its order on gathers of (u, v) rows (the same numbers, tested)."""
+        in its order on the tiled (u, v) rows (the same numbers, tested)."""
         cf = self._current
         if not (self._current_on_cells and getattr(cf, "drifting", None) is None
-                and not getattr(cf, "table_varying", True)):
+                and not getattr(cf, "table_varying", True)) or min(cf.shape) < 2:
             return cf.sample(xy)
         nx, ny = cf.shape
         fi = np.clip((xy[..., 0] - cf.x0) / cf.dx, 0.0, nx - 1.0)
         fj = np.clip((xy[..., 1] - cf.y0) / cf.dy, 0.0, ny - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
-        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
-        i1 = np.minimum(i0 + 1, nx - 1)
-        j1 = np.minimum(j0 + 1, ny - 1)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), nx - 2)
+        j0 = np.minimum(np.floor(fj).astype(np.int64), ny - 2)
         ti, tj = fi - i0, fj - j0
         w00 = ((1 - ti) * (1 - tj))[:, None]
         w01 = ((1 - ti) * tj)[:, None]
         w10 = (ti * (1 - tj))[:, None]
         w11 = (ti * tj)[:, None]
-        rows = self._current_rows()
-        i0 *= ny
-        i1 *= ny
-        return (w00 * np.take(rows, i0 + j0, axis=0) + w01 * np.take(rows, i0 + j1, axis=0)
-                + w10 * np.take(rows, i1 + j0, axis=0) + w11 * np.take(rows, i1 + j1, axis=0))
+        if self._rows_tiles is None:
+            self._rows_tiles = _Tiles(self._current_rows().reshape(nx, ny, 2))
+        k = self._rows_tiles.index(i0, j0)
+        rows = self._rows_tiles.flat
+        return (w00 * np.take(rows, k, axis=0) + w01 * np.take(rows, k + 1, axis=0)
+                + w10 * np.take(rows, k + 9, axis=0) + w11 * np.take(rows, k + 10, axis=0))
 
     def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
         """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
@@ -493,6 +585,7 @@ class ReferencePlanner:
         I, J = cells // W, cells % W
         clr = self._clr_flat
         rows, cols, wts, offs = [], [], [], []
+        near_rows = None  # the current's rows around the nodes, by offset
         for di, dj in moves:
             L = res * math.hypot(di, dj)
             n_sub = max(1, int(math.ceil(L / self.step - 1e-12)))
@@ -534,7 +627,11 @@ class ReferencePlanner:
                 t_f = np.stack([q[0] for q in per], axis=1)
                 t_b = np.stack([q[2] for q in per], axis=1)
             else:
-                t_f, fly_f, t_b, fly_b = self._move_times(I[a], J[a], di, dj, L, n_time)
+                if near_rows is None and self._current_on_cells and not self._still:
+                    near_rows = _NodeRows(self._current_rows(), cells, W)
+                t_f, fly_f, t_b, fly_b = self._move_times(
+                    I[a], J[a], di, dj, L, n_time,
+                    near=None if near_rows is None else (near_rows, a))
             rows += [a[fly_f], b[fly_b]]
             cols += [b[fly_f], a[fly_b]]
             wts += [t_f[fly_f], t_b[fly_b]]
@@ -578,30 +675,33 @@ class ReferencePlanner:
         d = b - a
         L = np.hypot(d[:, 0], d[:, 1])
         n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
-        clear = self._clear(a, b, min_clearance)
+        clear = self._clear(a, b, min_clearance, d, L, n_sub)
         idx = np.flatnonzero(clear)
         if idx.size:
             ns = n_sub[idx]
             seg = np.repeat(idx, ns)
             k = np.arange(ns.sum()) - np.repeat(np.cumsum(ns) - ns, ns)
             a_s, d_s = np.take(a, seg, axis=0), np.take(d, seg, axis=0)  # fast row gathers
-            mid = a_s + ((k + 0.5) / n_sub[seg])[:, None] * d_s
-            part_L = (L / n_sub)[seg]
+            mid = a_s + ((k + 0.5) / np.repeat(ns, ns))[:, None] * d_s
+            part_L = np.repeat((L / n_sub)[idx], ns)
             if self._still:
                 s = np.full(seg.size, self.V)
                 fly = np.ones(seg.size, dtype=bool)
             else:
-                e = np.divide(d_s, L[seg, None], out=np.zeros((seg.size, 2)),
-                              where=L[seg, None] > 0)
+                # the direction per segment, then per part (the same quotients)
+                e = np.take(np.divide(d[idx], L[idx, None], out=np.zeros((idx.size, 2)),
+                                      where=L[idx, None] > 0), np.repeat(np.arange(idx.size), ns), axis=0)
                 c = self._sample(mid)
-                s, fly, _, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
+                s, fly = _speeds_forward(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
             t[idx] = np.bincount(seg, weights=part_L / s, minlength=m)[idx]
-            unfly = np.bincount(seg, weights=~fly, minlength=m) > 0
-            clear &= ~unfly
-            t[unfly] = np.inf
+            if not fly.all():
+                unfly = np.zeros(m, dtype=bool)
+                unfly[seg[~fly]] = True
+                clear &= ~unfly
+                t[unfly] = np.inf
         return t, clear
 
-    def _clear(self, a, b, min_clearance) -> np.ndarray:
+    def _clear(self, a, b, min_clearance, d=None, L=None, n_sub=None) -> np.ndarray:
         """True where segment a -> b (m, 2) keeps min_clearance (scalar or (m,)) at every
         cut point of its ceil(L / step) equal parts (a included) and keeps off every
         static obstacle.
@@ -610,14 +710,17 @@ class ReferencePlanner:
         parts between two samples both at least min_clearance + run / sqrt(2) clear is
         clear at every point by the Lipschitz bound of docs/model.md, the other runs have
         each of their cut points checked. The answer is that of checking them all.
+        ``d``, ``L``, ``n_sub``: b - a, its length and parts, where the caller has them.
         """
         m = a.shape[0]
         clr_at = self._clearance_at
-        d = b - a
-        L = np.hypot(d[:, 0], d[:, 1])
-        n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
+        if d is None:
+            d = b - a
+            L = np.hypot(d[:, 0], d[:, 1])
+            n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
         mc = np.broadcast_to(np.asarray(min_clearance, float), (m,)).copy()
-        clear = clr_at(a) >= mc
+        c_a = clr_at(a)
+        clear = c_a >= mc
         clear &= _segment_circle_clear(a, b, self._obs_c, self._obs_r)
         G = 8
         idx = np.flatnonzero(clear)
@@ -634,7 +737,8 @@ class ReferencePlanner:
         # the run's start: a for the first run, else the previous run's end
         c0 = np.empty_like(c1)
         c0[1:] = c1[:-1]
-        c0[j == 0] = clr_at(a[seg[j == 0]])
+        first = j == 0
+        c0[first] = c_a[seg[first]]
         bad = np.bincount(seg, weights=c1 < mc[seg], minlength=m) > 0
         run_len = (k1 - k0) * (L / n_sub)[seg]
         proven = np.minimum(c0, c1) >= mc[seg] + run_len / math.sqrt(2.0)
