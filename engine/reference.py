@@ -1441,14 +1441,13 @@ class _CoarseGraph:
         # representative: the piece's clearest cell, the one nearest the block's centre
         # among those more than a block clear (a regular lattice in open water)
         cells = np.flatnonzero(mask)
-        ci, cj = cells // W, cells % W
         off = 0.5 * (f - 1)
-        dist2 = (ci % f - off) ** 2 + (cj % f - off) ** 2
-        score = np.full(H * W, -np.inf)
-        score[cells] = (np.minimum(rp._clr_flat[cells], rp.d_safe + f * rp.res)
-                        - 1e-3 * rp.res * dist2)
+        # (i % f - off)^2 + (j % f - off)^2 from one row and one column (the same values)
+        dist2 = ((np.arange(H) % f - off) ** 2)[:, None] + ((np.arange(W) % f - off) ** 2)
+        score = np.where(mask, np.minimum(rp._clr_flat.reshape(H, W), rp.d_safe + f * rp.res)
+                         - 1e-3 * rp.res * dist2, -np.inf).reshape(-1)
         self.rep_cell = _argmax_by_label(cells, self.lab, score, n)
-        del cells, ci, cj, dist2
+        del cells, dist2
         self.rep_xy = rp._cell_xy(self.rep_cell)
         rep_clr = rp._clr_flat[self.rep_cell]
         self.node_block = (self.rep_cell // W // f) * Wb + (self.rep_cell % W) // f

@@ -1,0 +1,187 @@
+"""The reference planner's fast paths give the same numbers as the model they replace.
+
+The DE seeds from the reference routes, so a speed-up of the reference stage must leave
+every route array-equal: here against the straightforward formulas (copied from the
+planner before the speed-ups, on the model's own lookups ``grid.clearance_at`` and
+``CurrentField.sample``), and against routes recorded on main (63dd62d) for a bench chart.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.current import CurrentField, LambVortex
+from engine.kinematics import UNFLYABLE_SPEED_FRACTION, ground_speed
+from engine.obstacles import ObstacleTracks, StaticObstacle, build_tracks
+from engine.reference import ReferencePlanner, _NodeRows, _segment_circle_clear, _Tiles
+from engine.world import Vehicle, World
+from maps.grid import OccupancyGrid
+
+SCALE = Path(__file__).parent / "data" / "scale"
+
+
+def _world(free, current=None, obstacles=None, res=10.0, **veh):
+    grid = OccupancyGrid(free, res)
+    return World(grid, current(grid) if callable(current) else CurrentField.zeros(grid),
+                 obstacles or ObstacleTracks.empty(), Vehicle(**veh))
+
+
+def _segments_model(rp, a, b, min_clearance):
+    """``ReferencePlanner._segments`` as it was (every cut point checked, the model's
+    lookups, ``ground_speed`` on (m, 3) arrays)."""
+    w = rp.world
+    m = a.shape[0]
+    d = b - a
+    L = np.hypot(d[:, 0], d[:, 1])
+    n_sub = np.maximum(1, np.ceil(L / rp.step - 1e-12).astype(np.int64))
+    mc = np.broadcast_to(np.asarray(min_clearance, float), (m,))
+    t = np.full(m, np.inf)
+    clear = np.zeros(m, dtype=bool)
+    for i in range(m):
+        pts = a[i] + (np.arange(n_sub[i] + 1) / n_sub[i])[:, None] * d[i]
+        if not np.all(w.grid.clearance_at(pts) >= mc[i]):
+            continue
+        if not _segment_circle_clear(a[i:i + 1], b[i:i + 1], rp._obs_c, rp._obs_r)[0]:
+            continue
+        mid = a[i] + ((np.arange(n_sub[i]) + 0.5) / n_sub[i])[:, None] * d[i]
+        e = d[i] / L[i] if L[i] > 0 else np.zeros(2)
+        s, fly = ground_speed(np.array([e[0], e[1], 0.0]), w.current.sample(mid), rp.V)
+        if not fly.all():
+            continue
+        clear[i] = True
+        parts = np.bincount(np.zeros(n_sub[i], np.int64), weights=(L[i] / n_sub[i]) / s)
+        t[i] = parts[0]
+    return t, clear
+
+
+def _mixed_world():
+    """Two islands, a static obstacle and a vortex faster than the vehicle in its core
+    (unflyable parts)."""
+    free = np.ones((90, 77), bool)
+    free[20:40, 25:45] = False
+    free[60:64, 10:60] = False
+    obs = build_tracks([StaticObstacle(650.0, 600.0, 40.0, 10.0)], [], None, 10.0)
+
+    def vortex(grid):
+        return CurrentField.from_vortices([LambVortex(300.0, 550.0, 9000.0, 60.0)], grid)
+
+    return _world(free, vortex, obs)
+
+
+def test_segments_are_the_models_numbers():
+    """_segments (coarse-to-fine cut points, tiled lookups, per-segment directions, the
+    forward speed alone) gives every segment's clearness and time exactly as the model."""
+    w = _mixed_world()
+    rp = ReferencePlanner(w)
+    assert w.current.max_speed > rp.V  # some parts are unflyable
+    rng = np.random.default_rng(11)
+    a = rng.uniform(-5.0, 905.0, (600, 2))
+    ang = rng.uniform(0.0, 2 * np.pi, 600)
+    length = np.concatenate([rng.uniform(0.0, 60.0, 300), rng.uniform(60.0, 500.0, 300)])
+    b = a + length[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    b[:5] = a[:5]  # zero length
+    thr = np.where(rng.random(600) < 0.3, rng.uniform(0.0, 10.0, 600), rp.d_safe)
+    t, clear = rp._segments(a, b, thr)
+    t_ref, clear_ref = _segments_model(rp, a, b, thr)
+    assert clear.any() and (~clear).any()
+    np.testing.assert_array_equal(clear, clear_ref)
+    np.testing.assert_array_equal(t, t_ref)
+
+
+def test_forward_speed_is_ground_speed():
+    from engine.reference import _speeds_forward
+
+    rng = np.random.default_rng(5)
+    ang = rng.uniform(0, 2 * np.pi, 4000)
+    cu, cv = rng.normal(0, 2.0, 4000), rng.normal(0, 2.0, 4000)
+    s, ok = _speeds_forward(np.cos(ang), np.sin(ang), cu, cv, 3.0)
+    e = np.stack([np.cos(ang), np.sin(ang), np.zeros(4000)], axis=-1)
+    ref, rok = ground_speed(e, np.stack([cu, cv], axis=-1), 3.0)
+    assert (~rok).any()
+    np.testing.assert_array_equal(s, ref)
+    np.testing.assert_array_equal(ok, rok)
+    np.testing.assert_array_equal(s[~ok], UNFLYABLE_SPEED_FRACTION * 3.0)
+
+
+@pytest.mark.parametrize("shape", [(2, 2), (9, 17), (60, 70), (64, 64), (33, 8, 2)])
+def test_tiles_hold_every_cell_and_its_corners(shape):
+    rng = np.random.default_rng(2)
+    table = rng.random(shape)
+    tiles = _Tiles(table)
+    H, W = shape[:2]
+    i0, j0 = np.meshgrid(np.arange(H - 1), np.arange(W - 1), indexing="ij")
+    i0, j0 = i0.ravel(), j0.ravel()
+    k = tiles.index(i0, j0)
+    for off, (di, dj) in ((0, (0, 0)), (1, (0, 1)), (9, (1, 0)), (10, (1, 1))):
+        np.testing.assert_array_equal(tiles.flat[k + off], table[i0 + di, j0 + dj])
+
+
+def test_lookups_at_the_chart_edges_and_beyond():
+    w = _mixed_world()
+    rp = ReferencePlanner(w)
+    H, W = w.grid.shape
+    x = np.concatenate([np.linspace(-30.0, H * 10.0 + 30.0, 97), [0.0, 5.0, H * 10.0 - 5.0]])
+    y = np.concatenate([np.linspace(-30.0, W * 10.0 + 30.0, 89), [0.0, 5.0, W * 10.0 - 5.0]])
+    xy = np.stack(np.meshgrid(x, y, indexing="ij"), axis=-1).reshape(-1, 2)
+    np.testing.assert_array_equal(rp._clearance_at(xy), w.grid.clearance_at(xy))
+    np.testing.assert_array_equal(rp._sample(xy), w.current.sample(xy))
+
+
+def test_edge_times_from_the_node_rows_are_the_tables():
+    """_current_on_move reading a node set's rows by offset (_NodeRows) gives the
+    chart-sized table's numbers, for the nodes of a corridor-like subset."""
+    w = _mixed_world()
+    rp = ReferencePlanner(w)
+    H, W = rp.H, rp.W
+    cells = np.flatnonzero(rp.mask.reshape(-1) & (np.arange(H * W) % 3 != 0))
+    I, J = cells // W, cells % W
+    near = _NodeRows(rp._current_rows(), cells, W)
+    for di, dj in [(0, 1), (1, 0), (1, -1), (2, 3), (3, -2), (1, 3)]:
+        a = np.flatnonzero((I + di < H) & (J + dj >= 0) & (J + dj < W))
+        for f in (0.125, 0.5, 5 / 6, 1.0):
+            want = rp._current_on_move(I[a], J[a], di, dj, f, columns=2)
+            got = rp._current_on_move(I[a], J[a], di, dj, f, columns=2, near=(near, a))
+            np.testing.assert_array_equal(got, want)
+
+
+def test_coarse_representatives_are_the_models():
+    """The coarse pieces' representative cells: the clearest cell (capped at a block
+    more than the safety distance), then the one nearest the block's centre."""
+    w = _mixed_world()
+    rp = ReferencePlanner(w, coarse_cell_px=5)
+    cg = rp._coarse_graph()
+    H, W, f = rp.H, rp.W, cg.f
+    cells = np.flatnonzero(rp.mask)
+    ci, cj = cells // W, cells % W
+    off = 0.5 * (f - 1)
+    score = (np.minimum(rp._clr_flat[cells], rp.d_safe + f * rp.res)
+             - 1e-3 * rp.res * ((ci % f - off) ** 2 + (cj % f - off) ** 2))
+    lab = cg.lab[cells]
+    for k in range(cg.n):
+        mine = lab == k + 1
+        best = score[mine].max()
+        assert cg.rep_cell[k] == cells[mine][np.flatnonzero(score[mine] == best)[0]]
+
+
+def test_bench_chart_routes_are_mains():
+    """portland_500 (a chart the speed-ups were not tuned on): the main reference route
+    and every alternative (the DE's seeds) array-equal to those main (63dd62d) gave,
+    recorded in tests/data/scale/portland_500_references.npz. A change of the routes on
+    purpose re-records the file (and says by how much the seeds moved)."""
+    from engine.mission import _references, _world as mission_world
+    from engine.scenario import load_scenario, scenario_grid
+
+    sc = load_scenario(SCALE / "portland_500.json")
+    resolved, world = mission_world(sc, scenario_grid(sc))
+    s = resolved.scenario
+    (ref,) = _references(world, np.asarray(s.start, float), [np.asarray(s.goals[0], float)])
+    want = np.load(SCALE / "portland_500_references.npz")
+    np.testing.assert_array_equal(ref.waypoints, want["goal1_main_waypoints"])
+    np.testing.assert_array_equal(ref.xyz, want["goal1_main_xyz"])
+    alts = ref.stats["alternatives"]
+    assert len(alts) == sum(k.startswith("goal1_alt") for k in want.files)
+    for j, xyz in enumerate(alts, start=1):
+        np.testing.assert_array_equal(xyz, want[f"goal1_alt{j}_xyz"])
+    np.testing.assert_array_equal(
+        np.array([ref.time_s] + list(ref.stats["alternative_times_s"])), want["goal1_times_s"])
