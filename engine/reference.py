@@ -258,61 +258,6 @@ def _argmax_by_label(cells, labels, values, n, missing=None) -> np.ndarray:
     return first
 
 
-class _NodeRows:
-    """The rows ``rows[cell + di W + dj]`` of every cell of a node set, gathered once per
-    offset (di, dj) and kept: the fine graph's edge times read the current at the same
-    few offsets of its nodes for every move and part; one gather from the chart-sized
-    table per offset, then gathers from these node-sized ones (the same numbers). Offsets
-    that leave the chart give clipped rows, which the edges inside the chart never read
-    (their corners of weight > 0 are inside)."""
-
-    def __init__(self, rows: np.ndarray, cells: np.ndarray, W: int):
-        self.rows, self.cells, self.W = rows, cells, W
-        self._at = {}
-
-    def at(self, di: int, dj: int) -> np.ndarray:
-        key = (int(di), int(dj))
-        got = self._at.get(key)
-        if got is None:
-            got = self._at[key] = np.take(self.rows, self.cells + (key[0] * self.W + key[1]),
-                                          axis=0, mode="clip")
-        return got
-
-
-class _Tiles:
-    """A per-cell table (H, W) or (H, W, c) stored in tiles of 8 x 8 cells, each with the
-    nodes of its 9 x 9 corners (a halo of one row and column from the next tiles), for
-    bilinear lookups: a point's four corners are then one index + (0, 1, 9, 10), and the
-    points of a segment share the few cache lines of their tiles (a row-major table of
-    4 M cells puts every lookup's corners two rows, 16-32 kB, apart). The values are the
-    table's, so a lookup gives the row-major one's numbers. Needs H, W >= 2."""
-
-    T = 8
-
-    def __init__(self, table: np.ndarray):
-        T = self.T
-        H, W = table.shape[:2]
-        self.Wt = Wt = -(-W // T)
-        Ht = -(-H // T)
-        pad = [(0, Ht * T + 1 - H), (0, Wt * T + 1 - W)] + [(0, 0)] * (table.ndim - 2)
-        table = np.pad(table, pad, mode="edge")
-        rest = table.shape[2:]
-        out = np.empty((Ht, Wt, T + 1, T + 1) + rest, dtype=table.dtype)
-        body = table[:Ht * T, :Wt * T].reshape((Ht, T, Wt, T) + rest)
-        out[:, :, :T, :T] = body.swapaxes(1, 2)
-        out[:, :, T, :T] = table[T::T, :Wt * T].reshape((Ht, Wt, T) + rest)
-        out[:, :, :T, T] = table[:Ht * T, T::T].reshape((Ht, T, Wt) + rest).swapaxes(1, 2)
-        out[:, :, T, T] = table[T::T, T::T]
-        self.flat = out.reshape((-1,) + rest)
-
-    def index(self, i0, j0) -> np.ndarray:
-        """Flat index of node (i0, j0) as the corner (0, 0) of its cell (i0 <= H - 2,
-        j0 <= W - 2); its cell's other corners are + 1 (j0 + 1), + 9 (i0 + 1), + 10."""
-        T = self.T
-        return (((i0 >> 3) * self.Wt + (j0 >> 3)) * ((T + 1) * (T + 1))
-                + (i0 & (T - 1)) * (T + 1) + (j0 & (T - 1)))
-
-
 @dataclass
 class _FineGraph:
     """The fine lattice on a set of cells: node k is flat (north-up) cell ``cells[k]``."""
@@ -420,8 +365,6 @@ class ReferencePlanner:
         self.mask = mask
         self._clr = clr
         self._clr_flat = np.ascontiguousarray(clr).reshape(-1)
-        self._clr_tiles = None  # _Tiles of the clearance (_clearance_at)
-        self._rows_tiles = None  # _Tiles of the current's (u, v) (_sample)
         if coarse_cell_px is None:
             coarse_cell_px = max(4, int(math.ceil(math.sqrt(H * W / 250_000))))
         self.coarse_cell_px = int(coarse_cell_px)
@@ -443,14 +386,12 @@ class ReferencePlanner:
         self.build_time_s = time.perf_counter() - t0
 
     # --- edge times -------------------------------------------------------------------
-    def _move_times(self, I, J, di, dj, L, n_sub, current=None, near=None):
+    def _move_times(self, I, J, di, dj, L, n_sub, current=None):
         """Times of the edges from cells (I, J) (north-up indices) by move (di, dj)
         (length L, n_sub parts) and back: (t_fwd, flyable_fwd, t_bwd, flyable_bwd).
 
         Each part is flown at ``ground_speed`` for the current at its midpoint (in
         ``current``, a steady field: one of a forecast's records; default the planner's).
-        ``near``: (:class:`_NodeRows` of a node set, the indices of I, J in it), the
-        current's rows gathered once per cell offset (the same numbers).
         """
         if current is not None:
             saved = self._current, self._current_on_cells
@@ -469,7 +410,7 @@ class ReferencePlanner:
         fly_f, fly_b = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
         part = L / n_sub
         for f in (np.arange(n_sub) + 0.5) / n_sub:
-            c = self._current_on_move(I, J, di, dj, f, columns=2, near=near)
+            c = self._current_on_move(I, J, di, dj, f, columns=2)
             s, ok, s_b, ok_b = _speeds(e0, e1, c[:, 0], c[:, 1], self.V)
             t_f += part / s
             fly_f &= ok
@@ -477,7 +418,7 @@ class ReferencePlanner:
             fly_b &= ok_b
         return t_f, fly_f, t_b, fly_b
 
-    def _current_on_move(self, I, J, di, dj, f, columns: int = 3, near=None) -> np.ndarray:
+    def _current_on_move(self, I, J, di, dj, f, columns: int = 3) -> np.ndarray:
         """Current (m, 3) (third column 0; (m, 2) with ``columns=2``) at cell centres
         (I, J) + f (di, dj) cells.
 
@@ -485,7 +426,7 @@ class ReferencePlanner:
         cell centres (the default), the bilinear weights are the same for every point and
         the sample is four gathers of (u, v) rows (the same numbers; the point never
         leaves the nodes' span, so a corner of weight 0, left out, is the only one that
-        could lie beyond the last row or column). ``near``: as :meth:`_move_times`.
+        could lie beyond the last row or column).
         """
         cf = self._current
         res = self.res
@@ -497,23 +438,16 @@ class ReferencePlanner:
             a, b = f * di, f * dj
             a0, b0 = math.floor(a), math.floor(b)
             ta, tb = a - a0, b - b0
+            k00 = (I + a0) * ny + (J + b0)
             w00, w01 = (1 - ta) * (1 - tb), (1 - ta) * tb
             w10, w11 = ta * (1 - tb), ta * tb
+            rows = self._current_rows()
             # w00 g00 + w01 g01 + w10 g10 + w11 g11, left to right; a term of weight 0
             # adds (+-)0 and is left out
-            if near is None:
-                k00 = (I + a0) * ny + (J + b0)
-                rows = self._current_rows()
-                c = w00 * np.take(rows, k00, axis=0)
-                for w, off in ((w01, 1), (w10, ny), (w11, ny + 1)):
-                    if w != 0.0:
-                        c += w * np.take(rows, k00 + off, axis=0)
-            else:  # the same rows, from the node set's gathers by offset
-                node_rows, sub = near
-                c = w00 * np.take(node_rows.at(a0, b0), sub, axis=0)
-                for w, (da, db) in ((w01, (0, 1)), (w10, (1, 0)), (w11, (1, 1))):
-                    if w != 0.0:
-                        c += w * np.take(node_rows.at(a0 + da, b0 + db), sub, axis=0)
+            c = w00 * np.take(rows, k00, axis=0)
+            for w, off in ((w01, 1), (w10, ny), (w11, ny + 1)):
+                if w != 0.0:
+                    c += w * np.take(rows, k00 + off, axis=0)
         if columns == 2:
             return c
         out = np.zeros((I.size, 3))
@@ -530,48 +464,35 @@ class ReferencePlanner:
         return self._rows
 
     def _clearance_at(self, xy) -> np.ndarray:
-        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)): ``maps.grid.
-        cell_centre_bilinear``'s operations in its order, on the tiled copy of the table
-        (the same numbers, tested)."""
-        H, W, res = self.H, self.W, self.res
-        if H < 2 or W < 2:
-            return cell_centre_bilinear(self._clr_flat.reshape(H, W), res, xy)
-        if self._clr_tiles is None:
-            self._clr_tiles = _Tiles(self._clr_flat.reshape(H, W))
-        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
-        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), H - 2)
-        j0 = np.minimum(np.floor(fj).astype(np.int64), W - 2)
-        ti, tj = fi - i0, fj - j0
-        k = self._clr_tiles.index(i0, j0)
-        flat = self._clr_tiles.flat
-        return ((1 - ti) * (1 - tj) * flat.take(k) + (1 - ti) * tj * flat.take(k + 1)
-                + ti * (1 - tj) * flat.take(k + 9) + ti * tj * flat.take(k + 10))
+        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)) on the planner's C-ordered copy
+        of the table (``maps.grid.cell_centre_bilinear`` then reads it by flat gathers)."""
+        return cell_centre_bilinear(self._clr_flat.reshape(self.H, self.W), self.res, xy)
 
     def _sample(self, xy) -> np.ndarray:
         """``self._current.sample(xy)`` ((m, 2) -> (m, 2)); for a steady field on the
         chart's cells without drifting vortices, ``CurrentField._bilinear``'s operations
-        in its order on the tiled (u, v) rows (the same numbers, tested)."""
+        in its order on gathers of (u, v) rows (the same numbers, tested)."""
         cf = self._current
         if not (self._current_on_cells and getattr(cf, "drifting", None) is None
-                and not getattr(cf, "table_varying", True)) or min(cf.shape) < 2:
+                and not getattr(cf, "table_varying", True)):
             return cf.sample(xy)
         nx, ny = cf.shape
         fi = np.clip((xy[..., 0] - cf.x0) / cf.dx, 0.0, nx - 1.0)
         fj = np.clip((xy[..., 1] - cf.y0) / cf.dy, 0.0, ny - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), nx - 2)
-        j0 = np.minimum(np.floor(fj).astype(np.int64), ny - 2)
+        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
+        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
+        i1 = np.minimum(i0 + 1, nx - 1)
+        j1 = np.minimum(j0 + 1, ny - 1)
         ti, tj = fi - i0, fj - j0
         w00 = ((1 - ti) * (1 - tj))[:, None]
         w01 = ((1 - ti) * tj)[:, None]
         w10 = (ti * (1 - tj))[:, None]
         w11 = (ti * tj)[:, None]
-        if self._rows_tiles is None:
-            self._rows_tiles = _Tiles(self._current_rows().reshape(nx, ny, 2))
-        k = self._rows_tiles.index(i0, j0)
-        rows = self._rows_tiles.flat
-        return (w00 * np.take(rows, k, axis=0) + w01 * np.take(rows, k + 1, axis=0)
-                + w10 * np.take(rows, k + 9, axis=0) + w11 * np.take(rows, k + 10, axis=0))
+        rows = self._current_rows()
+        i0 *= ny
+        i1 *= ny
+        return (w00 * np.take(rows, i0 + j0, axis=0) + w01 * np.take(rows, i0 + j1, axis=0)
+                + w10 * np.take(rows, i1 + j0, axis=0) + w11 * np.take(rows, i1 + j1, axis=0))
 
     def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
         """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
@@ -585,7 +506,6 @@ class ReferencePlanner:
         I, J = cells // W, cells % W
         clr = self._clr_flat
         rows, cols, wts, offs = [], [], [], []
-        near_rows = None  # the current's rows around the nodes, by offset
         for di, dj in moves:
             L = res * math.hypot(di, dj)
             n_sub = max(1, int(math.ceil(L / self.step - 1e-12)))
@@ -627,11 +547,7 @@ class ReferencePlanner:
                 t_f = np.stack([q[0] for q in per], axis=1)
                 t_b = np.stack([q[2] for q in per], axis=1)
             else:
-                if near_rows is None and self._current_on_cells and not self._still:
-                    near_rows = _NodeRows(self._current_rows(), cells, W)
-                t_f, fly_f, t_b, fly_b = self._move_times(
-                    I[a], J[a], di, dj, L, n_time,
-                    near=None if near_rows is None else (near_rows, a))
+                t_f, fly_f, t_b, fly_b = self._move_times(I[a], J[a], di, dj, L, n_time)
             rows += [a[fly_f], b[fly_b]]
             cols += [b[fly_f], a[fly_b]]
             wts += [t_f[fly_f], t_b[fly_b]]
@@ -689,8 +605,9 @@ class ReferencePlanner:
                 fly = np.ones(seg.size, dtype=bool)
             else:
                 # the direction per segment, then per part (the same quotients)
-                e = np.take(np.divide(d[idx], L[idx, None], out=np.zeros((idx.size, 2)),
-                                      where=L[idx, None] > 0), np.repeat(np.arange(idx.size), ns), axis=0)
+                e_seg = np.divide(d[idx], L[idx, None], out=np.zeros((idx.size, 2)),
+                                  where=L[idx, None] > 0)
+                e = np.take(e_seg, np.repeat(np.arange(idx.size), ns), axis=0)
                 c = self._sample(mid)
                 s, fly = _speeds_forward(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
             t[idx] = np.bincount(seg, weights=part_L / s, minlength=m)[idx]

@@ -14,7 +14,7 @@ import pytest
 from engine.current import CurrentField, LambVortex
 from engine.kinematics import UNFLYABLE_SPEED_FRACTION, ground_speed
 from engine.obstacles import ObstacleTracks, StaticObstacle, build_tracks
-from engine.reference import ReferencePlanner, _NodeRows, _segment_circle_clear, _Tiles
+from engine.reference import ReferencePlanner, _segment_circle_clear
 from engine.world import Vehicle, World
 from maps.grid import OccupancyGrid
 
@@ -70,7 +70,7 @@ def _mixed_world():
 
 
 def test_segments_are_the_models_numbers():
-    """_segments (coarse-to-fine cut points, tiled lookups, per-segment directions, the
+    """_segments (coarse-to-fine cut points, flat-gather lookups, per-segment directions, the
     forward speed alone) gives every segment's clearness and time exactly as the model."""
     w = _mixed_world()
     rp = ReferencePlanner(w)
@@ -104,19 +104,6 @@ def test_forward_speed_is_ground_speed():
     np.testing.assert_array_equal(s[~ok], UNFLYABLE_SPEED_FRACTION * 3.0)
 
 
-@pytest.mark.parametrize("shape", [(2, 2), (9, 17), (60, 70), (64, 64), (33, 8, 2)])
-def test_tiles_hold_every_cell_and_its_corners(shape):
-    rng = np.random.default_rng(2)
-    table = rng.random(shape)
-    tiles = _Tiles(table)
-    H, W = shape[:2]
-    i0, j0 = np.meshgrid(np.arange(H - 1), np.arange(W - 1), indexing="ij")
-    i0, j0 = i0.ravel(), j0.ravel()
-    k = tiles.index(i0, j0)
-    for off, (di, dj) in ((0, (0, 0)), (1, (0, 1)), (9, (1, 0)), (10, (1, 1))):
-        np.testing.assert_array_equal(tiles.flat[k + off], table[i0 + di, j0 + dj])
-
-
 def test_lookups_at_the_chart_edges_and_beyond():
     w = _mixed_world()
     rp = ReferencePlanner(w)
@@ -126,23 +113,6 @@ def test_lookups_at_the_chart_edges_and_beyond():
     xy = np.stack(np.meshgrid(x, y, indexing="ij"), axis=-1).reshape(-1, 2)
     np.testing.assert_array_equal(rp._clearance_at(xy), w.grid.clearance_at(xy))
     np.testing.assert_array_equal(rp._sample(xy), w.current.sample(xy))
-
-
-def test_edge_times_from_the_node_rows_are_the_tables():
-    """_current_on_move reading a node set's rows by offset (_NodeRows) gives the
-    chart-sized table's numbers, for the nodes of a corridor-like subset."""
-    w = _mixed_world()
-    rp = ReferencePlanner(w)
-    H, W = rp.H, rp.W
-    cells = np.flatnonzero(rp.mask.reshape(-1) & (np.arange(H * W) % 3 != 0))
-    I, J = cells // W, cells % W
-    near = _NodeRows(rp._current_rows(), cells, W)
-    for di, dj in [(0, 1), (1, 0), (1, -1), (2, 3), (3, -2), (1, 3)]:
-        a = np.flatnonzero((I + di < H) & (J + dj >= 0) & (J + dj < W))
-        for f in (0.125, 0.5, 5 / 6, 1.0):
-            want = rp._current_on_move(I[a], J[a], di, dj, f, columns=2)
-            got = rp._current_on_move(I[a], J[a], di, dj, f, columns=2, near=(near, a))
-            np.testing.assert_array_equal(got, want)
 
 
 def test_coarse_representatives_are_the_models():
