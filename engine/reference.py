@@ -1046,7 +1046,14 @@ class ReferencePlanner:
             return P
         ang = np.arange(8) * (np.pi / 4)
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-        for h in self.res * np.array([1.0, 0.5, 0.25, 0.125]):
+        # each corner's 8 candidates' first segments (from the corner before) and second
+        # ones (to the corner after), kept with the step and the versions of the two
+        # corners they join: a corner tried again because one neighbour moved reuses the
+        # segments to the other (the same inputs, so the same numbers)
+        ver = np.zeros(K, dtype=np.int64)  # how often each corner has moved
+        halves = [(np.full((K, 8), np.inf), np.zeros((K, 8), dtype=bool),
+                   np.full((K, 3), -1, dtype=np.int64)) for _ in range(2)]
+        for hi, h in enumerate(self.res * np.array([1.0, 0.5, 0.25, 0.125])):
             active = np.ones(K, dtype=bool)
             active[[0, K - 1]] = False
             for _ in range(max_sweeps):
@@ -1058,26 +1065,41 @@ class ReferencePlanner:
                         continue
                     base = t_seg[ks - 1] + t_seg[ks]
                     m = ks.size
-                    # every candidate of every corner in one call: (8 m) first segments,
-                    # then (8 m) second segments
-                    Q = (P[ks][None, :, :] + h * dirs[:, None, :]).reshape(-1, 2)
-                    prev = np.tile(P[ks - 1], (8, 1))
-                    nxt = np.tile(P[ks + 1], (8, 1))
-                    t, c = self._segments(np.vstack([prev, Q]), np.vstack([Q, nxt]),
-                                          np.concatenate([np.tile(thr[ks - 1], 8),
-                                                          np.tile(thr[ks], 8)]))
-                    t1, t2 = t[:8 * m].reshape(8, m), t[8 * m:].reshape(8, m)
-                    ok = (c[:8 * m] & c[8 * m:]).reshape(8, m)
+                    Q = P[ks][None, :, :] + h * dirs[:, None, :]  # (8, m, 2)
+                    # the segments not kept, in one call: first ones, then second ones
+                    ends, need = [], []
+                    for side, (_, _, key) in enumerate(halves):
+                        want = np.stack([np.full(m, hi), ver[ks - 1 + side], ver[ks + side]],
+                                        axis=-1)
+                        todo = np.flatnonzero((key[ks] != want).any(axis=1))
+                        need.append((todo, want[todo]))
+                        q = Q[:, todo].reshape(-1, 2)
+                        other = np.tile(P[ks[todo] + (2 * side - 1)], (8, 1))
+                        ends.append((other, q) if side == 0 else (q, other))
+                        ends[-1] += (np.tile(thr[ks[todo] - 1 + side], 8),)
+                    if need[0][0].size or need[1][0].size:
+                        t, c = self._segments(np.vstack([e[0] for e in ends]),
+                                              np.vstack([e[1] for e in ends]),
+                                              np.concatenate([e[2] for e in ends]))
+                        n0 = 8 * need[0][0].size
+                        for (tt, cc, key), (todo, want), sl in zip(
+                                halves, need, (slice(0, n0), slice(n0, None))):
+                            tt[ks[todo]] = t[sl].reshape(8, -1).T
+                            cc[ks[todo]] = c[sl].reshape(8, -1).T
+                            key[ks[todo]] = want
+                    t1, t2 = halves[0][0][ks].T, halves[1][0][ks].T
+                    ok = halves[0][1][ks].T & halves[1][1][ks].T
                     gain = np.where(ok, base[None, :] - (t1 + t2), -np.inf)
                     kbest = np.argmax(gain, axis=0)
                     cols = np.arange(m)
                     sel = gain[kbest, cols] > 1e-9
                     upd = ks[sel]
                     if upd.size:
-                        P[upd] = Q.reshape(8, m, 2)[kbest[sel], cols[sel]]
+                        P[upd] = Q[kbest[sel], cols[sel]]
                         t_seg[upd - 1] = t1[kbest[sel], cols[sel]]
                         t_seg[upd] = t2[kbest[sel], cols[sel]]
                         moved[upd] = True
+                        ver[upd] += 1
                 if not moved.any():
                     break
                 # a corner is worth trying again when it or a neighbour moved
