@@ -182,6 +182,38 @@ def _speeds_forward(e0, e1, cu, cv, V):
     return np.where(fly_f, s_f, slow), fly_f
 
 
+def _bilinear_rows(table, ny, fi, fj) -> np.ndarray:
+    """Bilinear interpolation of ``table`` (nodes in rows of ``ny``, flat: (N,) or (N, c))
+    at continuous node indices (fi, fj) (already clipped to the nodes' span, at least two
+    rows and columns): w00 g00 + w01 g01 + w10 g10 + w11 g11, left to right, with
+    w00 = (1 - ti)(1 - tj), w01 = (1 - ti) tj, w10 = ti (1 - tj), w11 = ti tj, as
+    ``maps.grid.cell_centre_bilinear`` and ``CurrentField._bilinear`` compute it (the same
+    numbers), on one flat index: i0 <= nx - 2 and j0 <= ny - 2, so the far corners are
+    always + 1 and + ny."""
+    nx = table.shape[0] // ny
+    i0 = np.floor(fi).astype(np.int64)
+    np.minimum(i0, nx - 2, out=i0)
+    j0 = np.floor(fj).astype(np.int64)
+    np.minimum(j0, ny - 2, out=j0)
+    ti, tj = fi - i0, fj - j0
+    ui, uj = 1 - ti, 1 - tj
+    k = i0 * ny
+    k += j0
+    if table.ndim == 1:
+        out = ui * uj * table.take(k)
+        out += ui * tj * table.take(k + 1)
+        k += ny
+        out += ti * uj * table.take(k)
+        out += ti * tj * table.take(k + 1)
+        return out
+    out = (ui * uj)[..., None] * np.take(table, k, axis=0)
+    out += (ui * tj)[..., None] * np.take(table, k + 1, axis=0)
+    k += ny
+    out += (ti * uj)[..., None] * np.take(table, k, axis=0)
+    out += (ti * tj)[..., None] * np.take(table, k + 1, axis=0)
+    return out
+
+
 def _csr_by_rows(n, offsets, rows, cols, wts) -> sparse.csr_matrix:
     """The (n, n) CSR matrix of the edge lists ``rows[k] -> cols[k]`` (times ``wts[k]``),
     each list one lattice move of cell offset ``offsets[k]`` (a row at most once in a
@@ -464,9 +496,17 @@ class ReferencePlanner:
         return self._rows
 
     def _clearance_at(self, xy) -> np.ndarray:
-        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)) on the planner's C-ordered copy
-        of the table (``maps.grid.cell_centre_bilinear`` then reads it by flat gathers)."""
-        return cell_centre_bilinear(self._clr_flat.reshape(self.H, self.W), self.res, xy)
+        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)): ``maps.grid.
+        cell_centre_bilinear``'s operations in its order on the planner's C-ordered copy
+        of the table, by flat gathers (the same numbers, tested). With at least two rows
+        and columns a cell's far corners are always the next row and column (i0 <= H - 2),
+        so one flat index serves all four."""
+        H, W, res = self.H, self.W, self.res
+        if H < 2 or W < 2:
+            return cell_centre_bilinear(self._clr_flat.reshape(H, W), res, xy)
+        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
+        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
+        return _bilinear_rows(self._clr_flat, W, fi, fj)
 
     def _sample(self, xy) -> np.ndarray:
         """``self._current.sample(xy)`` ((m, 2) -> (m, 2)); for a steady field on the
@@ -474,25 +514,12 @@ class ReferencePlanner:
         in its order on gathers of (u, v) rows (the same numbers, tested)."""
         cf = self._current
         if not (self._current_on_cells and getattr(cf, "drifting", None) is None
-                and not getattr(cf, "table_varying", True)):
+                and not getattr(cf, "table_varying", True)) or min(cf.shape) < 2:
             return cf.sample(xy)
         nx, ny = cf.shape
         fi = np.clip((xy[..., 0] - cf.x0) / cf.dx, 0.0, nx - 1.0)
         fj = np.clip((xy[..., 1] - cf.y0) / cf.dy, 0.0, ny - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
-        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
-        i1 = np.minimum(i0 + 1, nx - 1)
-        j1 = np.minimum(j0 + 1, ny - 1)
-        ti, tj = fi - i0, fj - j0
-        w00 = ((1 - ti) * (1 - tj))[:, None]
-        w01 = ((1 - ti) * tj)[:, None]
-        w10 = (ti * (1 - tj))[:, None]
-        w11 = (ti * tj)[:, None]
-        rows = self._current_rows()
-        i0 *= ny
-        i1 *= ny
-        return (w00 * np.take(rows, i0 + j0, axis=0) + w01 * np.take(rows, i0 + j1, axis=0)
-                + w10 * np.take(rows, i1 + j0, axis=0) + w11 * np.take(rows, i1 + j1, axis=0))
+        return _bilinear_rows(self._current_rows(), ny, fi, fj)
 
     def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
         """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
