@@ -533,6 +533,10 @@ class ReferencePlanner:
         I, J = cells // W, cells % W
         clr = self._clr_flat
         rows, cols, wts, offs = [], [], [], []
+        # nodes within reach of each static obstacle (the longest move), found once
+        reach = res * max(math.hypot(di, dj) for di, dj in moves) if moves else 0.0
+        obs_near = [np.flatnonzero(np.hypot((I + 0.5) * res - cxy[0], (J + 0.5) * res - cxy[1])
+                                   < r + reach) for cxy, r in zip(self._obs_c, self._obs_r)]
         for di, dj in moves:
             L = res * math.hypot(di, dj)
             n_sub = max(1, int(math.ceil(L / self.step - 1e-12)))
@@ -558,8 +562,13 @@ class ReferencePlanner:
                     pts[:, 1] = ya[near] + f * dj * res
                     ok &= self._clearance_at(pts) >= d
                 keep[near] = ok
-            for cxy, r in zip(self._obs_c, self._obs_r):
-                cand = np.flatnonzero(np.hypot(xa - cxy[0], ya - cxy[1]) < r + L)
+            for cxy, r, close in zip(self._obs_c, self._obs_r, obs_near):
+                # the edges from nodes within r + L of the obstacle: among its close nodes
+                pos = np.searchsorted(a, close)
+                hit = pos < a.size
+                hit[hit] = a[pos[hit]] == close[hit]
+                pos = pos[hit]
+                cand = pos[np.hypot(xa[pos] - cxy[0], ya[pos] - cxy[1]) < r + L]
                 if cand.size:
                     pa = np.stack([xa[cand], ya[cand]], axis=-1)
                     pb = pa + np.array([di * res, dj * res])

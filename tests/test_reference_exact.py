@@ -155,3 +155,33 @@ def test_bench_chart_routes_are_mains():
         np.testing.assert_array_equal(xyz, want[f"goal1_alt{j}_xyz"])
     np.testing.assert_array_equal(
         np.array([ref.time_s] + list(ref.stats["alternative_times_s"])), want["goal1_times_s"])
+
+
+def test_fine_graph_edges_near_obstacles_are_the_segment_tests():
+    """Every lattice edge between two nodes is in the fine graph exactly when its segment
+    keeps off every static obstacle (open water, no current: nothing else removes it);
+    the obstacles' close nodes are found once per graph, not per move."""
+    obs = build_tracks([StaticObstacle(200.0, 230.0, 45.0, 10.0),
+                        StaticObstacle(420.0, 180.0, 25.0, 10.0),
+                        StaticObstacle(300.0, 460.0, 60.0, 10.0)], [], None, 10.0)
+    w = _world(np.ones((55, 60), bool), obstacles=obs)
+    rp = ReferencePlanner(w)
+    H, W = rp.H, rp.W
+    for moves in (None, [(1, 0), (0, 1), (2, 1), (1, -3)]):
+        g = rp._fine_graph(rp.mask, moves)
+        got = set(zip(*(g.cells[x] for x in g.csr.nonzero())))
+        want, blocked = set(), 0
+        cells = np.flatnonzero(rp.mask)
+        I, J = cells // W, cells % W
+        for di, dj in (rp.moves if moves is None else moves):
+            ok = (I + di < H) & (J + dj >= 0) & (J + dj < W)
+            a, b = cells[ok], cells[ok] + di * W + dj
+            ok = rp.mask.reshape(-1)[b]
+            a, b = a[ok], b[ok]
+            pa, pb = rp._cell_xy(a), rp._cell_xy(b)
+            clear = _segment_circle_clear(pa, pb, rp._obs_c, rp._obs_r)
+            blocked += int((~clear).sum())
+            want |= set(zip(a[clear].tolist(), b[clear].tolist()))
+            want |= set(zip(b[clear].tolist(), a[clear].tolist()))
+        assert blocked > 0
+        assert got == want
