@@ -151,22 +151,67 @@ class ReferenceResult:
     stats: dict = field(default_factory=dict)
 
 
+def _speed_terms(e0, e1, cu, cv, V):
+    """``ground_speed``'s terms along (e0, e1, 0) in the current (cu, cv): the current's
+    component along the way ce, the root, its flyability and the unflyable speed."""
+    V = float(V)
+    ce = cu * e0 + cv * e1
+    disc = V * V - ((cu * cu + cv * cv) - ce * ce)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    return ce, root, disc >= 0.0, UNFLYABLE_SPEED_FRACTION * V
+
+
 def _speeds(e0, e1, cu, cv, V):
     """``engine.kinematics.ground_speed`` along (e0, e1, 0) and back along -(e0, e1, 0)
     in the current (cu, cv): (s_fwd, flyable_fwd, s_bwd, flyable_bwd), the same numbers
     (the same operations in the same order, tested), with the root shared by both ways
     and no (m, 3) arrays."""
-    V = float(V)
-    ce = cu * e0 + cv * e1
-    disc = V * V - ((cu * cu + cv * cv) - ce * ce)
-    root = np.sqrt(np.maximum(disc, 0.0))
-    ok = disc >= 0.0
-    slow = UNFLYABLE_SPEED_FRACTION * V
+    ce, root, ok, slow = _speed_terms(e0, e1, cu, cv, V)
     s_f = ce + root
     fly_f = ok & (s_f > 0.0)
     s_b = root - ce
     fly_b = ok & (s_b > 0.0)
     return np.where(fly_f, s_f, slow), fly_f, np.where(fly_b, s_b, slow), fly_b
+
+
+def _speeds_forward(e0, e1, cu, cv, V):
+    """:func:`_speeds`' forward half: (s_fwd, flyable_fwd), the same numbers."""
+    ce, root, ok, slow = _speed_terms(e0, e1, cu, cv, V)
+    s_f = ce + root
+    fly_f = ok & (s_f > 0.0)
+    return np.where(fly_f, s_f, slow), fly_f
+
+
+def _bilinear_rows(table, ny, fi, fj) -> np.ndarray:
+    """Bilinear interpolation of ``table`` (nodes in rows of ``ny``, flat: (N,) or (N, c))
+    at continuous node indices (fi, fj) (already clipped to the nodes' span, at least two
+    rows and columns): w00 g00 + w01 g01 + w10 g10 + w11 g11, left to right, with
+    w00 = (1 - ti)(1 - tj), w01 = (1 - ti) tj, w10 = ti (1 - tj), w11 = ti tj, as
+    ``maps.grid.cell_centre_bilinear`` and ``CurrentField._bilinear`` compute it (the same
+    numbers), on one flat index: i0 <= nx - 2 and j0 <= ny - 2, so the far corners are
+    always + 1 and + ny."""
+    nx = table.shape[0] // ny
+    i0 = np.floor(fi).astype(np.int64)
+    np.minimum(i0, nx - 2, out=i0)
+    j0 = np.floor(fj).astype(np.int64)
+    np.minimum(j0, ny - 2, out=j0)
+    ti, tj = fi - i0, fj - j0
+    ui, uj = 1 - ti, 1 - tj
+    k = i0 * ny
+    k += j0
+    if table.ndim == 1:
+        out = ui * uj * table.take(k)
+        out += ui * tj * table.take(k + 1)
+        k += ny
+        out += ti * uj * table.take(k)
+        out += ti * tj * table.take(k + 1)
+        return out
+    out = (ui * uj)[..., None] * np.take(table, k, axis=0)
+    out += (ui * tj)[..., None] * np.take(table, k + 1, axis=0)
+    k += ny
+    out += (ti * uj)[..., None] * np.take(table, k, axis=0)
+    out += (ti * tj)[..., None] * np.take(table, k + 1, axis=0)
+    return out
 
 
 def _csr_by_rows(n, offsets, rows, cols, wts) -> sparse.csr_matrix:
@@ -451,9 +496,17 @@ class ReferencePlanner:
         return self._rows
 
     def _clearance_at(self, xy) -> np.ndarray:
-        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)) on the planner's C-ordered copy
-        of the table (``maps.grid.cell_centre_bilinear`` then reads it by flat gathers)."""
-        return cell_centre_bilinear(self._clr_flat.reshape(self.H, self.W), self.res, xy)
+        """``world.grid.clearance_at(xy)`` ((m, 2) -> (m,)): ``maps.grid.
+        cell_centre_bilinear``'s operations in its order on the planner's C-ordered copy
+        of the table, by flat gathers (the same numbers, tested). With at least two rows
+        and columns a cell's far corners are always the next row and column (i0 <= H - 2),
+        so one flat index serves all four."""
+        H, W, res = self.H, self.W, self.res
+        if H < 2 or W < 2:
+            return cell_centre_bilinear(self._clr_flat.reshape(H, W), res, xy)
+        fi = np.clip(xy[..., 0] / res - 0.5, 0.0, H - 1.0)
+        fj = np.clip(xy[..., 1] / res - 0.5, 0.0, W - 1.0)
+        return _bilinear_rows(self._clr_flat, W, fi, fj)
 
     def _sample(self, xy) -> np.ndarray:
         """``self._current.sample(xy)`` ((m, 2) -> (m, 2)); for a steady field on the
@@ -461,25 +514,12 @@ class ReferencePlanner:
         in its order on gathers of (u, v) rows (the same numbers, tested)."""
         cf = self._current
         if not (self._current_on_cells and getattr(cf, "drifting", None) is None
-                and not getattr(cf, "table_varying", True)):
+                and not getattr(cf, "table_varying", True)) or min(cf.shape) < 2:
             return cf.sample(xy)
         nx, ny = cf.shape
         fi = np.clip((xy[..., 0] - cf.x0) / cf.dx, 0.0, nx - 1.0)
         fj = np.clip((xy[..., 1] - cf.y0) / cf.dy, 0.0, ny - 1.0)
-        i0 = np.minimum(np.floor(fi).astype(np.int64), max(nx - 2, 0))
-        j0 = np.minimum(np.floor(fj).astype(np.int64), max(ny - 2, 0))
-        i1 = np.minimum(i0 + 1, nx - 1)
-        j1 = np.minimum(j0 + 1, ny - 1)
-        ti, tj = fi - i0, fj - j0
-        w00 = ((1 - ti) * (1 - tj))[:, None]
-        w01 = ((1 - ti) * tj)[:, None]
-        w10 = (ti * (1 - tj))[:, None]
-        w11 = (ti * tj)[:, None]
-        rows = self._current_rows()
-        i0 *= ny
-        i1 *= ny
-        return (w00 * np.take(rows, i0 + j0, axis=0) + w01 * np.take(rows, i0 + j1, axis=0)
-                + w10 * np.take(rows, i1 + j0, axis=0) + w11 * np.take(rows, i1 + j1, axis=0))
+        return _bilinear_rows(self._current_rows(), ny, fi, fj)
 
     def _fine_graph(self, node_mask: np.ndarray, moves=None) -> _FineGraph:
         """The fine lattice on the cells of ``node_mask`` (north-up, within self.mask)."""
@@ -493,6 +533,10 @@ class ReferencePlanner:
         I, J = cells // W, cells % W
         clr = self._clr_flat
         rows, cols, wts, offs = [], [], [], []
+        # nodes within reach of each static obstacle (the longest move), found once
+        reach = res * max(math.hypot(di, dj) for di, dj in moves) if moves else 0.0
+        obs_near = [np.flatnonzero(np.hypot((I + 0.5) * res - cxy[0], (J + 0.5) * res - cxy[1])
+                                   < r + reach) for cxy, r in zip(self._obs_c, self._obs_r)]
         for di, dj in moves:
             L = res * math.hypot(di, dj)
             n_sub = max(1, int(math.ceil(L / self.step - 1e-12)))
@@ -518,8 +562,13 @@ class ReferencePlanner:
                     pts[:, 1] = ya[near] + f * dj * res
                     ok &= self._clearance_at(pts) >= d
                 keep[near] = ok
-            for cxy, r in zip(self._obs_c, self._obs_r):
-                cand = np.flatnonzero(np.hypot(xa - cxy[0], ya - cxy[1]) < r + L)
+            for cxy, r, close in zip(self._obs_c, self._obs_r, obs_near):
+                # the edges from nodes within r + L of the obstacle: among its close nodes
+                pos = np.searchsorted(a, close)
+                hit = pos < a.size
+                hit[hit] = a[pos[hit]] == close[hit]
+                pos = pos[hit]
+                cand = pos[np.hypot(xa[pos] - cxy[0], ya[pos] - cxy[1]) < r + L]
                 if cand.size:
                     pa = np.stack([xa[cand], ya[cand]], axis=-1)
                     pb = pa + np.array([di * res, dj * res])
@@ -578,30 +627,34 @@ class ReferencePlanner:
         d = b - a
         L = np.hypot(d[:, 0], d[:, 1])
         n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
-        clear = self._clear(a, b, min_clearance)
+        clear = self._clear(a, b, min_clearance, d, L, n_sub)
         idx = np.flatnonzero(clear)
         if idx.size:
             ns = n_sub[idx]
             seg = np.repeat(idx, ns)
             k = np.arange(ns.sum()) - np.repeat(np.cumsum(ns) - ns, ns)
             a_s, d_s = np.take(a, seg, axis=0), np.take(d, seg, axis=0)  # fast row gathers
-            mid = a_s + ((k + 0.5) / n_sub[seg])[:, None] * d_s
-            part_L = (L / n_sub)[seg]
+            mid = a_s + ((k + 0.5) / np.repeat(ns, ns))[:, None] * d_s
+            part_L = np.repeat((L / n_sub)[idx], ns)
             if self._still:
                 s = np.full(seg.size, self.V)
                 fly = np.ones(seg.size, dtype=bool)
             else:
-                e = np.divide(d_s, L[seg, None], out=np.zeros((seg.size, 2)),
-                              where=L[seg, None] > 0)
+                # the direction per segment, then per part (the same quotients)
+                e_seg = np.divide(d[idx], L[idx, None], out=np.zeros((idx.size, 2)),
+                                  where=L[idx, None] > 0)
+                e = np.take(e_seg, np.repeat(np.arange(idx.size), ns), axis=0)
                 c = self._sample(mid)
-                s, fly, _, _ = _speeds(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
+                s, fly = _speeds_forward(e[:, 0], e[:, 1], c[:, 0], c[:, 1], self.V)
             t[idx] = np.bincount(seg, weights=part_L / s, minlength=m)[idx]
-            unfly = np.bincount(seg, weights=~fly, minlength=m) > 0
-            clear &= ~unfly
-            t[unfly] = np.inf
+            if not fly.all():
+                unfly = np.zeros(m, dtype=bool)
+                unfly[seg[~fly]] = True
+                clear &= ~unfly
+                t[unfly] = np.inf
         return t, clear
 
-    def _clear(self, a, b, min_clearance) -> np.ndarray:
+    def _clear(self, a, b, min_clearance, d=None, L=None, n_sub=None) -> np.ndarray:
         """True where segment a -> b (m, 2) keeps min_clearance (scalar or (m,)) at every
         cut point of its ceil(L / step) equal parts (a included) and keeps off every
         static obstacle.
@@ -610,14 +663,17 @@ class ReferencePlanner:
         parts between two samples both at least min_clearance + run / sqrt(2) clear is
         clear at every point by the Lipschitz bound of docs/model.md, the other runs have
         each of their cut points checked. The answer is that of checking them all.
+        ``d``, ``L``, ``n_sub``: b - a, its length and parts, where the caller has them.
         """
         m = a.shape[0]
         clr_at = self._clearance_at
-        d = b - a
-        L = np.hypot(d[:, 0], d[:, 1])
-        n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
+        if d is None:
+            d = b - a
+            L = np.hypot(d[:, 0], d[:, 1])
+            n_sub = np.maximum(1, np.ceil(L / self.step - 1e-12).astype(np.int64))
         mc = np.broadcast_to(np.asarray(min_clearance, float), (m,)).copy()
-        clear = clr_at(a) >= mc
+        c_a = clr_at(a)
+        clear = c_a >= mc
         clear &= _segment_circle_clear(a, b, self._obs_c, self._obs_r)
         G = 8
         idx = np.flatnonzero(clear)
@@ -634,7 +690,8 @@ class ReferencePlanner:
         # the run's start: a for the first run, else the previous run's end
         c0 = np.empty_like(c1)
         c0[1:] = c1[:-1]
-        c0[j == 0] = clr_at(a[seg[j == 0]])
+        first = j == 0
+        c0[first] = c_a[seg[first]]
         bad = np.bincount(seg, weights=c1 < mc[seg], minlength=m) > 0
         run_len = (k1 - k0) * (L / n_sub)[seg]
         proven = np.minimum(c0, c1) >= mc[seg] + run_len / math.sqrt(2.0)
@@ -1025,7 +1082,14 @@ class ReferencePlanner:
             return P
         ang = np.arange(8) * (np.pi / 4)
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-        for h in self.res * np.array([1.0, 0.5, 0.25, 0.125]):
+        # each corner's 8 candidates' first segments (from the corner before) and second
+        # ones (to the corner after), kept with the step and the versions of the two
+        # corners they join: a corner tried again because one neighbour moved reuses the
+        # segments to the other (the same inputs, so the same numbers)
+        ver = np.zeros(K, dtype=np.int64)  # how often each corner has moved
+        halves = [(np.full((K, 8), np.inf), np.zeros((K, 8), dtype=bool),
+                   np.full((K, 3), -1, dtype=np.int64)) for _ in range(2)]
+        for hi, h in enumerate(self.res * np.array([1.0, 0.5, 0.25, 0.125])):
             active = np.ones(K, dtype=bool)
             active[[0, K - 1]] = False
             for _ in range(max_sweeps):
@@ -1037,26 +1101,41 @@ class ReferencePlanner:
                         continue
                     base = t_seg[ks - 1] + t_seg[ks]
                     m = ks.size
-                    # every candidate of every corner in one call: (8 m) first segments,
-                    # then (8 m) second segments
-                    Q = (P[ks][None, :, :] + h * dirs[:, None, :]).reshape(-1, 2)
-                    prev = np.tile(P[ks - 1], (8, 1))
-                    nxt = np.tile(P[ks + 1], (8, 1))
-                    t, c = self._segments(np.vstack([prev, Q]), np.vstack([Q, nxt]),
-                                          np.concatenate([np.tile(thr[ks - 1], 8),
-                                                          np.tile(thr[ks], 8)]))
-                    t1, t2 = t[:8 * m].reshape(8, m), t[8 * m:].reshape(8, m)
-                    ok = (c[:8 * m] & c[8 * m:]).reshape(8, m)
+                    Q = P[ks][None, :, :] + h * dirs[:, None, :]  # (8, m, 2)
+                    # the segments not kept, in one call: first ones, then second ones
+                    ends, need = [], []
+                    for side, (_, _, key) in enumerate(halves):
+                        want = np.stack([np.full(m, hi), ver[ks - 1 + side], ver[ks + side]],
+                                        axis=-1)
+                        todo = np.flatnonzero((key[ks] != want).any(axis=1))
+                        need.append((todo, want[todo]))
+                        q = Q[:, todo].reshape(-1, 2)
+                        other = np.tile(P[ks[todo] + (2 * side - 1)], (8, 1))
+                        ends.append((other, q) if side == 0 else (q, other))
+                        ends[-1] += (np.tile(thr[ks[todo] - 1 + side], 8),)
+                    if need[0][0].size or need[1][0].size:
+                        t, c = self._segments(np.vstack([e[0] for e in ends]),
+                                              np.vstack([e[1] for e in ends]),
+                                              np.concatenate([e[2] for e in ends]))
+                        n0 = 8 * need[0][0].size
+                        for (tt, cc, key), (todo, want), sl in zip(
+                                halves, need, (slice(0, n0), slice(n0, None))):
+                            tt[ks[todo]] = t[sl].reshape(8, -1).T
+                            cc[ks[todo]] = c[sl].reshape(8, -1).T
+                            key[ks[todo]] = want
+                    t1, t2 = halves[0][0][ks].T, halves[1][0][ks].T
+                    ok = halves[0][1][ks].T & halves[1][1][ks].T
                     gain = np.where(ok, base[None, :] - (t1 + t2), -np.inf)
                     kbest = np.argmax(gain, axis=0)
                     cols = np.arange(m)
                     sel = gain[kbest, cols] > 1e-9
                     upd = ks[sel]
                     if upd.size:
-                        P[upd] = Q.reshape(8, m, 2)[kbest[sel], cols[sel]]
+                        P[upd] = Q[kbest[sel], cols[sel]]
                         t_seg[upd - 1] = t1[kbest[sel], cols[sel]]
                         t_seg[upd] = t2[kbest[sel], cols[sel]]
                         moved[upd] = True
+                        ver[upd] += 1
                 if not moved.any():
                     break
                 # a corner is worth trying again when it or a neighbour moved
@@ -1337,14 +1416,13 @@ class _CoarseGraph:
         # representative: the piece's clearest cell, the one nearest the block's centre
         # among those more than a block clear (a regular lattice in open water)
         cells = np.flatnonzero(mask)
-        ci, cj = cells // W, cells % W
         off = 0.5 * (f - 1)
-        dist2 = (ci % f - off) ** 2 + (cj % f - off) ** 2
-        score = np.full(H * W, -np.inf)
-        score[cells] = (np.minimum(rp._clr_flat[cells], rp.d_safe + f * rp.res)
-                        - 1e-3 * rp.res * dist2)
+        # (i % f - off)^2 + (j % f - off)^2 from one row and one column (the same values)
+        dist2 = ((np.arange(H) % f - off) ** 2)[:, None] + ((np.arange(W) % f - off) ** 2)
+        score = np.where(mask, np.minimum(rp._clr_flat.reshape(H, W), rp.d_safe + f * rp.res)
+                         - 1e-3 * rp.res * dist2, -np.inf).reshape(-1)
         self.rep_cell = _argmax_by_label(cells, self.lab, score, n)
-        del cells, ci, cj, dist2
+        del cells, dist2
         self.rep_xy = rp._cell_xy(self.rep_cell)
         rep_clr = rp._clr_flat[self.rep_cell]
         self.node_block = (self.rep_cell // W // f) * Wb + (self.rep_cell % W) // f
