@@ -42,7 +42,8 @@ default side by side, no overlap), in red-black order (see the last item):
   solved by two processes -- this one and one worker forked after the programs are built
   (:class:`_WindowPool`; CasADi's functions cannot be pickled, so fork, not spawn) --
   and the path is the same on one process or two, whichever finishes first: the order
-  is red-black on one core too. Entry times: a window's ``t_entry`` is the path's time
+  is red-black on one core too. A path of fewer than :data:`WORKER_MIN_WINDOWS`
+  windows is solved here alone (the default run's goals). Entry times: a window's ``t_entry`` is the path's time
   at its start with the savings of the windows merged before its stage, not those of
   its own stage's earlier windows (Stockholm from the fitted route: 1.7 s median, 5.4 s
   at most, against the sequential order's). In a
@@ -83,6 +84,9 @@ from refine.nlp import (FEASIBILITY_TOL, HARD_CONSTRAINTS, TIME_TOL_REL, RefineM
                         RefineResult, Refiner, _check_ctrl, _evaluate, _Guess, _IPOPT_SUCCESS,
                         _Rounds, _violations, _worst, default_n_ctrl, program_n_samples,
                         serial_linear_algebra)
+
+WORKER_MIN_WINDOWS = 10
+"""A path of fewer windows is refined by this process alone (no worker forked)."""
 
 WHOLE_MAX_SPACING = 2.5
 """The whole-path program is used while its samples (at most 160) are at most this many
@@ -680,7 +684,11 @@ class WindowedRefiner:
                  "skipped": 0, "rows_on": [0, 0]}
         cur, ev, u_gf = g.copy(), ev_de, u_fine_de
         todo = windows
-        self.last_pool = _WindowPool(self, self.processes)
+        # a worker only for a path with enough windows to share: forking it costs more
+        # than it saves on a few (the default run's 8 and 4 windows, most of them kept
+        # unsolved); the result is the same either way
+        few = len(windows) < WORKER_MIN_WINDOWS
+        self.last_pool = _WindowPool(self, 1 if few else self.processes)
         with self.last_pool as pool:
             for pass_no in range(1, self.settings.passes + 1):
                 t_g = np.asarray(ev.t, dtype=float)

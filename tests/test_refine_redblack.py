@@ -105,6 +105,22 @@ def test_red_black_result_is_the_same_on_one_or_two_processes(strip_world):
     assert all(_gone(pid) for pid in r2.windowed.last_pool.started)
 
 
+def test_a_path_of_few_windows_forks_no_worker_and_gives_the_same_path(strip_world,
+                                                                     monkeypatch):
+    """Below WORKER_MIN_WINDOWS windows this process solves them all (a worker costs more
+    than it saves on a few): no worker forked even when two processes are allowed, and
+    the path is the one two processes give."""
+    import refine.windowed as W
+
+    r2, two = _solve(strip_world, 2)
+    n = len(r2.windowed._windows(r2.windowed.global_ctrl(route_ctrl(_route(), 150.0))))
+    assert n >= W.WORKER_MIN_WINDOWS and len(r2.windowed.last_pool.started) == 1
+    monkeypatch.setattr(W, "WORKER_MIN_WINDOWS", n + 1)
+    r1, one = _solve(strip_world, 2)
+    assert r1.windowed.last_pool.started == [] and one.processes == 1
+    _same(one, two)
+
+
 def test_default_process_count():
     assert worker_processes() in (1, 2)
     if not hasattr(os, "fork"):
