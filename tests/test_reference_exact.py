@@ -187,61 +187,12 @@ def test_fine_graph_edges_near_obstacles_are_the_segment_tests():
         assert got == want
 
 
-def _polish_model(rp, corners, max_sweeps=6):
-    """``ReferencePlanner._polish`` as it was before its segments were kept: every
-    active corner's 16 candidate segments checked on every try."""
-    P = np.array(corners, dtype=float)
-    K = P.shape[0]
-    thr_start, thr_goal = rp._end_thresholds(P)
-    thr = np.full(K - 1, rp.d_safe)
-    thr[0] = min(thr[0], thr_start)
-    thr[-1] = min(thr[-1], thr_goal)
-    t_seg, clear = rp._segments(P[:-1], P[1:], thr)
-    assert clear.all()
-    ang = np.arange(8) * (np.pi / 4)
-    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-    for h in rp.res * np.array([1.0, 0.5, 0.25, 0.125]):
-        active = np.ones(K, dtype=bool)
-        active[[0, K - 1]] = False
-        for _ in range(max_sweeps):
-            moved = np.zeros(K, dtype=bool)
-            for parity in (1, 2):
-                ks = np.arange(parity, K - 1, 2)
-                ks = ks[active[ks]]
-                if ks.size == 0:
-                    continue
-                base = t_seg[ks - 1] + t_seg[ks]
-                m = ks.size
-                Q = (P[ks][None, :, :] + h * dirs[:, None, :]).reshape(-1, 2)
-                prev = np.tile(P[ks - 1], (8, 1))
-                nxt = np.tile(P[ks + 1], (8, 1))
-                t, c = rp._segments(np.vstack([prev, Q]), np.vstack([Q, nxt]),
-                                    np.concatenate([np.tile(thr[ks - 1], 8),
-                                                    np.tile(thr[ks], 8)]))
-                t1, t2 = t[:8 * m].reshape(8, m), t[8 * m:].reshape(8, m)
-                ok = (c[:8 * m] & c[8 * m:]).reshape(8, m)
-                gain = np.where(ok, base[None, :] - (t1 + t2), -np.inf)
-                kbest = np.argmax(gain, axis=0)
-                cols = np.arange(m)
-                sel = gain[kbest, cols] > 1e-9
-                upd = ks[sel]
-                if upd.size:
-                    P[upd] = Q.reshape(8, m, 2)[kbest[sel], cols[sel]]
-                    t_seg[upd - 1] = t1[kbest[sel], cols[sel]]
-                    t_seg[upd] = t2[kbest[sel], cols[sel]]
-                    moved[upd] = True
-            if not moved.any():
-                break
-            active = moved.copy()
-            active[1:] |= moved[:-1]
-            active[:-1] |= moved[1:]
-            active[[0, K - 1]] = False
-    return P
-
-
 def test_polish_with_kept_segments_is_the_polish():
     """The polish that reuses a corner's segments to an unmoved neighbour moves every
-    corner exactly as the polish that checks them all, around an island in a vortex."""
+    corner exactly as the polish that checked them all, around an island in a vortex:
+    tests/data/polish_island_vortex.npz holds that polish's corners, recorded with
+    63dd62d's ``ReferencePlanner._polish`` on this world (a polish that never
+    invalidated its kept segments would move them differently)."""
     from engine.evaluate import densify
 
     free = np.ones((100, 120), bool)
@@ -253,7 +204,9 @@ def test_polish_with_kept_segments_is_the_polish():
     rp = ReferencePlanner(_world(free, vortex))
     route = np.array([[480.0, 100.0], [800.0, 380.0], [790.0, 830.0], [520.0, 1100.0]])
     corners = densify(np.column_stack([route, np.zeros(4)]), rp.INSERT_M)[:, :2]
+    rec = np.load(Path(__file__).parent / "data" / "polish_island_vortex.npz")
+    np.testing.assert_array_equal(corners, rec["corners"])
     got = rp._polish(corners)
-    want = _polish_model(rp, corners)
+    want = rec["polished"]
     assert np.abs(got - corners).max() > 0  # the polish moved corners
     np.testing.assert_array_equal(got, want)
