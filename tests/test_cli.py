@@ -842,10 +842,13 @@ def test_a_signal_while_writing_leaves_nothing_behind(tmp_path, sig, existing):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_while_planning_leaves_nothing_behind(tmp_path, sig):
     """While planning nothing of ours is on disk: SIGTERM ends the process at once (its
-    default action, even inside a kernel compile), SIGINT unwinds with one line."""
+    default action, even inside a kernel compile), SIGINT unwinds with one line. The
+    search is made as long as the scenario allows (100 000 generations, ~20 s a goal
+    here) so the signal at 4 s lands while planning: at 5000 the whole run planned in
+    3.8 s once the start-up got quicker, and SIGTERM found it writing (exit 143)."""
     out = tmp_path / "out"
     proc = _start(["--scenario", write_scenario(tmp_path, planner={**SMALL_PLANNER,
-                                                                   "iterations": 5000}),
+                                                                   "iterations": 100_000}),
                    "--out", out, "-q"])
     time.sleep(4.0)
     assert proc.poll() is None
