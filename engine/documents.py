@@ -62,6 +62,16 @@ def jsonable(obj):
     if isinstance(obj, (list, tuple)):
         return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
+        if obj.dtype.kind == "f":
+            # tolist gives Python floats; only the non-finite ones need a visit
+            finite = np.isfinite(obj)
+            if finite.all():
+                return obj.tolist()
+            out = obj.astype(object)
+            out[~finite] = None
+            return out.tolist()
+        if obj.dtype.kind in "biu":
+            return obj.tolist()  # Python bools and ints
         return jsonable(obj.tolist())
     if isinstance(obj, (np.bool_, bool)):
         return bool(obj)
