@@ -648,6 +648,31 @@ class _Helper:
         self.conn.close()
 
 
+def _streams_to_fds() -> None:
+    """In the helper: Python-level writes to sys.stdout / sys.stderr go to this process's
+    file descriptors 1 and 2. A forked helper inherits the caller's stream objects, which
+    the front door points at the terminal while it collects the descriptors' C-level
+    output (shown with -v); CasADi writes its warnings through sys.stderr, so without this
+    an Ipopt start that fails printed three CasADi lines on a quiet run. Where the
+    streams already are those descriptors (a spawned helper) nothing changes."""
+    import io
+    import os
+    import sys
+
+    for fd, name in ((1, "stdout"), (2, "stderr")):
+        stream = getattr(sys, name)
+        try:
+            if stream is not None and stream.fileno() == fd:
+                continue
+        except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+            pass
+        try:
+            setattr(sys, name, open(os.dup(fd), "w", buffering=1, encoding="utf-8",
+                                    errors="backslashreplace"))
+        except OSError:
+            pass  # no such descriptor: leave the stream as it is
+
+
 def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None) -> None:
     """The helper process: the chart and the world, sent back (and the reference routes
     if ``reference``); then, if asked, the refinement program built and each goal
@@ -660,6 +685,7 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
 
     if ours is not None:
         ours.close()
+    _streams_to_fds()
     timings: dict = {}
     stages = _Stages(timings, lambda ev: conn.send(("progress", ev)))
 
