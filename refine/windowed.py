@@ -302,6 +302,8 @@ class WindowedRefiner:
                  margins: RefineMargins | None = None, fine_factor: int = 4,
                  ipopt_options: dict | None = None, obstacle_layers: int | None = None,
                  processes: int | None = None):
+        if processes not in (None, 1, 2):
+            raise ValueError(f"processes must be 1 or 2, got {processes}")
         self.world = world
         self.processes = processes
         self.last_pool = None  # the last solve's _WindowPool (its workers' ids: tests)
@@ -1004,7 +1006,10 @@ class _WindowPool:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-            os.waitpid(pid, 0)
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:  # reaped already (SIGCHLD ignored): nothing left
+                pass
 
 
 def _worker_setup(parent: int) -> None:

@@ -238,7 +238,8 @@ def test_the_worker_dies_with_its_parent_on_sigterm(tmp_path):
 def test_processes_are_checked(strip_world):
     with pytest.raises(ValueError, match="processes"):
         _WindowPool(WindowedRefiner(strip_world, windows=SMALL), 3)
-
+    with pytest.raises(ValueError, match="processes"):  # at once, not at the first long path
+        PathRefiner(strip_world, windows=SMALL, processes=3)
 
 
 def test_windows_near_a_moving_obstacle_keep_the_sequential_order():
