@@ -537,8 +537,9 @@ def _send_shared(conn, kind: str, *payload) -> None:
 
 def _receive_shared(conn, kind, data, offsets, sizes, readonly, total) -> tuple:
     """The ``(kind, *payload)`` that :func:`_send_shared` sent: its large arrays map the
-    shared file, read-only where the sender's were (the sender has closed its copy, so
-    a writable one is this process's alone)."""
+    shared file, read-only where the sender's were, mapped private (copy on write): a
+    write stays this process's own, and a child forked from it later (the figures'
+    drawing children) keeps its own copy-on-write pages as with any other array."""
     import mmap
     import os
     import pickle
@@ -546,7 +547,7 @@ def _receive_shared(conn, kind, data, offsets, sizes, readonly, total) -> tuple:
 
     fd = recv_handle(conn)
     try:
-        mem = mmap.mmap(fd, total, access=mmap.ACCESS_WRITE)
+        mem = mmap.mmap(fd, total, access=mmap.ACCESS_COPY)
     finally:
         os.close(fd)
     view = memoryview(mem)

@@ -737,8 +737,7 @@ END_CHILD = ("fig3_scenario.png", "fig4_3d.png")
 draws; this process writes the other files meanwhile and draws the rest (none of the six
 then)."""
 
-GOAL_FIELDS = ("index", "xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s",
-               "de_xyz")
+GOAL_FIELDS = ("xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s")
 """What :data:`AFTER_REFINEMENT`'s figures read of a goal (sent to the child); with Fig. 6
 also the kinematics of the path's evaluation (``evaluation``)."""
 

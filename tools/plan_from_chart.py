@@ -594,7 +594,10 @@ def leave(code: int) -> None:
 
     try:
         if "taichi" in sys.modules:
-            sys.modules["taichi"].reset()
+            try:
+                sys.modules["taichi"].reset()
+            except Exception:  # noqa: BLE001 - the cache is a speed-up; the exit handlers matter
+                pass
         atexit._run_exitfuncs()
     finally:
         for stream in (sys.stdout, sys.stderr):
