@@ -442,7 +442,7 @@ class ReferencePlanner:
         fly_f, fly_b = np.ones(m, dtype=bool), np.ones(m, dtype=bool)
         part = L / n_sub
         for f in (np.arange(n_sub) + 0.5) / n_sub:
-            c = self._current_on_move(I, J, di, dj, f, columns=2)
+            c = self._current_on_move(I, J, di, dj, f)
             s, ok, s_b, ok_b = _speeds(e0, e1, c[:, 0], c[:, 1], self.V)
             t_f += part / s
             fly_f &= ok
@@ -450,8 +450,8 @@ class ReferencePlanner:
             fly_b &= ok_b
         return t_f, fly_f, t_b, fly_b
 
-    def _current_on_move(self, I, J, di, dj, f, columns: int = 3) -> np.ndarray:
-        """Current (m, 3) (third column 0; (m, 2) with ``columns=2``) at cell centres
+    def _current_on_move(self, I, J, di, dj, f) -> np.ndarray:
+        """Current (m, 2), (u_north, v_east), at cell centres
         (I, J) + f (di, dj) cells.
 
         ``CurrentField.sample`` at those points; when the field's nodes are the chart's
@@ -480,11 +480,7 @@ class ReferencePlanner:
             for w, off in ((w01, 1), (w10, ny), (w11, ny + 1)):
                 if w != 0.0:
                     c += w * np.take(rows, k00 + off, axis=0)
-        if columns == 2:
-            return c
-        out = np.zeros((I.size, 3))
-        out[:, :2] = c
-        return out
+        return c
 
     def _current_rows(self) -> np.ndarray:
         """(H W, 2): (u_north, v_east) of the field's nodes (the chart's cells), one row a
@@ -1334,8 +1330,6 @@ class AlternativeSearch:
         self.t0 = time.perf_counter()
         self.rp, self.start, self.goal, self.k = rp, start, goal, int(k)
         self.max_stretch, self.max_shared = float(max_stretch), float(max_shared)
-        if rp._time_varying and rp._layers is None:  # as _plan sets them (same start)
-            rp._layers = rp._time_layers(float(start[2]))
         self.cg = cg = rp._coarse_graph()
         if coarse is None:
             self.fwd = cg.search(start[:2], forward=True)

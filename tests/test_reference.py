@@ -164,8 +164,8 @@ def test_current_on_move_matches_the_field():
         for f in (0.1, 0.5, 0.9, 1.0):
             pts = np.stack([(I + 0.5 + f * di) * 10.0, (J + 0.5 + f * dj) * 10.0], axis=-1)
             got = rp._current_on_move(I, J, di, dj, f)
-            assert np.allclose(got[:, :2], w.current.sample(pts), rtol=0, atol=1e-12)
-            assert np.all(got[:, 2] == 0.0)
+            assert got.shape == (I.size, 2)
+            assert np.allclose(got, w.current.sample(pts), rtol=0, atol=1e-12)
 
 
 def test_clear_matches_checking_every_cut_point():
