@@ -220,7 +220,18 @@ def goal_document(g, check=None, exports=None, depart=None) -> dict:
     }
 
 
-def mission_document(mission, files=(), *, checks=None, exports=None, manifest=None) -> dict:
+def goals_document(mission, checks=None, exports=None) -> list:
+    """path.json's "goals": :func:`goal_document` of every goal of ``mission``, JSON-ready
+    (``checks``, ``exports`` as :func:`mission_document`'s)."""
+    depart = getattr(mission.world, "depart", None)
+    return jsonable([goal_document(g, None if checks is None else checks[g.index],
+                                   None if exports is None else exports.get(g.index, {}),
+                                   depart)
+                     for g in mission.goals])
+
+
+def mission_document(mission, files=(), *, checks=None, exports=None, manifest=None,
+                     goals=None) -> dict:
     """The content of path.json for an ``engine.mission.MissionResult``: schema version,
     frame and units, chart, the resolved scenario, backend, every goal
     (:func:`goal_document`), stage timings (s), the files written beside it and the
@@ -228,7 +239,8 @@ def mission_document(mission, files=(), *, checks=None, exports=None, manifest=N
 
     ``checks``: goal index -> its final check (see :func:`goal_document`; then the
     document's "feasible" is that all passed); ``exports``: goal index -> {file: summary};
-    ``manifest``: what the run wrote, stored as given."""
+    ``manifest``: what the run wrote, stored as given; ``goals``: the "goals" already made
+    by :func:`goals_document` with the same checks and exports (not made again)."""
     grid = mission.world.grid
     doc = {
         "schema_version": SCHEMA_VERSION,
@@ -245,10 +257,7 @@ def mission_document(mission, files=(), *, checks=None, exports=None, manifest=N
         "scenario": mission.resolved,
         "backend": mission.backend,
         "current": current_document(mission.world, mission.goals),
-        "goals": [goal_document(g, None if checks is None else checks[g.index],
-                                None if exports is None else exports.get(g.index, {}),
-                                getattr(mission.world, "depart", None))
-                  for g in mission.goals],
+        "goals": None,
         "timings_s": {k: round(v, 4) for k, v in mission.timings_s.items()},
         "files": list(files),
     }
@@ -263,7 +272,9 @@ def mission_document(mission, files=(), *, checks=None, exports=None, manifest=N
     if manifest is not None:
         doc["manifest"] = manifest
     doc["versions"] = package_versions()
-    return jsonable(doc)
+    doc = jsonable(doc)
+    doc["goals"] = goals_document(mission, checks, exports) if goals is None else goals
+    return doc
 
 
 def grid_document(loaded) -> dict:

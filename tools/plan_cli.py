@@ -766,7 +766,8 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
             goals = _goals_json(mission, checks, exports)
             files += job.finish()
         man = manifest(tmp, files, "path.json")
-        doc = mission.document(files, checks=checks, exports=exports, manifest=man)
+        doc = mission.document(files, checks=checks, exports=exports, manifest=man,
+                               goals=None if goals is None else goals[0])
         doc["export_formats"] = {"written": list(formats), "left_out": skipped}
         (tmp / "path.json").write_text(_document_json(doc, goals))
         publish(tmp, out_dir, files, "path.json")
@@ -777,20 +778,18 @@ _GOALS_HERE = "\x00goals\x00"
 
 
 def _goals_json(mission, checks, exports):
-    """path.json's "goals" ahead (as ``engine.documents.mission_document`` makes them):
-    (the value, its ``json.dumps(indent=1)`` text)."""
-    from engine.documents import goal_document, jsonable
+    """path.json's "goals" ahead (``engine.documents.goals_document``): (the value, its
+    ``json.dumps(indent=1)`` text)."""
+    from engine.documents import goals_document
 
-    depart = getattr(mission.world, "depart", None)
-    goals = jsonable([goal_document(g, checks[g.index], exports.get(g.index, {}), depart)
-                      for g in mission.goals])
+    goals = goals_document(mission, checks, exports)
     return goals, json.dumps(goals, indent=1)
 
 
 def _document_json(doc: dict, goals=None) -> str:
     """``json.dumps(doc, indent=1)``, the same text; ``goals``: :func:`_goals_json`'s, put
     in (re-indented one level) where they equal the document's."""
-    if goals is None or doc.get("goals") != goals[0]:
+    if goals is None or doc.get("goals") is not goals[0]:
         return json.dumps(doc, indent=1)
     text = json.dumps({**doc, "goals": _GOALS_HERE}, indent=1)
     parts = text.split(json.dumps(_GOALS_HERE))
