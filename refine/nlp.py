@@ -820,7 +820,13 @@ class Refiner:
     def _bounds(self, offset: np.ndarray):
         """Variable bounds: control points on the chart, within the depth limits (convex
         hull: then every sample is too) and within trust_m of DE's (the refinement
-        smooths DE's route, it does not look for another); samples free; t_0 = 0."""
+        smooths DE's route, it does not look for another); samples free; t_0 = 0 and the
+        later times free: the time rows (dt_k s_k = L_k, s_k > 0) keep them increasing.
+        A lower bound tau_k >= 0 there made the program fail at Ipopt's first iterate
+        where a window's first samples are a few metres apart: their tau (0.003-0.01)
+        lie inside Ipopt's bound_push (0.01) of the bound, the push made three of them
+        equal, and the yaw-rate row divided by a zero time (Invalid_Number_Detected;
+        Stockholm's front-door window 169)."""
         veh = self.world.vehicle
         xm, ym = self.world.grid.extent_m
         trust = self.margins.trust_m
@@ -829,7 +835,7 @@ class Refiner:
         hi = np.maximum(hi, lo)  # a guess far outside the box: pinned to its edge
         S = self.n_samples
         lbx = np.concatenate([((lo - offset) / self.scale_m).ravel(order="F"),
-                              np.full(3 * S, -np.inf), np.zeros(S),
+                              np.full(3 * S, -np.inf), [0.0], np.full(S - 1, -np.inf),
                               np.full(2 * (S - 1), -np.inf), np.zeros(self._n_slack)])
         ubx = np.concatenate([((hi - offset) / self.scale_m).ravel(order="F"),
                               np.full(3 * S, np.inf), [0.0], np.full(S - 1, np.inf),

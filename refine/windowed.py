@@ -698,9 +698,13 @@ class WindowedRefiner:
                     # a stage's windows share no control point: each is solved from the
                     # path and entry times as they were when the stage began, and their
                     # results are merged in window order, whoever solved them
+                    # the stage's windows sampled on the path as it is now: an earlier
+                    # stage's neighbours moved the outer spans of their supports, and
+                    # samples placed at the sweep's start bunched there (Stockholm's
+                    # window 169: 1.8 m apart against 6.5 m on average, below its own
+                    # spacing rows' floor at the start; 60 iterations, no convergence)
                     tasks = []
-                    for i in stage:
-                        win = todo[i]
+                    for win in self._windows(cur, [todo[i].first for i in stage]):
                         inside = (u_gf > win.u_lo) & (u_gf < win.u_hi)
                         tasks.append((win, float(np.interp(win.u[0], u_gf, t_g)), pass_no,
                                       u_gf[inside],
