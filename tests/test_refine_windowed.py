@@ -16,7 +16,7 @@ from engine.mission import WAYPOINT_SPACING_M
 from engine.obstacles import MovingObstacle, ObstacleTracks, build_tracks
 from engine.world import Vehicle, World
 from maps.grid import OccupancyGrid
-from refine.nlp import FEASIBILITY_TOL, HARD_CONSTRAINTS, Refiner
+from refine.nlp import FEASIBILITY_TOL, HARD_CONSTRAINTS, RefineMargins, Refiner
 from refine.windowed import (PathRefiner, WindowedRefiner, WindowSettings, _basis,
                              _shifted_world, refit_nested, route_ctrl)
 
@@ -469,3 +469,56 @@ def test_a_window_stops_its_rounds_once_a_tightening_shrinks_no_violation(strip_
                                                       "Solved_To_Acceptable_Level")
     assert log[-1]["stalled"] and log[-1]["violated"]["land"] == pytest.approx(0.5)
     assert "stalled" not in log[-2]
+
+
+# --- times free of a lower bound; windows sampled when their stage starts -------------
+def test_a_window_whose_first_samples_are_close_together_is_solved(strip_world):
+    """A window's first samples a fraction of its mean spacing apart have normalised
+    times below Ipopt's bound_push (0.01); with a lower bound 0 on them the push made
+    three of them equal and the yaw-rate row divided by a zero time at Ipopt's first
+    iterate (Invalid_Number_Detected: Stockholm's front door, window 169). The times
+    after the first are free now (the time rows keep them increasing)."""
+    settings = dataclasses_replace(SMALL, samples=91, skip_gain_rel=0.0)
+    # the spacing rows' floor below the bunched samples' (0.25 of the mean spacing)
+    refiner = WindowedRefiner(strip_world, windows=settings,
+                              margins=RefineMargins(min_spacing_fraction=0.2))
+    refiner.build()
+    g = refiner.global_ctrl(route_ctrl(_route(), 150.0))
+    win = refiner._windows(g)[3]
+    u = win.u.copy()
+    # the first three samples 1/4 of a spacing apart: times ~0.003, 0.006, 0.008
+    u[1:4] = u[0] + (u[4] - u[0]) * np.array([0.0625, 0.125, 0.1875])
+    bunched = dataclasses_replace(win, u=u)
+    prog = refiner.program
+    lbx, ubx = prog._bounds(g[win.first:win.first + settings.free])
+    tau = slice(3 * settings.free + 3 * prog.n_samples, 3 * settings.free + 4 * prog.n_samples)
+    assert lbx[tau][0] == ubx[tau][0] == 0.0 and np.all(np.isneginf(lbx[tau][1:]))
+    log = []
+    new, info = refiner._solve_window(g, bunched, 0.0, 1, log)
+    assert info["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"), info
+    assert info["iterations"] > 0 and new is not None and np.all(np.isfinite(new))
+
+
+def test_a_stage_samples_its_windows_on_the_path_as_the_stage_starts(strip_world):
+    """Red-black: the second stage's windows are sampled (equal arc length) on the path
+    after the first stage's results are merged, not on the path at the sweep's start
+    (their neighbours move the outer spans of their supports, and samples placed
+    before bunch there)."""
+    refiner = WindowedRefiner(strip_world, windows=SMALL, processes=1)
+    seen = []
+    orig = refiner._solve_window
+
+    def spy(ctrl, win, *a, **k):
+        seen.append((ctrl.copy(), win))
+        return orig(ctrl, win, *a, **k)
+
+    refiner._solve_window = spy
+    ctrl = route_ctrl(_route(), 150.0)
+    r = refiner.solve(ctrl)
+    assert r.success, r.message
+    at_start = {w.first: w.u for w in refiner._windows(refiner.global_ctrl(ctrl))}
+    moved = 0
+    for cur, win in seen:
+        assert np.array_equal(win.u, refiner._windows(cur, [win.first])[0].u)
+        moved += not np.array_equal(win.u, at_start.get(win.first, win.u))
+    assert moved > 0  # some window's neighbours had moved before its stage
