@@ -38,7 +38,9 @@ default side by side, no overlap), in red-black order (see the last item):
   solves its windows in *stages* of windows that share none (:func:`_stages`: the
   second, fourth, ..., then the first, third, ...; a window ending at the goal that
   overlaps two gets a third), each from the path and entry times as they were when its
-  stage began, and merges the results in window order. So the stages' windows can be
+  stage began -- its samples placed (equal in arc length) on that path too, not on the
+  sweep's start: the earlier stage's neighbours move the outer spans of its support --
+  and merges the results in window order. So the stages' windows can be
   solved by two processes -- this one and one worker forked after the programs are built
   (:class:`_WindowPool`; CasADi's functions cannot be pickled, so fork, not spawn) --
   and the path is the same on one process or two, whichever finishes first: the order
@@ -52,8 +54,8 @@ default side by side, no overlap), in red-black order (see the last item):
   a window's path comes near one's track, the window keeps the exact sequential order
   (every earlier window merged before it, its later neighbour after it). The whole-path
   judgement after each sweep checks everything in the real world either way.
-  ``WindowSettings(red_black=False)``: one window after another (the order before,
-  bit-identical to it).
+  ``WindowSettings(red_black=False)``: one window after another (the order before
+  the red-black sweeps, each window now sampled on the path as its turn comes).
 
 The work is bounded by counts only -- windows (fixed by the path), rounds per window,
 sweeps, Ipopt's ``max_iter`` -- never by CPU or wall time, so the same path gives the
