@@ -303,7 +303,9 @@ def test_the_predicted_gain_is_what_a_solve_finds_and_no_less():
     gain about what their solve then gains (and never less); the windows away from it
     are skipped and keep their points bit for bit; the bump is smoothed out."""
     world = _still_world()
-    settings = dataclasses_replace(SMALL, step=SMALL.free)
+    # the bump's windows gain 1e-4 to 1e-3 of their time: below the default threshold
+    # (1e-3, which keeps the whole bump), so the rule is tested at 1e-4
+    settings = dataclasses_replace(SMALL, step=SMALL.free, skip_gain_rel=1e-4)
     ctrl = route_ctrl(_straight(12.0), 150.0)
     solved = WindowedRefiner(world, windows=dataclasses_replace(settings, skip_gain_rel=0.0))
     solved.build()
