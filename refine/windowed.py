@@ -19,7 +19,7 @@ default side by side, no overlap), in red-black order (see the last item):
   current are looked up at the time of passage).
 * A window that cannot gain is not solved: if its path is feasible and the quadratic
   model of its travel time in its free points predicts a gain of at most
-  ``skip_gain_rel`` (1e-4) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
+  ``skip_gain_rel`` (1e-3) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
   its points bit for bit. A window whose samples keep well away from every obstacle's
   track is solved by the same program built without obstacle rows
   (:meth:`WindowedRefiner._program_for`).
@@ -38,7 +38,9 @@ default side by side, no overlap), in red-black order (see the last item):
   solves its windows in *stages* of windows that share none (:func:`_stages`: the
   second, fourth, ..., then the first, third, ...; a window ending at the goal that
   overlaps two gets a third), each from the path and entry times as they were when its
-  stage began, and merges the results in window order. So the stages' windows can be
+  stage began -- its samples placed (equal in arc length) on that path too, not on the
+  sweep's start: the earlier stage's neighbours move the outer spans of its support --
+  and merges the results in window order. So the stages' windows can be
   solved by two processes -- this one and one worker forked after the programs are built
   (:class:`_WindowPool`; CasADi's functions cannot be pickled, so fork, not spawn) --
   and the path is the same on one process or two, whichever finishes first: the order
@@ -52,8 +54,8 @@ default side by side, no overlap), in red-black order (see the last item):
   a window's path comes near one's track, the window keeps the exact sequential order
   (every earlier window merged before it, its later neighbour after it). The whole-path
   judgement after each sweep checks everything in the real world either way.
-  ``WindowSettings(red_black=False)``: one window after another (the order before,
-  bit-identical to it).
+  ``WindowSettings(red_black=False)``: one window after another (the order before
+  the red-black sweeps, each window now sampled on the path as its turn comes).
 
 The work is bounded by counts only -- windows (fixed by the path), rounds per window,
 sweeps, Ipopt's ``max_iter`` -- never by CPU or wall time, so the same path gives the
@@ -139,8 +141,12 @@ class WindowSettings:
         world with EXPORT_HEADROOM) and whose predicted gain
         (:meth:`WindowedRefiner.predicted_gain`, the quadratic model of its travel time
         in its free points) is at most this fraction of its travel time keeps its points
-        without a solve. 1e-4 is Ipopt's own ``acceptable_obj_change_tol``: a solve stops
-        once T changes by less than that. 0: every window is solved.
+        without a solve. 1e-3: the model is an upper bound (a solve finds 0.6-0.8 of it
+        on Stockholm's windows), and a window predicted to gain 0.1 % of its ~150 s
+        saves ~0.1 s of mission time for ~10 Ipopt iterations; against 1e-4 (Ipopt's own
+        ``acceptable_obj_change_tol``) it cut the front door's iterations 780 -> 651
+        (Stockholm), 273 -> 231 (Casco), 147 -> 104 (Portland) for T +0.70 / +0.13 /
+        +0.09 s (docs/performance.md). 0: every window is solved.
     red_black: a sweep solves its windows in stages of windows that share no control
         point (:func:`_stages`: with side-by-side windows the second, fourth, ...,
         then the first, third, ...), each window from the path as it was when its stage
@@ -160,7 +166,7 @@ class WindowSettings:
     min_mobility: float = 0.5
     verify_step_m: float = 2.0
     max_repair_m: float = 80.0
-    skip_gain_rel: float = 1.0e-4
+    skip_gain_rel: float = 1.0e-3
     red_black: bool = True
 
     def __post_init__(self):
@@ -698,9 +704,13 @@ class WindowedRefiner:
                     # a stage's windows share no control point: each is solved from the
                     # path and entry times as they were when the stage began, and their
                     # results are merged in window order, whoever solved them
+                    # the stage's windows sampled on the path as it is now: an earlier
+                    # stage's neighbours moved the outer spans of their supports, and
+                    # samples placed at the sweep's start bunched there (Stockholm's
+                    # window 169: 1.8 m apart against 6.5 m on average, below its own
+                    # spacing rows' floor at the start; 60 iterations, no convergence)
                     tasks = []
-                    for i in stage:
-                        win = todo[i]
+                    for win in self._windows(cur, [todo[i].first for i in stage]):
                         inside = (u_gf > win.u_lo) & (u_gf < win.u_hi)
                         tasks.append((win, float(np.interp(win.u[0], u_gf, t_g)), pass_no,
                                       u_gf[inside],
