@@ -270,9 +270,9 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
         (references,) = helper.references(stages)
     elif helper is not None and len(goals) > 1:
         # every goal's alternatives are searched in the helper, one goal after the other,
-        # while this process runs the main search of them all; goal 1's are waited for
-        # here, the others' before their goal's DE
-        helper.request_alternatives()
+        # from the moment its world is sent (_helper_main), while this process starts
+        # Taichi and then runs the main search of them all; goal 1's are waited for here,
+        # the others' before their goal's DE
         references = stages.run("reference", "reference",
                                 lambda: _references(world, start, goals,
                                                     alternatives=helper.alternatives(stages),
@@ -489,14 +489,20 @@ _SHARED_MIN_BYTES = 1 << 20
 (:func:`_send_shared`) instead of through the pipe."""
 
 
-def _send_shared(conn, kind: str, *payload) -> None:
+def _send_shared(conn, kind: str, *payload, behind: bool = False):
     """Send ``(kind, *payload)`` over ``conn`` with its large arrays (the 24 km world's
     grid and current: ~100 MB) in an anonymous shared memory file (``os.memfd_create``)
     whose descriptor goes along: the main process maps them instead of reading them
     through the pipe (:func:`_receive_shared`). The same objects, value for value; where
-    no memfd or descriptor passing exists, or nothing is large, a plain ``conn.send``."""
+    no memfd or descriptor passing exists, or nothing is large, a plain ``conn.send``.
+
+    ``behind``: everything is pickled (and the shared file written) here, and only the
+    pipe's writes, which block until the main process reads (the default world's 2 MB
+    are ten times a socket's buffer), go on in a thread: the :class:`_Behind` returned;
+    nothing else may be sent before its ``join()``. Otherwise None, once all is sent."""
     import os
     import pickle
+    from multiprocessing.reduction import ForkingPickler
 
     large = []
 
@@ -506,33 +512,74 @@ def _send_shared(conn, kind: str, *payload) -> None:
             return False  # sent out of band
         return True
 
-    if not (hasattr(os, "memfd_create") and hasattr(conn, "fileno")):
-        conn.send((kind, *payload))
-        return
-    data = pickle.dumps(payload, protocol=5, buffer_callback=out_of_band)
-    if not large:
-        conn.send((kind, *payload))
-        return
-    from multiprocessing.reduction import send_handle
+    fd = None
+    if hasattr(os, "memfd_create") and hasattr(conn, "fileno"):
+        data = pickle.dumps(payload, protocol=5, buffer_callback=out_of_band)
+    if not large:  # what conn.send((kind, *payload)) would write
+        message = ForkingPickler.dumps((kind, *payload))
+    else:
+        sizes, offsets, readonly, total = [], [], [], 0
+        for buf in large:
+            readonly.append(buf.raw().readonly)
+            n = buf.raw().nbytes
+            offsets.append(total)
+            sizes.append(n)
+            total += -(-n // 64) * 64  # each array 64-byte aligned
+        fd = os.memfd_create("auv-plan-world", os.MFD_CLOEXEC)
+        try:
+            os.ftruncate(fd, total)
+            with open(fd, "r+b", closefd=False) as f:
+                for buf, off in zip(large, offsets):
+                    f.seek(off)
+                    f.write(buf.raw())
+            message = ForkingPickler.dumps(("shared", kind, data, offsets, sizes, readonly,
+                                            total))
+        except BaseException:
+            os.close(fd)
+            raise
 
-    sizes, offsets, readonly, total = [], [], [], 0
-    for buf in large:
-        readonly.append(buf.raw().readonly)
-        n = buf.raw().nbytes
-        offsets.append(total)
-        sizes.append(n)
-        total += -(-n // 64) * 64  # each array 64-byte aligned
-    fd = os.memfd_create("auv-plan-world", os.MFD_CLOEXEC)
-    try:
-        os.ftruncate(fd, total)
-        with open(fd, "r+b", closefd=False) as f:
-            for buf, off in zip(large, offsets):
-                f.seek(off)
-                f.write(buf.raw())
-        conn.send(("shared", kind, data, offsets, sizes, readonly, total))
-        send_handle(conn, fd, os.getppid())
-    finally:
-        os.close(fd)  # the descriptor in flight is the receiver's own copy
+    def write():
+        try:
+            conn.send_bytes(message)
+            if fd is not None:
+                from multiprocessing.reduction import send_handle
+
+                send_handle(conn, fd, os.getppid())
+        finally:
+            if fd is not None:
+                os.close(fd)  # the descriptor in flight is the receiver's own copy
+
+    if not behind:
+        write()
+        return None
+    return _Behind(write)
+
+
+class _Behind:
+    """``write()`` run in a thread; ``join()`` waits for it and raises what it raised."""
+
+    def __init__(self, write):
+        import threading
+
+        self.error = None
+
+        def run():
+            try:
+                write()
+            except BaseException as exc:  # noqa: BLE001 - raised again by join()
+                self.error = exc
+
+        self.thread = threading.Thread(target=run, name="auv-plan-send", daemon=True)
+        self.thread.start()
+
+    def busy(self) -> bool:
+        return self.thread.is_alive()
+
+    def join(self) -> None:
+        self.thread.join()
+        if self.error is not None:
+            error, self.error = self.error, None
+            raise error
 
 
 def _receive_shared(conn, kind, data, offsets, sizes, readonly, total) -> tuple:
@@ -609,10 +656,6 @@ class _Helper:
     def references(self, stages):
         return self._receive(stages, "reference")
 
-    def request_alternatives(self) -> None:
-        """Ask for every goal's alternative routes (:func:`_alternatives`)."""
-        self.conn.send(("alternatives",))
-
     def alternatives(self, stages):
         """An iterator of the goals' alternatives, in goal order, each received when
         asked for."""
@@ -688,11 +731,27 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
         ours.close()
     _streams_to_fds()
     timings: dict = {}
-    stages = _Stages(timings, lambda ev: conn.send(("progress", ev)))
+    behind = None  # the world, while it is still being written to the pipe
+    held = []  # progress and timings sent meanwhile: they follow it
+
+    def send(message, wait: bool = True):
+        nonlocal behind
+        if behind is not None:
+            if not wait and behind.busy():
+                held.append(message)
+                return
+            pending, behind = behind, None
+            pending.join()
+        for m in held:
+            conn.send(m)
+        held.clear()
+        conn.send(message)
+
+    stages = _Stages(timings, lambda ev: send(("progress", ev), wait=False))
 
     def send_timings():
         for key, seconds in timings.items():
-            conn.send(("timing", key, seconds))
+            send(("timing", key, seconds), wait=False)
         timings.clear()
 
     try:
@@ -700,14 +759,25 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             grid = stages.run("chart", "grid", lambda: scenario_grid(scenario), note=_grid_note)
         resolved, world = stages.run("world", "world", lambda: _world(scenario, grid))
         send_timings()
-        _send_shared(conn, "world", grid, resolved, world)
+        # written while the main process, still starting Taichi, has not read it: the
+        # reference search (or the alternatives') starts now, not once it has
+        behind = _send_shared(conn, "world", grid, resolved, world, behind=True)
         scenario = resolved.scenario  # positions given as lat/lon, now in NED
+        start = np.asarray(scenario.start, float)
+        goals = [np.asarray(g, float) for g in scenario.goals]
         if reference:
-            start = np.asarray(scenario.start, float)
-            goals = [np.asarray(g, float) for g in scenario.goals]
             refs = stages.run("reference", "reference", lambda: _references(world, start, goals))
             send_timings()
-            conn.send(("reference", refs))
+            send(("reference", refs))
+        elif len(goals) > 1:
+            # every goal's alternatives at once, unasked: the main process still starts
+            # Taichi and imports when the world is sent, and takes them in goal order
+            # while it runs the main search of them all (_plan)
+            from engine.reference import ReferencePlanner
+
+            planner = ReferencePlanner(world)
+            for k, goal in enumerate(goals, start=1):
+                send(("alternatives", k, _alternatives(planner, start, goal)))
         if refine:
             import refine.windowed  # noqa: F401 - imported while the main process works
         refiner = None
@@ -715,15 +785,7 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             kind, *payload = conn.recv()
             if kind == "done":
                 return
-            if kind == "alternatives":
-                from engine.reference import ReferencePlanner
-
-                start = np.asarray(scenario.start, float)
-                planner = ReferencePlanner(world)
-                for k, goal in enumerate(scenario.goals, start=1):
-                    conn.send(("alternatives", k,
-                               _alternatives(planner, start, np.asarray(goal, float))))
-            elif kind == "refine":
+            if kind == "refine":
                 from refine.windowed import PathRefiner
 
                 t0 = time.perf_counter()
@@ -737,16 +799,16 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
                 res = stages.run("refine", "refine", lambda: refiner.solve(ctrl), goal=k,
                                  note=_refine_note)
                 send_timings()
-                conn.send(("refined", k, res))
+                send(("refined", k, res))
     except (BrokenPipeError, ConnectionResetError, EOFError):
         return  # the main process has gone: nobody to tell
     except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
         try:
-            conn.send(("error", exc))
+            send(("error", exc))
         except (BrokenPipeError, ConnectionResetError):
             return
         except Exception:  # noqa: BLE001 - unpicklable: say what it was
             try:
-                conn.send(("error", HelperError(f"{type(exc).__name__}: {exc}")))
+                send(("error", HelperError(f"{type(exc).__name__}: {exc}")))
             except OSError:
                 return

@@ -209,3 +209,78 @@ def test_large_arrays_come_through_shared_memory_value_for_value():
     finally:
         here.close()
         there.close()
+
+
+def test_a_message_sent_behind_does_not_wait_for_the_reader():
+    """_send_shared(behind=True): a message ten times a socket's buffer returns before
+    anything is read (the helper works on while the main process still starts Taichi);
+    what arrives is the same, and a later message follows it, in order."""
+    import multiprocessing as mp
+    import os
+
+    from engine.mission import _receive_shared, _send_shared
+
+    here, there = mp.get_context("fork").Pipe()
+    many = [np.arange(12_500, dtype=float) + k for k in range(200)]  # 20 MB, each < 1 MB
+    try:
+        behind = _send_shared(there, "world", many, "text", behind=True)
+        assert behind is not None and behind.busy()  # nobody reads yet
+        kind, got, text = here.recv()
+        behind.join()
+        assert not behind.busy() and kind == "world" and text == "text"
+        assert all(np.array_equal(a, b) for a, b in zip(got, many)) and len(got) == 200
+        there.send(("next", 1))
+        assert here.recv() == ("next", 1)
+        if hasattr(os, "memfd_create"):  # the large arrays' way too
+            big = np.arange(400_000, dtype=float)
+            behind = _send_shared(there, "world", big, many[:3], behind=True)
+            kind, *rest = here.recv()
+            behind.join()
+            assert kind == "shared"
+            kind, got_big, got_few = _receive_shared(here, *rest)
+            assert kind == "world" and got_big.tobytes() == big.tobytes()
+            assert all(np.array_equal(a, b) for a, b in zip(got_few, many[:3]))
+        # a reader that has gone: the writer's error is raised by join()
+        behind = _send_shared(there, "world", many, behind=True)
+        here.close()
+        with pytest.raises(OSError):
+            behind.join()
+    finally:
+        here.close()
+        there.close()
+
+
+def test_a_first_runs_helper_sends_the_world_then_the_references(taichi_arch):
+    """The helper of a first run (reference=True) searches the references while its world
+    is still unread; the main process gets the world, then the references of one process,
+    and every progress event (the reference stage's start among them) in order."""
+    from engine.mission import _Helper, _references, _Stages, _world
+    from engine.scenario import scenario_grid
+
+    scenario = parse_scenario(SCENARIO, ROOT)
+    events, timings = [], {}
+    stages = _Stages(timings, events.append)
+    helper = _Helper.start(scenario, None, refine=False, reference=True)
+    try:
+        import time
+
+        time.sleep(3.0)  # the helper is ahead of this process, as on a first run
+        grid, resolved, world = helper.world(stages)
+        (refs,) = helper.references(stages)
+    finally:
+        helper.close()
+    assert [(e.stage, e.finished) for e in events] == [
+        ("chart", False), ("chart", True), ("world", False), ("world", True),
+        ("reference", False), ("reference", True)]
+    assert set(timings) == {"grid", "world", "reference"}
+    g = scenario_grid(scenario)
+    res, w = _world(scenario, g)
+    start = np.asarray(res.scenario.start, float)
+    serial = _references(w, start, [np.asarray(p, float) for p in res.scenario.goals])
+    assert len(refs) == len(serial) == 2
+    for a, b in zip(refs, serial):
+        np.testing.assert_array_equal(a.xyz, b.xyz)
+        assert a.time_s == b.time_s
+        assert len(a.stats["alternatives"]) == len(b.stats["alternatives"])
+        for p, q in zip(a.stats["alternatives"], b.stats["alternatives"]):
+            np.testing.assert_array_equal(p, q)
