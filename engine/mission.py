@@ -734,17 +734,21 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
     behind = None  # the world, while it is still being written to the pipe
     held = []  # progress and timings sent meanwhile: they follow it
 
-    def send(message, wait: bool = True):
+    def flush():
+        """The world's writes waited for, then what was held back sent."""
         nonlocal behind
         if behind is not None:
-            if not wait and behind.busy():
-                held.append(message)
-                return
             pending, behind = behind, None
             pending.join()
         for m in held:
             conn.send(m)
         held.clear()
+
+    def send(message, wait: bool = True):
+        if not wait and behind is not None and behind.busy():
+            held.append(message)
+            return
+        flush()
         conn.send(message)
 
     stages = _Stages(timings, lambda ev: send(("progress", ev), wait=False))
@@ -785,6 +789,8 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             kind, *payload = conn.recv()
             if kind == "done":
                 return
+            flush()  # done by now (the main process asks after reading the world): no
+            # thread is left when the refinement's windows fork their workers
             if kind == "refine":
                 from refine.windowed import PathRefiner
 
