@@ -719,8 +719,9 @@ def _streams_to_fds() -> None:
 
 def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None) -> None:
     """The helper process: the chart and the world, sent back (and the reference routes
-    if ``reference``); then, if asked, the refinement program built and each goal
-    refined as its DE plan arrives. It ends quietly once the main process has gone.
+    if ``reference``; else, with several goals, every goal's alternatives, unasked, the
+    world still being written meanwhile); then, if asked, the refinement program built
+    and each goal refined as its DE plan arrives. It ends quietly once the main process has gone.
 
     ``ours``: the main process's end of the pipe, closed here first (a forked helper
     inherits it; holding it, a send to a main process that has gone would block for ever
