@@ -66,41 +66,100 @@ def _cone_overshoot_bound(r_px: np.ndarray) -> np.ndarray:
     return np.where(k < len(_CONE_NEAR_V), near, cone_far_px(np.maximum(r, 6.0)))
 
 
-def _distance_px(mask: np.ndarray) -> np.ndarray:
+_BLOCK = 1 << 15
+"""Elements per block of the element-wise passes below (a few hundred KB of float64: each
+block stays in cache through all its passes; the arithmetic is the same element by
+element, so the result does not depend on it)."""
+
+
+def _distance_px(mask: np.ndarray, squares: bool = False):
     """Exact Euclidean distance (float64, grid steps) from every nonzero pixel of `mask` to
-    the nearest zero one (OpenCV's exact transform, see :func:`_exact_float64`)."""
+    the nearest zero one (OpenCV's exact transform, see :func:`_exact_float64`). With
+    `squares`, also the int32 squared distance where it is recovered exactly (-1 where
+    it is not, see there)."""
     d = cv2.distanceTransform(mask.astype(np.uint8, copy=False), cv2.DIST_L2,
                               cv2.DIST_MASK_PRECISE)
-    return _exact_float64(d)
+    return _exact_float64(d, squares=squares)
 
 
-def _exact_float64(d: np.ndarray, scale: float = 1.0) -> np.ndarray:
+def _row_blocks(shape):
+    rows = max(1, _BLOCK // max(1, shape[1]))
+    return [slice(i, min(i + rows, shape[0])) for i in range(0, shape[0], rows)]
+
+
+def _exact_float64(d: np.ndarray, scale: float = 1.0, squares: bool = False):
     """A lattice distance from OpenCV (float32) in float64 (times `scale`), exactly: the
     squared distance is an integer, recovered by rounding below 4e6 (2000 steps; checked
     against SciPy's float64 transform); farther, the float32 value less 4e-7 of it (a bound
-    of its rounding)."""
-    out = d.astype(np.float64)
-    np.multiply(out, out, out=out)
-    np.rint(out, out=out)
-    far = out >= 4.0e6
-    np.sqrt(out, out=out)
-    if far.any():
-        out[far] = d[far] * (1.0 - 4e-7)
-    if scale != 1.0:
-        out *= scale
+    of its rounding). Computed in blocks of rows (each element the same operations).
+    With `squares`, returns (distance, int32 squared distance, -1 where it is farther)."""
+    out = np.empty(d.shape, np.float64)
+    sq = np.empty(d.shape, np.int32) if squares else None
+    for rows in _row_blocks(d.shape):
+        o = out[rows]
+        dd = d[rows]
+        o[...] = dd
+        np.multiply(o, o, out=o)
+        np.rint(o, out=o)
+        far = o >= 4.0e6
+        if squares:
+            sq[rows] = o
+        np.sqrt(o, out=o)
+        if far.any():
+            o[far] = dd[far] * (1.0 - 4e-7)
+            if squares:
+                sq[rows][far] = -1
+        if scale != 1.0:
+            o *= scale
+    return (out, sq) if squares else out
+
+
+def _cone_bound_px(r_other: np.ndarray, sq: np.ndarray) -> np.ndarray:
+    """The over-read bound of every corner from the distance to its nearest other convex
+    corner: ``cone_far_px(max(r, 6))``, and :func:`_cone_overshoot_bound` where r <= 6 px.
+    The distance is sqrt of the integer `sq` (>= 0) at almost every corner, so the bound is
+    looked up in a table over those integers (the same arithmetic on the same value);
+    where `sq` is -1 it is computed directly."""
+    top = int(sq.max()) if sq.size else -1
+
+    def bound(r):
+        out = cone_far_px(np.maximum(r, 6.0))
+        near = r <= 6.0 + 1e-9
+        out[near] = _cone_overshoot_bound(r[near])
+        return out
+
+    table = bound(np.sqrt(np.arange(max(top, 0) + 1, dtype=float)))
+    out = np.empty(r_other.shape, np.float64)
+    for rows in _row_blocks(sq.shape):
+        k = sq[rows]
+        np.take(table, k, out=out[rows], mode="clip")
+        far = k < 0
+        if far.any():
+            out[rows][far] = bound(r_other[rows][far])
     return out
 
 
 def _l1_envelope(v: np.ndarray) -> np.ndarray:
     """The largest field below `v` whose axis neighbours differ by at most 1 (grid units):
-    min over nodes k of v_k + |i - i_k| + |j - j_k|, separable, by cumulative minima."""
+    min over nodes k of v_k + |i - i_k| + |j - j_k|, separable, by cumulative minima (down
+    the columns a row at a time: NumPy's accumulate along axis 0 strides through memory;
+    the minima are exact, the same in any order)."""
     out = v
     for axis in (0, 1):
         n = out.shape[axis]
         idx = np.arange(n, dtype=float).reshape((-1, 1) if axis == 0 else (1, -1))
-        fwd = np.minimum.accumulate(out - idx, axis=axis)
-        fwd += idx
-        rev = np.flip(np.minimum.accumulate(np.flip(out + idx, axis), axis=axis), axis)
+        if axis == 0:
+            fwd = out - idx
+            for i in range(1, n):
+                np.minimum(fwd[i - 1], fwd[i], out=fwd[i])
+            fwd += idx
+            rev = out + idx
+            for i in range(n - 2, -1, -1):
+                np.minimum(rev[i + 1], rev[i], out=rev[i])
+        else:
+            fwd = np.minimum.accumulate(out - idx, axis=axis)
+            fwd += idx
+            rev = np.flip(np.minimum.accumulate(np.flip(out + idx, axis), axis=axis), axis)
         rev -= idx
         out = np.minimum(out, np.minimum(fwd, rev, out=fwd))
     return out
@@ -154,14 +213,14 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
         if not any_convex:
             s_far = np.zeros((H + 1, W + 1))
         else:
-            r_other = _distance_px(~convex)
+            r_other, sq_other = _distance_px(~convex, squares=True)
             cp = np.pad(convex, 1)
             ring1 = cp[:-2, 1:-1] | cp[2:, 1:-1] | cp[1:-1, :-2] | cp[1:-1, 2:]
             ring2 = cp[:-2, :-2] | cp[:-2, 2:] | cp[2:, :-2] | cp[2:, 2:]
             r_other[convex] = np.where(ring1[convex], 1.0, np.where(ring2[convex], s2, 2.0))
-            s_far = cone_far_px(np.maximum(r_other, 6.0))
-            near = r_other <= 6.0 + 1e-9
-            s_far[near] = _cone_overshoot_bound(r_other[near])
+            sq_other[convex] = np.where(ring1[convex], 1, np.where(ring2[convex], 2, 4))
+            s_far = _cone_bound_px(r_other, sq_other)
+            del sq_other
         dn, dc, dv, dh = lattice.result()
     np.copyto(v, dn, where=free)
     if any_convex:
