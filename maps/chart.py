@@ -454,11 +454,26 @@ def cluster_survival(clusters: ColorClusters) -> np.ndarray:
     solid region, near 0 for lines and strokes 1-2 px wide)."""
     k = clusters.n_clusters
     out = np.ones(k)
+    labels = clusters.labels
+    n = np.bincount(labels.ravel(), minlength=k)
+    if k > 255:  # one opening per cluster
+        for j in range(k):
+            m = (labels == j).astype(np.uint8)
+            if n[j]:
+                out[j] = cv2.morphologyEx(m, cv2.MORPH_OPEN, _K3).sum() / int(n[j])
+        return out
+    # all clusters at once: a pixel survives cluster j's 3 x 3 opening iff some 3 x 3
+    # window around it (within the image) is all j, and then it is j itself; so the
+    # survivors of every cluster are the pixels near a uniform window (the window's
+    # minimum label equals its maximum: erosion and dilation of the labels, the image's
+    # outside ignored as OpenCV's opening ignores it)
+    lab8 = labels.astype(np.uint8)
+    uniform = (cv2.erode(lab8, _K3) == cv2.dilate(lab8, _K3)).astype(np.uint8)
+    kept = cv2.dilate(uniform, _K3).astype(bool)
+    survived = np.bincount(labels[kept], minlength=k)
     for j in range(k):
-        m = (clusters.labels == j).astype(np.uint8)
-        n = int(m.sum())
-        if n:
-            out[j] = cv2.morphologyEx(m, cv2.MORPH_OPEN, _K3).sum() / n
+        if n[j]:
+            out[j] = int(survived[j]) / int(n[j])
     return out
 
 
@@ -553,10 +568,15 @@ def shore_luma_profile(luma: np.ndarray, water: np.ndarray, max_px: int = 3) -> 
     dw = np.round(cv2.distanceTransform(w8, cv2.DIST_L2, 3))
     dl = np.round(cv2.distanceTransform(1 - w8, cv2.DIST_L2, 3))
     sd = np.where(w8 > 0, dw, -dl).astype(np.int32)
+    # the pixels within max_px of the shore, then each distance's median among them (the
+    # same pixels, so the same medians)
+    band = np.flatnonzero((sd >= -max_px) & (sd <= max_px))
+    sd_band = sd.ravel()[band]
+    luma_band = np.asarray(luma).ravel()[band]
     out = {}
     for d in [*range(-max_px, 0), *range(1, max_px + 1)]:
-        sel = sd == d
-        out[d] = float(np.median(luma[sel])) if sel.sum() >= 20 else float("nan")
+        sel = sd_band == d
+        out[d] = float(np.median(luma_band[sel])) if sel.sum() >= 20 else float("nan")
     return out
 
 
@@ -623,7 +643,7 @@ def pixel_blueness(rgb) -> np.ndarray:
 
 
 def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.ndarray,
-                    ink: np.ndarray, *, by_blueness: bool = True) -> np.ndarray:
+                    ink: np.ndarray, *, by_blueness: bool = True, beta=None) -> np.ndarray:
     """Raw water mask, (H, W) bool: the water flag of each pixel's cluster, refined pixel by
     pixel where clusters blur into each other.
 
@@ -633,7 +653,8 @@ def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.n
     solid land clusters' (fraction-weighted): the shore falls where the colour is half way
     between water and land, whatever the cluster boundaries. Otherwise (a user-given water
     colour or pixel) only the pixels of mixed clusters are refined, each taking the flag of
-    the nearest (CIELAB) centre that is neither mixed nor ink.
+    the nearest (CIELAB) centre that is neither mixed nor ink. ``beta``: the image's
+    :func:`pixel_blueness` when the caller has it already.
     """
     raw = water[clusters.labels]
     pure = ~mixed & ~ink & (clusters.fraction > 0)
@@ -647,7 +668,7 @@ def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.n
         w8 = raw.astype(np.uint8)
         band = cv2.dilate(w8, k).astype(bool) & cv2.dilate(1 - w8, k).astype(bool)
         sel = (band | mixed[clusters.labels]) & ~ink[clusters.labels]
-        beta_px = pixel_blueness(rgb)
+        beta_px = pixel_blueness(rgb) if beta is None else beta
         raw[sel] = beta_px[sel] > 0.5 * (bw + bl)
         return raw
     if not mixed.any():
@@ -699,36 +720,59 @@ def fill_ink(water: np.ndarray, ink: np.ndarray, labels: np.ndarray | None = Non
     ink = np.asarray(ink, dtype=bool)
     if not ink.any() or ink.all():
         return water.copy()
-    if labels is None:
-        lab = np.where(ink, 0, -1).astype(np.int32)
-    else:
-        lab = np.where(ink, np.asarray(labels), -1).astype(np.int32)
     water_px = water & ~ink
     land_px = ~water & ~ink
-    touch = np.zeros_like(ink)
+    # every rule looks at most P pixels away along each axis: read the neighbours of the
+    # ink pixels only, from copies padded with the outside's value (ink is a few per cent
+    # of a chart; the same tests as on whole shifted images, pixel by pixel)
+    P = max(2, INK_LINE_PX)
+    H, W = water.shape
+    Wp = W + 2 * P
+    lab_p = np.full((H + 2 * P, Wp), -2, np.int32)
+    if labels is None:
+        lab_p[P:P + H, P:P + W] = np.where(ink, 0, -1)
+    else:
+        lab_p[P:P + H, P:P + W] = np.where(ink, np.asarray(labels), -1)
+    water_p = np.zeros((H + 2 * P, Wp), bool)
+    water_p[P:P + H, P:P + W] = water_px
+    ink_p = np.zeros((H + 2 * P, Wp), bool)
+    ink_p[P:P + H, P:P + W] = ink
+    at = np.flatnonzero(ink_p)  # the ink pixels, as flat indices of the padded images
+    lab_f, water_f, ink_f = lab_p.ravel(), water_p.ravel(), ink_p.ravel()
+    own = lab_f[at]
+
+    def nb(flat, dr, dc):
+        return flat[at + (dr * Wp + dc)]
+
+    touch = np.zeros(at.size, bool)
     for dr, dc in _AXES4:
-        touch |= _neighbour(water_px, dr, dc, False)
-    facing = ink & touch  # ink on the water's face
-    shielded = ink & ~touch
+        touch |= nb(water_f, dr, dc)
+    facing_p = np.zeros(ink_f.size, bool)  # ink on the water's face
+    facing_p[at[touch]] = True
+    shielded = ~touch
     for dr, dc in _AXES4:
-        other = _neighbour(lab, dr, dc, -2) != lab
-        shielded &= ~(_neighbour(facing, dr, dc, False) & other)
+        other = nb(lab_f, dr, dc) != own
+        shielded &= ~(nb(facing_p, dr, dc) & other)
+    del facing_p
     # the exception: a one-colour 1-px line leaving the pixel into the water (ink of its
     # colour INK_LINE_PX along one direction with non-ink water beside it all the way), the
     # pixel not flanked by a tip of ink (an islet drawn as a blob of stroke has its arms end
     # one pixel out: such a flank is ink with non-ink water beyond it)
     for dr0, dc0 in _AXES4:
-        run = np.ones_like(ink)
+        run = np.ones(at.size, bool)
         for k in range(1, INK_LINE_PX + 1):
-            run &= _neighbour(lab, k * dr0, k * dc0, -2) == lab
+            run &= nb(lab_f, k * dr0, k * dc0) == own
             for side in (1, -1):
-                run &= _neighbour(water_px, k * dr0 + side * dc0, k * dc0 + side * dr0, False)
+                run &= nb(water_f, k * dr0 + side * dc0, k * dc0 + side * dr0)
         for side in (1, -1):
             ar, ac = side * dc0, side * dr0  # the flank across the line
-            flank_ink = _neighbour(ink, ar, ac, False)
-            tip = flank_ink & _neighbour(water_px, 2 * ar, 2 * ac, False)
+            tip = nb(ink_f, ar, ac) & nb(water_f, 2 * ar, 2 * ac)
             run &= ~tip
         shielded &= ~run
+    del lab_p, water_p, ink_p, lab_f, water_f, ink_f
+    rows, cols = np.divmod(at, Wp)
+    rows -= P
+    cols -= P
     far = np.float32(1e9)
     d_water = (cv2.distanceTransform((~water_px).astype(np.uint8), cv2.DIST_L2,
                                      cv2.DIST_MASK_PRECISE) if water_px.any()
@@ -736,22 +780,18 @@ def fill_ink(water: np.ndarray, ink: np.ndarray, labels: np.ndarray | None = Non
     d_land = (cv2.distanceTransform((~land_px).astype(np.uint8), cv2.DIST_L2,
                                     cv2.DIST_MASK_PRECISE) if land_px.any()
               else np.full(water.shape, far, np.float32))
-    decided = ~shielded & (d_water < d_land)
+    decided = ~shielded & (d_water[rows, cols] < d_land[rows, cols])
     # the outermost rows and columns (a neat line, a frame) hide what lies under them and
     # have no outer neighbour to judge by: ink there is water only where the pixel just
     # inside it is non-ink water
-    H, W = water.shape
     if H > 2 and W > 2:
-        inside = np.zeros_like(water)
-        inside[1:-1, 1:-1] = water_px[1:-1, 1:-1]
-        inside[0, :], inside[-1, :] = inside[1, :], inside[-2, :]
-        inside[:, 0], inside[:, -1] = inside[:, 1], inside[:, -2]
-        edge = np.zeros_like(water)
-        edge[[0, -1], :] = True
-        edge[:, [0, -1]] = True
-        decided[edge] = inside[edge]
+        edge = (rows == 0) | (rows == H - 1) | (cols == 0) | (cols == W - 1)
+        if edge.any():
+            ri = np.clip(rows[edge], 1, H - 2)
+            ci = np.clip(cols[edge], 1, W - 2)
+            decided[edge] = water_px[ri, ci]
     out = water.copy()
-    out[ink] = decided[ink]
+    out[rows, cols] = decided
     return out
 
 
@@ -856,14 +896,19 @@ def keep_clear_ponds(raw: np.ndarray, free: np.ndarray, beta: np.ndarray, beta_m
     ok = stats[:, cv2.CC_STAT_AREA] >= min_feature_px ** 2
     has_core = np.zeros(n, dtype=bool)
     has_core[lab[core]] = True
-    peak = np.full(n, -np.inf)
-    np.maximum.at(peak, lab.ravel(), np.asarray(beta, dtype=float).ravel())
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
     near_free = cv2.dilate(free.astype(np.uint8), cross).astype(bool)
     touches = np.zeros(n, dtype=bool)
     touches[lab[near_free & raw]] = True
-    ok &= has_core & ~touches & (peak >= beta_mid + POND_MIN_BLUENESS * (beta_water - beta_mid))
+    ok &= has_core & ~touches
     ok[0] = False
+    if not ok.any():
+        return free
+    # the peak blueness of the components still in question only (a maximum is exact)
+    sel = ok[lab]
+    peak = np.full(n, -np.inf)
+    np.maximum.at(peak, lab[sel], np.asarray(beta, dtype=float)[sel])
+    ok &= peak >= beta_mid + POND_MIN_BLUENESS * (beta_water - beta_mid)
     return free | ok[lab] if ok.any() else free
 
 
@@ -915,12 +960,12 @@ def classify_chart(rgb, *, n_clusters=None, water_color=None, water_pixel=None,
     mixed = find_mixed(clusters, water, survival)
     ink = find_ink(clusters, water, survival, mixed)
     by_blueness = water_color is None and water_pixel is None
-    raw = classify_pixels(rgb, clusters, water, mixed, ink, by_blueness=by_blueness)
-    ridge = None
     levels = blueness_levels(clusters, water, mixed, ink) if by_blueness else None
+    beta = pixel_blueness(rgb) if levels is not None else None
+    raw = classify_pixels(rgb, clusters, water, mixed, ink, by_blueness=by_blueness, beta=beta)
+    ridge = None
     if levels is not None:
         bw, bl = levels
-        beta = pixel_blueness(rgb)
         raw, ridge = refine_by_shore_ridge(rgb, raw, beta, 0.5 * (bw + bl), bw - bl)
     if ridge is not None:
         # imagery: a bright shore line, no ink; a "thin" cluster there is the blend along
