@@ -174,15 +174,22 @@ def _lattice_distances_px(land: np.ndarray) -> tuple:
     square. The sub-lattices: nodes (pixel centres, H x W), corners ((H+1) x (W+1)), points
     on the vertical pixel edges (H x (W+1), between horizontal neighbours) and on the
     horizontal ones ((H+1) x W, between vertical neighbours)."""
+    d2 = _lattice_transform(land)
+    return tuple(_exact_float64(d2[a::2, b::2], 0.5) for a, b in _SUBLATTICES)
+
+
+_SUBLATTICES = ((1, 1), (0, 0), (1, 0), (0, 1))  # nodes, corners, vertical / horizontal edges
+
+
+def _lattice_transform(land: np.ndarray) -> np.ndarray:
+    """OpenCV's exact transform (float32, half pixels) on the (2H+1, 2W+1) half-pixel
+    lattice, to the lattice points in land squares (:func:`_lattice_distances_px`)."""
     H, W = land.shape
     on_land = np.zeros((2 * H + 1, 2 * W + 1), np.uint8)
     on_land[1::2, 1::2] = land
     on_land = cv2.dilate(on_land, np.ones((3, 3), np.uint8))
     np.subtract(1, on_land, out=on_land)
-    d2 = cv2.distanceTransform(on_land, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    del on_land
-    return tuple(_exact_float64(d2[a::2, b::2], 0.5)
-                 for a, b in ((1, 1), (0, 0), (1, 0), (0, 1)))
+    return cv2.distanceTransform(on_land, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
 def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
@@ -191,10 +198,11 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
     land = ~free
     H, W = free.shape
     s2 = np.sqrt(2.0)
-    # the half-pixel lattice's exact distances (the largest transform, 4 H W points) in a
-    # thread (OpenCV and NumPy release the GIL) while the convex corners are worked out here
+    # the half-pixel lattice's exact transform (the largest, 4 H W points) in a thread
+    # (OpenCV and NumPy release the GIL) while the convex corners are worked out here; then
+    # its four sub-lattices are recovered in float64, two there and two here
     with ThreadPoolExecutor(1, thread_name_prefix="clearance") as pool:
-        lattice = pool.submit(_lattice_distances_px, land)
+        lattice = pool.submit(_lattice_transform, land)
         # nodes: the exact distance in water; on land minus the distance to the nearest water
         # centre less half a pixel
         v = 0.5 - _distance_px(land)
@@ -221,7 +229,14 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
             sq_other[convex] = np.where(ring1[convex], 1, np.where(ring2[convex], 2, 4))
             s_far = _cone_bound_px(r_other, sq_other)
             del sq_other
-        dn, dc, dv, dh = lattice.result()
+        d2 = lattice.result()
+        (a0, b0), (a1, b1), (a2, b2), (a3, b3) = _SUBLATTICES
+        first = pool.submit(lambda: (_exact_float64(d2[a0::2, b0::2], 0.5),
+                                     _exact_float64(d2[a1::2, b1::2], 0.5)))
+        dv = _exact_float64(d2[a2::2, b2::2], 0.5)
+        dh = _exact_float64(d2[a3::2, b3::2], 0.5)
+        dn, dc = first.result()
+        del d2
     np.copyto(v, dn, where=free)
     if any_convex:
         # a corner farther than d(z0) + sqrt 2 is no point's nearest land in the quarter
