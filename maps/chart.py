@@ -302,6 +302,23 @@ def _nearest(points: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return np.argmin(d, axis=1).astype(np.int32)
 
 
+def _color_codes(rgb: np.ndarray) -> np.ndarray:
+    """(H * W,) int32 colour code of every pixel, R << 16 | G << 8 | B (the pixel's bytes
+    reordered B, G, R, 0 by OpenCV and read as one little-endian integer)."""
+    bgra = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGRA)
+    codes = bgra.view("<i4").reshape(-1)
+    return np.bitwise_and(codes, 0xFFFFFF, dtype=np.int32)
+
+
+def _label_counts(labels: np.ndarray, n: int) -> np.ndarray:
+    """np.bincount(labels, minlength=n) (int64), by OpenCV's histogram when the labels fit
+    a byte and the counts a float32 exactly."""
+    if n > 256 or labels.size >= 1 << 24:
+        return np.bincount(labels, minlength=n)
+    hist = cv2.calcHist([labels.astype(np.uint8).reshape(1, -1)], [0], None, [256], [0, 256])
+    return hist.ravel()[:max(n, int(labels.max()) + 1 if labels.size else 0)].astype(np.int64)
+
+
 def cluster_colors(rgb, n_clusters: int | None = None, *, rng: np.random.Generator
                    ) -> ColorClusters:
     """Cluster the colours of an (H, W, 3) uint8 RGB image with k-means.
@@ -318,7 +335,7 @@ def cluster_colors(rgb, n_clusters: int | None = None, *, rng: np.random.Generat
     H, W = rgb.shape[:2]
     n_px = H * W
     flat = rgb.reshape(-1, 3)
-    codes = (flat[:, 0].astype(np.int32) << 16) | (flat[:, 1].astype(np.int32) << 8) | flat[:, 2]
+    codes = _color_codes(rgb)
     idx = rng.integers(0, n_px, size=min(N_SAMPLE, n_px))
     sample_rgb = flat[idx]
     sample = rgb_to_lab(sample_rgb)
@@ -346,7 +363,7 @@ def cluster_colors(rgb, n_clusters: int | None = None, *, rng: np.random.Generat
     labels = lut[codes]
     n_groups = int(group.max()) + 1
     sample_labels = labels[idx]
-    counts = np.bincount(labels, minlength=n_groups)
+    counts = _label_counts(labels, n_groups)
     centers_lab = np.zeros((n_groups, 3))
     centers_rgb = np.zeros((n_groups, 3))
     for g in range(n_groups):

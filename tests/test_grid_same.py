@@ -137,6 +137,19 @@ def test_classify_pixels_with_the_callers_blueness_is_the_same(classified):
                  chart.classify_pixels(*args, beta=chart.pixel_blueness(rgb))), name
 
 
+def test_colour_codes_and_label_counts_are_the_old_ones(classified):
+    name, rgb, cls = classified
+    rng = np.random.default_rng(7)
+    for img in (rgb, rgb[::-1, ::2], rng.integers(0, 256, (37, 23, 3)).astype(np.uint8)):
+        flat = np.asarray(img).reshape(-1, 3)
+        old = (flat[:, 0].astype(np.int32) << 16) | (flat[:, 1].astype(np.int32) << 8) | flat[:, 2]
+        assert _same(chart._color_codes(img), old), name
+    if cls.clusters is not None:
+        lab = cls.clusters.labels.ravel()
+        for n in (1, cls.clusters.n_clusters, 40):
+            assert _same(chart._label_counts(lab, n), np.bincount(lab, minlength=n)), name
+
+
 def _sha(a):
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:24]
 
