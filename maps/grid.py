@@ -230,13 +230,14 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
             s_far = _cone_bound_px(r_other, sq_other)
             del sq_other
         d2 = lattice.result()
+        del lattice  # the future holds the transform (64 MB at 2000 px) as long as it lives
         (a0, b0), (a1, b1), (a2, b2), (a3, b3) = _SUBLATTICES
         first = pool.submit(lambda: (_exact_float64(d2[a0::2, b0::2], 0.5),
                                      _exact_float64(d2[a1::2, b1::2], 0.5)))
         dv = _exact_float64(d2[a2::2, b2::2], 0.5)
         dh = _exact_float64(d2[a3::2, b3::2], 0.5)
         dn, dc = first.result()
-        del d2
+        del first, d2
     np.copyto(v, dn, where=free)
     if any_convex:
         # a corner farther than d(z0) + sqrt 2 is no point's nearest land in the quarter
