@@ -100,11 +100,14 @@ def waypoints_from_evaluation(ev, depart: str | None = None) -> list[dict]:
 
     psi, theta = np.degrees(per_vertex(ev.psi)), np.degrees(per_vertex(ev.theta))
     u, v, w = per_vertex(ev.u), per_vertex(ev.v), per_vertex(ev.w)
-    out = [{"t": round(float(ev.t[k]), 3), "x": round(float(xyz[k, 0]), 3),
-            "y": round(float(xyz[k, 1]), 3), "z": round(float(xyz[k, 2]), 3),
-            "psi": round(float(psi[k]) % 360.0, 3), "theta": round(float(theta[k]), 3),
-            "u": round(float(u[k]), 4), "v": round(float(v[k]), 4),
-            "w": round(float(w[k]), 4)} for k in range(n)]
+    # Python floats first (tolist: the values float() of each element gives), then
+    # Python's round, as before: the same numbers without a NumPy scalar per value
+    cols = [np.asarray(a, float)[:n].tolist() for a in
+            (ev.t, xyz[:, 0], xyz[:, 1], xyz[:, 2], psi, theta, u, v, w)]
+    out = [{"t": round(t, 3), "x": round(x, 3), "y": round(y, 3), "z": round(z, 3),
+            "psi": round(p % 360.0, 3), "theta": round(th, 3), "u": round(uu, 4),
+            "v": round(vv, 4), "w": round(ww, 4)}
+           for t, x, y, z, p, th, uu, vv, ww in zip(*cols)]
     if depart is not None:
         from engine.utc import utc_after
 
@@ -224,10 +227,34 @@ def goals_document(mission, checks=None, exports=None) -> list:
     """path.json's "goals": :func:`goal_document` of every goal of ``mission``, JSON-ready
     (``checks``, ``exports`` as :func:`mission_document`'s)."""
     depart = getattr(mission.world, "depart", None)
-    return jsonable([goal_document(g, None if checks is None else checks[g.index],
-                                   None if exports is None else exports.get(g.index, {}),
-                                   depart)
-                     for g in mission.goals])
+    return [_jsonable_goal(goal_document(g, None if checks is None else checks[g.index],
+                                         None if exports is None else exports.get(g.index, {}),
+                                         depart))
+            for g in mission.goals]
+
+
+def _jsonable_goal(doc: dict) -> dict:
+    """``jsonable(doc)`` of a :func:`goal_document`, without visiting each of its
+    waypoints' values when they are already JSON-ready (plain floats and str, all finite:
+    jsonable would return them as they are)."""
+    wps = doc.get("waypoints")
+    if not (isinstance(wps, list) and _plain_waypoints(wps)):
+        return jsonable(doc)
+    out = jsonable({k: (None if k == "waypoints" else v) for k, v in doc.items()})
+    out["waypoints"] = wps
+    return out
+
+
+def _plain_waypoints(wps: list) -> bool:
+    """Whether every waypoint is a dict of str keys to finite Python floats or str."""
+    for wp in wps:
+        if type(wp) is not dict:
+            return False
+        for k, v in wp.items():
+            if type(k) is not str or not (type(v) is str or (type(v) is float
+                                                            and math.isfinite(v))):
+                return False
+    return True
 
 
 def mission_document(mission, files=(), *, checks=None, exports=None, manifest=None,

@@ -651,7 +651,8 @@ class CheckedWaypoints:
 
 def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
                       target_points: int | None = 60, margin_m: float = EXPORT_MARGIN_M,
-                      roundtrip=None, max_points: int | None = None) -> CheckedWaypoints:
+                      roundtrip=None, max_points: int | None = None,
+                      planned: RouteCheck | None = None) -> CheckedWaypoints:
     """Thinned waypoints of a dense path that are safe to hand to a vehicle.
 
     Every export of waypoints goes through this (QGroundControl, and the other formats).
@@ -675,6 +676,9 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
             judged and returned. None: exported as they are.
         max_points: refuse (UnsafeExportError) when more than this many waypoints are
             needed; None: no cap.
+        planned: the final check of ``xyz`` (``judge_route(world, xyz)``), if already
+            made: used instead of judging the planned path again when it is that check
+            (:func:`same_route_check`), judged again otherwise.
 
     Returns:
         :class:`CheckedWaypoints`: the waypoints with their times of passage on the
@@ -699,7 +703,8 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
             raise ValueError(f"t must have shape ({n},), got {t.shape}")
     if not (np.isfinite(margin_m) and margin_m >= 0):
         raise ValueError(f"margin_m must be >= 0, got {margin_m}")
-    planned = judge_route(world, xyz)
+    if not same_route_check(planned, world, xyz):
+        planned = judge_route(world, xyz)
     if not planned.feasible:
         raise UnsafeExportError("the planned path itself fails the check: "
                                 + planned.worst.describe(), planned.worst)
@@ -708,7 +713,7 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
     floor = {"land": np.minimum.reduceat(planned.land_gap, starts),
              "obstacle": np.minimum.reduceat(planned.obstacle_gap, starts)}
     keep = np.zeros(n, bool)
-    keep[douglas_peucker(xyz, tolerance_m, target_points)] = True
+    keep[_thinned(xyz, tolerance_m, target_points)] = True
     full = False
     rounds = 0
     while True:
@@ -741,6 +746,34 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
     return CheckedWaypoints(xyz=wp, t=chk.t_waypoints, index=idx,
                             planned_t=None if t is None else t[idx], check=chk,
                             margin_m=float(margin_m), rounds=rounds, full_path=full)
+
+
+def same_route_check(chk, world, xyz) -> bool:
+    """Whether ``chk`` is ``judge_route(world, xyz)`` with its defaults: a
+    :class:`RouteCheck` of these very waypoints (bit for bit) in this world, at
+    :func:`check_step_m`, :data:`YAW_STEP_M` and :data:`TOLERANCE` (judge_route is
+    deterministic, so judging again would give the same check)."""
+    return (isinstance(chk, RouteCheck) and chk.world is world
+            and chk.step_m == check_step_m(world) and chk.yaw_step_m == float(YAW_STEP_M)
+            and chk.tol == TOLERANCE and chk.waypoints.shape == np.shape(xyz)
+            and np.array_equal(chk.waypoints, xyz))
+
+
+_THINNED: dict = {}
+
+
+def _thinned(xyz: np.ndarray, tolerance_m, max_points) -> np.ndarray:
+    """``douglas_peucker(xyz, tolerance_m, max_points)``, remembered for the last path
+    thinned: every export of a goal starts from the same thinning (one per round trip
+    otherwise). The path is compared bit for bit, so a different one is thinned anew."""
+    key = (xyz.shape, xyz.dtype.str, tolerance_m, max_points)
+    data = xyz.tobytes()
+    got = _THINNED.get("last")
+    if got is not None and got[0] == key and got[1] == data:
+        return got[2].copy()
+    idx = douglas_peucker(xyz, tolerance_m, max_points)
+    _THINNED["last"] = (key, data, idx.copy())
+    return idx
 
 
 def _failing_legs(chk: RouteCheck, idx: np.ndarray, margin: float, floor: dict):

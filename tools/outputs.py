@@ -20,6 +20,11 @@ def waypoints_csv(waypoints: list[dict]) -> str:
     """The waypoints of every goal as CSV text (one header, a goal column first)."""
     buf = io.StringIO()
     fields = ["goal", "t", "x", "y", "z", "psi", "theta", "u", "v", "w"]
+    if all(list(row) == fields for row in waypoints):  # the usual rows: no dict visits
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(fields)
+        writer.writerows([list(row.values()) for row in waypoints])
+        return buf.getvalue()
     writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
     for row in waypoints:

@@ -701,7 +701,7 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
             if (g.index, key) not in checked:
                 try:
                     checked[(g.index, key)] = safety.checked_waypoints(
-                        world, g.xyz, g.t, roundtrip=roundtrip)
+                        world, g.xyz, g.t, roundtrip=roundtrip, planned=checks[g.index])
                 except safety.UnsafeExportError as exc:
                     raise safety.UnsafeExportError(f"{name} for goal {g.index}: {exc}",
                                                    exc.violation) from None
@@ -733,7 +733,7 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
             for g in ok:
                 name = _goal_name("mission", g.index, ".plan")
                 cw = waypoints(g, name, "qgc", roundtrip)
-                put(name, json.dumps(outputs.mission_plan(cw.xyz, grid, V), indent=1))
+                put(name, dumps_indent1(outputs.mission_plan(cw.xyz, grid, V)))
         if "moos" in formats:
             roundtrip = moos_roundtrip(grid)
             sd = world.vehicle.safety_distance_m
@@ -777,24 +777,102 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
 _GOALS_HERE = "\x00goals\x00"
 
 
+# --- json.dumps(obj, indent=1), the same text, at the C encoder's speed -------------------
+_CONTAINERS = (list, tuple, dict)
+
+
+class _NotPlain(Exception):
+    """A value the fast encoder leaves to json.dumps (a non-str key below the leaves)."""
+
+
+def _leaf_encoder(level: int, cache={}):  # noqa: B006 - one C encoder per nesting level
+    """The C encoder (``json.JSONEncoder`` without indent) whose item separator is the
+    one ``indent=1`` writes between the items of a container at nesting ``level``."""
+    enc = cache.get(level)
+    if enc is None:
+        enc = cache[level] = json.JSONEncoder(separators=(",\n" + " " * (level + 1), ": "))
+    return enc
+
+
+def dumps_indent1(obj) -> str:
+    """``json.dumps(obj, indent=1)``, the same text (tested), about 4x quicker.
+
+    ``indent`` makes the standard library take its pure-Python encoder (~1 MB/s: 0.3 s
+    for a 25 km mission's path.json). Here every container that holds no container (a
+    waypoint's dict, a list of numbers) is written by the C encoder with ``indent=1``'s
+    separators for its depth; only the nesting above those is walked in Python. Anything
+    the fast walk does not handle exactly as json does (a non-str key above the leaves)
+    goes to json.dumps itself."""
+    out: list[str] = []
+    try:
+        _emit(obj, 0, out)
+    except _NotPlain:
+        return json.dumps(obj, indent=1)
+    return "".join(out)
+
+
+def _emit(o, level: int, out: list) -> None:
+    if isinstance(o, dict):
+        items = o.items()
+        if not o or not any(isinstance(v, _CONTAINERS) for v in o.values()):
+            _emit_leaf(o, level, out, "{", "}")
+            return
+        pad = "\n" + " " * (level + 1)
+        out.append("{")
+        first = True
+        for k, v in items:
+            if not isinstance(k, str):
+                raise _NotPlain
+            out.append(pad if first else "," + pad)
+            first = False
+            out.append(json.encoder.encode_basestring_ascii(k))
+            out.append(": ")
+            _emit(v, level + 1, out)
+        out.append("\n" + " " * level + "}")
+    elif isinstance(o, (list, tuple)):
+        if not o or not any(isinstance(v, _CONTAINERS) for v in o):
+            _emit_leaf(o, level, out, "[", "]")
+            return
+        pad = "\n" + " " * (level + 1)
+        out.append("[")
+        first = True
+        for v in o:
+            out.append(pad if first else "," + pad)
+            first = False
+            _emit(v, level + 1, out)
+        out.append("\n" + " " * level + "]")
+    else:
+        out.append(_leaf_encoder(level).encode(o))
+
+
+def _emit_leaf(o, level: int, out: list, opening: str, closing: str) -> None:
+    """A container of scalars: the C encoder's text, its brackets on lines of their own."""
+    if not o:
+        out.append(opening + closing)
+        return
+    text = _leaf_encoder(level).encode(o)
+    out.append(opening + "\n" + " " * (level + 1) + text[1:-1] + "\n" + " " * level
+               + closing)
+
+
 def _goals_json(mission, checks, exports):
     """path.json's "goals" ahead (``engine.documents.goals_document``): (the value, its
     ``json.dumps(indent=1)`` text)."""
     from engine.documents import goals_document
 
     goals = goals_document(mission, checks, exports)
-    return goals, json.dumps(goals, indent=1)
+    return goals, dumps_indent1(goals)
 
 
 def _document_json(doc: dict, goals=None) -> str:
     """``json.dumps(doc, indent=1)``, the same text; ``goals``: :func:`_goals_json`'s, put
     in (re-indented one level) where they equal the document's."""
     if goals is None or doc.get("goals") is not goals[0]:
-        return json.dumps(doc, indent=1)
-    text = json.dumps({**doc, "goals": _GOALS_HERE}, indent=1)
+        return dumps_indent1(doc)
+    text = dumps_indent1({**doc, "goals": _GOALS_HERE})
     parts = text.split(json.dumps(_GOALS_HERE))
     if len(parts) != 2:
-        return json.dumps(doc, indent=1)
+        return dumps_indent1(doc)
     return parts[0] + goals[1].replace("\n", "\n ") + parts[1]
 
 
