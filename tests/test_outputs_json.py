@@ -49,3 +49,86 @@ def test_what_json_refuses_is_refused():
             json.dumps(bad, indent=1)
         with pytest.raises(TypeError):
             dumps_indent1(bad)
+
+
+# --- the waypoints and path.csv, made quicker: the same values and text ----------------------
+def _old_waypoints(ev):
+    """engine.documents.waypoints_from_evaluation as it was (a NumPy scalar per value)."""
+    xyz = np.asarray(ev.xyz)
+    n = len(xyz)
+
+    def per_vertex(a):
+        a = np.asarray(a, float)
+        return np.append(a, a[-1:]) if n > 1 else np.zeros(1)
+
+    psi, theta = np.degrees(per_vertex(ev.psi)), np.degrees(per_vertex(ev.theta))
+    u, v, w = per_vertex(ev.u), per_vertex(ev.v), per_vertex(ev.w)
+    return [{"t": round(float(ev.t[k]), 3), "x": round(float(xyz[k, 0]), 3),
+             "y": round(float(xyz[k, 1]), 3), "z": round(float(xyz[k, 2]), 3),
+             "psi": round(float(psi[k]) % 360.0, 3), "theta": round(float(theta[k]), 3),
+             "u": round(float(u[k]), 4), "v": round(float(v[k]), 4),
+             "w": round(float(w[k]), 4)} for k in range(n)]
+
+
+def _evaluation(n, seed=0, bad=False):
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(seed)
+    seg = lambda s: rng.normal(0, s, max(n - 1, 0))  # noqa: E731
+    ev = SimpleNamespace(xyz=rng.normal(0, 5000, (n, 3)), t=np.cumsum(rng.random(n) * 7),
+                         psi=seg(3), theta=seg(0.2), u=seg(1), v=seg(0.3), w=seg(0.1))
+    if bad and n > 3:
+        ev.u[1], ev.xyz[2, 0], ev.t[3] = np.nan, np.inf, -np.inf
+    return ev
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 500])
+def test_waypoints_are_what_they_were(n):
+    from engine.documents import waypoints_from_evaluation
+
+    for seed in range(3):
+        ev = _evaluation(n, seed)
+        new, old = waypoints_from_evaluation(ev), _old_waypoints(ev)
+        assert new == old and all(list(a) == list(b) for a, b in zip(new, old))
+        assert json.dumps(new) == json.dumps(old)  # bit for bit (== takes 0.0 == -0.0)
+
+
+def test_goals_skip_jsonable_only_where_it_changes_nothing():
+    """path.json's goal entries: the waypoints left as made where they are plain and
+    finite, and through jsonable (non-finite values -> null) where they are not."""
+    from engine.documents import _jsonable_goal, jsonable, waypoints_from_evaluation
+
+    for bad in (False, True):
+        wps = waypoints_from_evaluation(_evaluation(50, 1, bad=bad))
+        doc = {"index": 1, "goal": np.arange(3.0), "feasible": np.bool_(True),
+               "exports": {"a": np.float64(np.nan)}, "waypoints": wps, "after": (1, 2)}
+        got, want = _jsonable_goal(doc), jsonable(doc)
+        assert json.dumps(got, indent=1) == json.dumps(want, indent=1)
+        assert list(got) == list(want)
+        assert ("null" in json.dumps(got["waypoints"])) == bad
+
+
+def test_path_csv_is_the_dict_writers_text():
+    import csv
+    import io
+
+    from engine.documents import waypoints_from_evaluation
+    from tools.outputs import waypoints_csv
+
+    rows = [{"goal": g, **w} for g in (1, 2) for w in waypoints_from_evaluation(
+        _evaluation(40, g, bad=g == 2))]
+
+    def dict_writer(rows):
+        buf = io.StringIO()
+        wr = csv.DictWriter(buf, fieldnames=["goal", "t", "x", "y", "z", "psi", "theta",
+                                             "u", "v", "w"], lineterminator="\n")
+        wr.writeheader()
+        for r in rows:
+            wr.writerow(r)
+        return buf.getvalue()
+
+    assert waypoints_csv(rows) == dict_writer(rows)
+    odd = rows[:3] + [{"t": 1.0, "goal": 3}]  # another key order, a missing field
+    assert waypoints_csv(odd) == dict_writer(odd)
+    with pytest.raises(ValueError):
+        waypoints_csv(rows + [{**rows[0], "utc": "x"}])

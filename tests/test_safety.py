@@ -311,3 +311,54 @@ def test_douglas_peucker_keeps_the_ends_and_the_cap():
     assert idx[0] == 0 and idx[-1] == 499 and len(idx) <= 20
     assert np.all(np.diff(idx) > 0)
     assert len(safety.douglas_peucker(xyz, 3.0, None)) > 20
+
+
+# --- the exports' checks made cheaper, with the same verdicts ---------------------------------
+def _same_waypoints(a, b):
+    assert np.array_equal(a.xyz, b.xyz) and np.array_equal(a.index, b.index)
+    assert np.array_equal(a.t, b.t) and a.rounds == b.rounds and a.full_path == b.full_path
+    assert a.summary() == b.summary()
+
+
+def test_checked_waypoints_given_the_final_check_is_as_without(monkeypatch):
+    """``planned=`` the final check of the path: the same waypoints, times and summary as
+    judging the planned path again; a check of another path, world or step is judged
+    anew (judge_route is called for the planned path then)."""
+    w, path = _hugging_route(gap_m=0.3)
+    final = safety.judge_route(w, path)
+    plain = safety.checked_waypoints(w, path, margin_m=1.0)
+    calls = []
+    real = safety.judge_route
+    monkeypatch.setattr(safety, "judge_route", lambda world, wp, **kw: calls.append(
+        np.asarray(wp).shape) or real(world, wp, **kw))
+    given = safety.checked_waypoints(w, path, margin_m=1.0, planned=final)
+    _same_waypoints(plain, given)
+    assert path.shape not in calls  # the planned path was not judged again
+    other_path = path.copy()
+    other_path[5, 0] += 1e-9
+    for stale in (safety.judge_route(w, other_path), real(w, path, step_m=1.0),
+                  real(_hugging_route(gap_m=0.3)[0], path), "not a check"):
+        calls.clear()
+        again = safety.checked_waypoints(w, path, margin_m=1.0, planned=stale)
+        _same_waypoints(plain, again)
+        assert path.shape in calls
+
+
+def test_a_failing_final_check_given_still_refuses_the_export():
+    w = _island_world()
+    path = densify(np.array([[1250.0, 500.0, 10.0], [1250.0, 2000.0, 10.0]]), 10.0)
+    with pytest.raises(safety.UnsafeExportError, match="land at x="):
+        safety.checked_waypoints(w, path, planned=safety.judge_route(w, path))
+
+
+def test_the_remembered_thinning_is_douglas_peucker_of_that_very_path():
+    t = np.linspace(0, 4 * np.pi, 500)
+    xyz = np.column_stack([t * 100, 300 * np.sin(t), np.full(t.size, 10.0)])
+    first = safety._thinned(xyz, 3.0, 20)
+    assert np.array_equal(first, safety.douglas_peucker(xyz, 3.0, 20))
+    first[:] = -1  # the caller's copy: the remembered one is unchanged
+    assert np.array_equal(safety._thinned(xyz, 3.0, 20), safety.douglas_peucker(xyz, 3.0, 20))
+    for other, tol, cap in ((xyz * 1.5, 3.0, 20), (xyz, 6.0, 20), (xyz, 3.0, None),
+                            (xyz[::-1].copy(), 3.0, 20)):
+        assert np.array_equal(safety._thinned(other, tol, cap),
+                              safety.douglas_peucker(other, tol, cap))
