@@ -133,7 +133,9 @@ def _written_here_and_with(after, ahead, tmp_path):
     names = figures.write_figures(after, plain)
     job = figures.FigureJob(after, with_ahead, drawn=ahead)
     assert sorted(ahead.ready) == sorted(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    assert job.theirs == list(figures.END_CHILD)  # its own child (Fig. 3, 4)
+    # Fig. 2, 3, 4, 6 shared out: its own child takes from the start, drawn's once free,
+    # this process once the files are written
+    assert job.shares is ahead.shares and job.theirs == list(figures.AFTER_REFINEMENT)
     assert job.ours == []  # this process writes the other files meanwhile
     assert job.finish() == names
     for n in names:
@@ -184,6 +186,59 @@ def test_fig1_not_ready_or_failed_is_left_to_the_others(mission):
     broken.process.join(timeout=120)
     assert broken.take() == {}
     figures.IdleDrawn(mission).close()  # closed untaken: ends quietly
+
+
+def test_shares_are_each_taken_once_by_whoever_asks():
+    """Processes forked after the shares (and this one) each take the next figure nobody
+    has taken: together every one exactly once, then None for all."""
+    import multiprocessing as mp
+
+    names = tuple(f"f{k}" for k in range(40))
+    shares = figures._Shares(names)
+    ctx = mp.get_context("fork")
+    out = ctx.SimpleQueue()
+
+    def take_all():
+        got = []
+        while (n := shares.take()) is not None:
+            got.append(n)
+        out.put(got)
+
+    kids = [ctx.Process(target=take_all) for _ in range(3)]
+    for k in kids:
+        k.start()
+    here = []
+    while (n := shares.take()) is not None:
+        here.append(n)
+    for k in kids:
+        k.join()
+    taken = here + [n for _ in kids for n in out.get()]
+    assert sorted(taken) == sorted(names) and shares.take() is None
+    shares.close()
+    assert shares.take() is None
+
+
+def test_shares_not_taken_by_a_busy_child_are_drawn_by_the_others(mission, tmp_path,
+                                                                  monkeypatch):
+    """PreDrawn's child still drawing its own figure (Fig. 5, made slow in it) when the
+    job starts: the job's child and this process take the shared figures (whoever takes
+    which, every PNG is as drawn here)."""
+    import time
+
+    after = _refined_copy(mission)
+    slow = figures.FIGURES["fig5_convergence.png"]
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png",
+                        lambda m: time.sleep(3.0) or slow(m))
+    ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
+                             later=figures.AFTER_REFINEMENT)
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png", slow)
+    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
+    plain.mkdir()
+    with_ahead.mkdir()
+    names = figures.write_figures(after, plain)
+    assert figures.write_figures(after, with_ahead, drawn=ahead) == names
+    for n in names:
+        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
 
 
 def test_figures_drawn_later_but_never_sent(mission, capfd):

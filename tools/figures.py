@@ -702,9 +702,17 @@ def _default_signals() -> None:
         signal.signal(sig, signal.SIG_DFL)
 
 
-def _draw_in_child(mission, names, out_dir):
+def _draw_in_child(mission, names, out_dir, shares=None):
     _default_signals()
     _draw(mission, names, out_dir)
+    _draw_shares(mission, shares, out_dir)
+
+
+def _draw_shares(mission, shares, out_dir) -> None:
+    """Draw into out_dir the figures of ``shares`` (:class:`_Shares`) this process takes,
+    until none is left."""
+    while shares is not None and (name := shares.take()) is not None:
+        _draw(mission, (name,), out_dir)
 
 
 def _png_bytes(mission, name) -> bytes:
@@ -726,20 +734,19 @@ WORLD_ONLY = ("fig1_chart.png",)
 :class:`IdleDrawn` draws it from ``plan_mission(on_world=...)`` on, in what CPU the
 planner leaves idle."""
 
-AFTER_REFINEMENT = ("fig2_current.png", "fig6_kinematics.png")
-"""The figures of the refined paths that :class:`PreDrawn`'s child draws too, once it is
-sent the refined goals (:meth:`PreDrawn.send`): that child is warm by then (a fresh process
-draws its first figure slower), and with Fig. 1 drawn ahead (:class:`IdleDrawn`) it has
-only Fig. 5 before them."""
-
-END_CHILD = ("fig3_scenario.png", "fig4_3d.png")
-"""With a :class:`PreDrawn` that draws figures later, what :class:`FigureJob`'s own child
-draws; this process writes the other files meanwhile and draws the rest (none of the six
-then)."""
+AFTER_REFINEMENT = ("fig3_scenario.png", "fig2_current.png", "fig4_3d.png",
+                    "fig6_kinematics.png")
+"""The figures of the refined paths, shared out (:class:`_Shares`) once the final mission
+exists: :class:`PreDrawn`'s child (warm by then; with Fig. 1 drawn ahead by
+:class:`IdleDrawn` it has only Fig. 5 before them) once it is sent the refined goals
+(:meth:`PreDrawn.send`), :class:`FigureJob`'s child from the start, and this process once
+it has written the other files: each takes the next figure nobody has taken, in this
+order (the costliest first), so whoever is free draws and none waits on a fixed split."""
 
 GOAL_FIELDS = ("xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s")
-"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (sent to the child); with Fig. 6
-also the kinematics of the path's evaluation (``evaluation``)."""
+"""What :data:`AFTER_REFINEMENT`'s figures read of a goal (sent to the child); with Fig. 4
+also DE's path (``de_xyz``), with Fig. 6 the kinematics of the path's evaluation
+(``evaluation``)."""
 
 _KINEMATICS = ("t", "xyz", "u", "v", "theta", "yaw_rate")  # what draw_kinematics reads
 
@@ -747,7 +754,8 @@ _KINEMATICS = ("t", "xyz", "u", "v", "theta", "yaw_rate")  # what draw_kinematic
 def _goals_message(mission, names=()) -> list[dict]:
     import types
 
-    goals = [{f: getattr(g, f, None) for f in GOAL_FIELDS} for g in mission.goals]
+    fields = GOAL_FIELDS + (("de_xyz",) if "fig4_3d.png" in names else ())
+    goals = [{f: getattr(g, f, None) for f in fields} for g in mission.goals]
     if "fig6_kinematics.png" in names:
         for row, g in zip(goals, mission.goals):
             row["evaluation"] = types.SimpleNamespace(
@@ -764,6 +772,35 @@ class _Refined:
 
         self.world, self.scenario = before.world, before.scenario
         self.goals = [types.SimpleNamespace(**g) for g in goals]
+
+
+class _Shares:
+    """Figures shared out among this process and those forked after it: :meth:`take`
+    gives each caller the next one nobody has taken (None when none is left). A figure is
+    a byte in a pipe, read one at a time (atomic: no lock that a process killed meanwhile
+    could leave held); the pipe's writing end is closed at once, so an empty pipe reads
+    as its end."""
+
+    def __init__(self, names):
+        self.names = tuple(names)
+        if len(self.names) > 255:  # pragma: no cover - six figures
+            raise ValueError("at most 255 figures are shared")
+        self.fd, w = os.pipe()
+        try:
+            os.write(w, bytes(range(len(self.names))))
+        finally:
+            os.close(w)
+
+    def take(self) -> str | None:
+        if self.fd is None:
+            return None
+        b = os.read(self.fd, 1)
+        return self.names[b[0]] if b else None
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
 
 
 def _drawn_into(got, mission, names):
@@ -783,9 +820,10 @@ class PreDrawn:
     ``mission`` needs only what the figures ``names`` read (for :data:`BEFORE_REFINEMENT`:
     ``world``, ``scenario`` and per goal ``de`` and ``reference``: the mission before its
     refinement will do). ``given``: {name: PNG bytes} drawn elsewhere (:class:`IdleDrawn`),
-    given back with the others. ``later``: figures (of :data:`AFTER_REFINEMENT`) the
-    child draws once :meth:`send` gives it the final mission's goals
-    (:data:`GOAL_FIELDS`), while this process writes the other files.
+    given back with the others. ``later``: figures (of :data:`AFTER_REFINEMENT`) of the
+    final mission, shared out (:attr:`shares`): once :meth:`send` gives it the final
+    mission's goals (:data:`GOAL_FIELDS`) the child takes and draws them one by one, as
+    do :class:`FigureJob`'s child and this process, until none is left.
     The child receives in a thread of its own, so this process never waits on one that is
     drawing. Without fork nothing is drawn ahead (the figures are then drawn with the
     others). :meth:`collect` returns {name: PNG bytes} and raises RuntimeError if the
@@ -795,8 +833,8 @@ class PreDrawn:
     def __init__(self, mission, names=BEFORE_REFINEMENT, later=(), *, given=None):
         self.given = dict(given or {})
         self.names = tuple(n for n in names if n not in self.given)
-        self.later = tuple(later)
-        self.process = self.conn = None
+        self.later = tuple(n for n in later if n not in self.names and n not in self.given)
+        self.process = self.conn = self.shares = None
         self._got = None
         self._sent = False
         ctx = _fork_context()
@@ -804,9 +842,11 @@ class PreDrawn:
             self.names = self.later = ()
             self._got = dict(self.given)
             return
+        if self.later:
+            self.shares = _Shares(self.later)  # before the fork: the child takes from it
         here, there = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=self._child,
-                                   args=(mission, self.names, here, there),
+                                   args=(mission, self.names, self.shares, here, there),
                                    daemon=True, name="auv-plan-figures")
         self.process.start()
         there.close()
@@ -814,12 +854,18 @@ class PreDrawn:
 
     @property
     def ready(self) -> tuple:
-        """The figures this object gives (:meth:`collect`): ``given``, ``names``, and
-        ``later`` once sent."""
+        """The figures drawn without :class:`FigureJob`'s drawing them itself: ``given``,
+        ``names``, and ``later`` once sent (those shared with it: :attr:`sent_shares`)."""
         return tuple(self.given) + self.names + (self.later if self._sent else ())
 
+    @property
+    def sent_shares(self) -> "_Shares | None":
+        """The shares of ``later`` once sent: what the child has not taken is for the
+        others to take (None before :meth:`send`, or with nothing later)."""
+        return self.shares if self._sent else None
+
     @staticmethod
-    def _child(mission, names, ours, conn):
+    def _child(mission, names, shares, ours, conn):
         import queue
         import threading
 
@@ -847,9 +893,10 @@ class PreDrawn:
                     return
                 if message is None:  # collect(): send what is drawn
                     break
-                wanted, goals = message
-                if isinstance(got, dict):
-                    got = _drawn_into(got, _Refined(mission, goals), wanted)
+                _, goals = message
+                refined = _Refined(mission, goals)
+                while isinstance(got, dict) and (name := shares.take()) is not None:
+                    got = _drawn_into(got, refined, (name,))
             try:
                 conn.send(got)
             except OSError:
@@ -886,6 +933,8 @@ class PreDrawn:
 
     def close(self) -> None:
         """End the child: it is done once collected, else no longer wanted."""
+        if self.shares is not None:
+            self.shares.close()
         if self.process is not None:
             if self._got is None:
                 self.process.kill()
@@ -988,7 +1037,9 @@ class FigureJob:
     returns the file names written): with ``jobs`` > 1 on a system with fork, a forked
     child draws about half of them from the start while this process does other work
     (writing the other files) and then, in :meth:`finish`, draws the rest. ``drawn``: a
-    :class:`PreDrawn` whose figures are written as they are instead of drawn again.
+    :class:`PreDrawn` whose figures are written as they are instead of drawn again; where
+    it shares its ``later`` figures (:attr:`PreDrawn.sent_shares`), this job's child and
+    then this process take and draw those its child has not taken.
     :meth:`close` ends the child if :meth:`finish` is not reached (an error in between).
     """
 
@@ -997,32 +1048,36 @@ class FigureJob:
         if drawn is not None:
             drawn.send(mission)  # its child draws its `later` figures meanwhile
         ready = set(drawn.ready) if drawn is not None else set()
+        self.shares = drawn.sent_shares if drawn is not None else None
         todo = [n for n in FIGURES if n not in ready]
         self.names = list(FIGURES)
         ctx = _fork_context() if jobs > 1 else None
         self.child = None
-        if ctx is not None and len(todo) > 1:
-            if drawn is not None and drawn.later:
-                # drawn's (warm) child draws its `later` ones (Fig. 2 and 6), a child here
-                # END_CHILD (Fig. 3 and 4) while this process writes the files
-                # (docs/performance.md)
-                theirs = [n for n in todo if n in END_CHILD] or todo[:1]
-            else:
-                # about half the drawing time each (Fig. 1 the slowest, Fig. 4 the quickest)
-                theirs = ([n for i, n in enumerate(todo) if i in (0, 3, 5)] if not ready else
-                          [n for n in todo if n in ("fig2_current.png", "fig3_scenario.png",
-                                                    "fig4_3d.png")] or todo[::2])
+        self.ours, self.theirs = todo, []
+        if ctx is not None and self.shares is not None:
+            # the figures of the final mission shared out: a child here takes them from
+            # the start, drawn's (warm) child once it has drawn its own, this process once
+            # the other files are written (docs/performance.md)
+            self.theirs = list(self.shares.names)
+            self.child = ctx.Process(target=_draw_in_child,
+                                     args=(mission, [], out_dir, self.shares),
+                                     daemon=True, name="auv-plan-figures")
+            self.child.start()
+        elif ctx is not None and len(todo) > 1:
+            # about half the drawing time each (Fig. 1 the slowest, Fig. 4 the quickest)
+            theirs = ([n for i, n in enumerate(todo) if i in (0, 3, 5)] if not ready else
+                      [n for n in todo if n in ("fig2_current.png", "fig3_scenario.png",
+                                                "fig4_3d.png")] or todo[::2])
             self.ours = [n for n in todo if n not in theirs]
             self.theirs = theirs
             self.child = ctx.Process(target=_draw_in_child, args=(mission, theirs, out_dir),
                                      daemon=True, name="auv-plan-figures")
             self.child.start()
-        else:
-            self.ours, self.theirs = todo, []
 
     def finish(self) -> list[str]:
         try:
             _draw(self.mission, self.ours, self.out_dir)  # while the children draw theirs
+            _draw_shares(self.mission, self.shares, self.out_dir)  # those left, if any
             if self.drawn is not None:
                 for name, png in self.drawn.collect().items():
                     with open(os.path.join(self.out_dir, name), "wb") as fh:
@@ -1032,6 +1087,9 @@ class FigureJob:
             raise
         self.close()
         names = list(self.names)
+        missing = [n for n in names if not os.path.isfile(os.path.join(self.out_dir, n))]
+        if missing:  # pragma: no cover - every figure is drawn by one of them or raises
+            raise RuntimeError(f"figures {missing} were not drawn")
         fig = draw_departures(self.mission)  # only with --depart-window
         if fig is not None:
             _save(fig, os.path.join(self.out_dir, "fig7_departures.png"))
@@ -1052,7 +1110,8 @@ class FigureJob:
             return
         child.join()
         if child.exitcode != 0:
-            raise RuntimeError(f"drawing figures {self.theirs} failed (exit {child.exitcode})")
+            raise RuntimeError(f"drawing figures ({'those it took of ' if self.shares else ''}"
+                               f"{self.theirs}) failed (exit {child.exitcode})")
 
 
 def write_figures(mission, out_dir, *, jobs: int = 2, drawn: PreDrawn | None = None
