@@ -174,10 +174,11 @@ def de_seed_section(plan) -> dict:
     return out
 
 
-def goal_document(g, check=None, exports=None, depart=None) -> dict:
+def goal_document(g, check=None, exports=None, depart=None, waypoints=None) -> dict:
     """path.json's entry for one goal (an ``engine.mission.GoalResult``); ``check``: its
     final check (an object with ``feasible`` and ``summary()``), whose verdict is then the
-    goal's "feasible"; ``exports``: {file: summary} of what was exported for it."""
+    goal's "feasible"; ``exports``: {file: summary} of what was exported for it;
+    ``waypoints``: ``waypoints_from_evaluation(g.evaluation, depart)`` if already made."""
     ev, de, ref, refine = g.evaluation, g.de, g.reference, g.refine
     return {
         "index": g.index,
@@ -219,17 +220,21 @@ def goal_document(g, check=None, exports=None, depart=None) -> dict:
             "violations_after": refine.max_violation_after,
             "control_points": np.asarray(refine.ctrl).tolist(),
         },
-        "waypoints": waypoints_from_evaluation(ev, depart),
+        "waypoints": (waypoints_from_evaluation(ev, depart) if waypoints is None
+                      else waypoints),
     }
 
 
-def goals_document(mission, checks=None, exports=None) -> list:
+def goals_document(mission, checks=None, exports=None, waypoints=None) -> list:
     """path.json's "goals": :func:`goal_document` of every goal of ``mission``, JSON-ready
-    (``checks``, ``exports`` as :func:`mission_document`'s)."""
+    (``checks``, ``exports`` as :func:`mission_document`'s). ``waypoints``: {goal index:
+    ``waypoints_from_evaluation(g.evaluation)``} already made (path.csv's), used where
+    the mission has no departure time (with one, path.json's carry "utc" too)."""
     depart = getattr(mission.world, "depart", None)
+    made = {} if waypoints is None or depart is not None else waypoints
     return [_jsonable_goal(goal_document(g, None if checks is None else checks[g.index],
                                          None if exports is None else exports.get(g.index, {}),
-                                         depart))
+                                         depart, made.get(g.index)))
             for g in mission.goals]
 
 

@@ -407,3 +407,33 @@ def test_path_json_with_its_goals_encoded_during_the_figures_is_json_dumps(missi
     ahead = plan_cli._goals_json(mission, checks, exports)
     assert plan_cli._document_json(doc, ahead) == json.dumps(doc, indent=1)
     assert ahead[0] == doc["goals"]  # the ahead goals were used, not the fallback
+
+
+def test_path_json_goals_with_path_csvs_waypoints_are_as_made_anew(mission, tmp_path):
+    """write_mission hands path.csv's waypoints to path.json's goals: the same goals as
+    made anew, without and with figures (in-process documents through json.dumps); with a
+    departure time path.json's own (with "utc") are made."""
+    import dataclasses
+    import json
+
+    from engine.documents import goals_document, waypoints_from_evaluation
+    from tools import plan_cli
+
+    checks = plan_cli.final_checks(mission)
+    made = {g.index: waypoints_from_evaluation(g.evaluation) for g in mission.goals}
+    assert goals_document(mission, checks, waypoints=made) == goals_document(mission, checks)
+    assert goals_document(mission, checks, waypoints=made)[0]["waypoints"] is made[1]
+    timed = copy.copy(mission)
+    timed.world = dataclasses.replace(mission.world, depart="2026-01-02T03:04:05Z")
+    got = goals_document(timed, checks, waypoints=made)
+    assert got == goals_document(timed, checks) and "utc" in got[0]["waypoints"][0]
+    texts = []
+    for fig in (False, True):
+        out = tmp_path / f"out{fig}"
+        plan_cli.write_mission(mission, out, checks=checks, figures=fig)
+        doc = json.loads((out / "path.json").read_text())
+        exports = {g["index"]: g.get("exports", {}) for g in doc["goals"]}
+        fresh = json.loads(json.dumps(goals_document(mission, checks, exports)))
+        assert doc["goals"] == fresh
+        texts.append(json.dumps(doc["goals"]))
+    assert texts[0] == texts[1]

@@ -689,6 +689,7 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
         files = ["path.json"]
         exports: dict = {g.index: {} for g in mission.goals}
         checked: dict = {}
+        made: dict = {}  # goal index -> its waypoints (path.csv's; path.json's too)
 
         def put(name: str, text: str) -> None:
             (tmp / name).write_text(text, encoding="utf-8")
@@ -716,8 +717,8 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
             rows = []
             for g in ok:
                 _check_export(world, outputs.metre_roundtrip(g.xyz), "path.csv", g.index)
-                for w in outputs.waypoints_from_evaluation(g.evaluation):
-                    rows.append({"goal": g.index, **w})
+                made[g.index] = outputs.waypoints_from_evaluation(g.evaluation)
+                rows += [{"goal": g.index, **w} for w in made[g.index]]
             put("path.csv", outputs.waypoints_csv(rows))
         if ok and "geojson" in formats:
             roundtrip = outputs.latlon_roundtrip(grid)
@@ -759,15 +760,14 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
                 routes = [Route(cw.xyz, cw.t, f"goal {g.index}") for g in ok
                           for cw in [waypoints(g, name, "latlon9", roundtrip)]]
                 put(name, write(routes, grid, departure=departure))
-        goals = None
+        # path.json's goals (~70 % of its text) made, and with the figures encoded while
+        # they are drawn; the rest once they are done
+        goals = _goals_json(mission, checks, exports, made, encode=job is not None)
         if job is not None:
-            # path.json's goals (~70 % of its text, which json writes indented at ~1 MB/s)
-            # encoded while the figures are drawn; the rest once they are done
-            goals = _goals_json(mission, checks, exports)
             files += job.finish()
         man = manifest(tmp, files, "path.json")
         doc = mission.document(files, checks=checks, exports=exports, manifest=man,
-                               goals=None if goals is None else goals[0])
+                               goals=goals[0])
         doc["export_formats"] = {"written": list(formats), "left_out": skipped}
         (tmp / "path.json").write_text(_document_json(doc, goals))
         publish(tmp, out_dir, files, "path.json")
@@ -786,11 +786,21 @@ class _NotPlain(Exception):
 
 
 def _leaf_encoder(level: int, cache={}):  # noqa: B006 - one C encoder per nesting level
-    """The C encoder (``json.JSONEncoder`` without indent) whose item separator is the
-    one ``indent=1`` writes between the items of a container at nesting ``level``."""
+    """``f(obj) -> str``: json's C encoder (as ``json.JSONEncoder`` without indent uses it)
+    whose item separator is the one ``indent=1`` writes between the items of a container
+    at nesting ``level``; made once per level (``JSONEncoder.encode`` makes one a call)."""
     enc = cache.get(level)
     if enc is None:
-        enc = cache[level] = json.JSONEncoder(separators=(",\n" + " " * (level + 1), ": "))
+        sep = ",\n" + " " * (level + 1)
+        make = json.encoder.c_make_encoder
+        if make is None:  # pragma: no cover - a Python without _json
+            enc = json.JSONEncoder(separators=(sep, ": ")).encode
+        else:
+            # no circular-reference markers: a leaf holds no container to come back to
+            c = make(None, json.JSONEncoder().default, json.encoder.encode_basestring_ascii,
+                     None, ": ", sep, False, False, True)
+            enc = lambda obj: "".join(c(obj, 0))  # noqa: E731
+        cache[level] = enc
     return enc
 
 
@@ -842,7 +852,7 @@ def _emit(o, level: int, out: list) -> None:
             _emit(v, level + 1, out)
         out.append("\n" + " " * level + "]")
     else:
-        out.append(_leaf_encoder(level).encode(o))
+        out.append(_leaf_encoder(level)(o))
 
 
 def _emit_leaf(o, level: int, out: list, opening: str, closing: str) -> None:
@@ -850,24 +860,25 @@ def _emit_leaf(o, level: int, out: list, opening: str, closing: str) -> None:
     if not o:
         out.append(opening + closing)
         return
-    text = _leaf_encoder(level).encode(o)
+    text = _leaf_encoder(level)(o)
     out.append(opening + "\n" + " " * (level + 1) + text[1:-1] + "\n" + " " * level
                + closing)
 
 
-def _goals_json(mission, checks, exports):
-    """path.json's "goals" ahead (``engine.documents.goals_document``): (the value, its
-    ``json.dumps(indent=1)`` text)."""
+def _goals_json(mission, checks, exports, waypoints=None, *, encode: bool = True):
+    """path.json's "goals" ahead (``engine.documents.goals_document``; ``waypoints``: its
+    {goal index: waypoints} already made): (the value, its ``json.dumps(indent=1)`` text,
+    or None without ``encode``)."""
     from engine.documents import goals_document
 
-    goals = goals_document(mission, checks, exports)
-    return goals, dumps_indent1(goals)
+    goals = goals_document(mission, checks, exports, waypoints)
+    return goals, dumps_indent1(goals) if encode else None
 
 
 def _document_json(doc: dict, goals=None) -> str:
     """``json.dumps(doc, indent=1)``, the same text; ``goals``: :func:`_goals_json`'s, put
     in (re-indented one level) where they equal the document's."""
-    if goals is None or doc.get("goals") is not goals[0]:
+    if goals is None or goals[1] is None or doc.get("goals") is not goals[0]:
         return dumps_indent1(doc)
     text = dumps_indent1({**doc, "goals": _GOALS_HERE})
     parts = text.split(json.dumps(_GOALS_HERE))
