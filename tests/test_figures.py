@@ -232,13 +232,7 @@ def test_shares_not_taken_by_a_busy_child_are_drawn_by_the_others(mission, tmp_p
     ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
                              later=figures.AFTER_REFINEMENT)
     monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png", slow)
-    plain, with_ahead = tmp_path / "plain", tmp_path / "ahead"
-    plain.mkdir()
-    with_ahead.mkdir()
-    names = figures.write_figures(after, plain)
-    assert figures.write_figures(after, with_ahead, drawn=ahead) == names
-    for n in names:
-        assert (plain / n).read_bytes() == (with_ahead / n).read_bytes(), n
+    _written_here_and_with(after, ahead, tmp_path)
 
 
 def test_figures_drawn_later_but_never_sent(mission, capfd):

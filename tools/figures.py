@@ -734,14 +734,16 @@ WORLD_ONLY = ("fig1_chart.png",)
 :class:`IdleDrawn` draws it from ``plan_mission(on_world=...)`` on, in what CPU the
 planner leaves idle."""
 
-AFTER_REFINEMENT = ("fig3_scenario.png", "fig2_current.png", "fig4_3d.png",
-                    "fig6_kinematics.png")
+AFTER_REFINEMENT = ("fig3_scenario.png", "fig2_current.png", "fig6_kinematics.png",
+                    "fig4_3d.png")
 """The figures of the refined paths, shared out (:class:`_Shares`) once the final mission
 exists: :class:`PreDrawn`'s child (warm by then; with Fig. 1 drawn ahead by
 :class:`IdleDrawn` it has only Fig. 5 before them) once it is sent the refined goals
 (:meth:`PreDrawn.send`), :class:`FigureJob`'s child from the start, and this process once
 it has written the other files: each takes the next figure nobody has taken, in this
-order (the costliest first), so whoever is free draws and none waits on a fixed split."""
+order (Fig. 4, the cheapest, last: 0.23 s CPU against 0.27-0.39 s for each of the others
+on the default run, docs/performance.md), so whoever is free draws and none waits on a
+fixed split."""
 
 GOAL_FIELDS = ("xyz", "t", "travel_time_s", "reference_xyz", "reference_time_s")
 """What :data:`AFTER_REFINEMENT`'s figures read of a goal (sent to the child); with Fig. 4
