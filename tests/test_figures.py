@@ -133,8 +133,7 @@ def _written_here_and_with(after, ahead, tmp_path):
     names = figures.write_figures(after, plain)
     job = figures.FigureJob(after, with_ahead, drawn=ahead)
     assert sorted(ahead.ready) == sorted(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    # Fig. 2, 3, 4, 6 shared out: its own child takes from the start, drawn's once free,
-    # this process once the files are written
+    # Fig. 2, 3, 4, 6 shared out: its own child takes from the start, drawn's once free
     assert job.shares is ahead.shares and job.theirs == list(figures.AFTER_REFINEMENT)
     assert job.ours == []  # this process writes the other files meanwhile
     assert job.finish() == names
@@ -221,8 +220,8 @@ def test_shares_are_each_taken_once_by_whoever_asks():
 def test_shares_not_taken_by_a_busy_child_are_drawn_by_the_others(mission, tmp_path,
                                                                   monkeypatch):
     """PreDrawn's child still drawing its own figure (Fig. 5, made slow in it) when the
-    job starts: the job's child and this process take the shared figures (whoever takes
-    which, every PNG is as drawn here)."""
+    job starts: the job's child takes the shared figures (whoever takes which, every PNG
+    is as drawn here); without fork for the job (jobs=1) this process takes them."""
     import time
 
     after = _refined_copy(mission)
@@ -232,7 +231,19 @@ def test_shares_not_taken_by_a_busy_child_are_drawn_by_the_others(mission, tmp_p
     ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
                              later=figures.AFTER_REFINEMENT)
     monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png", slow)
-    _written_here_and_with(after, ahead, tmp_path)
+    plain = _written_here_and_with(after, ahead, tmp_path)
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png",
+                        lambda m: time.sleep(3.0) or slow(m))
+    ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
+                             later=figures.AFTER_REFINEMENT)
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png", slow)
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    job = figures.FigureJob(after, alone, jobs=1, drawn=ahead)
+    assert job.child is None and job.shares is ahead.shares
+    names = job.finish()
+    for n in names:
+        assert (plain / n).read_bytes() == (alone / n).read_bytes(), n
 
 
 def test_figures_drawn_later_but_never_sent(mission, capfd):

@@ -739,8 +739,9 @@ AFTER_REFINEMENT = ("fig3_scenario.png", "fig2_current.png", "fig6_kinematics.pn
 """The figures of the refined paths, shared out (:class:`_Shares`) once the final mission
 exists: :class:`PreDrawn`'s child (warm by then; with Fig. 1 drawn ahead by
 :class:`IdleDrawn` it has only Fig. 5 before them) once it is sent the refined goals
-(:meth:`PreDrawn.send`), :class:`FigureJob`'s child from the start, and this process once
-it has written the other files: each takes the next figure nobody has taken, in this
+(:meth:`PreDrawn.send`) and :class:`FigureJob`'s child from the start (this process only
+without such a child: a figure costs a process that has drawn none 0.1-0.2 s CPU more, and
+it writes the other files meanwhile): each takes the next figure nobody has taken, in this
 order (Fig. 4, the cheapest, last: 0.23 s CPU against 0.27-0.39 s for each of the others
 on the default run, docs/performance.md), so whoever is free draws and none waits on a
 fixed split."""
@@ -1040,8 +1041,8 @@ class FigureJob:
     child draws about half of them from the start while this process does other work
     (writing the other files) and then, in :meth:`finish`, draws the rest. ``drawn``: a
     :class:`PreDrawn` whose figures are written as they are instead of drawn again; where
-    it shares its ``later`` figures (:attr:`PreDrawn.sent_shares`), this job's child and
-    then this process take and draw those its child has not taken.
+    it shares its ``later`` figures (:attr:`PreDrawn.sent_shares`), this job's child
+    takes and draws those drawn's child has not taken (this process does, without fork).
     :meth:`close` ends the child if :meth:`finish` is not reached (an error in between).
     """
 
@@ -1058,8 +1059,8 @@ class FigureJob:
         self.ours, self.theirs = todo, []
         if ctx is not None and self.shares is not None:
             # the figures of the final mission shared out: a child here takes them from
-            # the start, drawn's (warm) child once it has drawn its own, this process once
-            # the other files are written (docs/performance.md)
+            # the start, drawn's (warm) child once it has drawn its own, while this process
+            # writes the other files (docs/performance.md)
             self.theirs = list(self.shares.names)
             self.child = ctx.Process(target=_draw_in_child,
                                      args=(mission, [], out_dir, self.shares),
@@ -1079,7 +1080,8 @@ class FigureJob:
     def finish(self) -> list[str]:
         try:
             _draw(self.mission, self.ours, self.out_dir)  # while the children draw theirs
-            _draw_shares(self.mission, self.shares, self.out_dir)  # those left, if any
+            if self.child is None:  # without a child of ours: those drawn's has not taken
+                _draw_shares(self.mission, self.shares, self.out_dir)
             if self.drawn is not None:
                 for name, png in self.drawn.collect().items():
                     with open(os.path.join(self.out_dir, name), "wb") as fh:
