@@ -133,7 +133,8 @@ def _written_here_and_with(after, ahead, tmp_path):
     names = figures.write_figures(after, plain)
     job = figures.FigureJob(after, with_ahead, drawn=ahead)
     assert sorted(ahead.ready) == sorted(figures.BEFORE_REFINEMENT + figures.AFTER_REFINEMENT)
-    assert job.theirs == list(figures.END_CHILD)  # its own child (Fig. 3, 4)
+    # Fig. 2, 3, 4, 6 shared out: its own child takes from the start, drawn's once free
+    assert job.shares is ahead.shares and job.theirs == list(figures.AFTER_REFINEMENT)
     assert job.ours == []  # this process writes the other files meanwhile
     assert job.finish() == names
     for n in names:
@@ -184,6 +185,65 @@ def test_fig1_not_ready_or_failed_is_left_to_the_others(mission):
     broken.process.join(timeout=120)
     assert broken.take() == {}
     figures.IdleDrawn(mission).close()  # closed untaken: ends quietly
+
+
+def test_shares_are_each_taken_once_by_whoever_asks():
+    """Processes forked after the shares (and this one) each take the next figure nobody
+    has taken: together every one exactly once, then None for all."""
+    import multiprocessing as mp
+
+    names = tuple(f"f{k}" for k in range(40))
+    shares = figures._Shares(names)
+    ctx = mp.get_context("fork")
+    out = ctx.SimpleQueue()
+
+    def take_all():
+        got = []
+        while (n := shares.take()) is not None:
+            got.append(n)
+        out.put(got)
+
+    kids = [ctx.Process(target=take_all) for _ in range(3)]
+    for k in kids:
+        k.start()
+    here = []
+    while (n := shares.take()) is not None:
+        here.append(n)
+    for k in kids:
+        k.join()
+    taken = here + [n for _ in kids for n in out.get()]
+    assert sorted(taken) == sorted(names) and shares.take() is None
+    shares.close()
+    assert shares.take() is None
+
+
+def test_shares_not_taken_by_a_busy_child_are_drawn_by_the_others(mission, tmp_path,
+                                                                  monkeypatch):
+    """PreDrawn's child still drawing its own figure (Fig. 5, made slow in it) when the
+    job starts: the job's child takes the shared figures (whoever takes which, every PNG
+    is as drawn here); without fork for the job (jobs=1) this process takes them."""
+    import time
+
+    after = _refined_copy(mission)
+    slow = figures.FIGURES["fig5_convergence.png"]
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png",
+                        lambda m: time.sleep(3.0) or slow(m))
+    ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
+                             later=figures.AFTER_REFINEMENT)
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png", slow)
+    plain = _written_here_and_with(after, ahead, tmp_path)
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png",
+                        lambda m: time.sleep(3.0) or slow(m))
+    ahead = figures.PreDrawn(mission, names=figures.BEFORE_REFINEMENT,
+                             later=figures.AFTER_REFINEMENT)
+    monkeypatch.setitem(figures.FIGURES, "fig5_convergence.png", slow)
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    job = figures.FigureJob(after, alone, jobs=1, drawn=ahead)
+    assert job.child is None and job.shares is ahead.shares
+    names = job.finish()
+    for n in names:
+        assert (plain / n).read_bytes() == (alone / n).read_bytes(), n
 
 
 def test_figures_drawn_later_but_never_sent(mission, capfd):
@@ -352,3 +412,33 @@ def test_path_json_with_its_goals_encoded_during_the_figures_is_json_dumps(missi
     ahead = plan_cli._goals_json(mission, checks, exports)
     assert plan_cli._document_json(doc, ahead) == json.dumps(doc, indent=1)
     assert ahead[0] == doc["goals"]  # the ahead goals were used, not the fallback
+
+
+def test_path_json_goals_with_path_csvs_waypoints_are_as_made_anew(mission, tmp_path):
+    """write_mission hands path.csv's waypoints to path.json's goals: the same goals as
+    made anew, without and with figures (in-process documents through json.dumps); with a
+    departure time path.json's own (with "utc") are made."""
+    import dataclasses
+    import json
+
+    from engine.documents import goals_document, waypoints_from_evaluation
+    from tools import plan_cli
+
+    checks = plan_cli.final_checks(mission)
+    made = {g.index: waypoints_from_evaluation(g.evaluation) for g in mission.goals}
+    assert goals_document(mission, checks, waypoints=made) == goals_document(mission, checks)
+    assert goals_document(mission, checks, waypoints=made)[0]["waypoints"] is made[1]
+    timed = copy.copy(mission)
+    timed.world = dataclasses.replace(mission.world, depart="2026-01-02T03:04:05Z")
+    got = goals_document(timed, checks, waypoints=made)
+    assert got == goals_document(timed, checks) and "utc" in got[0]["waypoints"][0]
+    texts = []
+    for fig in (False, True):
+        out = tmp_path / f"out{fig}"
+        plan_cli.write_mission(mission, out, checks=checks, figures=fig)
+        doc = json.loads((out / "path.json").read_text())
+        exports = {g["index"]: g.get("exports", {}) for g in doc["goals"]}
+        fresh = json.loads(json.dumps(goals_document(mission, checks, exports)))
+        assert doc["goals"] == fresh
+        texts.append(json.dumps(doc["goals"]))
+    assert texts[0] == texts[1]
