@@ -1265,7 +1265,7 @@ class ReferencePlanner:
         return [(float(T[v]), int(v)) for v in best]
 
     def plan_alternatives(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
-                          max_shared: float = 0.8) -> list[ReferenceResult]:
+                          max_shared: float = 0.8, ahead=None) -> list[ReferenceResult]:
         """Up to ``k`` genuinely different routes from ``start`` to ``goal``, fastest first.
 
         The first is :meth:`plan`'s route. The others are the best coarse routes of other
@@ -1275,6 +1275,13 @@ class ReferencePlanner:
         already taken; each is searched on the fine lattice (16 directions) in a narrow
         corridor of its own, shortened and polished like the main route, and kept if it is
         still of a class of its own. Each result's ``stats["route_key"]`` is its class.
+
+        ``ahead``: optional, the candidates' fine routes computed elsewhere (another
+        process running :meth:`AlternativeSearch.speculate`): an object with
+        ``main_route(waypoints)``, called once the main route is known, and
+        ``fetch(search, i)``, called before candidate ``i``'s fine route is computed here
+        (it may hand it over with ``search.provide``). The routes are the same with or
+        without it: a candidate's fine route depends only on its coarse route.
 
         Raises:
             UnreachableError: as :meth:`plan`.
@@ -1288,9 +1295,25 @@ class ReferencePlanner:
         if k == 1:
             main.stats["route_key"] = self.route_key(main.waypoints)
             return [main]
+        if ahead is not None:
+            ahead.main_route(main.waypoints)
         search = AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
                                    max_shared=max_shared, coarse=info)
-        return search.finish(main)
+        return search.finish(main, fetch=None if ahead is None else ahead.fetch)
+
+    def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
+                           max_shared: float = 0.8) -> "AlternativeSearch":
+        """The :class:`AlternativeSearch` :meth:`plan_alternatives` makes (the same
+        arguments), built without the main route's search: its own coarse searches
+        (the same as the main search's), for :meth:`AlternativeSearch.speculate`."""
+        if k < 2:
+            raise ValueError(f"k must be >= 2, got {k}")
+        start = np.asarray(start, dtype=float).reshape(3)
+        goal = np.asarray(goal, dtype=float).reshape(3)
+        if self._time_varying and self._layers is None:  # as _plan sets them (same start)
+            self._layers = self._time_layers(float(start[2]))
+        return AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
+                                 max_shared=max_shared)
 
     def _alternative_route(self, cg, route, start, goal):
         """The fine route of one coarse via-route (16 directions, in its own narrow
@@ -1318,11 +1341,30 @@ class ReferencePlanner:
         return float(blocks[bi, bj].mean())
 
 
+class _Need(Exception):
+    """In :meth:`AlternativeSearch.speculate`: the selection needs candidate ``i`` next."""
+
+    def __init__(self, i: int):
+        super().__init__(i)
+        self.i = i
+
+
+class _Blocked(Exception):
+    """In :meth:`AlternativeSearch.speculate`: the selection needs a candidate the other
+    process has taken."""
+
+
 class AlternativeSearch:
     """:meth:`ReferencePlanner.plan_alternatives` after its main search: built from the
     coarse searches (from the start, and back from the goal), it lists the homotopy
-    classes' best via-node routes; :meth:`finish` then, given the main route, fine-searches
-    the candidates in order and keeps those of a class of their own.
+    classes' best via-node routes (the candidates, by index into ``classes``);
+    :meth:`finish` then, given the main route, fine-searches the candidates in order and
+    keeps those of a class of their own.
+
+    A candidate's fine route (:meth:`fine`) depends only on its coarse route, so it can
+    be computed ahead, in another process (:meth:`speculate`, :meth:`portable`), and
+    handed to this one (:meth:`provide`): :meth:`finish` gives the same routes whoever
+    computed which.
     """
 
     def __init__(self, rp: ReferencePlanner, start, goal, k: int, *, max_stretch: float,
@@ -1342,44 +1384,145 @@ class AlternativeSearch:
             classes = rp._classes(cg, self.fwd, self.bwd, start[:2], goal[:2], T)
             best_T = classes[0][0]
             self.classes = [c for c in classes if not c[0] > max_stretch * best_T]
+        self._fine = {}  # candidate -> record (see fine) or None
 
-    def finish(self, main: ReferenceResult) -> list[ReferenceResult]:
-        """``main`` (the main route, :meth:`ReferencePlanner.plan`'s) and up to k - 1
-        other routes, fastest first, as :meth:`ReferencePlanner.plan_alternatives`."""
-        rp, cg, k = self.rp, self.cg, self.k
-        main.stats["route_key"] = rp.route_key(main.waypoints)
-        out = [main]
+    def _route(self, i: int) -> np.ndarray:
+        """Candidate i's coarse via-node route (K, 2)."""
+        return self.cg.via_route(self.fwd, self.bwd, self.classes[i][1], self.start[:2],
+                                 self.goal[:2])
+
+    def fine(self, i: int):
+        """Candidate i's fine route (16 directions, its own corridor, shortened and
+        polished), computed once: (waypoints (K, 3), graph time, fine nodes, fine edges,
+        timings, dense path or None, evaluation or None), or None where its corridor does
+        not join the ends."""
+        if i not in self._fine:
+            got = self.rp._alternative_route(self.cg, self._route(i), self.start, self.goal)
+            if got is None:
+                self._fine[i] = None
+            else:
+                (dense, ev, xyz, graph_time), n_nodes, n_edges, tm = got
+                self._fine[i] = (xyz, graph_time, n_nodes, n_edges, tm, dense, ev)
+        return self._fine[i]
+
+    def portable(self, i: int):
+        """:meth:`fine`'s record of candidate i without the dense path and its
+        evaluation (re-made from the waypoints where the route is kept: the same
+        numbers), small enough to send between processes."""
+        rec = self.fine(i)
+        return None if rec is None else rec[:5] + (None, None)
+
+    def provide(self, i: int, record) -> None:
+        """Candidate i's record (:meth:`portable` or :meth:`fine`, computed elsewhere)."""
+        self._fine.setdefault(int(i), record)
+
+    def _select(self, main_xy, slots: int, fine_of):
+        """The selection loop: candidates in order, each fine-searched (``fine_of(i)``,
+        a record) if its coarse route is of a class not taken yet and shares at most
+        ``max_shared`` with the routes taken, kept if its fine route still does; stops
+        at ``slots`` kept or 3 k fine searches. ``main_xy``: the main route's waypoints,
+        taken first (or None). Returns [(i, route key, record)] of those kept."""
+        rp, cg = self.rp, self.cg
         near_m = 2 * cg.f * rp.res
-        taken_blocks = [cg.widen(cg.blocks_of([main.waypoints[:, :2]]), near_m)]
-        keys = {main.stats["route_key"]}
+        keys, taken_blocks = set(), []
+        if main_xy is not None:
+            keys.add(rp.route_key(main_xy))
+            taken_blocks.append(cg.widen(cg.blocks_of([main_xy[:, :2]]), near_m))
+        kept = []
         tried = 0
-        for T_c, v in self.classes:
-            if len(out) >= k or tried >= 3 * k:
+        for i in range(len(self.classes)):
+            if len(kept) >= slots or tried >= 3 * self.k:
                 break
-            route = cg.via_route(self.fwd, self.bwd, v, self.start[:2], self.goal[:2])
+            route = self._route(i)
             if rp.route_key(route) in keys or any(
                     rp._shared(cg, route, tb) > self.max_shared for tb in taken_blocks):
                 continue
             tried += 1
-            fine = rp._alternative_route(cg, route, self.start, self.goal)
-            if fine is None:
+            rec = fine_of(i)
+            if rec is None:
                 continue
-            (dense, ev, xyz, graph_time), n_nodes, n_edges, tm = fine
+            xyz = rec[0]
             key = rp.route_key(xyz)
             if key in keys or any(rp._shared(cg, xyz[:, :2], tb) > self.max_shared
                                   for tb in taken_blocks):
                 continue
             keys.add(key)
             taken_blocks.append(cg.widen(cg.blocks_of([xyz[:, :2]]), near_m))
+            kept.append((i, key, rec))
+        return kept
+
+    def finish(self, main: ReferenceResult, fetch=None) -> list[ReferenceResult]:
+        """``main`` (the main route, :meth:`ReferencePlanner.plan`'s) and up to k - 1
+        other routes, fastest first, as :meth:`ReferencePlanner.plan_alternatives`.
+
+        ``fetch(search, i)``: optional, called before candidate i's fine route is
+        computed here; it may :meth:`provide` it."""
+        rp = self.rp
+        main.stats["route_key"] = rp.route_key(main.waypoints)
+
+        def fine_of(i):
+            if fetch is not None and i not in self._fine:
+                fetch(self, i)
+            return self.fine(i)
+
+        out = [main]
+        for i, key, (xyz, graph_time, n_nodes, n_edges, tm, dense, ev) in self._select(
+                main.waypoints, self.k - 1, fine_of):
+            if ev is None:  # computed elsewhere: the dense path and its evaluation here
+                dense = densify(xyz, rp.step)
+                ev = evaluate_path(rp.world, dense)
             out.append(ReferenceResult(
                 xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
                 waypoints=xyz, graph_time_s=graph_time, n_nodes=n_nodes,
                 n_edges=n_edges, timings_s=dict(tm),
-                stats={"route_key": key, "coarse_time_s": T_c, "fine_nodes": n_nodes}))
+                stats={"route_key": key, "coarse_time_s": self.classes[i][0],
+                       "fine_nodes": n_nodes}))
         out.sort(key=lambda r: r.time_s)
         for r in out:
             r.stats["alternatives_s"] = time.perf_counter() - self.t0
         return out
+
+    def speculate(self, channel) -> None:
+        """Compute candidates' fine routes ahead of another process's :meth:`finish`.
+
+        The order is :meth:`finish`'s selection run on what is known here: before the
+        main route arrives, with no main route and k routes to keep (on the bench charts
+        a superset of what :meth:`finish` needs, plus the main route's own class); once
+        it has arrived, with it (exactly what :meth:`finish` will need). Each candidate
+        is announced (``channel.started(i)``) before it is computed and sent
+        (``channel.done(i, record)``, :meth:`portable`) after; between candidates
+        ``channel.update(block)`` reads the other process's news into
+        ``channel.main`` (the main route's waypoints, or None), ``channel.taken`` (the
+        candidates it computes itself) and ``channel.stopped``. Ends when stopped, when
+        the selection with the main route needs nothing more, or when it needs a
+        candidate the other process has taken. The work is bounded by counts (at most
+        3 k candidates per selection), never by time; what it computes never changes the
+        routes :meth:`finish` gives."""
+        while True:
+            channel.update(block=False)
+            if channel.stopped:
+                return
+            main_xy = channel.main
+
+            def fine_of(i):
+                if i in self._fine:
+                    return self._fine[i]
+                if i in channel.taken:
+                    raise _Blocked()
+                raise _Need(i)
+
+            try:
+                self._select(main_xy, self.k if main_xy is None else self.k - 1, fine_of)
+            except _Blocked:
+                return
+            except _Need as need:
+                channel.started(need.i)
+                self.fine(need.i)
+                channel.done(need.i, self.portable(need.i))
+                continue
+            if main_xy is not None:
+                return
+            channel.update(block=True)  # all guessed: wait for the main route
 
 
 class _CoarseGraph:
