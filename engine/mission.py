@@ -268,6 +268,16 @@ def _plan(scenario, arch, refine, grid, stages, helper, while_waiting,
     # reachable, or raises UnreachableError naming it, before the search starts)
     if helper is not None and helper.reference:
         (references,) = helper.references(stages)
+    elif helper is not None and _speculates(helper.reference, goals):
+        # one goal: the helper computes the alternatives' fine routes ahead (from its own
+        # coarse searches) while this process searches the main route; this one's
+        # selection takes them, or computes what it has not started (the same routes)
+        ahead = _HelperAhead(helper, stages)
+        try:
+            references = stages.run("reference", "reference",
+                                    lambda: _references(world, start, goals, ahead=ahead))
+        finally:
+            ahead.close()
     elif helper is not None and len(goals) > 1:
         # every goal's alternatives are searched in the helper, one goal after the other,
         # while this process runs the main search of them all; goal 1's are waited for
@@ -342,7 +352,7 @@ one of ``ReferencePlanner.plan_alternatives``' other routes (other sides of isla
 
 
 def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
-                alternatives=None, wanted: int | None = None):
+                alternatives=None, wanted: int | None = None, ahead=None):
     """The reference route of every goal (one search), each with its alternatives'
     routes in ``stats["alternatives"]`` ((M, 3) arrays, fastest first; the DE's other
     seeds). With one goal the alternatives' search is the main one too.
@@ -351,7 +361,9 @@ def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
     :func:`_alternatives` gives it, searched elsewhere (the helper process) while this
     process runs the main search; ``wanted``: how many goals' to take from it now (the
     rest wait in the returned list's ``pending``, an iterator, for
-    :func:`_attach_alternatives`). The routes are the same either way."""
+    :func:`_attach_alternatives`). ``ahead``: with one goal, the alternatives' fine
+    routes computed ahead elsewhere (``ReferencePlanner.plan_alternatives``' argument).
+    The routes are the same either way."""
     from engine.reference import ReferencePlanner
 
     planner = ReferencePlanner(world)
@@ -362,7 +374,7 @@ def _references(world, start, goals, n_routes: int = N_ALTERNATIVES, *,
             _attach_alternatives(ref, next(alternatives))
         return refs
     if len(goals) == 1 and n_routes > 1:
-        main, *alts = planner.plan_alternatives(start, goals[0], n_routes)
+        main, *alts = planner.plan_alternatives(start, goals[0], n_routes, ahead=ahead)
         refs = [main]
         routes = [_route_arrays(alts)]
     else:
@@ -377,6 +389,113 @@ class _RouteList(list):
     """The reference routes, with ``pending``: the alternatives still to come."""
 
     pending = iter(())
+
+
+def _speculates(reference: bool, goals) -> bool:
+    """Whether the helper computes the alternatives' fine routes ahead
+    (:func:`_speculate`, :class:`_HelperAhead`): one goal, and the main process searches
+    the references."""
+    return not reference and len(goals) == 1 and N_ALTERNATIVES > 1
+
+
+class _HelperAhead:
+    """In the main process: ``plan_alternatives``' ``ahead`` from the helper's
+    :func:`_speculate`. A candidate the helper has started is waited for (it always
+    finishes and sends it); one it has not is computed here, and the helper told so."""
+
+    def __init__(self, helper, stages):
+        self.helper, self.stages = helper, stages
+        self.started, self.got, self.failed = set(), {}, False
+
+    def coarse(self, portable) -> None:
+        self.helper.conn.send(("coarse", portable))
+
+    def main_route(self, waypoints) -> None:
+        self.helper.conn.send(("main_route", np.asarray(waypoints, float)))
+
+    def _read(self, block: bool) -> None:
+        conn = self.helper.conn
+        while block or conn.poll():
+            block = False
+            kind, payload = self.helper._next(self.stages)
+            if kind == "alt_start":
+                self.started.add(payload[0])
+            elif kind == "alt":
+                self.got[payload[0]] = payload[1]
+            elif kind == "alt_failed":
+                self.failed = True
+
+    def fetch(self, search, i: int) -> None:
+        self._read(block=False)
+        while i in self.started and i not in self.got and not self.failed:
+            self._read(block=True)
+        if i in self.got:
+            search.provide(i, self.got.pop(i))
+        else:
+            self.helper.conn.send(("taking", i))
+
+    def close(self) -> None:
+        """The selection is done (or failed): the helper stops speculating."""
+        try:
+            self._read(block=False)  # what has come (the pipe's buffer stays free)
+        finally:
+            self.helper.conn.send(("alternatives_done",))
+
+
+class _SpeculationChannel:
+    """In the helper: ``AlternativeSearch.speculate``'s channel over the pipe."""
+
+    def __init__(self, conn):
+        self.conn = conn
+        self.coarse, self.main, self.taken = None, None, set()
+        self.stopped = self.quit = False
+
+    def update(self, block: bool) -> None:
+        while not self.stopped and (block or self.conn.poll()):
+            block = False
+            kind, *payload = self.conn.recv()
+            if kind == "coarse":
+                self.coarse = payload[0]
+            elif kind == "main_route":
+                self.main = payload[0]
+            elif kind == "taking":
+                self.taken.add(payload[0])
+            elif kind in ("alternatives_done", "done"):
+                self.stopped, self.quit = True, kind == "done"
+
+    def started(self, i: int) -> None:
+        self.conn.send(("alt_start", i))
+
+    def done(self, i: int, record) -> None:
+        self.conn.send(("alt", i, record))
+
+
+def _speculate(conn, world, scenario) -> bool:
+    """In the helper, with one goal: the alternatives' fine routes computed ahead for the
+    main process (``AlternativeSearch.speculate``), until it has them all, on the main
+    process's coarse graph and searches (sent as soon as they are done: this process
+    does not build them again, it only waits for them). A failure here
+    only says so (the main process then computes them all, and meets any error of its
+    own). True when the main process has closed the helper meanwhile."""
+    from engine.reference import ReferencePlanner
+
+    channel = _SpeculationChannel(conn)
+    try:
+        planner = ReferencePlanner(world)
+        planner._island_rays()  # the routes' classes: while the coarse graph is built
+        while channel.coarse is None and not channel.stopped:
+            channel.update(block=True)
+        if channel.stopped:
+            return channel.quit
+        search = planner.alternative_search(
+            np.asarray(scenario.start, float), np.asarray(scenario.goals[0], float),
+            N_ALTERNATIVES, coarse=channel.coarse)
+        search.speculate(channel)
+    except (BrokenPipeError, ConnectionResetError, EOFError):
+        raise
+    except Exception:  # noqa: BLE001 - the main process computes them itself
+        conn.send(("alt_failed",))
+    return channel.quit
 
 
 def _route_arrays(results) -> tuple[list, list]:
@@ -582,25 +701,30 @@ class _Helper:
         there.close()
         return cls(process, here, reference)
 
+    def _next(self, stages):
+        """The next message: (kind, payload list) (progress forwarded, timings added,
+        an error raised)."""
+        try:
+            kind, *payload = self.conn.recv()
+            if kind == "shared":
+                kind, *payload = _receive_shared(self.conn, *payload)
+        except EOFError:
+            raise HelperError("the planner's helper process ended unexpectedly "
+                              f"(exit code {self.process.exitcode})") from None
+        if kind == "progress":
+            stages.report(payload[0])
+        elif kind == "timing":
+            key, seconds = payload
+            stages.timings[key] = stages.timings.get(key, 0.0) + seconds
+        elif kind == "error":
+            raise payload[0]
+        return kind, payload
+
     def _receive(self, stages, want: str):
-        """Messages until one of kind ``want``: its payload (progress forwarded,
-        timings added, an error raised)."""
+        """Messages until one of kind ``want``: its payload (see :meth:`_next`)."""
         while True:
-            try:
-                kind, *payload = self.conn.recv()
-                if kind == "shared":
-                    kind, *payload = _receive_shared(self.conn, *payload)
-            except EOFError:
-                raise HelperError("the planner's helper process ended unexpectedly "
-                                  f"(exit code {self.process.exitcode})") from None
-            if kind == "progress":
-                stages.report(payload[0])
-            elif kind == "timing":
-                key, seconds = payload
-                stages.timings[key] = stages.timings.get(key, 0.0) + seconds
-            elif kind == "error":
-                raise payload[0]
-            elif kind == want:
+            kind, payload = self._next(stages)
+            if kind == want:
                 return payload
 
     def world(self, stages):
@@ -708,6 +832,8 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             refs = stages.run("reference", "reference", lambda: _references(world, start, goals))
             send_timings()
             conn.send(("reference", refs))
+        elif _speculates(reference, scenario.goals) and _speculate(conn, world, scenario):
+            return  # closed meanwhile
         if refine:
             import refine.windowed  # noqa: F401 - imported while the main process works
         refiner = None

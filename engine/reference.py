@@ -855,7 +855,7 @@ class ReferencePlanner:
         goals = [np.asarray(g, dtype=float).reshape(3) for g in goals]
         return self._plan(start, goals)[0]
 
-    def _plan(self, start, goals, keep_coarse=False):
+    def _plan(self, start, goals, keep_coarse=False, on_coarse=None):
         t0 = time.perf_counter()
         timings = {"setup": self.build_time_s}
         stats = {"method": self.method, "n_directions": self.n_directions}
@@ -885,6 +885,8 @@ class ReferencePlanner:
             coarse_info = cg.plan_corridor(start, goals, direct)
             timings["coarse"] = time.perf_counter() - tc
             stats.update(coarse_info["stats"])
+            if on_coarse is not None:  # e.g. to another process's alternative search
+                on_coarse(cg.portable(coarse_info))
         # the corridor (or, failing that, the chart) on the fine lattice
         moves1 = self.moves
         fallbacks = []
@@ -1280,7 +1282,9 @@ class ReferencePlanner:
         process running :meth:`AlternativeSearch.speculate`): an object with
         ``main_route(waypoints)``, called once the main route is known, and
         ``fetch(search, i)``, called before candidate ``i``'s fine route is computed here
-        (it may hand it over with ``search.provide``). The routes are the same with or
+        (it may hand it over with ``search.provide``), and optionally ``coarse(portable)``,
+        called with the coarse graph's searches as soon as they are done (what
+        :meth:`alternative_search` takes as ``coarse``). The routes are the same with or
         without it: a candidate's fine route depends only on its coarse route.
 
         Raises:
@@ -1290,7 +1294,8 @@ class ReferencePlanner:
             raise ValueError(f"k must be >= 1, got {k}")
         start = np.asarray(start, dtype=float).reshape(3)
         goal = np.asarray(goal, dtype=float).reshape(3)
-        results, info = self._plan(start, [goal])
+        results, info = self._plan(
+            start, [goal], on_coarse=None if ahead is None else getattr(ahead, "coarse", None))
         main = results[0]
         if k == 1:
             main.stats["route_key"] = self.route_key(main.waypoints)
@@ -1302,18 +1307,25 @@ class ReferencePlanner:
         return search.finish(main, fetch=None if ahead is None else ahead.fetch)
 
     def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
-                           max_shared: float = 0.8) -> "AlternativeSearch":
+                           max_shared: float = 0.8, coarse=None) -> "AlternativeSearch":
         """The :class:`AlternativeSearch` :meth:`plan_alternatives` makes (the same
-        arguments), built without the main route's search: its own coarse searches
-        (the same as the main search's), for :meth:`AlternativeSearch.speculate`."""
+        arguments), built without the main route's search, for
+        :meth:`AlternativeSearch.speculate`: on its own coarse graph and searches (the
+        same as the main search's), or on ``coarse``, another planner's (of the same
+        world), as ``plan_alternatives``' ``ahead.coarse`` receives them. With
+        ``coarse`` this planner's coarse graph is then a view of that one's: enough for
+        the alternatives, not for :meth:`plan`."""
         if k < 2:
             raise ValueError(f"k must be >= 2, got {k}")
         start = np.asarray(start, dtype=float).reshape(3)
         goal = np.asarray(goal, dtype=float).reshape(3)
         if self._time_varying and self._layers is None:  # as _plan sets them (same start)
             self._layers = self._time_layers(float(start[2]))
+        if coarse is not None:
+            self._coarse = _CoarseGraph.view(self, coarse)
+            coarse = {"fwd": coarse["fwd"], "bwd": coarse["bwd"]}
         return AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
-                                 max_shared=max_shared)
+                                 max_shared=max_shared, coarse=coarse)
 
     def _alternative_route(self, cg, route, start, goal):
         """The fine route of one coarse via-route (16 directions, in its own narrow
@@ -1516,6 +1528,9 @@ class AlternativeSearch:
             except _Blocked:
                 return
             except _Need as need:
+                channel.update(block=False)  # taken meanwhile? (then the next round ends)
+                if channel.stopped or need.i in channel.taken:
+                    continue
                 channel.started(need.i)
                 self.fine(need.i)
                 channel.done(need.i, self.portable(need.i))
@@ -1611,6 +1626,25 @@ class _CoarseGraph:
                                      shape=(n, n))
         self.csr_t = self.csr.T.tocsr()
         self.build_s = time.perf_counter() - t0
+
+    def portable(self, coarse_info) -> dict:
+        """What :meth:`view` needs (the block layout, the nodes' positions) and
+        ``plan_corridor``'s searches (``coarse_info``): to send to another process."""
+        return {"f": self.f, "Hb": self.Hb, "Wb": self.Wb, "n": self.n,
+                "rep_xy": self.rep_xy, "fwd": coarse_info["fwd"], "bwd": coarse_info["bwd"]}
+
+    @classmethod
+    def view(cls, rp: ReferencePlanner, portable: dict) -> "_CoarseGraph":
+        """A coarse graph of ``rp`` made from another planner's :meth:`portable` (of the
+        same world, so the same graph): its blocks and nodes' positions, enough for
+        :class:`AlternativeSearch` (``via_route``, ``blocks_of``, ``widen``,
+        ``cells_of_blocks``), no edges to search."""
+        cg = cls.__new__(cls)
+        cg.rp = rp
+        cg.f, cg.Hb, cg.Wb, cg.n = (int(portable[key]) for key in ("f", "Hb", "Wb", "n"))
+        cg.rep_xy = portable["rep_xy"]
+        cg.build_s = 0.0
+        return cg
 
     def _edge_times(self, u, v):
         """Forward and backward times of the straight links between nodes u and v, in the
