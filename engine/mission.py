@@ -406,6 +406,7 @@ class _HelperAhead:
     def __init__(self, helper, stages):
         self.helper, self.stages = helper, stages
         self.started, self.got, self.failed = set(), {}, False
+        self._classes = None
 
     def coarse(self, portable) -> None:
         self.helper.conn.send(("coarse", portable))
@@ -418,12 +419,19 @@ class _HelperAhead:
         while block or conn.poll():
             block = False
             kind, payload = self.helper._next(self.stages)
-            if kind == "alt_start":
+            if kind == "alt_classes":
+                self._classes = payload[0]
+            elif kind == "alt_start":
                 self.started.add(payload[0])
             elif kind == "alt":
                 self.got[payload[0]] = payload[1]
             elif kind == "alt_failed":
                 self.failed = True
+
+    def classes(self):
+        """The candidates the helper listed (the same as listed here), if they have come."""
+        self._read(block=False)
+        return self._classes
 
     def fetch(self, search, i: int) -> None:
         self._read(block=False)
@@ -490,6 +498,7 @@ def _speculate(conn, world, scenario) -> bool:
         search = planner.alternative_search(
             np.asarray(scenario.start, float), np.asarray(scenario.goals[0], float),
             N_ALTERNATIVES, coarse=channel.coarse)
+        conn.send(("alt_classes", search.classes))
         search.speculate(channel)
     except (BrokenPipeError, ConnectionResetError, EOFError):
         raise

@@ -1284,7 +1284,8 @@ class ReferencePlanner:
         ``fetch(search, i)``, called before candidate ``i``'s fine route is computed here
         (it may hand it over with ``search.provide``), and optionally ``coarse(portable)``,
         called with the coarse graph's searches as soon as they are done (what
-        :meth:`alternative_search` takes as ``coarse``). The routes are the same with or
+        :meth:`alternative_search` takes as ``coarse``), and ``classes()``: the other
+        search's ``classes`` if it has them, else None (then they are made here). The routes are the same with or
         without it: a candidate's fine route depends only on its coarse route.
 
         Raises:
@@ -1302,8 +1303,10 @@ class ReferencePlanner:
             return [main]
         if ahead is not None:
             ahead.main_route(main.waypoints)
+        classes = getattr(ahead, "classes", None)
         search = AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
-                                   max_shared=max_shared, coarse=info)
+                                   max_shared=max_shared, coarse=info,
+                                   classes=None if classes is None else classes())
         return search.finish(main, fetch=None if ahead is None else ahead.fetch)
 
     def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
@@ -1380,7 +1383,7 @@ class AlternativeSearch:
     """
 
     def __init__(self, rp: ReferencePlanner, start, goal, k: int, *, max_stretch: float,
-                 max_shared: float, coarse=None):
+                 max_shared: float, coarse=None, classes=None):
         self.t0 = time.perf_counter()
         self.rp, self.start, self.goal, self.k = rp, start, goal, int(k)
         self.max_stretch, self.max_shared = float(max_stretch), float(max_shared)
@@ -1390,13 +1393,16 @@ class AlternativeSearch:
             self.bwd = cg.search(goal[:2], forward=False)
         else:  # the main search's own (the same searches)
             self.fwd, self.bwd = coarse["fwd"], coarse["bwd"][0]
+        self._fine = {}  # candidate -> record (see fine) or None
+        if classes is not None:  # another search's, of the same coarse searches
+            self.classes = [(float(t), int(v)) for t, v in classes]
+            return
         T = self.fwd[0][:cg.n] + self.bwd[0][:cg.n]
         self.classes = []
         if np.isfinite(T).any():
             classes = rp._classes(cg, self.fwd, self.bwd, start[:2], goal[:2], T)
             best_T = classes[0][0]
             self.classes = [c for c in classes if not c[0] > max_stretch * best_T]
-        self._fine = {}  # candidate -> record (see fine) or None
 
     def _route(self, i: int) -> np.ndarray:
         """Candidate i's coarse via-node route (K, 2)."""

@@ -77,7 +77,7 @@ class _Channel:
 class _Ahead:
     """``plan_alternatives``' ahead: on the coarse searches, a second planner (of a copy
     of the world) speculates with ``channel``; ``fetch`` hands over what it computed
-    (``only``: just those candidates)."""
+    (``only``: just those candidates), ``classes`` the candidates it listed."""
 
     def __init__(self, world, channel, only=None, k=4):
         self.world, self.channel, self.only, self.k = _copy(world), channel, only, k
@@ -86,8 +86,11 @@ class _Ahead:
     def coarse(self, portable):
         other = ReferencePlanner(self.world).alternative_search(
             START, GOAL, self.k, coarse=_copy(portable))
-        self.classes = other.classes
+        self.listed = _copy(other.classes)
         other.speculate(self.channel)
+
+    def classes(self):
+        return getattr(self, "listed", None)
 
     def main_route(self, waypoints):
         self.main = np.array(waypoints)
@@ -144,7 +147,7 @@ def test_speculated_before_the_main_route_gives_the_serial_routes(islands, monke
     here = [c for c in calls if c is rp]
     assert len(here) == len(set(ahead.fetched) - set(channel.records))
     # the other planner's classes are the main planner's (the same coarse searches)
-    assert ahead.classes == AlternativeSearch(rp, np.array(START), np.array(GOAL), 4,
+    assert ahead.listed == AlternativeSearch(rp, np.array(START), np.array(GOAL), 4,
                                               max_stretch=1.5, max_shared=0.8).classes
 
 
