@@ -1364,11 +1364,6 @@ class _Need(Exception):
         self.i = i
 
 
-class _Blocked(Exception):
-    """In :meth:`AlternativeSearch.speculate`: the selection needs a candidate the other
-    process has taken."""
-
-
 class AlternativeSearch:
     """:meth:`ReferencePlanner.plan_alternatives` after its main search: built from the
     coarse searches (from the start, and back from the goal), it lists the homotopy
@@ -1511,11 +1506,12 @@ class AlternativeSearch:
         (``channel.done(i, record)``, :meth:`portable`) after; between candidates
         ``channel.update(block)`` reads the other process's news into
         ``channel.main`` (the main route's waypoints, or None), ``channel.taken`` (the
-        candidates it computes itself) and ``channel.stopped``. Ends when stopped, when
-        the selection with the main route needs nothing more, or when it needs a
-        candidate the other process has taken. The work is bounded by counts (at most
-        3 k candidates per selection), never by time; what it computes never changes the
-        routes :meth:`finish` gives."""
+        candidates it computes itself: here they count as tried and not kept, so that
+        the guess goes on past them with the candidates that are then next) and
+        ``channel.stopped``. Ends when stopped, or when the selection with the main route
+        needs nothing more. The work is bounded by counts (at most 3 k candidates per
+        selection), never by time; what it computes never changes the routes
+        :meth:`finish` gives."""
         while True:
             channel.update(block=False)
             if channel.stopped:
@@ -1526,15 +1522,13 @@ class AlternativeSearch:
                 if i in self._fine:
                     return self._fine[i]
                 if i in channel.taken:
-                    raise _Blocked()
+                    return None  # not known here: guessed not kept
                 raise _Need(i)
 
             try:
                 self._select(main_xy, self.k if main_xy is None else self.k - 1, fine_of)
-            except _Blocked:
-                return
             except _Need as need:
-                channel.update(block=False)  # taken meanwhile? (then the next round ends)
+                channel.update(block=False)  # taken meanwhile? (then guessed past)
                 if channel.stopped or need.i in channel.taken:
                     continue
                 channel.started(need.i)

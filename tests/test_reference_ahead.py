@@ -174,10 +174,12 @@ def test_speculated_with_the_main_route_is_exactly_what_finish_needs(islands, mo
     rp2 = ReferencePlanner(w)
     _assert_same(rp2.plan_alternatives(START, GOAL, k=4, ahead=ahead), serial)
     assert not [c for c in calls if c is rp2]
-    # a candidate the other process has taken ends the speculation there
+    # a candidate the other process has taken is not computed here; the guess goes on
+    # past it (as if it were not kept), with the selection's own bound
     taken = _Channel(main=probe.main, taken={needed[1]})
     ReferencePlanner(_copy(w)).alternative_search(START, GOAL, 4).speculate(taken)
-    assert taken.started_log == needed[:1]
+    assert taken.started_log[0] == needed[0] and needed[1] not in taken.started_log
+    assert set(needed[2:]) <= set(taken.started_log) and len(taken.started_log) <= 3 * 4
 
 
 def test_speculation_stops_when_told():
