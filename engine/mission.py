@@ -406,7 +406,7 @@ class _HelperAhead:
     def __init__(self, helper, stages):
         self.helper, self.stages = helper, stages
         self.started, self.got, self.failed = set(), {}, False
-        self._classes = None
+        self._listed = None
 
     def coarse(self, portable) -> None:
         self.helper.conn.send(("coarse", portable))
@@ -420,7 +420,7 @@ class _HelperAhead:
             block = False
             kind, payload = self.helper._next(self.stages)
             if kind == "alt_classes":
-                self._classes = payload[0]
+                self._listed = tuple(payload)
             elif kind == "alt_start":
                 self.started.add(payload[0])
             elif kind == "alt":
@@ -428,10 +428,11 @@ class _HelperAhead:
             elif kind == "alt_failed":
                 self.failed = True
 
-    def classes(self):
-        """The candidates the helper listed (the same as listed here), if they have come."""
+    def listed(self):
+        """The candidates the helper listed and its islands (the same as made here), if
+        they have come."""
         self._read(block=False)
-        return self._classes
+        return self._listed
 
     def fetch(self, search, i: int) -> None:
         self._read(block=False)
@@ -498,7 +499,7 @@ def _speculate(conn, world, scenario) -> bool:
         search = planner.alternative_search(
             np.asarray(scenario.start, float), np.asarray(scenario.goals[0], float),
             N_ALTERNATIVES, coarse=channel.coarse)
-        conn.send(("alt_classes", search.classes))
+        conn.send(("alt_classes", search.classes, planner._islands))
         search.speculate(channel)
     except (BrokenPipeError, ConnectionResetError, EOFError):
         raise

@@ -1284,8 +1284,9 @@ class ReferencePlanner:
         ``fetch(search, i)``, called before candidate ``i``'s fine route is computed here
         (it may hand it over with ``search.provide``), and optionally ``coarse(portable)``,
         called with the coarse graph's searches as soon as they are done (what
-        :meth:`alternative_search` takes as ``coarse``), and ``classes()``: the other
-        search's ``classes`` if it has them, else None (then they are made here). The routes are the same with or
+        :meth:`alternative_search` takes as ``coarse``), and ``listed()``: the other
+        search's (``classes``, its planner's islands) if it has them, else None (then
+        they are made here: the same values). The routes are the same with or
         without it: a candidate's fine route depends only on its coarse route.
 
         Raises:
@@ -1303,10 +1304,13 @@ class ReferencePlanner:
             return [main]
         if ahead is not None:
             ahead.main_route(main.waypoints)
-        classes = getattr(ahead, "classes", None)
+        listed = getattr(ahead, "listed", None)
+        listed = None if listed is None else listed()
+        if listed is not None and self._islands is None:
+            self._islands = listed[1]
         search = AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
                                    max_shared=max_shared, coarse=info,
-                                   classes=None if classes is None else classes())
+                                   classes=None if listed is None else listed[0])
         return search.finish(main, fetch=None if ahead is None else ahead.fetch)
 
     def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,

@@ -86,11 +86,12 @@ class _Ahead:
     def coarse(self, portable):
         other = ReferencePlanner(self.world).alternative_search(
             START, GOAL, self.k, coarse=_copy(portable))
-        self.listed = _copy(other.classes)
+        self.classes = _copy(other.classes)
+        self.islands = _copy(other.rp._islands)
         other.speculate(self.channel)
 
-    def classes(self):
-        return getattr(self, "listed", None)
+    def listed(self):
+        return (self.classes, self.islands) if hasattr(self, "classes") else None
 
     def main_route(self, waypoints):
         self.main = np.array(waypoints)
@@ -147,7 +148,7 @@ def test_speculated_before_the_main_route_gives_the_serial_routes(islands, monke
     here = [c for c in calls if c is rp]
     assert len(here) == len(set(ahead.fetched) - set(channel.records))
     # the other planner's classes are the main planner's (the same coarse searches)
-    assert ahead.listed == AlternativeSearch(rp, np.array(START), np.array(GOAL), 4,
+    assert ahead.classes == AlternativeSearch(rp, np.array(START), np.array(GOAL), 4,
                                               max_stretch=1.5, max_shared=0.8).classes
 
 
