@@ -479,11 +479,12 @@ class _SpeculationChannel:
         self.conn.send(("alt", i, record))
 
 
-def _speculate(conn, world, scenario) -> bool:
+def _speculate(conn, world, scenario, while_idle=None) -> bool:
     """In the helper, with one goal: the alternatives' fine routes computed ahead for the
     main process (``AlternativeSearch.speculate``), until it has them all, on the main
     process's coarse graph and searches (sent as soon as they are done: this process
-    does not build them again, it only waits for them). A failure here
+    does not build them again, it only waits for them; ``while_idle`` is run once if
+    they have not come by the time this process is ready for them). A failure here
     only says so (the main process then computes them all, and meets any error of its
     own). True when the main process has closed the helper meanwhile."""
     from engine.reference import ReferencePlanner
@@ -492,6 +493,9 @@ def _speculate(conn, world, scenario) -> bool:
     try:
         planner = ReferencePlanner(world)
         planner._island_rays()  # the routes' classes: while the coarse graph is built
+        channel.update(block=False)
+        if channel.coarse is None and while_idle is not None:
+            while_idle()
         while channel.coarse is None and not channel.stopped:
             channel.update(block=True)
         if channel.stopped:
@@ -783,6 +787,10 @@ class _Helper:
         self.conn.close()
 
 
+def _import_refiner() -> None:
+    import refine.windowed  # noqa: F401 - imported while the main process works
+
+
 def _streams_to_fds() -> None:
     """In the helper: Python-level writes to sys.stdout / sys.stderr go to this process's
     file descriptors 1 and 2. A forked helper inherits the caller's stream objects, which
@@ -842,10 +850,11 @@ def _helper_main(conn, scenario, grid, refine: bool, reference: bool, ours=None)
             refs = stages.run("reference", "reference", lambda: _references(world, start, goals))
             send_timings()
             conn.send(("reference", refs))
-        elif _speculates(reference, scenario.goals) and _speculate(conn, world, scenario):
+        elif _speculates(reference, scenario.goals) and _speculate(
+                conn, world, scenario, while_idle=_import_refiner if refine else None):
             return  # closed meanwhile
         if refine:
-            import refine.windowed  # noqa: F401 - imported while the main process works
+            _import_refiner()
         refiner = None
         while True:
             kind, *payload = conn.recv()
