@@ -401,18 +401,28 @@ def _speculates(reference: bool, goals) -> bool:
 class _HelperAhead:
     """In the main process: ``plan_alternatives``' ``ahead`` from the helper's
     :func:`_speculate`. A candidate the helper has started is waited for (it always
-    finishes and sends it); one it has not is computed here, and the helper told so."""
+    finishes and sends it); one it has not is computed here, and the helper told so.
+    A helper that has gone is not written to again (this process then computes the
+    rest; the helper's error, if it sent one, is raised when it is read)."""
 
     def __init__(self, helper, stages):
         self.helper, self.stages = helper, stages
         self.started, self.got, self.failed = set(), {}, False
         self._listed = None
 
+    def _send(self, *message) -> None:
+        if self.failed:
+            return
+        try:
+            self.helper.conn.send(message)
+        except (BrokenPipeError, ConnectionResetError):
+            self.failed = True
+
     def coarse(self, portable) -> None:
-        self.helper.conn.send(("coarse", portable))
+        self._send("coarse", portable)
 
     def main_route(self, waypoints) -> None:
-        self.helper.conn.send(("main_route", np.asarray(waypoints, float)))
+        self._send("main_route", np.asarray(waypoints, float))
 
     def _read(self, block: bool) -> None:
         conn = self.helper.conn
@@ -441,14 +451,14 @@ class _HelperAhead:
         if i in self.got:
             search.provide(i, self.got.pop(i))
         else:
-            self.helper.conn.send(("taking", i))
+            self._send("taking", i)
 
     def close(self) -> None:
         """The selection is done (or failed): the helper stops speculating."""
         try:
             self._read(block=False)  # what has come (the pipe's buffer stays free)
         finally:
-            self.helper.conn.send(("alternatives_done",))
+            self._send("alternatives_done")
 
 
 class _SpeculationChannel:

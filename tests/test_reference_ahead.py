@@ -210,3 +210,76 @@ def test_in_a_time_varying_forecast_too():
 
     _assert_same(ReferencePlanner(w).plan_alternatives(start, goal, k=3, ahead=Ahead()),
                  serial)
+
+
+# --- the main process's side of the helper (engine.mission._HelperAhead) ----------------
+class _FakeHelper:
+    """The helper as ``_HelperAhead`` sees it: ``conn`` (``send`` recorded, or broken;
+    ``poll``) and ``_next``, which hands out ``messages`` in order."""
+
+    def __init__(self, messages=(), broken=False):
+        helper = self
+        self.messages, self.sent, self.broken = list(messages), [], broken
+
+        class Conn:
+            def send(self, message):
+                if helper.broken:
+                    raise BrokenPipeError(32, "Broken pipe")
+                helper.sent.append(message)
+
+            def poll(self):
+                return bool(helper.messages)
+
+        self.conn = Conn()
+
+    def _next(self, stages):
+        kind, *payload = self.messages.pop(0)
+        return kind, payload
+
+
+def _mission_refs(w, ahead):
+    from engine.mission import _references
+
+    (ref,) = _references(w, np.array(START), [np.array(GOAL)], ahead=ahead)
+    return ref
+
+
+def _same_refs(a, b):
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    assert len(a.stats["alternatives"]) == len(b.stats["alternatives"])
+    for p, q in zip(a.stats["alternatives"], b.stats["alternatives"]):
+        np.testing.assert_array_equal(p, q)
+    assert a.stats["alternative_times_s"] == b.stats["alternative_times_s"]
+
+
+def test_a_helper_that_has_gone_or_failed_leaves_the_routes_to_this_process(islands):
+    from engine.mission import _HelperAhead, _references
+
+    w, _ = islands
+    (serial,) = _references(w, np.array(START), [np.array(GOAL)])
+    gone = _HelperAhead(_FakeHelper(broken=True), None)
+    _same_refs(_mission_refs(w, gone), serial)
+    assert gone.failed
+    failed = _HelperAhead(_FakeHelper([("alt_start", 1), ("alt_failed",)]), None)
+    _same_refs(_mission_refs(w, failed), serial)
+    assert failed.failed
+
+
+def test_what_the_helper_sends_is_taken_and_the_rest_computed_here(islands):
+    from engine.mission import _HelperAhead, _references
+
+    w, _ = islands
+    (serial,) = _references(w, np.array(START), [np.array(GOAL)])
+    other = ReferencePlanner(_copy(w)).alternative_search(START, GOAL, 4)
+    records = {i: _copy(other.portable(i)) for i in (1, 2)}
+    fake = _FakeHelper([("alt_classes", _copy(other.classes), _copy(other.rp._islands)),
+                        ("alt_start", 1), ("alt", 1, records[1]),
+                        ("alt_start", 2), ("alt", 2, records[2])])
+    ahead = _HelperAhead(fake, None)
+    _same_refs(_mission_refs(w, ahead), serial)
+    ahead.close()  # as mission._plan does after the reference stage
+    kinds = [m[0] for m in fake.sent]
+    assert kinds[:2] == ["coarse", "main_route"] and kinds[-1] == "alternatives_done"
+    # candidates 1 and 2 came from the helper; the others needed were computed here
+    assert [m[1] for m in fake.sent if m[0] == "taking"] == [3, 4]
+    assert not fake.messages and not ahead.got
