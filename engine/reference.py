@@ -1510,8 +1510,9 @@ class AlternativeSearch:
         (``channel.done(i, record)``, :meth:`portable`) after; between candidates
         ``channel.update(block)`` reads the other process's news into
         ``channel.main`` (the main route's waypoints, or None), ``channel.taken`` (the
-        candidates it computes itself: here they count as tried and not kept, so that
-        the guess goes on past them with the candidates that are then next) and
+        candidates it computes itself: here each counts as kept, with its coarse route
+        standing in for its fine route, so that the guess goes on past it with the
+        candidates that are then next) and
         ``channel.stopped``. Ends when stopped, or when the selection with the main route
         needs nothing more. The work is bounded by counts (at most 3 k candidates per
         selection), never by time; what it computes never changes the routes
@@ -1525,8 +1526,9 @@ class AlternativeSearch:
             def fine_of(i):
                 if i in self._fine:
                     return self._fine[i]
-                if i in channel.taken:
-                    return None  # not known here: guessed not kept
+                if i in channel.taken:  # not known here: guessed kept, as its coarse route
+                    route = self._route(i)
+                    return (np.column_stack([route, np.zeros(len(route))]),)
                 raise _Need(i)
 
             try:

@@ -176,7 +176,7 @@ def test_speculated_with_the_main_route_is_exactly_what_finish_needs(islands, mo
     _assert_same(rp2.plan_alternatives(START, GOAL, k=4, ahead=ahead), serial)
     assert not [c for c in calls if c is rp2]
     # a candidate the other process has taken is not computed here; the guess goes on
-    # past it (as if it were not kept), with the selection's own bound
+    # past it (as if it were kept, as its coarse route), with the selection's own bound
     taken = _Channel(main=probe.main, taken={needed[1]})
     ReferencePlanner(_copy(w)).alternative_search(START, GOAL, 4).speculate(taken)
     assert taken.started_log[0] == needed[0] and needed[1] not in taken.started_log
