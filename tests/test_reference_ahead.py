@@ -18,6 +18,7 @@ from engine.obstacles import ObstacleTracks
 from engine.reference import AlternativeSearch, ReferencePlanner
 from engine.world import Vehicle, World
 from maps.grid import OccupancyGrid
+from test_ocean_plan import _tidal_world as _ocean_tidal_world
 
 START, GOAL = [480.0, 60.0, 10.0], [520.0, 1340.0, 10.0]
 
@@ -37,21 +38,12 @@ def _islands_world(current=True):
     return World(grid, cf, ObstacleTracks.empty(), Vehicle())
 
 
-def _tidal_world(V=2.0):
-    """A spatially uniform current turning with a 3 h tide, records every 300 s, and an
-    island (the reference search is time-dependent)."""
+def _tidal_world():
+    """test_ocean_plan's tide (a spatially uniform current turning with a 3 h tide,
+    records every 300 s) around an island: the reference search is time-dependent."""
     free = np.ones((60, 70), bool)
     free[20:40, 25:35] = False
-    grid = OccupancyGrid(free, 20.0)
-    nx, ny = CurrentField.zeros(grid).shape
-    times = np.arange(0.0, 4 * 3600.0 + 1, 300.0)
-    w = 2 * np.pi / (3 * 3600.0)
-    u = np.broadcast_to((0.1 + 0.9 * np.cos(w * times))[:, None, None, None],
-                        (times.size, 1, nx, ny))
-    v = np.broadcast_to((0.7 * np.sin(w * times))[:, None, None, None], u.shape)
-    base = CurrentField.zeros(grid)
-    f = CurrentField.from_table(base.x0, base.y0, base.dx, base.dy, u, v, times, [0.0])
-    return World(grid, f, ObstacleTracks.empty(), Vehicle(speed_mps=V))
+    return _ocean_tidal_world(free)
 
 
 class _Channel:
