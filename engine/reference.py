@@ -855,7 +855,7 @@ class ReferencePlanner:
         goals = [np.asarray(g, dtype=float).reshape(3) for g in goals]
         return self._plan(start, goals)[0]
 
-    def _plan(self, start, goals, keep_coarse=False):
+    def _plan(self, start, goals, keep_coarse=False, on_coarse=None):
         t0 = time.perf_counter()
         timings = {"setup": self.build_time_s}
         stats = {"method": self.method, "n_directions": self.n_directions}
@@ -885,6 +885,8 @@ class ReferencePlanner:
             coarse_info = cg.plan_corridor(start, goals, direct)
             timings["coarse"] = time.perf_counter() - tc
             stats.update(coarse_info["stats"])
+            if on_coarse is not None:  # e.g. to another process's alternative search
+                on_coarse(cg.portable(coarse_info))
         # the corridor (or, failing that, the chart) on the fine lattice
         moves1 = self.moves
         fallbacks = []
@@ -1265,7 +1267,7 @@ class ReferencePlanner:
         return [(float(T[v]), int(v)) for v in best]
 
     def plan_alternatives(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
-                          max_shared: float = 0.8) -> list[ReferenceResult]:
+                          max_shared: float = 0.8, ahead=None) -> list[ReferenceResult]:
         """Up to ``k`` genuinely different routes from ``start`` to ``goal``, fastest first.
 
         The first is :meth:`plan`'s route. The others are the best coarse routes of other
@@ -1276,6 +1278,17 @@ class ReferencePlanner:
         corridor of its own, shortened and polished like the main route, and kept if it is
         still of a class of its own. Each result's ``stats["route_key"]`` is its class.
 
+        ``ahead``: optional, the candidates' fine routes computed elsewhere (another
+        process running :meth:`AlternativeSearch.speculate`): an object with
+        ``main_route(waypoints)``, called once the main route is known, and
+        ``fetch(search, i)``, called before candidate ``i``'s fine route is computed here
+        (it may hand it over with ``search.provide``), and optionally ``coarse(portable)``,
+        called with the coarse graph's searches as soon as they are done (what
+        :meth:`alternative_search` takes as ``coarse``), and ``listed()``: the other
+        search's (``classes``, its planner's islands) if it has them, else None (then
+        they are made here: the same values). The routes are the same with or
+        without it: a candidate's fine route depends only on its coarse route.
+
         Raises:
             UnreachableError: as :meth:`plan`.
         """
@@ -1283,14 +1296,43 @@ class ReferencePlanner:
             raise ValueError(f"k must be >= 1, got {k}")
         start = np.asarray(start, dtype=float).reshape(3)
         goal = np.asarray(goal, dtype=float).reshape(3)
-        results, info = self._plan(start, [goal])
+        results, info = self._plan(
+            start, [goal], on_coarse=None if ahead is None else getattr(ahead, "coarse", None))
         main = results[0]
         if k == 1:
             main.stats["route_key"] = self.route_key(main.waypoints)
             return [main]
+        if ahead is not None:
+            ahead.main_route(main.waypoints)
+        listed = getattr(ahead, "listed", None)
+        listed = None if listed is None else listed()
+        if listed is not None and self._islands is None:
+            self._islands = listed[1]
         search = AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
-                                   max_shared=max_shared, coarse=info)
-        return search.finish(main)
+                                   max_shared=max_shared, coarse=info,
+                                   classes=None if listed is None else listed[0])
+        return search.finish(main, fetch=None if ahead is None else ahead.fetch)
+
+    def alternative_search(self, start, goal, k: int = 4, *, max_stretch: float = 1.5,
+                           max_shared: float = 0.8, coarse=None) -> "AlternativeSearch":
+        """The :class:`AlternativeSearch` :meth:`plan_alternatives` makes (the same
+        arguments), built without the main route's search, for
+        :meth:`AlternativeSearch.speculate`: on its own coarse graph and searches (the
+        same as the main search's), or on ``coarse``, another planner's (of the same
+        world), as ``plan_alternatives``' ``ahead.coarse`` receives them. With
+        ``coarse`` this planner's coarse graph is then a view of that one's: enough for
+        the alternatives, not for :meth:`plan`."""
+        if k < 2:
+            raise ValueError(f"k must be >= 2, got {k}")
+        start = np.asarray(start, dtype=float).reshape(3)
+        goal = np.asarray(goal, dtype=float).reshape(3)
+        if self._time_varying and self._layers is None:  # as _plan sets them (same start)
+            self._layers = self._time_layers(float(start[2]))
+        if coarse is not None:
+            self._coarse = _CoarseGraph.view(self, coarse)
+            coarse = {"fwd": coarse["fwd"], "bwd": coarse["bwd"]}
+        return AlternativeSearch(self, start, goal, k, max_stretch=max_stretch,
+                                 max_shared=max_shared, coarse=coarse)
 
     def _alternative_route(self, cg, route, start, goal):
         """The fine route of one coarse via-route (16 directions, in its own narrow
@@ -1318,15 +1360,29 @@ class ReferencePlanner:
         return float(blocks[bi, bj].mean())
 
 
+class _Need(Exception):
+    """In :meth:`AlternativeSearch.speculate`: the selection needs candidate ``i`` next."""
+
+    def __init__(self, i: int):
+        super().__init__(i)
+        self.i = i
+
+
 class AlternativeSearch:
     """:meth:`ReferencePlanner.plan_alternatives` after its main search: built from the
     coarse searches (from the start, and back from the goal), it lists the homotopy
-    classes' best via-node routes; :meth:`finish` then, given the main route, fine-searches
-    the candidates in order and keeps those of a class of their own.
+    classes' best via-node routes (the candidates, by index into ``classes``);
+    :meth:`finish` then, given the main route, fine-searches the candidates in order and
+    keeps those of a class of their own.
+
+    A candidate's fine route (:meth:`fine`) depends only on its coarse route, so it can
+    be computed ahead, in another process (:meth:`speculate`, :meth:`portable`), and
+    handed to this one (:meth:`provide`): :meth:`finish` gives the same routes whoever
+    computed which.
     """
 
     def __init__(self, rp: ReferencePlanner, start, goal, k: int, *, max_stretch: float,
-                 max_shared: float, coarse=None):
+                 max_shared: float, coarse=None, classes=None):
         self.t0 = time.perf_counter()
         self.rp, self.start, self.goal, self.k = rp, start, goal, int(k)
         self.max_stretch, self.max_shared = float(max_stretch), float(max_shared)
@@ -1336,6 +1392,10 @@ class AlternativeSearch:
             self.bwd = cg.search(goal[:2], forward=False)
         else:  # the main search's own (the same searches)
             self.fwd, self.bwd = coarse["fwd"], coarse["bwd"][0]
+        self._fine = {}  # candidate -> record (see fine) or None
+        if classes is not None:  # another search's, of the same coarse searches
+            self.classes = [(float(t), int(v)) for t, v in classes]
+            return
         T = self.fwd[0][:cg.n] + self.bwd[0][:cg.n]
         self.classes = []
         if np.isfinite(T).any():
@@ -1343,43 +1403,147 @@ class AlternativeSearch:
             best_T = classes[0][0]
             self.classes = [c for c in classes if not c[0] > max_stretch * best_T]
 
-    def finish(self, main: ReferenceResult) -> list[ReferenceResult]:
-        """``main`` (the main route, :meth:`ReferencePlanner.plan`'s) and up to k - 1
-        other routes, fastest first, as :meth:`ReferencePlanner.plan_alternatives`."""
-        rp, cg, k = self.rp, self.cg, self.k
-        main.stats["route_key"] = rp.route_key(main.waypoints)
-        out = [main]
+    def _route(self, i: int) -> np.ndarray:
+        """Candidate i's coarse via-node route (K, 2)."""
+        return self.cg.via_route(self.fwd, self.bwd, self.classes[i][1], self.start[:2],
+                                 self.goal[:2])
+
+    def fine(self, i: int):
+        """Candidate i's fine route (16 directions, its own corridor, shortened and
+        polished), computed once: (waypoints (K, 3), graph time, fine nodes, fine edges,
+        timings, dense path or None, evaluation or None), or None where its corridor does
+        not join the ends."""
+        if i not in self._fine:
+            got = self.rp._alternative_route(self.cg, self._route(i), self.start, self.goal)
+            if got is None:
+                self._fine[i] = None
+            else:
+                (dense, ev, xyz, graph_time), n_nodes, n_edges, tm = got
+                self._fine[i] = (xyz, graph_time, n_nodes, n_edges, tm, dense, ev)
+        return self._fine[i]
+
+    def portable(self, i: int):
+        """:meth:`fine`'s record of candidate i without the dense path and its
+        evaluation (re-made from the waypoints where the route is kept: the same
+        numbers), small enough to send between processes."""
+        rec = self.fine(i)
+        return None if rec is None else rec[:5] + (None, None)
+
+    def provide(self, i: int, record) -> None:
+        """Candidate i's record (:meth:`portable` or :meth:`fine`, computed elsewhere)."""
+        self._fine.setdefault(int(i), record)
+
+    def _select(self, main_xy, slots: int, fine_of):
+        """The selection loop: candidates in order, each fine-searched (``fine_of(i)``,
+        a record) if its coarse route is of a class not taken yet and shares at most
+        ``max_shared`` with the routes taken, kept if its fine route still does; stops
+        at ``slots`` kept or 3 k fine searches. ``main_xy``: the main route's waypoints,
+        taken first (or None). Returns [(i, route key, record)] of those kept."""
+        rp, cg = self.rp, self.cg
         near_m = 2 * cg.f * rp.res
-        taken_blocks = [cg.widen(cg.blocks_of([main.waypoints[:, :2]]), near_m)]
-        keys = {main.stats["route_key"]}
+        keys, taken_blocks = set(), []
+        if main_xy is not None:
+            keys.add(rp.route_key(main_xy))
+            taken_blocks.append(cg.widen(cg.blocks_of([main_xy[:, :2]]), near_m))
+        kept = []
         tried = 0
-        for T_c, v in self.classes:
-            if len(out) >= k or tried >= 3 * k:
+        for i in range(len(self.classes)):
+            if len(kept) >= slots or tried >= 3 * self.k:
                 break
-            route = cg.via_route(self.fwd, self.bwd, v, self.start[:2], self.goal[:2])
+            route = self._route(i)
             if rp.route_key(route) in keys or any(
                     rp._shared(cg, route, tb) > self.max_shared for tb in taken_blocks):
                 continue
             tried += 1
-            fine = rp._alternative_route(cg, route, self.start, self.goal)
-            if fine is None:
+            rec = fine_of(i)
+            if rec is None:
                 continue
-            (dense, ev, xyz, graph_time), n_nodes, n_edges, tm = fine
+            xyz = rec[0]
             key = rp.route_key(xyz)
             if key in keys or any(rp._shared(cg, xyz[:, :2], tb) > self.max_shared
                                   for tb in taken_blocks):
                 continue
             keys.add(key)
             taken_blocks.append(cg.widen(cg.blocks_of([xyz[:, :2]]), near_m))
+            kept.append((i, key, rec))
+        return kept
+
+    def finish(self, main: ReferenceResult, fetch=None) -> list[ReferenceResult]:
+        """``main`` (the main route, :meth:`ReferencePlanner.plan`'s) and up to k - 1
+        other routes, fastest first, as :meth:`ReferencePlanner.plan_alternatives`.
+
+        ``fetch(search, i)``: optional, called before candidate i's fine route is
+        computed here; it may :meth:`provide` it."""
+        rp = self.rp
+        main.stats["route_key"] = rp.route_key(main.waypoints)
+
+        def fine_of(i):
+            if fetch is not None and i not in self._fine:
+                fetch(self, i)
+            return self.fine(i)
+
+        out = [main]
+        for i, key, (xyz, graph_time, n_nodes, n_edges, tm, dense, ev) in self._select(
+                main.waypoints, self.k - 1, fine_of):
+            if ev is None:  # computed elsewhere: the dense path and its evaluation here
+                dense = densify(xyz, rp.step)
+                ev = evaluate_path(rp.world, dense)
             out.append(ReferenceResult(
                 xyz=dense, time_s=ev.time_s, length_m=ev.length_m, evaluation=ev,
                 waypoints=xyz, graph_time_s=graph_time, n_nodes=n_nodes,
                 n_edges=n_edges, timings_s=dict(tm),
-                stats={"route_key": key, "coarse_time_s": T_c, "fine_nodes": n_nodes}))
+                stats={"route_key": key, "coarse_time_s": self.classes[i][0],
+                       "fine_nodes": n_nodes}))
         out.sort(key=lambda r: r.time_s)
         for r in out:
             r.stats["alternatives_s"] = time.perf_counter() - self.t0
         return out
+
+    def speculate(self, channel) -> None:
+        """Compute candidates' fine routes ahead of another process's :meth:`finish`.
+
+        The order is :meth:`finish`'s selection run on what is known here: before the
+        main route arrives, with no main route and k routes to keep (on the bench charts
+        a superset of what :meth:`finish` needs, plus the main route's own class); once
+        it has arrived, with it (exactly what :meth:`finish` will need). Each candidate
+        is announced (``channel.started(i)``) before it is computed and sent
+        (``channel.done(i, record)``, :meth:`portable`) after; between candidates
+        ``channel.update(block)`` reads the other process's news into
+        ``channel.main`` (the main route's waypoints, or None), ``channel.taken`` (the
+        candidates it computes itself: here each counts as kept, with its coarse route
+        standing in for its fine route, so that the guess goes on past it with the
+        candidates that are then next) and
+        ``channel.stopped``. Ends when stopped, or when the selection with the main route
+        needs nothing more. The work is bounded by counts (at most 3 k candidates per
+        selection), never by time; what it computes never changes the routes
+        :meth:`finish` gives."""
+        while True:
+            channel.update(block=False)
+            if channel.stopped:
+                return
+            main_xy = channel.main
+
+            def fine_of(i):
+                if i in self._fine:
+                    return self._fine[i]
+                if i in channel.taken:  # not known here: guessed kept, as its coarse route
+                    route = self._route(i)
+                    return (np.column_stack([route, np.zeros(len(route))]),)
+                raise _Need(i)
+
+            try:
+                self._select(main_xy, self.k if main_xy is None else self.k - 1, fine_of)
+            except _Need as need:
+                channel.update(block=False)  # taken meanwhile? (then guessed past)
+                if channel.stopped or need.i in channel.taken:
+                    continue
+                channel.started(need.i)
+                self.fine(need.i)
+                channel.done(need.i, self.portable(need.i))
+                continue
+            if main_xy is not None:
+                return
+            channel.update(block=True)  # all guessed: wait for the main route
 
 
 class _CoarseGraph:
@@ -1468,6 +1632,25 @@ class _CoarseGraph:
                                      shape=(n, n))
         self.csr_t = self.csr.T.tocsr()
         self.build_s = time.perf_counter() - t0
+
+    def portable(self, coarse_info) -> dict:
+        """What :meth:`view` needs (the block layout, the nodes' positions) and
+        ``plan_corridor``'s searches (``coarse_info``): to send to another process."""
+        return {"f": self.f, "Hb": self.Hb, "Wb": self.Wb, "n": self.n,
+                "rep_xy": self.rep_xy, "fwd": coarse_info["fwd"], "bwd": coarse_info["bwd"]}
+
+    @classmethod
+    def view(cls, rp: ReferencePlanner, portable: dict) -> "_CoarseGraph":
+        """A coarse graph of ``rp`` made from another planner's :meth:`portable` (of the
+        same world, so the same graph): its blocks and nodes' positions, enough for
+        :class:`AlternativeSearch` (``via_route``, ``blocks_of``, ``widen``,
+        ``cells_of_blocks``), no edges to search."""
+        cg = cls.__new__(cls)
+        cg.rp = rp
+        cg.f, cg.Hb, cg.Wb, cg.n = (int(portable[key]) for key in ("f", "Hb", "Wb", "n"))
+        cg.rep_xy = portable["rep_xy"]
+        cg.build_s = 0.0
+        return cg
 
     def _edge_times(self, u, v):
         """Forward and backward times of the straight links between nodes u and v, in the
