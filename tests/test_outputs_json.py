@@ -53,21 +53,24 @@ def test_what_json_refuses_is_refused():
 
 # --- the waypoints and path.csv, made quicker: the same values and text ----------------------
 def _old_waypoints(ev):
-    """engine.documents.waypoints_from_evaluation as it was (a NumPy scalar per value)."""
-    xyz = np.asarray(ev.xyz)
-    n = len(xyz)
-
-    def per_vertex(a):
-        a = np.asarray(a, float)
-        return np.append(a, a[-1:]) if n > 1 else np.zeros(1)
-
-    psi, theta = np.degrees(per_vertex(ev.psi)), np.degrees(per_vertex(ev.theta))
-    u, v, w = per_vertex(ev.u), per_vertex(ev.v), per_vertex(ev.w)
-    return [{"t": round(float(ev.t[k]), 3), "x": round(float(xyz[k, 0]), 3),
-             "y": round(float(xyz[k, 1]), 3), "z": round(float(xyz[k, 2]), 3),
-             "psi": round(float(psi[k]) % 360.0, 3), "theta": round(float(theta[k]), 3),
-             "u": round(float(u[k]), 4), "v": round(float(v[k]), 4),
-             "w": round(float(w[k]), 4)} for k in range(n)]
+    """The waypoints as the contract states them, one vertex at a time (a NumPy scalar per
+    value, as the old code made them): segment k's values at vertex k, the last vertex
+    repeating the last segment's, zeros for a single vertex; psi in [0, 360) degrees."""
+    out = []
+    n = len(ev.xyz)
+    for k in range(n):
+        s = min(k, n - 2)  # the segment that starts at vertex k (the last one repeats)
+        if n > 1:
+            seg = [ev.psi[s], ev.theta[s], ev.u[s], ev.v[s], ev.w[s]]
+        else:
+            seg = [0.0] * 5
+        psi, theta = (float(np.degrees(np.float64(a))) for a in seg[:2])
+        x, y, z = (float(c) for c in np.asarray(ev.xyz)[k])
+        out.append({"t": round(float(ev.t[k]), 3), "x": round(x, 3), "y": round(y, 3),
+                    "z": round(z, 3), "psi": round(psi % 360.0, 3),
+                    "theta": round(theta, 3), "u": round(float(seg[2]), 4),
+                    "v": round(float(seg[3]), 4), "w": round(float(seg[4]), 4)})
+    return out
 
 
 def _evaluation(n, seed=0, bad=False):
