@@ -919,9 +919,11 @@ class _WindowPool:
     """Solves a stage's windows in this process and, with ``processes`` = 2, in one
     forked worker (forked on the first stage with two windows, after the window
     programs are built: CasADi's functions cannot be pickled, and the worker's copy of
-    them is the parent's). Windows are assigned by their place in the stage (the worker
-    every second one), and the results come back in window order, so neither the
-    assignment nor which process finishes first changes anything. The worker is killed
+    them is the parent's). The two processes take the stage's windows one at a time, in
+    window order, from a shared counter (this process the first, each the next one
+    nobody has taken once it is free), and the results come back in window order: a
+    window's solve depends only on the path at the stage's start and its task, so
+    neither who solves which window nor who finishes first changes anything. The worker is killed
     and reaped when the pool closes, normally or on an error, and dies with this process
     (Linux: PR_SET_PDEATHSIG) if that is killed first."""
 
@@ -932,6 +934,7 @@ class _WindowPool:
             raise ValueError(f"processes must be 1 or 2, got {processes}")
         self.pid = None
         self.conn = None
+        self.counter = None  # the next window of the stage nobody has taken (shared)
         self.started: list[int] = []  # the workers' process ids (for tests)
         # CPU seconds of the stages' window solves: in all, and on the busier of the two
         # processes per stage (one process: of the two shares it would have split the
@@ -952,13 +955,14 @@ class _WindowPool:
 
         parent = os.getpid()
         here, there = mp.Pipe()
+        self.counter = _Counter()  # before the fork: both processes share it
         pid = os.fork()
         if pid == 0:  # the worker: never returns into the caller's code
             code = 1
             try:
                 here.close()
                 _worker_setup(parent)
-                _worker_loop(self.refiner, there)
+                _worker_loop(self.refiner, there, self.counter)
                 code = 0
             finally:
                 os._exit(code)
@@ -970,24 +974,29 @@ class _WindowPool:
         """``refiner._solve_task(cur, task)`` for every task, in task order."""
         c0 = time.process_time()
         if self.processes == 1 or len(tasks) < 2:
-            out, cpu = [], [0.0, 0.0]
-            for i, t in enumerate(tasks):
+            out, costs = [], []
+            for t in tasks:
                 out.append(self.refiner._solve_task(cur, t))
                 c1 = time.process_time()
-                cpu[i % 2] += c1 - c0  # the process that would solve it with two
+                costs.append(c1 - c0)
                 c0 = c1
-            self.cpu_s += sum(cpu)
-            self.cpu_critical_s += max(cpu)
+            self.cpu_s += sum(costs)
+            self.cpu_critical_s += _two_process_span(costs)
             return out
         if self.pid is None:
             self._start()
-        theirs = tasks[1::2]
+        n = len(tasks)
+        self.counter.reset(1)  # the first window is this process's (the worker is idle)
         try:
-            self.conn.send((cur, theirs))
+            self.conn.send((cur, tasks))
         except OSError as exc:
             raise WindowWorkerError(f"the refinement's worker process has gone ({exc})"
                                     ) from None
-        ours = [self.refiner._solve_task(cur, t) for t in tasks[0::2]]
+        out = [None] * n
+        i = 0
+        while i < n:
+            out[i] = self.refiner._solve_task(cur, tasks[i])
+            i = self.counter.take(n)
         c_ours = time.process_time() - c0
         try:
             kind, payload, c_theirs = self.conn.recv()
@@ -998,8 +1007,8 @@ class _WindowPool:
             raise WindowWorkerError(f"the refinement's worker process failed: {payload}")
         self.cpu_s += c_ours + c_theirs
         self.cpu_critical_s += max(c_ours, c_theirs)
-        out = [None] * len(tasks)
-        out[0::2], out[1::2] = ours, payload
+        for i, result in payload:
+            out[i] = result
         return out
 
     def close(self) -> None:
@@ -1038,8 +1047,9 @@ def _worker_setup(parent: int) -> None:
         os._exit(1)
 
 
-def _worker_loop(refiner: "WindowedRefiner", conn) -> None:
-    """The worker: stages' windows in, their results out, until the pipe closes."""
+def _worker_loop(refiner: "WindowedRefiner", conn, counter: "_Counter") -> None:
+    """The worker: a stage's windows in; it solves each next one nobody has taken and
+    sends back (place, result) for those, until the pipe closes."""
     import traceback
 
     with serial_linear_algebra():
@@ -1049,13 +1059,50 @@ def _worker_loop(refiner: "WindowedRefiner", conn) -> None:
             except (EOFError, OSError):
                 return
             c0 = time.process_time()
+            out = []
             try:
-                out = [refiner._solve_task(cur, t) for t in tasks]
+                i = counter.take(len(tasks))
+                while i < len(tasks):
+                    out.append((i, refiner._solve_task(cur, tasks[i])))
+                    i = counter.take(len(tasks))
             except BaseException as exc:  # noqa: BLE001 - every failure goes back
                 conn.send(("error", f"{type(exc).__name__}: {exc}\n"
                                     + "".join(traceback.format_tb(exc.__traceback__)), 0.0))
                 return
             conn.send(("ok", out, time.process_time() - c0))
+
+
+class _Counter:
+    """A counter in memory shared with the processes forked after it is made: which
+    window of a stage is the next nobody has taken."""
+
+    def __init__(self):
+        import multiprocessing as mp
+
+        self._value = mp.RawValue("i", 0)
+        self._lock = mp.Lock()
+
+    def reset(self, value: int) -> None:
+        with self._lock:
+            self._value.value = value
+
+    def take(self, n: int) -> int:
+        """The next place (counted as taken), or ``n`` once all are."""
+        with self._lock:
+            i = self._value.value
+            if i < n:
+                self._value.value = i + 1
+            return i
+
+
+def _two_process_span(costs: list) -> float:
+    """The time two processes take over tasks of these costs, each taking the next task
+    in order once it is free (what :class:`_WindowPool` does with two)."""
+    free = [0.0, 0.0]
+    for c in costs:
+        k = 0 if free[0] <= free[1] else 1
+        free[k] += c
+    return max(free)
 
 
 def _stalled(bad: dict, prev_bad: dict | None) -> bool:

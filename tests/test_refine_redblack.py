@@ -16,7 +16,8 @@ from engine.current import CurrentField, LambVortex
 from engine.obstacles import ObstacleTracks
 from engine.world import World
 from refine.windowed import (PathRefiner, WindowedRefiner, WindowWorkerError, _stages,
-                             _WindowPool, route_ctrl, worker_processes)
+                             _two_process_span, _WindowPool, route_ctrl,
+                             worker_processes)
 from test_refine_windowed import SMALL, VEH, _route, _strip
 
 needs_fork = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
@@ -137,17 +138,39 @@ class _Sleepy:
 
 @needs_fork
 def test_results_come_back_in_window_order_whoever_finishes_first():
-    tasks = [0.3, 0.0, 0.2, 0.0, 0.1, 0.0]  # the worker's (odd places) finish first
+    tasks = [0.3, 0.0, 0.2, 0.0, 0.1, 0.0]
     with _WindowPool(_Sleepy(), 2) as pool:
         out = pool.solve(np.ones(3), tasks)
         pid = pool.started[0]
     assert [o[0] for o in out] == tasks
-    assert [o[1] for o in out] == [os.getpid(), pid] * 3  # assigned by place
+    assert out[0][1] == os.getpid()  # the first is this process's
     assert all(o[2] == 3.0 for o in out)
     assert _wait_gone(pid)
-    tasks = [0.0, 0.3, 0.0, 0.2]  # now this process finishes first
+    tasks = [0.0, 0.3, 0.0, 0.2]
     with _WindowPool(_Sleepy(), 2) as pool:
         assert [o[0] for o in pool.solve(np.zeros(3), tasks)] == tasks
+
+
+@needs_fork
+def test_a_free_process_takes_the_next_window_nobody_has_taken():
+    # this process holds the first window for 1 s: the worker takes every other one
+    # (assigned by place, as before, it would have had only the odd ones)
+    tasks = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    with _WindowPool(_Sleepy(), 2) as pool:
+        out = pool.solve(np.ones(3), tasks)
+        pid = pool.started[0]
+        assert [o[1] for o in out] == [os.getpid()] + [pid] * 5
+        # and the next stage starts over (the counter is reset): the same again
+        out = pool.solve(np.ones(3), tasks[:3])
+        assert [o[1] for o in out] == [os.getpid(), pid, pid]
+    assert [o[0] for o in out] == tasks[:3]
+
+
+def test_two_process_span_is_the_greedy_schedule():
+    assert _two_process_span([]) == 0.0
+    assert _two_process_span([3.0]) == 3.0
+    assert _two_process_span([3.0, 1.0, 1.0, 1.0]) == 3.0
+    assert _two_process_span([1.0, 1.0, 1.0, 1.0, 2.0]) == 4.0
 
 
 class _Failing:
@@ -155,6 +178,8 @@ class _Failing:
         self.parent = parent
 
     def _solve_task(self, cur, task):
+        if task == "slow" and os.getpid() == self.parent:
+            time.sleep(1.0)  # the worker takes the next one meanwhile
         if os.getpid() != self.parent and task == "bad":
             raise ValueError("window 3 exploded")
         if os.getpid() == self.parent and task == "bad-here":
@@ -167,7 +192,7 @@ def test_the_worker_is_gone_after_an_error_in_it_or_here():
     pool = _WindowPool(_Failing(os.getpid()), 2)
     with pytest.raises(WindowWorkerError, match="window 3 exploded"):
         with pool:
-            pool.solve(None, ["ok", "bad"])
+            pool.solve(None, ["slow", "bad"])
     assert len(pool.started) == 1 and _wait_gone(pool.started[0])
     pool = _WindowPool(_Failing(os.getpid()), 2)
     with pytest.raises(KeyError):
