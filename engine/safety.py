@@ -443,7 +443,7 @@ def judge_route(world, waypoints, *, step_m: float | None = None,
     """
     from engine.obstacles import ObstacleTracks
 
-    wp = _checked_route(waypoints)
+    wp = _checked_route(waypoints).copy()  # its own: a caller's later edit is not the check's
     step = check_step_m(world) if step_m is None else float(step_m)
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"step_m must be > 0, got {step_m}")
@@ -652,7 +652,8 @@ class CheckedWaypoints:
 def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
                       target_points: int | None = 60, margin_m: float = EXPORT_MARGIN_M,
                       roundtrip=None, max_points: int | None = None,
-                      planned: RouteCheck | None = None) -> CheckedWaypoints:
+                      planned: RouteCheck | None = None,
+                      thinned=None) -> CheckedWaypoints:
     """Thinned waypoints of a dense path that are safe to hand to a vehicle.
 
     Every export of waypoints goes through this (QGroundControl, and the other formats).
@@ -679,6 +680,10 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
         planned: the final check of ``xyz`` (``judge_route(world, xyz)``), if already
             made: used instead of judging the planned path again when it is that check
             (:func:`same_route_check`), judged again otherwise.
+        thinned: the vertex indices to start from, if already made for this path
+            (``douglas_peucker(xyz, tolerance_m, target_points)``: every export of a path
+            starts from the same thinning); a start only -- whatever it is, legs are split
+            until the route passes, and the two ends are always kept.
 
     Returns:
         :class:`CheckedWaypoints`: the waypoints with their times of passage on the
@@ -713,7 +718,9 @@ def checked_waypoints(world, xyz, t=None, *, tolerance_m: float = 3.0,
     floor = {"land": np.minimum.reduceat(planned.land_gap, starts),
              "obstacle": np.minimum.reduceat(planned.obstacle_gap, starts)}
     keep = np.zeros(n, bool)
-    keep[_thinned(xyz, tolerance_m, target_points)] = True
+    keep[douglas_peucker(xyz, tolerance_m, target_points) if thinned is None
+         else np.asarray(thinned, dtype=int)] = True
+    keep[[0, -1]] = True
     full = False
     rounds = 0
     while True:
@@ -757,23 +764,6 @@ def same_route_check(chk, world, xyz) -> bool:
             and chk.step_m == check_step_m(world) and chk.yaw_step_m == float(YAW_STEP_M)
             and chk.tol == TOLERANCE and chk.waypoints.shape == np.shape(xyz)
             and np.array_equal(chk.waypoints, xyz))
-
-
-_THINNED: dict = {}
-
-
-def _thinned(xyz: np.ndarray, tolerance_m, max_points) -> np.ndarray:
-    """``douglas_peucker(xyz, tolerance_m, max_points)``, remembered for the last path
-    thinned: every export of a goal starts from the same thinning (one per round trip
-    otherwise). The path is compared bit for bit, so a different one is thinned anew."""
-    key = (xyz.shape, xyz.dtype.str, tolerance_m, max_points)
-    data = xyz.tobytes()
-    got = _THINNED.get("last")
-    if got is not None and got[0] == key and got[1] == data:
-        return got[2].copy()
-    idx = douglas_peucker(xyz, tolerance_m, max_points)
-    _THINNED["last"] = (key, data, idx.copy())
-    return idx
 
 
 def _failing_legs(chk: RouteCheck, idx: np.ndarray, margin: float, floor: dict):

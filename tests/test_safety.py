@@ -351,14 +351,23 @@ def test_a_failing_final_check_given_still_refuses_the_export():
         safety.checked_waypoints(w, path, planned=safety.judge_route(w, path))
 
 
-def test_the_remembered_thinning_is_douglas_peucker_of_that_very_path():
-    t = np.linspace(0, 4 * np.pi, 500)
-    xyz = np.column_stack([t * 100, 300 * np.sin(t), np.full(t.size, 10.0)])
-    first = safety._thinned(xyz, 3.0, 20)
-    assert np.array_equal(first, safety.douglas_peucker(xyz, 3.0, 20))
-    first[:] = -1  # the caller's copy: the remembered one is unchanged
-    assert np.array_equal(safety._thinned(xyz, 3.0, 20), safety.douglas_peucker(xyz, 3.0, 20))
-    for other, tol, cap in ((xyz * 1.5, 3.0, 20), (xyz, 6.0, 20), (xyz, 3.0, None),
-                            (xyz[::-1].copy(), 3.0, 20)):
-        assert np.array_equal(safety._thinned(other, tol, cap),
-                              safety.douglas_peucker(other, tol, cap))
+def test_a_given_thinning_is_only_a_start_and_the_check_still_decides():
+    w, path = _hugging_route(gap_m=0.3)
+    plain = safety.checked_waypoints(w, path, margin_m=1.0)
+    given = safety.checked_waypoints(w, path, margin_m=1.0,
+                                     thinned=safety.douglas_peucker(path, 3.0, 60))
+    _same_waypoints(plain, given)
+    odd = safety.checked_waypoints(w, path, margin_m=1.0, thinned=[len(path) // 2])
+    assert odd.index[0] == 0 and odd.index[-1] == len(path) - 1  # the ends are kept
+    assert odd.check.feasible  # legs split until the route passes, whatever the start
+
+
+def test_a_route_check_keeps_its_own_waypoints():
+    """A path edited in place after its final check is not taken for the checked one."""
+    w, path = _hugging_route(gap_m=0.3)
+    final = safety.judge_route(w, path)
+    assert safety.same_route_check(final, w, path)
+    path[5, 0] += 50.0
+    assert not safety.same_route_check(final, w, path)
+
+

@@ -689,6 +689,7 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
         files = ["path.json"]
         exports: dict = {g.index: {} for g in mission.goals}
         checked: dict = {}
+        thinned: dict = {}  # goal index -> the thinning every export of it starts from
         made: dict = {}  # goal index -> its waypoints (path.csv's; path.json's too)
 
         def put(name: str, text: str) -> None:
@@ -700,9 +701,12 @@ def write_mission(mission, out_dir, *, figures=True, checks=None,
             """The checked waypoints of goal g as the reader of export ``name`` gets them
             (one computation per goal and round trip), recorded in path.json."""
             if (g.index, key) not in checked:
+                if g.index not in thinned:
+                    thinned[g.index] = safety.douglas_peucker(g.xyz, 3.0, 60)
                 try:
                     checked[(g.index, key)] = safety.checked_waypoints(
-                        world, g.xyz, g.t, roundtrip=roundtrip, planned=checks[g.index])
+                        world, g.xyz, g.t, roundtrip=roundtrip, planned=checks[g.index],
+                        thinned=thinned[g.index])
                 except safety.UnsafeExportError as exc:
                     raise safety.UnsafeExportError(f"{name} for goal {g.index}: {exc}",
                                                    exc.violation) from None
