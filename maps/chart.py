@@ -697,15 +697,6 @@ def classify_pixels(rgb, clusters: ColorClusters, water: np.ndarray, mixed: np.n
     return raw
 
 
-def _neighbour(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
-    """out[r, c] = a[r + dr, c + dc], `fill` where that lies outside the image."""
-    H, W = a.shape
-    out = np.full_like(a, fill)
-    out[max(-dr, 0):H - max(dr, 0), max(-dc, 0):W - max(dc, 0)] = \
-        a[max(dr, 0):H - max(-dr, 0), max(dc, 0):W - max(-dc, 0)]
-    return out
-
-
 _AXES4 = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 INK_LINE_PX = 2

@@ -165,25 +165,19 @@ def _l1_envelope(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _lattice_distances_px(land: np.ndarray) -> tuple:
-    """Exact distance (px, float64) to the land squares on the half-pixel lattice, as its
-    four sub-lattices (nodes, corners, vertical-edge points, horizontal-edge points).
-
-    Lattice point (I, J) is I/2 px down and J/2 px right of the NW corner; the nearest point
-    of a union of pixel squares from a lattice point is itself a lattice point in a land
-    square. The sub-lattices: nodes (pixel centres, H x W), corners ((H+1) x (W+1)), points
-    on the vertical pixel edges (H x (W+1), between horizontal neighbours) and on the
-    horizontal ones ((H+1) x W, between vertical neighbours)."""
-    d2 = _lattice_transform(land)
-    return tuple(_exact_float64(d2[a::2, b::2], 0.5) for a, b in _SUBLATTICES)
-
-
 _SUBLATTICES = ((1, 1), (0, 0), (1, 0), (0, 1))  # nodes, corners, vertical / horizontal edges
 
 
 def _lattice_transform(land: np.ndarray) -> np.ndarray:
     """OpenCV's exact transform (float32, half pixels) on the (2H+1, 2W+1) half-pixel
-    lattice, to the lattice points in land squares (:func:`_lattice_distances_px`)."""
+    lattice, to the lattice points in land squares.
+
+    Lattice point (I, J) is I/2 px down and J/2 px right of the NW corner; the nearest point
+    of a union of pixel squares from a lattice point is itself a lattice point in a land
+    square. Its four sub-lattices (:data:`_SUBLATTICES`, the offsets of ``d2[a::2, b::2]``):
+    nodes (pixel centres, H x W), corners ((H+1) x (W+1)), points on the vertical pixel
+    edges (H x (W+1), between horizontal neighbours) and on the horizontal ones ((H+1) x W,
+    between vertical neighbours)."""
     H, W = land.shape
     on_land = np.zeros((2 * H + 1, 2 * W + 1), np.uint8)
     on_land[1::2, 1::2] = land
@@ -232,8 +226,8 @@ def clearance_nodes_px(free: np.ndarray) -> np.ndarray:
         d2 = lattice.result()
         del lattice  # the future holds the transform (64 MB at 2000 px) as long as it lives
         (a0, b0), (a1, b1), (a2, b2), (a3, b3) = _SUBLATTICES
-        first = pool.submit(lambda: (_exact_float64(d2[a0::2, b0::2], 0.5),
-                                     _exact_float64(d2[a1::2, b1::2], 0.5)))
+        first = pool.submit(lambda d: (_exact_float64(d[a0::2, b0::2], 0.5),
+                                       _exact_float64(d[a1::2, b1::2], 0.5)), d2)
         dv = _exact_float64(d2[a2::2, b2::2], 0.5)
         dh = _exact_float64(d2[a3::2, b3::2], 0.5)
         dn, dc = first.result()
