@@ -996,7 +996,7 @@ class _WindowPool:
         i = 0
         while i < n:
             out[i] = self.refiner._solve_task(cur, tasks[i])
-            i = self.counter.take(n)
+            i = self.counter.take(n, alive=self._worker_alive)
         c_ours = time.process_time() - c0
         try:
             kind, payload, c_theirs = self.conn.recv()
@@ -1010,6 +1010,14 @@ class _WindowPool:
         for i, result in payload:
             out[i] = result
         return out
+
+    def _worker_alive(self) -> bool:
+        import os
+
+        try:
+            return os.waitpid(self.pid, os.WNOHANG) == (0, 0)
+        except ChildProcessError:
+            return False
 
     def close(self) -> None:
         import os
@@ -1065,11 +1073,14 @@ def _worker_loop(refiner: "WindowedRefiner", conn, counter: "_Counter") -> None:
                 while i < len(tasks):
                     out.append((i, refiner._solve_task(cur, tasks[i])))
                     i = counter.take(len(tasks))
+                conn.send(("ok", out, time.process_time() - c0))
             except BaseException as exc:  # noqa: BLE001 - every failure goes back
-                conn.send(("error", f"{type(exc).__name__}: {exc}\n"
-                                    + "".join(traceback.format_tb(exc.__traceback__)), 0.0))
+                try:
+                    conn.send(("error", f"{type(exc).__name__}: {exc}\n"
+                               + "".join(traceback.format_tb(exc.__traceback__)), 0.0))
+                except OSError:
+                    pass
                 return
-            conn.send(("ok", out, time.process_time() - c0))
 
 
 class _Counter:
@@ -1086,13 +1097,20 @@ class _Counter:
         with self._lock:
             self._value.value = value
 
-    def take(self, n: int) -> int:
-        """The next place (counted as taken), or ``n`` once all are."""
-        with self._lock:
+    def take(self, n: int, alive=None) -> int:
+        """The next place (counted as taken), or ``n`` once all are. ``alive``: a check
+        that the other process still runs, made while the lock is held by it for over a
+        second (one that died holding it would otherwise hold this one forever)."""
+        while not self._lock.acquire(timeout=1.0):
+            if alive is not None and not alive():
+                raise WindowWorkerError("the refinement's worker process ended unexpectedly")
+        try:
             i = self._value.value
             if i < n:
                 self._value.value = i + 1
             return i
+        finally:
+            self._lock.release()
 
 
 def _two_process_span(costs: list) -> float:

@@ -307,3 +307,24 @@ def _xyz(refiner, cur, win):
     n = cur.shape[0]
     B = _basis(win.u, clamped_knots(n, refiner.order), refiner.order, win.cols)
     return B @ cur[np.clip(win.cols, 0, n - 1)]
+
+
+@needs_fork
+def test_a_worker_that_dies_holding_the_counter_does_not_hang_this_process():
+    from refine.windowed import _Counter
+
+    counter = _Counter()
+    pid = os.fork()
+    if pid == 0:  # takes the lock and dies with it held
+        counter._lock.acquire()
+        os._exit(0)
+    time.sleep(0.2)
+
+    def alive():
+        try:
+            return os.waitpid(pid, os.WNOHANG) == (0, 0)
+        except ChildProcessError:
+            return False
+
+    with pytest.raises(WindowWorkerError, match="ended unexpectedly"):
+        counter.take(3, alive=alive)
