@@ -834,6 +834,20 @@ class _Helper:
             self.conn.send(("done",))
         except (OSError, ValueError):
             pass
+        # nothing more is read here: a helper still writing (the world, unread when this
+        # process failed early) gets a broken pipe at once instead of waiting for a reader
+        # (children forked since hold copies of this end, so closing it would not do)
+        try:
+            import os
+            import socket
+
+            end = socket.socket(fileno=os.dup(self.conn.fileno()))
+            try:
+                end.shutdown(socket.SHUT_RD)
+            finally:
+                end.close()
+        except (OSError, ValueError, AttributeError):
+            pass
         self.process.join(timeout=5)
         if self.process.is_alive():
             self.process.kill()

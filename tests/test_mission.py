@@ -284,3 +284,19 @@ def test_a_first_runs_helper_sends_the_world_then_the_references(taichi_arch):
         assert len(a.stats["alternatives"]) == len(b.stats["alternatives"])
         for p, q in zip(a.stats["alternatives"], b.stats["alternatives"]):
             np.testing.assert_array_equal(p, q)
+
+
+def test_a_helper_whose_world_is_never_read_is_closed_at_once():
+    """The main process failing before it reads the world: closing its helper does not
+    wait for the helper's blocked write (the 5 s join timeout, then a kill)."""
+    import time
+
+    from engine.mission import _Helper
+
+    scenario = parse_scenario(SCENARIO, ROOT)
+    helper = _Helper.start(scenario, None, refine=True, reference=False)
+    time.sleep(2.0)  # the world is built and being written; nobody reads it
+    t0 = time.perf_counter()
+    helper.close()
+    assert time.perf_counter() - t0 < 3.0
+    assert not helper.process.is_alive()
