@@ -969,7 +969,14 @@ class Refiner:
                        guess.ds, state.frac, land_min, lon, row_margin, oj, oon,
                        guess.t0, *([] if guess.d0 is None else [guess.d0]))
         prog = self._program
-        args = {"x0": state.x0, "p": p, "lbx": guess.lbx, "ubx": guess.ubx,
+        ubx = guess.ubx
+        if self._n_slack:
+            # a land row that is off is the constant 1 whatever its slack: the slack only
+            # costs, so it is 0 at the optimum; fixed there, Ipopt takes it out of the
+            # program (fixed_variable_treatment make_parameter)
+            ubx = ubx.copy()
+            ubx[-self._n_slack:][lon == 0] = 0.0
+        args = {"x0": np.minimum(state.x0, ubx), "p": p, "lbx": guess.lbx, "ubx": ubx,
                 "lbg": prog.lbg, "ubg": prog.ubg}
         if state.lam_x is not None:
             args["lam_x0"], args["lam_g0"] = state.lam_x, state.lam_g

@@ -524,3 +524,44 @@ def test_a_stage_samples_its_windows_on_the_path_as_the_stage_starts(strip_world
         assert np.array_equal(win.u, refiner._windows(cur, [win.first])[0].u)
         moved += not np.array_equal(win.u, at_start.get(win.first, win.u))
     assert moved > 0  # some window's neighbours had moved before its stage
+
+
+class _SolverSpy:
+    """A window program's Ipopt solver that records each call's arguments and solution."""
+
+    def __init__(self, solver):
+        self.solver, self.calls = solver, []
+
+    def __call__(self, **args):
+        sol = self.solver(**args)
+        self.calls.append((args, np.asarray(sol["x"]).ravel()))
+        return sol
+
+    def stats(self):
+        return self.solver.stats()
+
+
+def test_a_window_fixes_the_slack_of_every_land_row_that_is_off_at_zero(strip_world):
+    """A land row that is off is the constant 1 whatever its slack, and the slack only
+    costs: it is fixed at 0 (Ipopt then leaves it out of the program), and the slacks of
+    the rows that are on stay free."""
+    settings = dataclasses_replace(SMALL, skip_gain_rel=0.0)
+    refiner = WindowedRefiner(strip_world, windows=settings, processes=1)
+    refiner.build()
+    prog = refiner.program
+    spy = _SolverSpy(prog._program.solver)
+    prog._program = dataclasses_replace(prog._program, solver=spy)
+    r = refiner.solve(route_ctrl(_route(), 150.0))
+    assert r.success, r.message
+    S = prog.n_samples
+    rounds = [e for e in r.rounds_log if "land_rows" in e]
+    assert len(rounds) == len(spy.calls) > 0
+    mixed = 0
+    for (args, x), entry in zip(spy.calls, rounds):
+        ub = np.asarray(args["ubx"]).ravel()[-S:]
+        fixed = ub == 0.0
+        assert int(fixed.sum()) == S - entry["land_rows"]
+        assert np.all(np.isposinf(ub[~fixed]))
+        assert np.all(x[-S:][fixed] == 0.0)
+        mixed += 0 < entry["land_rows"] < S
+    assert mixed > 0  # some window had land rows both on and off
