@@ -583,6 +583,13 @@ class Refiner:
         return {
             "print_level": 0, "sb": "yes", "max_iter": 200,
             "tol": 1e-6, "mu_strategy": "adaptive", "hessian_approximation": "exact",
+            # the adaptive barrier parameter from Mehrotra's probing step (one more
+            # back-solve of the iteration's factorisation), not from minimising the
+            # quality function (Ipopt's default oracle: a search over mu): fewer
+            # iterations on these programs, at the same travel time to 1e-4 (from DE's
+            # path: Stockholm 631 -> 522, Casco 239 -> 235, Portland 94 -> 77;
+            # docs/performance.md)
+            "mu_oracle": "probing",
             # start from the given point (DE's path, or the previous round's solution with
             # its multipliers) instead of Ipopt's own: halves the iterations here
             "warm_start_init_point": "yes",
@@ -590,10 +597,12 @@ class Refiner:
             # at cell edges, so near the optimum the iterates hop between cells, the dual
             # infeasibility stalls near 1e-2 and the current rows near 1e-3, long after
             # the path has stopped improving. Stop once the travel time changes by < 1e-4
-            # (relative) over 3 iterations with every row within 1e-3 (scaled: 0.1 m of
+            # (relative) over 2 iterations with every row within 1e-3 (scaled: 0.1 m of
             # sample position or clearance, 3 mm/s of current); the evaluator then
-            # judges the path on the fine sampling, with the margins to spare.
-            "acceptable_tol": 1e-2, "acceptable_iter": 3,
+            # judges the path on the fine sampling, with the margins to spare. 2, not 3,
+            # iterations: Stockholm 522 -> 472, Casco 235 -> 203, Portland 77 -> 71
+            # iterations, for T +0.03 / +0.10 / +0.02 s.
+            "acceptable_tol": 1e-2, "acceptable_iter": 2,
             "acceptable_constr_viol_tol": 1e-3, "acceptable_compl_inf_tol": 1e-3,
             "acceptable_obj_change_tol": 1e-4,
         }
