@@ -531,6 +531,13 @@ class Refiner:
         margins: see :class:`RefineMargins`.
         ipopt_options: extra Ipopt options ("max_iter", "tol", ...), over the defaults
             of :meth:`default_ipopt_options`.
+        basis_band: (n_samples, n_ctrl) bool, or None: the entries of the basis
+            (samples x control points) that may be nonzero. The program's spline rows
+            then hold only those (a window's basis is banded: each sample is on at most
+            ``order`` control points; a dense basis parameter puts every free point in
+            every spline row of the Jacobian and of Ipopt's KKT system). A basis with a
+            nonzero outside the band cannot be solved in it (:meth:`fits_basis`). None:
+            every entry.
 
     The program is built at the first :meth:`solve` (or by :meth:`build`), then re-solved
     through its parameters: start, goal, initial guess, limit fractions, margins and which
@@ -542,8 +549,10 @@ class Refiner:
     def __init__(self, world, n_ctrl: int | None = None, n_samples: int | None = None, *,
                  order: int = 4, obstacle_layers: int | None = None, fine_factor: int = 4,
                  max_rounds: int = 3, margins: RefineMargins | None = None,
-                 ipopt_options: dict | None = None, fixed_ends: int = 1):
+                 ipopt_options: dict | None = None, fixed_ends: int = 1,
+                 basis_band: np.ndarray | None = None):
         self.world = world
+        self.basis_band = None if basis_band is None else np.asarray(basis_band, bool)
         if int(fixed_ends) < 1:
             raise InputError(f"fixed_ends must be >= 1, got {fixed_ends}")
         self.n_fixed = int(fixed_ends)
@@ -670,7 +679,19 @@ class Refiner:
         p_goal = ca.SX.sym("goal", h, 3)  # and at the goal (h = fixed_ends)
         p_off = ca.SX.sym("offset", n_free, 3)  # initial guess of the free points
         p_Xref = ca.SX.sym("Xref", S, 3)  # initial guess of the samples
-        p_B = ca.SX.sym("B", S, n)  # basis at the samples' spline parameters
+        band = self.basis_band
+        if band is None:
+            p_B = ca.SX.sym("B", S, n)  # basis at the samples' spline parameters
+            B_sym = p_B
+        else:
+            if band.shape != (S, n):
+                raise InputError(f"basis_band must be ({S}, {n}), got {band.shape}")
+            # only the band's entries: the parameter is their values, column by column
+            # (CasADi's order of a sparse matrix's nonzeros)
+            rows, cols = np.nonzero(band)
+            pattern = ca.Sparsity.triplet(S, n, rows.tolist(), cols.tolist())
+            p_B = ca.SX.sym("B", pattern.nnz())
+            B_sym = ca.SX(pattern, p_B)
         p_T0 = ca.SX.sym("T0")  # time scale: the initial guess's travel time
         p_ds = ca.SX.sym("ds")  # the initial guess's sample spacing (m)
         sym.p_frac = ca.SX.sym("frac", 3)  # fraction of the pitch, yaw-rate, sway limits
@@ -727,7 +748,7 @@ class Refiner:
             names.extend([name] * m)
 
         # ---- dynamics of the lifting: samples on the spline, times from the kinematics ----
-        add(ca.vec(X - ca.mtimes(p_B, ctrl)) / sc, 0.0, 0.0, "spline")
+        add(ca.vec(X - ca.mtimes(B_sym, ctrl)) / sc, 0.0, 0.0, "spline")
         # the current at each midpoint, at the time its segment starts
         cur = current_function(current).map(S - 1)(mid[:, :2].T, mid[:, 2].T, t[:-1].T).T
         add(ca.vec(V * gam - cur) / V, 0.0, 0.0, "current_at_mid")
@@ -774,6 +795,20 @@ class Refiner:
     @property
     def _solver(self):
         return None if self._program is None else self._program.solver
+
+    def fits_basis(self, B: np.ndarray) -> bool:
+        """Whether basis ``B`` (n_samples, n_ctrl) has no nonzero outside the band."""
+        return self.basis_band is None or not np.any(np.asarray(B)[~self.basis_band])
+
+    def _basis_values(self, B: np.ndarray) -> np.ndarray:
+        """The basis parameter's values: ``B`` itself, or its band's entries in column
+        order. Raises ValueError for a basis outside the band (the caller picks the
+        program by :meth:`fits_basis`)."""
+        if self.basis_band is None:
+            return B
+        if not self.fits_basis(B):
+            raise ValueError("the basis has nonzeros outside this program's band")
+        return np.asarray(B, dtype=float).T[self.basis_band.T]
 
     def _pack(self, *values) -> np.ndarray:
         out = []
@@ -974,7 +1009,8 @@ class Refiner:
         r_min = (np.maximum(np.asarray(self.world.obstacles.radius).min(axis=1), 1.0)
                  if self.n_layers else np.ones(1))
         row_margin = state.obs_margin + guess.ds ** 2 / (8.0 * r_min[oj.astype(int)])
-        p = self._pack(guess.start, guess.goal, guess.offset, guess.Xref, guess.B, guess.T0,
+        p = self._pack(guess.start, guess.goal, guess.offset, guess.Xref,
+                       self._basis_values(guess.B), guess.T0,
                        guess.ds, state.frac, land_min, lon, row_margin, oj, oon,
                        guess.t0, *([] if guess.d0 is None else [guess.d0]))
         prog = self._program

@@ -90,6 +90,11 @@ from refine.nlp import (FEASIBILITY_TOL, HARD_CONSTRAINTS, TIME_TOL_REL, RefineM
 WORKER_MIN_WINDOWS = 10
 """A path of fewer windows is refined by this process alone (no worker forked)."""
 
+BAND_MARGIN = 1
+"""Columns added on each side of the window basis's band (:meth:`WindowedRefiner.
+_basis_band`): where a window's spans differ in arc length, its equal-arc samples fall
+up to a span away from a straight path's (the bench charts' windows all fit with 1)."""
+
 WHOLE_MAX_SPACING = 2.5
 """The whole-path program is used while its samples (at most 160) are at most this many
 safety distances apart; a longer path goes to windows."""
@@ -322,17 +327,24 @@ class WindowedRefiner:
         options.update(ipopt_options or {})
         self._gain_fn = None
 
-        def program(layers):
+        self.basis_band = self._basis_band()
+
+        def program(layers, band):
             return Refiner(world, self.settings.free + 2 * h, self.settings.samples,
                            order=order, obstacle_layers=layers, fine_factor=fine_factor,
                            max_rounds=self.settings.max_rounds, margins=self.margins,
-                           ipopt_options=options, fixed_ends=h)
+                           ipopt_options=options, fixed_ends=h, basis_band=band)
 
-        self.program = program(obstacle_layers)
+        self.program = program(obstacle_layers, self.basis_band)
         # the same program without obstacle rows, for windows far from every obstacle's
         # track (obstacle rows are half a window's derivative work: 2 layers x 91
         # samples x 3 interpolants; see _program_for)
-        self.program_clear = program(0) if self.program.n_layers else self.program
+        self.program_clear = (program(0, self.basis_band) if self.program.n_layers
+                              else self.program)
+        # and each with a dense basis, for a window whose basis leaves the band: built
+        # when one does (none on the bench charts)
+        self._dense = {id(p): program(p.n_layers, None)
+                       for p in (self.program, self.program_clear)}
         self._track_bounds = (_track_circles(world.obstacles) if self.program.n_layers
                               else None)
 
@@ -349,6 +361,30 @@ class WindowedRefiner:
     @property
     def ipopt_options(self) -> dict:
         return self.program.ipopt_options
+
+    def _basis_band(self) -> np.ndarray:
+        """(samples, free + 2 (order + 1)) bool: the entries of a window's basis that
+        may be nonzero, for the window programs' spline rows (refine.nlp.Refiner's
+        ``basis_band``). Each sample is on ``order`` control points, which ones
+        depending on where the equal-arc samples fall among the knots: the union of
+        every window's on a straight path of equally spaced control points (the first,
+        the middle and the last windows: the clamped ends shift the first and last
+        windows' samples by up to order - 1 spans), widened by :data:`BAND_MARGIN`
+        columns on each side for spans of unequal arc length. A window outside it is
+        solved with the dense basis (:meth:`_program_for`)."""
+        K, W, h = self.order, self.settings.free, self.order + 1
+        n = 3 * self.settings.step + W + 2 * h + 2
+        line = np.zeros((n, 3))
+        line[:, 1] = np.arange(n, dtype=float)
+        knots = clamped_knots(n, K)
+        band = np.zeros((self.settings.samples, W + 2 * h), bool)
+        for win in self._windows(line):
+            band |= _basis(win.u, knots, K, win.cols) != 0.0
+        wide = band.copy()
+        for shift in range(1, BAND_MARGIN + 1):
+            wide[:, shift:] |= band[:, :-shift]
+            wide[:, :-shift] |= band[:, shift:]
+        return wide
 
     def build(self) -> None:
         """Build the window program and its gain model (once; their sizes do not depend
@@ -497,20 +533,23 @@ class WindowedRefiner:
         return list(dict.fromkeys(firsts))
 
     # --- one window -----------------------------------------------------------------------
-    def _program_for(self, xyz: np.ndarray) -> Refiner:
-        """The program for a window whose path is sampled at ``xyz`` (its fine samples):
-        the one without obstacle rows if every sample is further than ``select_m`` plus
-        the samples' spacing from a circle holding each obstacle at every time
-        (:func:`_track_circles`; the obstacle itself when static). No round of the full
-        program would switch a row on there, and none could bind: a sample moves at
-        most sqrt(2) trust_m < select_m (RefineMargins.select_m). The evaluator judges
-        obstacles either way."""
-        if self._track_bounds is None:
-            return self.program
-        if not self._near_track(xyz):
-            self.program_clear.build(self.program.n_ctrl, self.program.n_samples)
-            return self.program_clear
-        return self.program
+    def _program_for(self, xyz: np.ndarray, B: np.ndarray) -> Refiner:
+        """The program for a window whose path is sampled at ``xyz`` (its fine samples),
+        with basis ``B`` at its program samples: the one without obstacle rows if every
+        sample is further than ``select_m`` plus the samples' spacing from a circle
+        holding each obstacle at every time (:func:`_track_circles`; the obstacle itself
+        when static). No round of the full program would switch a row on there, and none
+        could bind: a sample moves at most sqrt(2) trust_m < select_m
+        (RefineMargins.select_m). The evaluator judges obstacles either way. The banded
+        program if ``B`` fits its band (:meth:`_basis_band`), else the same with a dense
+        basis (the same rows: only the Jacobian's pattern differs)."""
+        prog = self.program
+        if self._track_bounds is not None and not self._near_track(xyz):
+            prog = self.program_clear
+        if not prog.fits_basis(B):
+            prog = self._dense[id(prog)]
+        prog.build(self.program.n_ctrl, self.program.n_samples)
+        return prog
 
     def _checker(self, win: _Window, knots: np.ndarray, u_check, t_check: float):
         """``(window control points, violations on the window's sampling) -> the largest
@@ -560,7 +599,7 @@ class WindowedRefiner:
             log.append(dict(info))
             return None, info
         xyz_old = B_fine @ ctrl_w
-        prog = self._program_for(xyz_old)
+        prog = self._program_for(xyz_old, B)
         ev_old = _evaluate(world_w, xyz_old)
         check = self._checker(win, knots, u_check, t_check)
         old_viol = check(ctrl_w, _violations(ev_old))

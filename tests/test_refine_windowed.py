@@ -362,8 +362,9 @@ def test_windows_far_from_obstacles_use_the_program_without_obstacle_rows():
     assert refiner.program.n_layers == 1 and refiner.program_clear.n_layers == 0
     near = _straight()[(np.abs(_straight()[:, 1] - 1500.0) < 200.0)]
     far = _straight()[(np.abs(_straight()[:, 1] - 2500.0) < 200.0)]
-    assert refiner._program_for(near) is refiner.program
-    assert refiner._program_for(far) is refiner.program_clear
+    banded = refiner.basis_band.astype(float)  # a basis inside the band
+    assert refiner._program_for(near, banded) is refiner.program
+    assert refiner._program_for(far, banded) is refiner.program_clear
     r = PathRefiner(world, windows=SMALL).solve(route_ctrl(_straight(), 150.0))
     assert r.max_violation_before["obstacle"] > 1.0  # the straight route runs through it
     assert r.success, r.message
@@ -565,3 +566,58 @@ def test_a_window_fixes_the_slack_of_every_land_row_that_is_off_at_zero(strip_wo
         assert np.all(x[-S:][fixed] == 0.0)
         mixed += 0 < entry["land_rows"] < S
     assert mixed > 0  # some window had land rows both on and off
+
+
+def test_every_window_of_a_winding_path_fits_the_basis_band(strip_world):
+    """The window programs' spline rows hold only the basis band's entries; every window
+    of the strip's winding route (first, middle, last, and a later sweep's centred ones)
+    has no nonzero outside it, and the band is much narrower than the window."""
+    for settings in (SMALL, WindowSettings()):
+        refiner = WindowedRefiner(strip_world, windows=settings)
+        band = refiner.basis_band
+        assert band.shape == (settings.samples, settings.free + 2 * (refiner.order + 1))
+        assert band.sum(axis=1).max() <= refiner.order + 2 * 3
+        g = refiner.global_ctrl(route_ctrl(_route(), 150.0))
+        knots = clamped_knots(g.shape[0], refiner.order)
+        n = g.shape[0]
+        firsts = [w.first for w in refiner._windows(g)]
+        centred = refiner._centred_firsts(g, np.linspace(0.05, 0.95, 7))
+        wins = refiner._windows(g) + refiner._windows(g, centred)
+        assert len(wins) > len(firsts) >= 3
+        for win in wins:
+            B = _basis(win.u, knots, refiner.order, win.cols)
+            assert refiner.program.fits_basis(B), (settings, win.first, n)
+
+
+def test_a_banded_window_program_solves_as_the_dense_one(strip_world):
+    """The banded program (its basis parameter only the band's entries, column by
+    column) and the dense one give the same window solve; a window whose basis is outside
+    the band gets the dense program."""
+    settings = dataclasses_replace(SMALL, skip_gain_rel=0.0)
+    banded = WindowedRefiner(strip_world, windows=settings, processes=1)
+    dense = WindowedRefiner(strip_world, windows=settings, processes=1)
+    dense.program.fits_basis = lambda B: False  # every window outside the band
+    g = banded.global_ctrl(route_ctrl(_route(), 150.0))
+    win = banded._windows(g)[2]
+    knots = clamped_knots(g.shape[0], banded.order)
+    B = _basis(win.u, knots, banded.order, win.cols)
+    assert banded._program_for(B @ g[np.clip(win.cols, 0, g.shape[0] - 1)], B) \
+        is banded.program
+    assert dense._program_for(B, B).basis_band is None
+    new_b, info_b = banded._solve_window(g, win, 0.0, 1, [])
+    new_d, info_d = dense._solve_window(g, win, 0.0, 1, [])
+    assert info_b["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"), info_b
+    assert info_b["iterations"] == info_d["iterations"] > 0
+    assert new_b is not None and new_d is not None
+    np.testing.assert_allclose(new_b, new_d, atol=1e-6)
+    assert abs(info_b["time_after_s"] - info_d["time_after_s"]) < 1e-6
+    with pytest.raises(ValueError, match="outside"):
+        banded.program._basis_values(np.ones_like(B))
+
+
+def test_a_basis_band_of_the_wrong_shape_is_refused(strip_world):
+    from maps.errors import InputError
+
+    prog = Refiner(strip_world, 10, 20, fixed_ends=2, basis_band=np.ones((19, 10), bool))
+    with pytest.raises(InputError, match="basis_band"):
+        prog.build(10, 20)
