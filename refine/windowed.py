@@ -22,7 +22,11 @@ default side by side, no overlap), in red-black order (see the last item):
   ``skip_gain_rel`` (1e-3) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
   its points bit for bit. A window whose samples keep well away from every obstacle's
   track is solved by the same program built without obstacle rows
-  (:meth:`WindowedRefiner._program_for`).
+  (:meth:`WindowedRefiner._program_for`). The programs' basis parameter (samples x
+  control points) holds only a band of 7-9 columns of the window's 22 (each sample is on
+  K of them: :meth:`WindowedRefiner._basis_band`), so the spline rows' Jacobian and
+  Ipopt's KKT system carry no structural zeros of a dense basis (0.84x the CPU at
+  Stockholm); a window whose basis leaves the band is solved with a dense one.
 * A window's solution replaces its control points only if Ipopt converged and the
   evaluator -- on the window's sampling, 4x finer, and on the whole path's last
   verification samples inside it -- finds it feasible and no slower, or the window's
