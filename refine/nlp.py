@@ -606,12 +606,13 @@ class Refiner:
             # at cell edges, so near the optimum the iterates hop between cells, the dual
             # infeasibility stalls near 1e-2 and the current rows near 1e-3, long after
             # the path has stopped improving. Stop once the travel time changes by < 1e-4
-            # (relative) over 2 iterations with every row within 1e-3 (scaled: 0.1 m of
+            # (relative) over 3 iterations with every row within 1e-3 (scaled: 0.1 m of
             # sample position or clearance, 3 mm/s of current); the evaluator then
-            # judges the path on the fine sampling, with the margins to spare. 2, not 3,
-            # iterations: Stockholm 522 -> 472, Casco 235 -> 203, Portland 77 -> 71
-            # iterations, for T +0.03 / +0.10 / +0.02 s.
-            "acceptable_tol": 1e-2, "acceptable_iter": 2,
+            # judges the path on the fine sampling, with the margins to spare. (2
+            # iterations, not 3, took 10 % fewer iterations from DE's paths, but from
+            # Stockholm's fitted route a window then repaired 3.7 m of land with a 0.001
+            # rad/s yaw-rate excess, was refused, and DE's path was kept.)
+            "acceptable_tol": 1e-2, "acceptable_iter": 3,
             "acceptable_constr_viol_tol": 1e-3, "acceptable_compl_inf_tol": 1e-3,
             "acceptable_obj_change_tol": 1e-4,
         }
