@@ -19,7 +19,7 @@ default side by side, no overlap), in red-black order (see the last item):
   current are looked up at the time of passage).
 * A window that cannot gain is not solved: if its path is feasible and the quadratic
   model of its travel time in its free points predicts a gain of at most
-  ``skip_gain_rel`` (1e-3) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
+  ``skip_gain_rel`` (2e-3) of its time (:meth:`WindowedRefiner.predicted_gain`), it keeps
   its points bit for bit. A window whose samples keep well away from every obstacle's
   track is solved by the same program built without obstacle rows
   (:meth:`WindowedRefiner._program_for`). The programs' basis parameter (samples x
@@ -150,12 +150,15 @@ class WindowSettings:
         world with EXPORT_HEADROOM) and whose predicted gain
         (:meth:`WindowedRefiner.predicted_gain`, the quadratic model of its travel time
         in its free points) is at most this fraction of its travel time keeps its points
-        without a solve. 1e-3: the model is an upper bound (a solve finds 0.6-0.8 of it
-        on Stockholm's windows), and a window predicted to gain 0.1 % of its ~150 s
-        saves ~0.1 s of mission time for ~10 Ipopt iterations; against 1e-4 (Ipopt's own
-        ``acceptable_obj_change_tol``) it cut the front door's iterations 780 -> 651
+        without a solve. 2e-3: the model is an upper bound (a solve finds 0.6-0.8 of it
+        on Stockholm's windows), and a window predicted to gain 0.2 % of its ~150 s
+        saves ~0.2 s of mission time for ~10 Ipopt iterations (~60 ms of CPU). A
+        quality-for-time trade, measured: against 1e-4 (Ipopt's own
+        ``acceptable_obj_change_tol``) 1e-3 cut the front door's iterations 780 -> 651
         (Stockholm), 273 -> 231 (Casco), 147 -> 104 (Portland) for T +0.70 / +0.13 /
-        +0.09 s (docs/performance.md). 0: every window is solved.
+        +0.09 s; 2e-3 against 1e-3, from three of Stockholm's DE paths, 522 -> 439, 511
+        -> 446, 509 -> 448 for T +2.0-2.2 s of 8573 s (+0.025 %), Casco 223 -> 202 for
+        +0.31 s, Portland unchanged (docs/performance.md). 0: every window is solved.
     red_black: a sweep solves its windows in stages of windows that share no control
         point (:func:`_stages`: with side-by-side windows the second, fourth, ...,
         then the first, third, ...), each window from the path as it was when its stage
@@ -175,7 +178,7 @@ class WindowSettings:
     min_mobility: float = 0.5
     verify_step_m: float = 2.0
     max_repair_m: float = 80.0
-    skip_gain_rel: float = 1.0e-3
+    skip_gain_rel: float = 2.0e-3
     red_black: bool = True
 
     def __post_init__(self):

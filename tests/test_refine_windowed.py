@@ -110,7 +110,9 @@ def test_windows_refine_a_long_path_and_the_whole_path_is_judged(strip_world, lo
     # one clamped spline: the returned samples lie on r.ctrl's spline (so the joints
     # between windows are as smooth as the spline: C2 for cubic)
     assert np.allclose(evaluate_path(strip_world, r.xyz).time_s, r.time_after_s)
-    assert r.iterations > 0 and r.rounds >= len(windows)
+    # every window not kept unsolved (cannot gain) was solved at least once
+    solved = {e["window"] for e in r.rounds_log if e.get("status") != "skipped_stationary"}
+    assert r.iterations > 0 and r.rounds >= len(solved) > 0
 
 
 def test_no_time_limit_and_the_same_result_on_a_busy_machine(strip_world, long_result):
