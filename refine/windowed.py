@@ -606,7 +606,6 @@ class WindowedRefiner:
             log.append(dict(info))
             return None, info
         xyz_old = B_fine @ ctrl_w
-        prog = self._program_for(xyz_old, B)
         ev_old = _evaluate(world_w, xyz_old)
         check = self._checker(win, knots, u_check, t_check)
         old_viol = check(ctrl_w, _violations(ev_old))
@@ -626,6 +625,8 @@ class WindowedRefiner:
                         "feasible_before": True, "predicted_gain_s": gain}
                 log.append(dict(info))
                 return None, info
+        # chosen for a solve only: a program not built yet (a dense basis) is built here
+        prog = self._program_for(xyz_old, B)
         T0 = max(float(t_ref[-1]), 1e-3)
         ds = max(float(np.linalg.norm(np.diff(Xref, axis=0), axis=1).mean()), 1e-3)
         offset = ctrl_w[h:-h]

@@ -623,3 +623,22 @@ def test_a_basis_band_of_the_wrong_shape_is_refused(strip_world):
     prog = Refiner(strip_world, 10, 20, fixed_ends=2, basis_band=np.ones((19, 10), bool))
     with pytest.raises(InputError, match="basis_band"):
         prog.build(10, 20)
+
+
+def test_a_window_kept_unsolved_builds_no_program_for_its_basis():
+    """The program (banded or dense) is chosen only for a window that is solved: a
+    window outside the band that cannot gain does not build the dense program (the
+    default run's goal 1 has three such windows, all kept unsolved; building it cost
+    ~0.4 s of CPU on the front door's critical path)."""
+    world = _still_world()
+    # one process: a worker would build its own copy, out of sight here
+    refiner = WindowedRefiner(world, windows=dataclasses_replace(SMALL, step=SMALL.free),
+                              processes=1)
+    refiner.program.fits_basis = lambda B: False  # every window outside the band
+    r = refiner.solve(route_ctrl(_straight(), 150.0))
+    assert r.success and r.rounds == 0, r.message
+    assert all(p._program is None for p in refiner._dense.values())
+    # and a window that is solved builds it
+    r = refiner.solve(route_ctrl(_straight(bump_m=40.0), 150.0))
+    assert r.rounds > 0, r.message
+    assert refiner._dense[id(refiner.program)]._program is not None
