@@ -97,7 +97,9 @@ WORKER_MIN_WINDOWS = 10
 BAND_MARGIN = 1
 """Columns added on each side of the window basis's band (:meth:`WindowedRefiner.
 _basis_band`): where a window's spans differ in arc length, its equal-arc samples fall
-up to a span away from a straight path's (the bench charts' windows all fit with 1)."""
+up to a span away from a straight path's (the bench charts' windows all fit with 1; the
+default run's goal 1, whose DE control points gather where its route winds, has 3 of 8
+windows several spans off, all kept unsolved)."""
 
 WHOLE_MAX_SPACING = 2.5
 """The whole-path program is used while its samples (at most 160) are at most this many
