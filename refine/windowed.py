@@ -352,7 +352,7 @@ class WindowedRefiner:
                               else self.program)
         # and each with a dense basis, for a window whose basis leaves the band: built
         # when one does (none on the bench charts)
-        self._dense = {id(p): program(p.n_layers, None)
+        self._dense = {p.n_layers: program(p.n_layers, None)
                        for p in (self.program, self.program_clear)}
         self._track_bounds = (_track_circles(world.obstacles) if self.program.n_layers
                               else None)
@@ -556,7 +556,7 @@ class WindowedRefiner:
         if self._track_bounds is not None and not self._near_track(xyz):
             prog = self.program_clear
         if not prog.fits_basis(B):
-            prog = self._dense[id(prog)]
+            prog = self._dense[prog.n_layers]
         prog.build(self.program.n_ctrl, self.program.n_samples)
         return prog
 

@@ -641,4 +641,4 @@ def test_a_window_kept_unsolved_builds_no_program_for_its_basis():
     # and a window that is solved builds it
     r = refiner.solve(route_ctrl(_straight(bump_m=40.0), 150.0))
     assert r.rounds > 0, r.message
-    assert refiner._dense[id(refiner.program)]._program is not None
+    assert refiner._dense[refiner.program.n_layers]._program is not None
